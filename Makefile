@@ -1,0 +1,29 @@
+# Quick start:  make train   (venv + install + train DSAC-T on Pendulum-v1, progress, plot)
+#               make test    (venv + install + the test suite)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+RUN ?= runs/pendulum-dsac-t
+
+.PHONY: setup train test bench clean
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+setup: $(VENV)/.installed
+
+train: setup
+	$(VENV)/bin/dsact train --env Pendulum-v1 --seed 1 --iterations 8000 --eval-every 200 \
+		--out $(dir $(RUN)) --run-name $(notdir $(RUN))
+
+test: setup
+	$(PY) -m pytest
+
+bench: setup
+	$(VENV)/bin/dsact bench learner --obs-dim 376 --act-dim 17 --json
+	$(VENV)/bin/dsact bench learner --obs-dim 17 --act-dim 6 --json
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,266 @@
+"""The DSAC family -- DSAC-T, DSACv1 and the paper's ablations -- as one algorithm with switches.
+
+Read top to bottom: targets (eq. target_Z_min), the critic's surrogate loss whose gradient is
+eq. scale_return_gradient, the moving averages b and omega, the actor (eq. actor_objetive_2),
+the temperature (eq. alpha_learning), the Polyak targets. ``step`` is one pure function
+``(state, batch) -> (state, metrics)`` and is jitted once; the actor/alpha/target work sits in
+a ``lax.cond`` so it is computed only on the iterations where it is applied (policy delay).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..config import AlgoConfig
+from .. import networks as nets
+
+
+def huber(x, delta):
+    """0.5 x^2 for |x| < delta, else delta (|x| - delta / 2) (torch's huber_loss)."""
+    a = jnp.abs(x)
+    return jnp.where(a < delta, 0.5 * x**2, delta * (a - 0.5 * delta))
+
+
+class Batch(NamedTuple):
+    """A minibatch of transitions; ``terminated`` is 1.0 only for true terminal states."""
+    obs: jax.Array          # (B, obs_dim)
+    action: jax.Array       # (B, act_dim), in the env's action units
+    reward: jax.Array       # (B,), already multiplied by the reward scale
+    next_obs: jax.Array     # (B, obs_dim)
+    terminated: jax.Array   # (B,)
+
+
+class TrainState(NamedTuple):
+    """Everything the update reads and writes; a checkpoint is this pytree (plus the buffer)."""
+    actor: Any
+    critic: Any              # critics stacked on a leading axis of size n_critics (2 or 1)
+    actor_target: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    log_alpha: jax.Array
+    alpha_opt: Any
+    sigma_mean: jax.Array    # (n_critics,) moving average m_i of E[sigma_i]; b_i = xi * m_i
+    sigma_sq_mean: jax.Array  # (n_critics,) moving average of E[sigma_i^2]; paper's omega_i
+    step: jax.Array          # critic updates done (= iterations' updates)
+    actor_steps: jax.Array   # actor / alpha / target updates done
+    key: jax.Array
+
+
+class DSAC:
+    """DSAC-T and its relatives on a continuous action box.
+
+    ``obs_dim``: flat observation size. ``act_low``/``act_high``: the action bounds (any finite,
+    possibly asymmetric box). Methods: :meth:`init`, :meth:`step` (jitted), :meth:`act`.
+    """
+
+    name = "dsac"
+
+    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+        self.cfg = cfg
+        self.obs_dim = int(obs_dim)
+        low = np.asarray(act_low, np.float32).reshape(-1)
+        high = np.asarray(act_high, np.float32).reshape(-1)
+        self.act_dim = low.shape[0]
+        self.bounds = ((high + low) / 2.0, (high - low) / 2.0)  # (center, half_range)
+        self.n_critics = 2 if cfg.twin_critics else 1
+        self.target_entropy = (
+            -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
+        )
+        self.actor_tx = optax.adam(cfg.actor_lr, b1=0.9, b2=0.999)
+        self.critic_tx = optax.adam(cfg.critic_lr, b1=0.9, b2=0.999)
+        self.alpha_tx = optax.adam(cfg.alpha_lr, b1=0.9, b2=0.999)
+        self.step = jax.jit(self._step)
+        self.multi_step = jax.jit(self._multi_step)
+
+    # --- construction ----------------------------------------------------------------------
+    def init(self, key: jax.Array) -> TrainState:
+        cfg = self.cfg
+        k_actor, k_critic, key = jax.random.split(key, 3)
+        hidden = list(cfg.hidden_sizes)
+        actor = nets.init_mlp(k_actor, [self.obs_dim, *hidden, 2 * self.act_dim])
+        critics = [nets.init_mlp(k, [self.obs_dim + self.act_dim, *hidden, 2])
+                   for k in jax.random.split(k_critic, self.n_critics)]
+        critic = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *critics)
+        log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
+        zeros = jnp.zeros((self.n_critics,), jnp.float32)
+        return TrainState(
+            actor=actor, critic=critic,
+            actor_target=jax.tree_util.tree_map(jnp.copy, actor),
+            critic_target=jax.tree_util.tree_map(jnp.copy, critic),
+            actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
+            log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
+            sigma_mean=zeros, sigma_sq_mean=zeros,
+            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key,
+        )
+
+    # --- acting ----------------------------------------------------------------------------
+    def _policy_kw(self):
+        c = self.cfg
+        return dict(bounds=self.bounds, activation=c.activation,
+                    log_std_min=c.log_std_min, log_std_max=c.log_std_max)
+
+    def act(self, actor_params, obs, key, deterministic: bool):
+        """Actions for a batch of observations (not jitted here; see :meth:`make_act_fn`)."""
+        obs = obs.astype(jnp.float32)
+        if deterministic:
+            return nets.deterministic_action(actor_params, obs, **self._policy_kw())
+        return nets.sample_action(actor_params, obs, key, **self._policy_kw())[0]
+
+    def make_act_fn(self, deterministic: bool):
+        """A jitted ``act(actor_params, obs, key, counter) -> action``; the key is folded with
+        the counter on the device, so the host never splits keys (one round trip per step)."""
+        def act(params, obs, key, counter):
+            return self.act(params, obs, jax.random.fold_in(key, counter), deterministic)
+        return jax.jit(act)
+
+    # --- targets (eq. target_Z_min) ----------------------------------------------------------
+    def targets(self, state: TrainState, batch: Batch, key):
+        """``(y_q, y_z)``, each (B,): a' ~ target policy, then :meth:`soft_targets`."""
+        k_act, k_z = jax.random.split(key)
+        next_act, next_logp = nets.sample_action(
+            state.actor_target, batch.next_obs, k_act, **self._policy_kw())
+        q_next, std_next = nets.critics_apply(
+            state.critic_target, batch.next_obs, next_act, self.cfg.activation)  # (n, B)
+        noise = jax.random.normal(k_z, batch.reward.shape)
+        return self.soft_targets(q_next, std_next, next_logp, batch.reward, batch.terminated,
+                                 jnp.exp(state.log_alpha), noise)
+
+    def soft_targets(self, q_next, std_next, next_logp, reward, terminated, alpha, noise):
+        """y_q and y_z from the target critics' outputs ``q_next, std_next`` (n, B).
+
+        i_bar = argmin_i Q_bar_i(s', a') per sample; y_z samples Z from the SAME critic i_bar
+        as y_q: Z = Q_bar + clip(noise, -c, c) * sigma_bar. ``terminated`` (not truncation)
+        stops the bootstrap."""
+        cfg = self.cfg
+        i_bar = jnp.argmin(q_next, axis=0)
+        q_min = jnp.take_along_axis(q_next, i_bar[None], axis=0)[0]
+        std_min = jnp.take_along_axis(std_next, i_bar[None], axis=0)[0]
+        z_min = q_min + jnp.clip(noise, -cfg.target_sample_clip, cfg.target_sample_clip) * std_min
+        discount = cfg.gamma * (1.0 - terminated)
+        y_q = reward + discount * (q_min - alpha * next_logp)
+        y_z = reward + discount * (z_min - alpha * next_logp)
+        return jax.lax.stop_gradient(y_q), jax.lax.stop_gradient(y_z)
+
+    # --- moving averages of sigma ------------------------------------------------------------
+    def update_sigma_averages(self, state: TrainState, sigma):
+        """Recurrences of eq. scale_return_gradient, per critic, started from the first batch."""
+        tau = self.cfg.tau
+        batch_mean = jnp.mean(sigma, axis=-1)
+        batch_sq = jnp.mean(sigma**2, axis=-1)
+        first = state.step == 0
+        m = jnp.where(first, batch_mean, tau * batch_mean + (1 - tau) * state.sigma_mean)
+        m2 = jnp.where(first, batch_sq, tau * batch_sq + (1 - tau) * state.sigma_sq_mean)
+        return m, m2
+
+    def bound_and_weight(self, sigma_mean, sigma_sq_mean):
+        """Per-critic clipping bound b_i and gradient weight omega_i (incl. eps_omega)."""
+        cfg = self.cfg
+        if not cfg.variance_adjustment:
+            return jnp.full_like(sigma_mean, cfg.fixed_bound), jnp.ones_like(sigma_mean)
+        b = cfg.xi * sigma_mean  # = moving average of xi * E[sigma]
+        omega = sigma_sq_mean if cfg.critic_loss == "paper" else sigma_mean**2
+        return b, omega + cfg.epsilon_omega
+
+    # --- critic surrogate loss (eq. scale_return_gradient) -----------------------------------
+    def critic_surrogate(self, q, sigma, y_q, y_z, b, weight):
+        """Scalar whose gradient w.r.t. (q, sigma) is the paper's critic gradient (or a named
+        variant's). ``q, sigma``: (n, B); ``y_q, y_z``: (B,); ``b, weight``: (n,).
+        Coefficients are stop-gradient constants, so only grad Q and grad sigma survive."""
+        cfg = self.cfg
+        sg = jax.lax.stop_gradient
+        q_d, s_d = sg(q), sg(sigma)
+        b, weight = sg(b)[:, None], sg(weight)[:, None]
+        y_mean = y_q if cfg.expected_value_substitution else y_z
+        clipped = jnp.clip(y_z, q_d - b, q_d + b)  # C(y_z; b), eq. clip
+        if cfg.critic_loss == "official-2025":
+            delta = cfg.huber_delta
+            ratio = jnp.clip(sg(weight - cfg.epsilon_omega) / (s_d**2 + cfg.epsilon), 0.1, 10.0)
+            mean_term = huber(q - y_mean, delta)  # grad: clip(q - y, -delta, delta)
+            var_coef = (s_d**2 - huber(q_d - clipped, delta)) / (s_d + cfg.epsilon)
+            per_sample = ratio * (mean_term + sg(var_coef) * sigma)
+            return jnp.sum(jnp.mean(per_sample, axis=-1))
+        eps = cfg.epsilon if cfg.variance_adjustment else 0.0
+        mean_coef = -(y_mean - q_d) / (s_d**2 + eps)
+        var_coef = -((clipped - q_d) ** 2 - s_d**2) / (s_d**3 + eps)
+        per_sample = sg(mean_coef) * q + sg(var_coef) * sigma
+        return jnp.sum(weight[:, 0] * jnp.mean(per_sample, axis=-1))
+
+    # --- one update --------------------------------------------------------------------------
+    def _step(self, state: TrainState, batch: Batch):
+        cfg = self.cfg
+        batch = Batch(*(jnp.asarray(x, jnp.float32) for x in batch))
+        key, k_target, k_actor = jax.random.split(state.key, 3)
+        y_q, y_z = self.targets(state, batch, k_target)
+
+        def critic_loss(critic):
+            q, sigma = nets.critics_apply(critic, batch.obs, batch.action, cfg.activation)
+            m, m2 = self.update_sigma_averages(state, jax.lax.stop_gradient(sigma))
+            b, weight = self.bound_and_weight(m, m2)
+            return self.critic_surrogate(q, sigma, y_q, y_z, b, weight), (q, sigma, m, m2, b, weight)
+
+        grads, (q, sigma, m, m2, b, weight) = jax.grad(critic_loss, has_aux=True)(state.critic)
+        updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
+        critic = optax.apply_updates(state.critic, updates)
+        state = state._replace(critic=critic, critic_opt=critic_opt, sigma_mean=m,
+                               sigma_sq_mean=m2, key=key)
+
+        # Actor, temperature and targets only every policy_delay-th iteration.
+        do_actor = state.step % cfg.policy_delay == 0
+        state, actor_metrics = jax.lax.cond(
+            do_actor, self._actor_update, self._skip_actor, state, batch.obs, k_actor)
+
+        nll = 0.5 * ((y_q - q) / sigma) ** 2 + jnp.log(sigma)
+        metrics = {
+            "critic_loss": jnp.mean(nll),  # Gaussian NLL of y_q, summed over critics' means
+            "td_error": jnp.mean(jnp.abs(y_q - q)),
+            **actor_metrics,
+        }
+        for i in range(self.n_critics):
+            metrics[f"q_mean_{i + 1}"] = jnp.mean(q[i])
+            metrics[f"sigma_mean_{i + 1}"] = jnp.mean(sigma[i])
+            metrics[f"b_{i + 1}"] = b[i]
+            metrics[f"omega_{i + 1}"] = weight[i]
+        return state._replace(step=state.step + 1), metrics
+
+    def _actor_update(self, state: TrainState, obs, key):
+        cfg = self.cfg
+        alpha = jnp.exp(state.log_alpha)
+
+        def actor_loss(actor):
+            act, logp = nets.sample_action(actor, obs, key, **self._policy_kw())
+            q, _ = nets.critics_apply(state.critic, obs, act, cfg.activation)
+            q_min = jnp.min(q, axis=0)  # eq. actor_objetive_2: the twin minimum
+            return jnp.mean(alpha * logp - q_min), logp
+
+        (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
+        updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+        logp = jax.lax.stop_gradient(logp)
+        # eq. alpha_learning, through log_alpha.
+        alpha_grad = -jnp.mean(logp + self.target_entropy)
+        a_updates, alpha_opt = self.alpha_tx.update(alpha_grad, state.alpha_opt, state.log_alpha)
+        log_alpha = optax.apply_updates(state.log_alpha, a_updates)
+        polyak = lambda t, p: (1.0 - cfg.tau) * t + cfg.tau * p
+        state = state._replace(
+            actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
+            actor_target=jax.tree_util.tree_map(polyak, state.actor_target, actor),
+            critic_target=jax.tree_util.tree_map(polyak, state.critic_target, state.critic),
+            actor_steps=state.actor_steps + 1,
+        )
+        return state, {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)}
+
+    def _skip_actor(self, state: TrainState, obs, key):
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        return state, {"actor_loss": nan, "entropy": nan, "alpha": jnp.exp(state.log_alpha)}
+
+    def _multi_step(self, state: TrainState, batches: Batch):
+        """``k`` updates in one call: ``batches`` carry a leading axis of size k."""
+        state, metrics = jax.lax.scan(self._step, state, batches)
+        # Actor metrics are NaN on iterations without an actor update: average the rest.
+        return state, jax.tree_util.tree_map(lambda x: jnp.nanmean(x, axis=0), metrics)

@@ -1,0 +1,121 @@
+"""Learner benchmark: how close one jitted update comes to the machine's matmul peak.
+
+Prints ``iterations_per_s`` (averaged over whole policy-delay cycles), ``updates_per_s``
+(iterations that include the actor/alpha/target update), ``matmul_gflops`` (fp32 matmul
+peak measured in the same run), ``flops_per_iteration`` (dense-layer FLOPs of one iteration,
+counted from the layer shapes, see :func:`flops_per_iteration`) and
+``roofline_fraction = iterations_per_s * flops_per_iteration / (matmul_gflops * 1e9)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .algos import DSAC, Batch
+from .config import AlgoConfig, build_config
+
+
+def _mlp_fwd(batch: int, sizes: list[int]) -> int:
+    return sum(2 * batch * a * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def flops_per_iteration(cfg: AlgoConfig, obs_dim: int, act_dim: int, batch: int) -> dict:
+    """Dense-layer FLOPs (2 per multiply-add) of one DSAC iteration, from the layer shapes.
+
+    Critic step: target policy forward on s'; n target critics and n critics forward;
+    critics' backward (weight gradients for every layer, input gradients for every layer but
+    the first, whose input is data). Actor step (every ``policy_delay`` iterations): policy
+    forward; n critics forward on (s, a~pi); their input gradients down to the action (weight
+    gradients are not needed); the policy's weight and input gradients (not the first
+    layer's input). Elementwise work, Adam and Polyak updates are not counted.
+    """
+    n = 2 if cfg.twin_critics else 1
+    hidden = list(cfg.hidden_sizes)
+    critic = [obs_dim + act_dim, *hidden, 2]
+    actor = [obs_dim, *hidden, 2 * act_dim]
+    c_f, a_f = _mlp_fwd(batch, critic), _mlp_fwd(batch, actor)
+    c_first, a_first = 2 * batch * critic[0] * critic[1], 2 * batch * actor[0] * actor[1]
+    critic_step = a_f + n * c_f + n * c_f + n * c_f + n * (c_f - c_first)
+    actor_step = a_f + n * c_f + n * c_f + a_f + (a_f - a_first)
+    return {"critic_step": critic_step, "actor_step": actor_step,
+            "per_iteration": critic_step + actor_step / cfg.policy_delay}
+
+
+def matmul_peak_gflops(size: int = 2048, seconds: float = 1.5) -> float:
+    """Best observed fp32 GFLOP/s of a jitted size x size matmul (the roofline's ceiling)."""
+    a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (size, size), jnp.float32)
+    f = jax.jit(lambda x, y: x @ y)
+    f(a, b).block_until_ready()
+    best, t_end = 0.0, time.perf_counter() + seconds
+    while time.perf_counter() < t_end:
+        t = time.perf_counter()
+        f(a, b).block_until_ready()
+        best = max(best, 2 * size**3 / (time.perf_counter() - t) / 1e9)
+    return best
+
+
+def _time_steps(step, state, batch, cycle: int, seconds: float) -> tuple[float, object]:
+    """Iterations per second over whole cycles of ``cycle`` steps, for about ``seconds``."""
+    for _ in range(2 * cycle):  # compile and warm up
+        state, _ = step(state, batch)
+    jax.block_until_ready(state)
+    done, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(cycle):
+            state, _ = step(state, batch)
+        done += cycle
+        if done % (8 * cycle) == 0:
+            jax.block_until_ready(state)
+            if time.perf_counter() - t0 >= seconds:
+                break
+    jax.block_until_ready(state)
+    return done / (time.perf_counter() - t0), state
+
+
+def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str = "dsac-t",
+                  batch_size: int = 256, **overrides) -> dict:
+    """Run the learner benchmark; returns the JSON-able result dictionary."""
+    if obs_dim < 1 or act_dim < 1:
+        raise ValueError("obs_dim and act_dim must be positive")
+    cfg = build_config(algo=algo, batch_size=batch_size, **overrides)
+    acfg = cfg.algo
+    rng = np.random.default_rng(0)
+    batch = Batch(
+        obs=jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-1, 1, (batch_size, act_dim)), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=batch_size), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        terminated=jnp.asarray(rng.uniform(size=batch_size) < 0.01, jnp.float32))
+    low, high = -np.ones(act_dim), np.ones(act_dim)
+    learner = DSAC(acfg, obs_dim, low, high)
+    state = learner.init(jax.random.PRNGKey(0))
+    its, _ = _time_steps(learner.step, state, batch, acfg.policy_delay, seconds * 0.6)
+    full = DSAC(dataclasses.replace(acfg, policy_delay=1), obs_dim, low, high)
+    ups, _ = _time_steps(full.step, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
+    peak = matmul_peak_gflops(seconds=max(0.5, seconds * 0.15))
+    flops = flops_per_iteration(acfg, obs_dim, act_dim, batch_size)
+    return {
+        "algo": algo, "obs_dim": obs_dim, "act_dim": act_dim, "batch_size": batch_size,
+        "iterations_per_s": round(its, 2), "updates_per_s": round(ups, 2),
+        "matmul_gflops": round(peak, 1), "flops_per_iteration": int(flops["per_iteration"]),
+        "roofline_fraction": round(its * flops["per_iteration"] / (peak * 1e9), 3),
+        "backend": jax.default_backend(), "jax": jax.__version__, "machine": platform.machine(),
+    }
+
+
+def format_result(res: dict, as_json: bool) -> str:
+    if as_json:
+        return json.dumps(res)
+    return (f"{res['algo']} learner, obs {res['obs_dim']} x act {res['act_dim']}, batch"
+            f" {res['batch_size']}: {res['iterations_per_s']} iterations/s,"
+            f" {res['updates_per_s']} full updates/s; {res['flops_per_iteration'] / 1e9:.3f}"
+            f" GFLOP/iteration; matmul peak {res['matmul_gflops']} GFLOP/s;"
+            f" roofline fraction {res['roofline_fraction']}")

@@ -1,0 +1,208 @@
+"""The ``dsact`` command: ``train``, ``eval`` and ``bench learner``.
+
+Every hyperparameter of :class:`RunConfig` and :class:`AlgoConfig` is a ``train`` flag
+(``--critic-lr 3e-4``, ``--no-twin-critics``). Bad input -- an unknown option, an unknown env
+id, a discrete or unbounded action space, a non-positive count -- prints ONE line
+``dsact: error: ...`` and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from .config import AlgoConfig, ALGO_PRESETS, ConfigError, PROTOCOL_PRESETS, RunConfig
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but errors are one line and exit 2."""
+
+    def error(self, message):  # noqa: D401 - argparse API
+        raise _UsageError(message)
+
+
+class _UsageError(Exception):
+    pass
+
+
+_FLAG_HELP = {
+    "env_id": "gymnasium env id (alias --env)",
+    "algo": "preset: " + ", ".join(ALGO_PRESETS),
+    "protocol": "sampling preset: " + ", ".join(f"{k} {v}" for k, v in PROTOCOL_PRESETS.items()),
+    "iterations": "total iterations of the run (one iteration = collect + update)",
+    "warmup": "uniform-random samples before learning starts",
+    "critic_loss": "paper (default), official or official-2025",
+}
+
+
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    for cls in (RunConfig, AlgoConfig):
+        for f in dataclasses.fields(cls):
+            if f.name in ("progress", "tensorboard"):
+                continue
+            names = [f"--{f.name.replace('_', '-')}"] + (["--env"] if f.name == "env_id" else [])
+            kind = str(f.type).replace(" | None", "")
+            default = f.default if f.default is not dataclasses.MISSING else None
+            help_ = f"{_FLAG_HELP.get(f.name, '')} (default: {default})".strip()
+            kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_)
+            if kind == "bool":
+                p.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
+            elif kind.startswith("tuple"):
+                p.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
+            else:
+                p.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="dsact", description="DSAC-T in JAX: train, evaluate, benchmark.")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser, required=True)
+
+    t = sub.add_parser("train", help="train an agent and write a run directory")
+    _add_config_flags(t)
+
+    e = sub.add_parser("eval", help="evaluate a run directory's saved policy")
+    e.add_argument("run_dir", type=Path)
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--which", choices=("final", "best"), default="final")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--render-video", type=Path, default=None, metavar="FILE",
+                   help="write the first episode as an animated GIF (FILE must end in .gif)")
+    e.add_argument("--json", action="store_true")
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="bench", parser_class=_Parser, required=True)
+    bl = bsub.add_parser("learner", help="update throughput against the matmul roofline")
+    bl.add_argument("--obs-dim", type=int, required=True)
+    bl.add_argument("--act-dim", type=int, required=True)
+    bl.add_argument("--seconds", type=float, default=10.0)
+    bl.add_argument("--algo", default="dsac-t", choices=list(ALGO_PRESETS))
+    bl.add_argument("--batch-size", type=int, default=256)
+    bl.add_argument("--json", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .serialization import FileFormatError
+
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command == "train":
+            return _train(args)
+        if args.command == "eval":
+            return _eval(args)
+        return _bench(args)
+    except (_UsageError, ConfigError, FileFormatError) as exc:
+        print(f"dsact: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("dsact: interrupted", file=sys.stderr)
+        return 130
+
+
+def _train(args) -> int:
+    from .api import DSACT
+    from .train import TrainingDivergedError
+
+    overrides = {k: v for k, v in vars(args).items()
+                 if k not in ("command", "no_progress", "no_tensorboard")}
+    overrides["progress"] = not args.no_progress
+    overrides["tensorboard"] = not args.no_tensorboard
+    model = DSACT(overrides.pop("env_id", RunConfig.env_id), **overrides)
+    rc = model.config.run
+    print(f"dsact: training {rc.algo} on {rc.env_id} for {rc.iterations} iterations "
+          f"({rc.samples_per_iteration} samples/iteration, warm-up {rc.warmup}) -> {model.run_dir}",
+          flush=True)
+
+    from tqdm.auto import tqdm
+
+    def report(info):
+        if "eval_return_mean" in info:
+            tqdm.write(f"iteration {info['iteration']:>8}  env steps {info['env_steps']:>9}  "
+                  f"eval return {info['eval_return_mean']:10.2f} +- {info['eval_return_std']:.2f}"
+                  f"  wall {info['wall_s']:.0f} s")
+
+    t0 = time.perf_counter()
+    try:
+        model.learn(rc.iterations, callback=report)
+    except TrainingDivergedError as exc:
+        print(f"dsact: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        model.close()
+    wall = time.perf_counter() - t0
+    last = model.history[-1]
+    print(f"dsact: done in {wall:.1f} s; final eval return {last['eval_return_mean']:.2f};"
+          f" curve: {model.run_dir / 'learning_curve.png'}", flush=True)
+    return 0
+
+
+def _eval(args) -> int:
+    import json
+
+    import numpy as np
+
+    from .api import load_policy
+    from .envs import make_env
+    from .evaluate import Evaluator
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
+    if args.render_video is not None and args.render_video.suffix.lower() != ".gif":
+        raise ConfigError(f"--render-video writes GIF files; give a name ending in .gif, not"
+                          f" {args.render_video.name!r}")
+    path = args.run_dir / f"policy_{args.which}.msgpack"
+    if not args.run_dir.is_dir():
+        raise ConfigError(f"{args.run_dir} is not a run directory")
+    act, meta = load_policy(path)
+    env_id = meta["env"]["env_id"]
+    frames = []
+    if args.render_video is not None:
+        env = make_env(env_id, render_mode="rgb_array")
+        Evaluator([lambda: env], 1, args.seed, env_id).run(
+            act, on_frame=lambda t: frames.append(env.render()))
+        _write_gif(args.render_video, frames)
+    evaluator = Evaluator([lambda: make_env(env_id) for _ in range(args.episodes)],
+                          args.episodes, args.seed, env_id)
+    returns = evaluator.run(act)
+    evaluator.close()
+    res = {"run_dir": str(args.run_dir), "policy": path.name, "env_id": env_id,
+           "episodes": args.episodes, "return_mean": float(np.mean(returns)),
+           "return_std": float(np.std(returns)), "returns": [float(r) for r in returns]}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{env_id}: {args.episodes} episodes, return {res['return_mean']:.2f} +-"
+              f" {res['return_std']:.2f} ({path})")
+        if frames:
+            print(f"video: {args.render_video} ({len(frames)} frames)")
+    return 0
+
+
+def _write_gif(path: Path, frames) -> None:
+    from PIL import Image
+
+    if not frames:
+        raise ConfigError("the env rendered no frames")
+    images = [Image.fromarray(f) for f in frames[::2]]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=40, loop=0)
+
+
+def _bench(args) -> int:
+    from .bench import bench_learner, format_result
+
+    if args.obs_dim < 1 or args.act_dim < 1 or args.batch_size < 1 or args.seconds <= 0:
+        raise ConfigError("--obs-dim, --act-dim, --batch-size and --seconds must be positive")
+    res = bench_learner(args.obs_dim, args.act_dim, args.seconds, args.algo, args.batch_size)
+    print(format_result(res, args.json), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

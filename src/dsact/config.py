@@ -1,0 +1,294 @@
+"""Typed, validated configuration: the paper's hyperparameters are the defaults.
+
+Two dataclasses keep the algorithm apart from the protocol that feeds it:
+
+* :class:`AlgoConfig` -- everything the jitted update needs (spec sections 2-6).
+* :class:`RunConfig`  -- the training protocol: env, budget, sampling, evaluation, output.
+
+Presets are plain dictionaries of overrides, applied only to the fields the user did not set
+explicitly, so ``--algo dsacv1 --twin-critics`` means "DSACv1, but with twin critics".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used; the message says what to do instead."""
+
+
+# --- presets -------------------------------------------------------------------------------
+
+#: The DSAC family: one algorithm, three switches (spec section 5).
+ALGO_PRESETS: dict[str, dict[str, Any]] = {
+    "dsac-t": dict(expected_value_substitution=True, twin_critics=True, variance_adjustment=True),
+    "dsacv1": dict(expected_value_substitution=False, twin_critics=False, variance_adjustment=False),
+    # The paper's ablations: DSAC-T without one refinement each.
+    "dsac-t-no-evs": dict(expected_value_substitution=False, twin_critics=True, variance_adjustment=True),
+    "dsac-t-no-twin": dict(expected_value_substitution=True, twin_critics=False, variance_adjustment=True),
+    "dsac-t-no-va": dict(expected_value_substitution=True, twin_critics=True, variance_adjustment=False),
+}
+
+#: Training protocols (issue: sample-efficient protocol). ``paper`` is the authors' protocol:
+#: 20 environment steps and one update per iteration after 10,000 uniform-random samples.
+#: ``sample-efficient`` is the usual SAC protocol (update-to-data ratio 1) with a 5,000-sample
+#: warm-up, as CleanRL and most MuJoCo SAC set-ups use.
+PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000),
+    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=5_000),
+}
+
+#: Per-task settings that differ from the defaults, matched on the env id's name before "-v".
+#: Table t.hyper: gamma 0.999 for Hopper, 0.99 elsewhere.
+TASK_OVERRIDES: dict[str, dict[str, Any]] = {
+    "Hopper": dict(gamma=0.999),
+}
+
+CRITIC_LOSSES = ("paper", "official", "official-2025")
+
+
+@dataclass
+class AlgoConfig:
+    """Hyperparameters of the DSAC family (defaults: the paper's Table t.hyper)."""
+
+    # The three refinements (spec section 5).
+    expected_value_substitution: bool = True
+    twin_critics: bool = True
+    variance_adjustment: bool = True
+    # Which variance-adjusted critic gradient: the paper's eq. scale_return_gradient, the
+    # authors' code (omega = m^2 from one moving average m of sigma), or its 2025 revision
+    # (Huber terms, clamped per-sample ratio weight).
+    critic_loss: str = "paper"
+
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    alpha_lr: float = 3e-4
+    policy_delay: int = 2
+    hidden_sizes: tuple[int, ...] = (256, 256, 256)
+    activation: str = "gelu"
+
+    xi: float = 3.0  # b = xi * E[sigma]   (eq. adaptive_boundary)
+    fixed_bound: float = 20.0  # DSACv1's clipping bound b
+    epsilon: float = 0.1  # eps in the denominators of eq. scale_return_gradient
+    epsilon_omega: float = 0.1  # eps_omega added to the weight omega
+    huber_delta: float = 50.0  # official-2025 only
+    target_sample_clip: float = 3.0  # Z = mean + clip(eps, -c, c) * std
+    # The authors' code starts at log_alpha = 1 (alpha = e). We start at log_alpha = 0
+    # (alpha = 1, as SB3 and CleanRL do): with Adam at lr 3e-4, log_alpha moves about 3e-4
+    # per actor update, so alpha = e takes ~3,000 more actor updates to come down. Measured on
+    # Pendulum-v1, seed 1, 8,000 iterations: mean of the last 5 evaluations -200.3 with 0,
+    # -236.8 with 1 (README, "Choices"). Pass init_log_alpha=1.0 for the authors' setting.
+    init_log_alpha: float = 0.0
+    target_entropy: float | None = None  # None -> -dim(A)
+    log_std_min: float = -20.0
+    log_std_max: float = 0.5
+
+    def validate(self) -> "AlgoConfig":
+        _check_types(self)
+        if self.critic_loss not in CRITIC_LOSSES:
+            raise ConfigError(
+                f"critic_loss must be one of {', '.join(CRITIC_LOSSES)}; got {self.critic_loss!r}"
+            )
+        if self.critic_loss != "paper" and not self.variance_adjustment:
+            raise ConfigError(
+                f"critic_loss={self.critic_loss!r} is a variant of the variance-based adjustment;"
+                " use it with variance_adjustment=True, or use critic_loss='paper'"
+            )
+        _in_range(self, "gamma", 0.0, 1.0, lo_open=False, hi_open=True)
+        _in_range(self, "tau", 0.0, 1.0, lo_open=True, hi_open=False)
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "xi", "fixed_bound", "huber_delta",
+                     "target_sample_clip"):
+            _positive(self, name)
+        for name in ("epsilon", "epsilon_omega"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
+        if self.policy_delay < 1:
+            raise ConfigError(f"policy_delay must be a positive integer; got {self.policy_delay}")
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ConfigError(f"hidden_sizes must be positive integers; got {self.hidden_sizes}")
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(
+                f"activation must be one of {', '.join(ACTIVATIONS)}; got {self.activation!r}"
+            )
+        if self.log_std_min >= self.log_std_max:
+            raise ConfigError("log_std_min must be smaller than log_std_max")
+        return self
+
+
+ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
+
+
+@dataclass
+class RunConfig:
+    """The training protocol around the algorithm."""
+
+    env_id: str = "Pendulum-v1"
+    algo: str = "dsac-t"
+    protocol: str = "paper"
+    seed: int = 0
+    iterations: int = 1_500_000  # the paper's budget; `make train` uses far fewer
+    warmup: int = 10_000  # uniform-random samples before the first update
+    samples_per_iteration: int = 20
+    updates_per_iteration: int = 1
+    num_envs: int = 1
+    buffer_size: int = 1_000_000
+    batch_size: int = 256
+    reward_scale: float = 1.0
+    eval_every: int = 2_500
+    eval_episodes: int = 10
+    out: str = "runs"
+    run_name: str | None = None
+    progress: bool = True
+    tensorboard: bool = True
+
+    def validate(self) -> "RunConfig":
+        _check_types(self)
+        if self.algo not in ALGO_PRESETS:
+            raise ConfigError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGO_PRESETS)}")
+        if self.protocol not in PROTOCOL_PRESETS:
+            raise ConfigError(
+                f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
+            )
+        for name in ("iterations", "samples_per_iteration", "updates_per_iteration", "num_envs",
+                     "buffer_size", "batch_size", "eval_every", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be a positive integer; got {getattr(self, name)}")
+        if self.warmup < 0:
+            raise ConfigError(f"warmup must be >= 0; got {self.warmup}")
+        if self.samples_per_iteration % self.num_envs:
+            raise ConfigError(
+                f"samples_per_iteration ({self.samples_per_iteration}) must be a multiple of"
+                f" num_envs ({self.num_envs}): each env steps samples_per_iteration/num_envs times"
+            )
+        if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
+            raise ConfigError(f"reward_scale must be a positive finite number; got {self.reward_scale}")
+        if self.batch_size > self.buffer_size:
+            raise ConfigError(
+                f"batch_size ({self.batch_size}) must not exceed buffer_size ({self.buffer_size})"
+            )
+        return self
+
+
+@dataclass
+class Config:
+    """Everything needed to rerun a training run; written to ``config.json``."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"run": dataclasses.asdict(self.run), "algo": dataclasses.asdict(self.algo)}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Config":
+        if not isinstance(data, Mapping) or set(data) - {"run", "algo"}:
+            raise ConfigError("a config must be an object with the keys 'run' and 'algo'")
+        run = _from_mapping(RunConfig, data.get("run", {}), "run")
+        algo = _from_mapping(AlgoConfig, data.get("algo", {}), "algo")
+        return cls(run=run.validate(), algo=algo.validate())
+
+
+def build_config(**overrides: Any) -> Config:
+    """Resolve presets and overrides into one validated :class:`Config`.
+
+    ``overrides`` may name any field of :class:`RunConfig` or :class:`AlgoConfig`. Presets
+    (``algo``, ``protocol`` and the per-task table) fill only the fields not given here.
+    """
+    run_names = {f.name for f in fields(RunConfig)}
+    algo_names = {f.name for f in fields(AlgoConfig)}
+    unknown = sorted(set(overrides) - run_names - algo_names)
+    if unknown:
+        raise ConfigError(
+            f"unknown option(s): {', '.join(unknown)}; see `dsact train --help` for the valid ones"
+        )
+    algo_name = overrides.get("algo", RunConfig.algo)
+    protocol = overrides.get("protocol", RunConfig.protocol)
+    if algo_name not in ALGO_PRESETS:
+        raise ConfigError(f"unknown algo {algo_name!r}; choose one of {', '.join(ALGO_PRESETS)}")
+    if protocol not in PROTOCOL_PRESETS:
+        raise ConfigError(
+            f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
+        )
+    env_id = overrides.get("env_id", RunConfig.env_id)
+    resolved: dict[str, Any] = {}
+    resolved.update(ALGO_PRESETS[algo_name])
+    resolved.update(PROTOCOL_PRESETS[protocol])
+    resolved.update(task_overrides(env_id))
+    resolved.update(overrides)
+    if "hidden_sizes" in resolved:
+        resolved["hidden_sizes"] = tuple(resolved["hidden_sizes"])
+    run = RunConfig(**{k: v for k, v in resolved.items() if k in run_names})
+    algo = AlgoConfig(**{k: v for k, v in resolved.items() if k in algo_names})
+    return Config(run=run.validate(), algo=algo.validate())
+
+
+def task_overrides(env_id: str) -> dict[str, Any]:
+    """The per-task defaults for ``env_id`` (e.g. gamma 0.999 for any Hopper version)."""
+    name = str(env_id).split("/")[-1].split("-v")[0]
+    return dict(TASK_OVERRIDES.get(name, {}))
+
+
+# --- helpers -------------------------------------------------------------------------------
+
+def _from_mapping(cls, data: Any, where: str):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config section {where!r} must be an object")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"unknown key(s) in config section {where!r}: {', '.join(unknown)}")
+    values = dict(data)
+    if "hidden_sizes" in values and isinstance(values["hidden_sizes"], list):
+        values["hidden_sizes"] = tuple(values["hidden_sizes"])
+    return cls(**values)
+
+
+_TYPES = {"bool": (bool,), "int": (int,), "float": (int, float), "str": (str,)}
+
+
+def _check_types(obj) -> None:
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        kind = str(f.type)
+        optional = "None" in kind
+        if value is None:
+            if optional:
+                continue
+            raise ConfigError(f"{f.name} must not be null")
+        base = kind.replace(" | None", "")
+        if base.startswith("tuple"):
+            if not isinstance(value, tuple) or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value
+            ):
+                raise ConfigError(f"{f.name} must be a list of integers; got {value!r}")
+            continue
+        allowed = _TYPES[base]
+        if isinstance(value, bool) and base != "bool":
+            raise ConfigError(f"{f.name} must be of type {base}; got a boolean")
+        if not isinstance(value, allowed):
+            raise ConfigError(f"{f.name} must be of type {base}; got {type(value).__name__} {value!r}")
+        if base == "float" and not math.isfinite(value):
+            raise ConfigError(f"{f.name} must be finite; got {value}")
+
+
+def _positive(obj, name: str) -> None:
+    if not getattr(obj, name) > 0:
+        raise ConfigError(f"{name} must be > 0; got {getattr(obj, name)}")
+
+
+def _in_range(obj, name, lo, hi, lo_open, hi_open) -> None:
+    v = getattr(obj, name)
+    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+        raise ConfigError(f"{name} must be in {lb}{lo}, {hi}{rb}; got {v}")

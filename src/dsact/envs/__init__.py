@@ -1,0 +1,96 @@
+"""Environment construction and the checks that keep bad envs out of a run.
+
+dsact accepts gymnasium envs with a flat (or image) Box observation space and a *finite*
+Box action space. Everything else is refused before training starts, with a message that
+names the env and the problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from ..config import ConfigError
+
+
+class EnvError(ConfigError):
+    """An environment dsact cannot train on, or one that produced bad data."""
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What the algorithm needs to know about an env (saved with a model)."""
+    env_id: str
+    obs_shape: tuple[int, ...]
+    obs_dtype: str
+    act_low: tuple[float, ...]
+    act_high: tuple[float, ...]
+
+    @property
+    def obs_dim(self) -> int:
+        return int(np.prod(self.obs_shape))
+
+    @property
+    def act_dim(self) -> int:
+        return len(self.act_low)
+
+    def to_dict(self) -> dict:
+        return {"env_id": self.env_id, "obs_shape": list(self.obs_shape), "obs_dtype": self.obs_dtype,
+                "act_low": list(self.act_low), "act_high": list(self.act_high)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EnvSpec":
+        return cls(str(d["env_id"]), tuple(int(x) for x in d["obs_shape"]), str(d["obs_dtype"]),
+                   tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]))
+
+
+def make_env(env_id: str, **kwargs) -> gym.Env:
+    """``gym.make`` with errors turned into one clear :class:`EnvError`."""
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as exc:
+        raise EnvError(f"cannot make env {env_id!r}: {exc}") from None
+    except (ImportError, ModuleNotFoundError) as exc:
+        raise EnvError(f"env {env_id!r} needs a missing package: {exc}") from None
+
+
+def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
+    """Validate the spaces and return the :class:`EnvSpec`; raises :class:`EnvError`."""
+    if not isinstance(action_space, gym.spaces.Box):
+        raise EnvError(
+            f"env {env_id!r} has a {type(action_space).__name__} action space; dsact's algorithms"
+            " need a continuous Box action space"
+        )
+    low, high = np.asarray(action_space.low, np.float64), np.asarray(action_space.high, np.float64)
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise EnvError(
+            f"env {env_id!r} has an unbounded action space (low={low.tolist()}, high={high.tolist()});"
+            " wrap it with gymnasium.wrappers.RescaleAction or ClipAction to give it finite bounds"
+        )
+    if low.ndim != 1:
+        raise EnvError(f"env {env_id!r} has a {low.ndim}-d action space; dsact needs a flat vector")
+    if np.any(high <= low):
+        raise EnvError(f"env {env_id!r} has an action space with high <= low")
+    if not isinstance(observation_space, gym.spaces.Box):
+        raise EnvError(
+            f"env {env_id!r} has a {type(observation_space).__name__} observation space; dsact"
+            " supports Box observations (wrap Dict spaces with gymnasium.wrappers.FlattenObservation)"
+        )
+    dtype = np.dtype(observation_space.dtype)
+    if not (np.issubdtype(dtype, np.floating) or dtype == np.uint8):
+        raise EnvError(f"env {env_id!r} has {dtype} observations; dsact supports float and uint8")
+    if len(observation_space.shape) != 1:
+        raise EnvError(
+            f"env {env_id!r} has observations of shape {observation_space.shape}; the MLP networks"
+            " need flat vectors (wrap it with gymnasium.wrappers.FlattenObservation)"
+        )
+    return EnvSpec(env_id, tuple(observation_space.shape), dtype.name,
+                   tuple(float(x) for x in low), tuple(float(x) for x in high))
+
+
+def check_finite_obs(obs: np.ndarray, env_id: str, step: int) -> None:
+    """Raise :class:`EnvError` naming the env and step if an observation is NaN/Inf."""
+    if not np.all(np.isfinite(obs)):
+        raise EnvError(f"env {env_id!r} returned a non-finite observation at env step {step}")

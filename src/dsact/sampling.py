@@ -1,0 +1,81 @@
+"""Samplers: own the training env(s) and the current observations; produce transitions.
+
+The protocol every sampler follows (so EnvPool or Ray samplers can replace this one):
+``collect(steps_per_env, policy) -> dict of arrays`` with fields obs, action, reward,
+next_obs, terminated (leading axis steps_per_env * num_envs), plus ``env_steps`` and
+``pop_episode_returns()`` for logging.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from .envs import EnvError, check_finite_obs
+
+
+class VectorSampler:
+    """N gymnasium envs in a ``SyncVectorEnv`` with same-step autoreset.
+
+    ``reward_scale`` is applied here, once, to what is stored; the returns reported by
+    :meth:`pop_episode_returns` are the env's own, unscaled.
+    """
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], seed: int, env_id: str,
+                 reward_scale: float = 1.0):
+        self.env_id = env_id
+        self.num_envs = len(env_fns)
+        self.envs = gym.vector.SyncVectorEnv(
+            list(env_fns), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        self.reward_scale = float(reward_scale)
+        self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
+        self._ep_return = np.zeros(self.num_envs)
+        self._ep_len = np.zeros(self.num_envs, np.int64)
+        self._finished: list[float] = []
+        self.env_steps = 0
+        check_finite_obs(self.obs, env_id, 0)
+
+    def collect(self, steps_per_env: int, policy: Callable[[np.ndarray], np.ndarray]):
+        """Step every env ``steps_per_env`` times with ``policy(obs) -> actions``."""
+        out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
+        for _ in range(steps_per_env):
+            action = np.asarray(policy(self.obs), dtype=np.float32)
+            next_obs, reward, terminated, truncated, info = self.envs.step(action)
+            self.env_steps += self.num_envs
+            reward = np.asarray(reward, np.float64)
+            if not np.all(np.isfinite(reward)):
+                raise EnvError(f"env {self.env_id!r} returned a non-finite reward at env step"
+                               f" {self.env_steps}")
+            check_finite_obs(next_obs, self.env_id, self.env_steps)
+            done = np.logical_or(terminated, truncated)
+            # With same-step autoreset, next_obs of a finished env is already the reset obs;
+            # the true last observation is in info["final_obs"].
+            stored_next = next_obs
+            if done.any():
+                stored_next = next_obs.copy()
+                for i in np.flatnonzero(done):
+                    stored_next[i] = info["final_obs"][i]
+                check_finite_obs(stored_next, self.env_id, self.env_steps)
+            out["obs"].append(self.obs)
+            out["action"].append(action)
+            out["reward"].append((reward * self.reward_scale).astype(np.float32))
+            out["next_obs"].append(stored_next)
+            out["terminated"].append(np.asarray(terminated, np.float32))
+            self._ep_return += reward
+            self._ep_len += 1
+            for i in np.flatnonzero(done):
+                self._finished.append(float(self._ep_return[i]))
+                self._ep_return[i] = 0.0
+                self._ep_len[i] = 0
+            self.obs = next_obs
+        return {k: np.concatenate(v, axis=0) for k, v in out.items()}
+
+    def pop_episode_returns(self) -> list[float]:
+        """Unscaled returns of the training episodes finished since the last call."""
+        done, self._finished = self._finished, []
+        return done
+
+    def close(self) -> None:
+        self.envs.close()

@@ -1,0 +1,273 @@
+"""The off-policy trainer: warm-up, collect, update, evaluate, log. Nothing algorithmic.
+
+One iteration = ``samples_per_iteration`` env steps (split over ``num_envs``) and
+``updates_per_iteration`` jitted updates on minibatches from the replay buffer.
+
+Overlap: each iteration first dispatches its update(s) -- JAX runs them asynchronously on
+the device threads -- and then steps the envs with the policy parameters from *before* that
+update, which are already available. This is the authors' order (an iteration's samples come
+from the policy after the previous update); the only difference is that an update's
+minibatch is drawn before the same iteration's new samples are added. It lets env stepping
+and learning run at the same time and keeps everything deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import serialization
+from .algos import DSAC, Batch, TrainState
+from .config import Config, ConfigError
+from .envs import EnvError, EnvSpec, env_spec, make_env
+from .evaluate import Evaluator
+from .logger import RunLogger, plot_learning_curve
+from .replay import ReplayBuffer
+from .sampling import VectorSampler
+
+
+class TrainingDivergedError(RuntimeError):
+    """Non-finite losses or parameters: training stopped, files already written are kept."""
+
+
+Callback = Callable[[dict[str, Any]], Any]
+
+
+def make_algorithm(cfg: Config, spec: EnvSpec) -> DSAC:
+    return DSAC(cfg.algo, spec.obs_dim, spec.act_low, spec.act_high)
+
+
+class Trainer:
+    """Runs the protocol of ``config.run`` for the algorithm of ``config.algo``.
+
+    ``env``/``eval_env``: optional gymnasium env instances (otherwise made from ``env_id``).
+    ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go.
+    """
+
+    def __init__(self, config: Config, run_dir: Path, env: gym.Env | None = None,
+                 eval_env: gym.Env | None = None):
+        self.config = config
+        rc = config.run
+        self.run_dir = Path(run_dir)
+        _prepare_run_dir(self.run_dir)
+        env_fns, eval_fns = _env_factories(rc, env, eval_env)
+        probe = env_fns[0]()
+        self.spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
+        probe_is_user_env = env is not None and probe is env
+        if not probe_is_user_env:
+            probe.close()
+        self.algo = make_algorithm(config, self.spec)
+        self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale)
+        self.evaluator = Evaluator(eval_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id)
+        obs_dtype = np.dtype(self.spec.obs_dtype)
+        self.buffer = ReplayBuffer(rc.buffer_size, {
+            "obs": (self.spec.obs_shape, obs_dtype), "action": ((self.spec.act_dim,), np.float32),
+            "reward": ((), np.float32), "next_obs": (self.spec.obs_shape, obs_dtype),
+            "terminated": ((), np.float32)})
+        self.rng = np.random.default_rng(rc.seed)  # warm-up actions and minibatch indices
+        key = jax.random.PRNGKey(rc.seed)
+        k_init, self.act_key = jax.random.split(key)
+        self.state: TrainState = self.algo.init(k_init)
+        self._act = self.algo.make_act_fn(deterministic=False)
+        self._act_det = self.algo.make_act_fn(deterministic=True)
+        self.iteration = 0
+        self.act_calls = 0
+        self.wall_s = 0.0
+        self.best_return = -math.inf
+        self.history: list[dict[str, float]] = []
+        self._pending: list[dict] = []
+        self._logger: RunLogger | None = None
+        (self.run_dir / "config.json").write_text(self.config.to_json() + "\n")
+
+    # --- acting -----------------------------------------------------------------------------
+    def _policy(self, actor_params):
+        def policy(obs):
+            self.act_calls += 1
+            return self._act(actor_params, obs, self.act_key, self.act_calls)
+        return policy
+
+    def _random_policy(self, obs):
+        low, high = np.array(self.spec.act_low), np.array(self.spec.act_high)
+        return self.rng.uniform(low, high, size=(len(obs), len(low))).astype(np.float32)
+
+    def predict(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self._act_det(self.state.actor, obs, self.act_key, 0))
+
+    # --- the loop ---------------------------------------------------------------------------
+    def warmup(self) -> None:
+        rc = self.config.run
+        need = max(rc.warmup, rc.batch_size) - self.buffer.total_added
+        if need > 0:
+            steps = math.ceil(need / rc.num_envs)
+            self.buffer.add(self.sampler.collect(steps, self._random_policy))
+            self.sampler.pop_episode_returns()
+
+    def run(self, iterations: int, callback: Callback | None = None) -> None:
+        """Run until ``self.iteration == iterations`` (a total, not an increment)."""
+        rc = self.config.run
+        if iterations < 1:
+            raise ConfigError(f"iterations must be a positive integer; got {iterations}")
+        if self._logger is None:
+            self._logger = RunLogger(self.run_dir, self._metric_names(), rc.tensorboard,
+                                     append=bool(self.history))
+        bar = _progress_bar(rc.progress, total=iterations, initial=self.iteration,
+                            desc=f"{rc.algo} {rc.env_id}")
+        steps_per_env = rc.samples_per_iteration // rc.num_envs
+        k = rc.updates_per_iteration
+        t0 = time.perf_counter() - self.wall_s
+        self.warmup()
+        stop = False
+        try:
+            while self.iteration < iterations and not stop:
+                actor_before = self.state.actor
+                if k == 1:
+                    batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
+                    self.state, metrics = self.algo.step(self.state, batch)
+                else:
+                    many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
+                    batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
+                    self.state, metrics = self.algo.multi_step(self.state, batch)
+                self._pending.append(metrics)
+                self.buffer.add(self.sampler.collect(steps_per_env, self._policy(actor_before)))
+                self.iteration += 1
+                bar.update(1)
+                info = {"iteration": self.iteration, "env_steps": self.env_steps}
+                if self.iteration % rc.eval_every == 0 or self.iteration == iterations:
+                    self.wall_s = time.perf_counter() - t0
+                    row = self._evaluate_and_log()
+                    info.update(row)
+                    bar.set_postfix(eval_return=f"{row['eval_return_mean']:.1f}")
+                if callback is not None and callback(info) is False:
+                    stop = True
+            self.wall_s = time.perf_counter() - t0
+        finally:
+            bar.close()
+        self.save_policy(self.run_dir / "policy_final.msgpack")
+
+    @property
+    def env_steps(self) -> int:
+        return self.sampler.env_steps
+
+    def _metric_names(self) -> list[str]:
+        dummy = Batch(*(np.zeros((2, *s), np.float32) for s in
+                        (self.spec.obs_shape, (self.spec.act_dim,), (), self.spec.obs_shape, ())))
+        _, m = jax.eval_shape(self.algo.step, self.state, dummy)
+        return list(m)
+
+    def _evaluate_and_log(self) -> dict[str, float]:
+        metrics, bad = _mean_metrics(jax.device_get(self._pending))
+        self._pending = []
+        if bad or not _all_finite(self.state):
+            raise TrainingDivergedError(
+                f"training diverged before iteration {self.iteration}: non-finite"
+                f" {', '.join(bad) or 'parameters'}; the files written so far in {self.run_dir}"
+                " are kept. Try a smaller learning rate or reward scale.")
+        actor = self.state.actor
+        returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0))
+        train_returns = self.sampler.pop_episode_returns()
+        row = {"iteration": self.iteration, "env_steps": self.env_steps,
+               "wall_s": round(self.wall_s, 3),
+               "eval_return_mean": float(np.mean(returns)), "eval_return_std": float(np.std(returns)),
+               "eval_return_min": float(np.min(returns)), "eval_return_max": float(np.max(returns)),
+               "train_return_mean": float(np.mean(train_returns)) if train_returns else math.nan,
+               **metrics}
+        self.history.append(row)
+        self._logger.log(row)
+        if row["eval_return_mean"] > self.best_return:
+            self.best_return = row["eval_return_mean"]
+            self.save_policy(self.run_dir / "policy_best.msgpack")
+        return row
+
+    # --- files ------------------------------------------------------------------------------
+    def policy_meta(self) -> dict:
+        return {"kind": "policy", "config": self.config.to_dict(), "env": self.spec.to_dict(),
+                "iteration": self.iteration, "env_steps": self.env_steps}
+
+    def save_policy(self, path: Path) -> None:
+        arrays = serialization.flatten_pytree(jax.device_get(self.state.actor), "actor/")
+        serialization.save_arrays(path, arrays, self.policy_meta())
+
+    def plot(self) -> Path | None:
+        """Draw learning_curve.png from progress.csv; returns its path."""
+        if not self.history:
+            return None
+        return plot_learning_curve(self.run_dir, f"{self.config.run.algo} on {self.config.run.env_id}")
+
+    def close(self) -> None:
+        """Close the log files and the envs."""
+        if self._logger is not None:
+            self._logger.close()
+            self._logger = None
+        self.sampler.close()
+        self.evaluator.close()
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+def _env_factories(rc, env, eval_env):
+    """Factories for the training envs and the evaluation envs."""
+    if env is None:
+        make_env(rc.env_id).close()  # fail early, with a clear message, on an unknown id
+        return ([lambda: make_env(rc.env_id) for _ in range(rc.num_envs)],
+                [lambda: make_env(rc.env_id) for _ in range(rc.eval_episodes)])
+    if rc.num_envs != 1:
+        raise ConfigError("num_envs > 1 needs an env id, not an env instance")
+    if eval_env is not None:  # the user's eval env plays the K episodes in turn
+        return [lambda: env], [lambda: eval_env]
+    if env.spec is None:
+        raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
+                          " pass eval_env=... as well")
+    return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
+
+
+def _prepare_run_dir(run_dir: Path) -> None:
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"output directory {run_dir} is not writable ({exc.strerror});"
+                          " choose another with --out") from None
+
+
+def _mean_metrics(pending: list[dict]) -> tuple[dict[str, float], list[str]]:
+    """Mean of each metric over the iterations since the last log, and the names of the
+    metrics that were non-finite. Actor metrics are NaN on iterations without an actor
+    update (policy delay), so for them only the updated iterations count."""
+    means, bad = {}, []
+    for k in (pending[0] if pending else {}):
+        vals = np.array([float(np.asarray(p[k])) for p in pending])
+        if k in _ACTOR_METRICS:
+            vals = vals[~np.isnan(vals)]
+        if vals.size and not np.all(np.isfinite(vals)):
+            bad.append(k)
+        means[k] = float(np.mean(vals)) if vals.size else math.nan
+    return means, bad
+
+
+_ACTOR_METRICS = ("actor_loss", "entropy")
+
+
+def _all_finite(tree) -> bool:
+    leaves = [x for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return bool(jax.device_get(_finite(leaves)))
+
+
+@jax.jit
+def _finite(leaves):
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def _progress_bar(enabled: bool, **kw):
+    from tqdm.auto import tqdm
+    return tqdm(disable=not enabled, dynamic_ncols=True, unit="it", **kw)

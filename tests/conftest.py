@@ -1,0 +1,59 @@
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+
+class PointEnv(gym.Env):
+    """1-D point: x' = clip(x + 0.2 a), reward -x^2; 40 steps; start x ~ U(-1, 1).
+    Learnable in a few thousand updates; a random policy scores far below a good one."""
+
+    def __init__(self, terminate_at: int | None = None, low=-1.0, high=1.0):
+        self.observation_space = gym.spaces.Box(-2, 2, (2,), np.float32)
+        self.action_space = gym.spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
+        self.terminate_at = terminate_at
+        self.t = 0
+        self.x = 0.0
+
+    def _obs(self):
+        return np.array([self.x, self.t / 40.0], np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = float(self.np_random.uniform(-1, 1))
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        a = float(np.clip(action[0], -1, 1))
+        self.x = float(np.clip(self.x + 0.2 * a, -2, 2))
+        self.t += 1
+        reward = -self.x**2
+        terminated = self.terminate_at is not None and self.t >= self.terminate_at
+        truncated = self.t >= 40
+        return self._obs(), reward, terminated, truncated, {}
+
+
+gym.register("dsact-test/Point-v0", entry_point=PointEnv, max_episode_steps=None)
+gym.register("dsact-test/PointTerminating-v0", entry_point=PointEnv,
+             kwargs={"terminate_at": 5})
+
+
+class UnboundedEnv(PointEnv):
+    def __init__(self):
+        super().__init__()
+        self.action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+
+gym.register("dsact-test/Unbounded-v0", entry_point=UnboundedEnv)
+
+
+@pytest.fixture
+def tiny_hparams():
+    """A fast configuration for end-to-end tests (small nets, short warm-up)."""
+    return dict(hidden_sizes=(32, 32), batch_size=32, warmup=200, eval_every=10,
+                eval_episodes=2, progress=False, tensorboard=False)

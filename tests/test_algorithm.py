@@ -1,0 +1,129 @@
+"""The update step: moving averages, targets, policy delay, multi-update calls."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dsact import networks as nets
+from dsact.algos import DSAC, Batch
+from dsact.config import build_config
+
+OBS, ACT, B = 4, 2, 32
+
+
+def _algo(**kw):
+    return DSAC(build_config(hidden_sizes=(16, 16), **kw).algo, OBS, -np.ones(ACT), np.ones(ACT))
+
+
+def _batch(seed, terminated=None):
+    r = np.random.default_rng(seed)
+    term = r.uniform(size=B) < 0.2 if terminated is None else terminated
+    return Batch(jnp.asarray(r.normal(size=(B, OBS)), jnp.float32),
+                 jnp.asarray(r.uniform(-1, 1, (B, ACT)), jnp.float32),
+                 jnp.asarray(r.normal(size=B), jnp.float32),
+                 jnp.asarray(r.normal(size=(B, OBS)), jnp.float32),
+                 jnp.asarray(term, jnp.float32))
+
+
+def test_moving_averages_follow_recurrence_per_critic_from_first_batch():
+    algo = _algo(algo="dsac-t")
+    state = algo.init(jax.random.PRNGKey(0))
+    tau, xi = 0.005, 3.0
+    m_ref = m2_ref = None
+    for t in range(5):
+        batch = _batch(t)
+        _, sigma = nets.critics_apply(state.critic, batch.obs, batch.action)
+        sigma = np.asarray(sigma, np.float64)
+        mean, sq = sigma.mean(axis=1), (sigma**2).mean(axis=1)
+        if t == 0:
+            m_ref, m2_ref = mean, sq  # initialised from the first batch, not from zero
+        else:
+            m_ref = tau * mean + (1 - tau) * m_ref
+            m2_ref = tau * sq + (1 - tau) * m2_ref
+        state, metrics = algo.step(state, batch)
+        np.testing.assert_allclose(np.asarray(state.sigma_mean), m_ref, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(state.sigma_sq_mean), m2_ref, rtol=1e-5)
+        for i in range(2):  # b = xi * m and omega = E[sigma^2] average + eps_omega, per critic
+            assert metrics[f"b_{i + 1}"] == pytest.approx(xi * m_ref[i], rel=1e-5)
+            assert metrics[f"omega_{i + 1}"] == pytest.approx(m2_ref[i] + 0.1, rel=1e-5)
+    assert not np.allclose(m_ref[0], m_ref[1])  # two critics, two averages
+
+
+def test_twin_minimum_is_per_sample_and_y_z_uses_the_same_critic():
+    algo = _algo(algo="dsac-t", gamma=0.9)
+    q_next = jnp.array([[1.0, 5.0, -2.0], [3.0, 4.0, 0.0]])
+    std_next = jnp.array([[0.1, 0.2, 0.3], [1.0, 2.0, 3.0]])
+    logp = jnp.array([0.5, -0.5, 0.0])
+    reward, term = jnp.array([1.0, 2.0, 3.0]), jnp.zeros(3)
+    noise = jnp.array([1.0, 1.0, 1.0])
+    y_q, y_z = algo.soft_targets(q_next, std_next, logp, reward, term, 0.2, noise)
+    chosen = np.array([0, 1, 0])  # argmin per sample
+    q_min = np.array([1.0, 4.0, -2.0])
+    std_min = np.asarray(std_next)[chosen, np.arange(3)]
+    np.testing.assert_allclose(y_q, reward + 0.9 * (q_min - 0.2 * logp), rtol=1e-6)
+    np.testing.assert_allclose(y_z - y_q, 0.9 * std_min, rtol=1e-5)
+
+
+def test_target_samples_are_clipped_at_three_std():
+    algo = _algo(algo="dsac-t", gamma=0.5)
+    q_next, std_next = jnp.zeros((2, 4)), jnp.full((2, 4), 2.0)
+    noise = jnp.array([-10.0, -2.0, 2.5, 7.0])
+    y_q, y_z = algo.soft_targets(q_next, std_next, jnp.zeros(4), jnp.zeros(4), jnp.zeros(4), 0.0, noise)
+    np.testing.assert_allclose(y_z - y_q, 0.5 * np.array([-6.0, -4.0, 5.0, 6.0]), rtol=1e-6)
+
+
+def test_terminated_does_not_bootstrap_truncated_does():
+    algo = _algo(algo="dsac-t")
+    q_next, std_next = jnp.full((2, 2), 10.0), jnp.ones((2, 2))
+    reward, logp = jnp.array([1.0, 1.0]), jnp.zeros(2)
+    y_q, y_z = algo.soft_targets(q_next, std_next, logp, reward, jnp.array([1.0, 0.0]), 0.5, jnp.ones(2))
+    assert float(y_q[0]) == 1.0 and float(y_z[0]) == 1.0  # terminal: the reward alone
+    assert float(y_q[1]) == pytest.approx(1.0 + 0.99 * 10.0)  # a time-limit cut bootstraps
+
+
+def test_single_critic_uses_it_alone():
+    algo = _algo(algo="dsac-t-no-twin")
+    state = algo.init(jax.random.PRNGKey(1))
+    assert jax.tree_util.tree_leaves(state.critic)[0].shape[0] == 1
+    state, m = algo.step(state, _batch(0))
+    assert "q_mean_2" not in m and np.isfinite(float(m["q_mean_1"]))
+
+
+@pytest.mark.parametrize("delay", [2, 3])
+def test_policy_delay_counts_actor_alpha_and_target_updates(delay):
+    algo = _algo(algo="dsac-t", policy_delay=delay)
+    state = algo.init(jax.random.PRNGKey(0))
+    k = 4
+    changes = {"actor": 0, "log_alpha": 0, "actor_target": 0, "critic_target": 0}
+    for t in range(delay * k):
+        new, _ = algo.step(state, _batch(t))
+        for name in changes:
+            before = jax.tree_util.tree_leaves(getattr(state, name))
+            after = jax.tree_util.tree_leaves(getattr(new, name))
+            changes[name] += int(any(not np.array_equal(a, b) for a, b in zip(before, after)))
+        assert not all(np.array_equal(a, b) for a, b in zip(
+            jax.tree_util.tree_leaves(state.critic), jax.tree_util.tree_leaves(new.critic)))
+        state = new
+    assert int(state.step) == delay * k
+    assert int(state.actor_steps) == k
+    assert changes == {name: k for name in changes}
+
+
+def test_multi_step_equals_single_steps():
+    # XLA compiles the scan body apart from the standalone step, so the two agree to float32
+    # rounding, not bit for bit (measured: max relative difference ~1e-7 after 3 updates).
+    algo = _algo(algo="dsac-t")
+    s1 = s2 = algo.init(jax.random.PRNGKey(3))
+    batches = [_batch(t) for t in range(3)]
+    for b in batches:
+        s1, _ = algo.step(s1, b)
+    stacked = Batch(*(jnp.stack(x) for x in zip(*batches)))
+    s2, metrics = algo.multi_step(s2, stacked)
+    assert int(s2.step) == 3 and int(s2.actor_steps) == int(s1.actor_steps) == 2
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+    s3, _ = algo.multi_step(algo.init(jax.random.PRNGKey(3)), stacked)  # and it is repeatable
+    for a, b in zip(jax.tree_util.tree_leaves(s2), jax.tree_util.tree_leaves(s3)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.isfinite(float(metrics["actor_loss"]))

@@ -1,0 +1,78 @@
+"""The `dsact` command: errors are one line with exit code 2; train/eval/bench work."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dsact.cli import main
+
+
+def _run(*args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "dsact", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd="/tmp")
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["train", "--bogus-option", "1"], "unrecognized arguments"),
+    (["train", "--env", "NoSuchEnv-v9"], "NoSuchEnv-v9"),
+    (["train", "--env", "CartPole-v1"], "Discrete action space"),
+    (["train", "--env", "dsact-test/Unbounded-v0"], "unbounded action space"),
+    (["train", "--iterations", "0"], "iterations must be a positive integer"),
+    (["train", "--batch-size", "-3"], "batch_size must be a positive integer"),
+    (["train", "--algo", "ppo9"], "unknown algo"),
+    (["train", "--critic-lr", "abc"], "invalid float value"),
+    (["train", "--num-envs", "3"], "multiple of num_envs"),
+    (["eval", "/nonexistent/run"], "not a run directory"),
+    (["bench", "learner", "--obs-dim", "0", "--act-dim", "2"], "must be positive"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, needle, capsys, tmp_path):
+    code = main(args + (["--out", str(tmp_path)] if args[0] == "train" else []))
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("dsact: error:") and needle in lines[0], lines[0]
+
+
+def test_bad_input_in_a_subprocess_has_no_traceback():
+    p = _run("train", "--env", "CartPole-v1", "--out", "/tmp/dsact-cli-test")
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert [line for line in p.stderr.splitlines() if line.startswith("dsact: error:")]
+
+
+def test_train_then_eval_and_render(tmp_path):
+    out = tmp_path / "runs"
+    p = _run("train", "--env", "Pendulum-v1", "--iterations", "20", "--warmup", "200",
+             "--eval-every", "10", "--eval-episodes", "2", "--hidden-sizes", "32", "32",
+             "--batch-size", "32", "--out", str(out), "--run-name", "cli", "--no-progress")
+    assert p.returncode == 0, p.stderr
+    assert "final eval return" in p.stdout
+    run = out / "cli"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["run"]["iterations"] == 20 and cfg["algo"]["hidden_sizes"] == [32, 32]
+    p = _run("eval", str(run), "--episodes", "2", "--json", "--render-video", str(tmp_path / "v.gif"))
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[0])
+    assert res["episodes"] == 2 and len(res["returns"]) == 2
+    assert (tmp_path / "v.gif").stat().st_size > 1000
+
+
+def test_eval_refuses_a_corrupted_policy(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy_final.msgpack").write_bytes(b"\x93\x01\x02garbage")
+    assert main(["eval", str(run)]) == 2
+
+
+def test_bench_learner_json(capsys):
+    assert main(["bench", "learner", "--obs-dim", "5", "--act-dim", "2", "--seconds", "1",
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip())
+    for k in ("iterations_per_s", "updates_per_s", "matmul_gflops", "flops_per_iteration",
+              "roofline_fraction"):
+        assert res[k] > 0, k
+    assert res["roofline_fraction"] == pytest.approx(
+        res["iterations_per_s"] * res["flops_per_iteration"] / (res["matmul_gflops"] * 1e9), rel=0.02)

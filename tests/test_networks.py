@@ -1,0 +1,71 @@
+"""tanh-Gaussian policy: density, finiteness at the bounds, bounds respected."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dsact import networks as nets
+
+
+def _density_of_action(a, mean, std, low, high):
+    """Change-of-variables reference in float64: p(a) = N(u; mean, std) / |da/du|,
+    u = atanh((a - c) / h)."""
+    c, h = (high + low) / 2, (high - low) / 2
+    y = (a - c) / h
+    u = np.arctanh(y)
+    gauss = np.exp(-0.5 * ((u - mean) / std) ** 2) / (std * math.sqrt(2 * math.pi))
+    return gauss / (h * (1 - y**2))
+
+
+@pytest.mark.parametrize("mean,log_std,low,high", [(0.3, -0.5, -2.0, 5.0), (-1.2, 0.4, 0.5, 1.5),
+                                                   (0.0, 0.0, -1.0, 1.0)])
+def test_log_prob_matches_change_of_variables_and_integrates_to_one(mean, log_std, low, high):
+    c, h = (high + low) / 2, (high - low) / 2
+    # a grid in action space, mapped back to u for the implementation
+    y = np.linspace(-1, 1, 200_001)[1:-1]
+    a = c + h * y
+    u = np.arctanh(y)
+    with jax.enable_x64(True):
+        logp = np.asarray(nets.tanh_gaussian_log_prob(
+            jnp.asarray(u)[:, None], jnp.float64(mean), jnp.float64(log_std), jnp.asarray([h])))
+    ref = _density_of_action(a, mean, math.exp(log_std), low, high)
+    mask = ref > 1e-12
+    np.testing.assert_allclose(np.exp(logp[mask]), ref[mask], rtol=1e-6)
+    integral = np.trapezoid(np.exp(logp), a)
+    assert integral == pytest.approx(1.0, abs=2e-3)
+
+
+def test_log_prob_is_finite_at_the_bounds():
+    u = jnp.array([[-30.0], [-15.0], [0.0], [15.0], [30.0]], jnp.float32)
+    logp = nets.tanh_gaussian_log_prob(u, jnp.zeros((5, 1)), jnp.zeros((5, 1)), jnp.ones(1))
+    assert np.all(np.isfinite(np.asarray(logp)))
+    # and its gradient too
+    g = jax.grad(lambda x: jnp.sum(nets.tanh_gaussian_log_prob(x, 0.0, 0.0, jnp.ones(1))))(u)
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_sampled_actions_respect_asymmetric_bounds():
+    low, high = np.array([-3.0, 0.0, 10.0], np.float32), np.array([1.0, 0.5, 12.0], np.float32)
+    bounds = ((high + low) / 2, (high - low) / 2)
+    params = nets.init_mlp(jax.random.PRNGKey(0), [4, 16, 6])
+    # a large bias pushes pre-tanh means far out on both sides
+    params[-1]["b"] = jnp.array([40.0, -40.0, 0.0, 0.5, 0.5, 0.5])
+    obs = jax.random.normal(jax.random.PRNGKey(1), (2000, 4))
+    a, logp = nets.sample_action(params, obs, jax.random.PRNGKey(2), bounds, "gelu", -20.0, 0.5)
+    a = np.asarray(a)
+    assert np.all(a >= low) and np.all(a <= high)
+    assert np.all(np.isfinite(np.asarray(logp)))
+    det = np.asarray(nets.deterministic_action(params, obs, bounds, "gelu", -20.0, 0.5))
+    assert np.all(det >= low) and np.all(det <= high)
+    np.testing.assert_allclose(det[:, 0], high[0], rtol=1e-6)  # saturated at the top bound
+    np.testing.assert_allclose(det[:, 1], low[1], atol=1e-6)
+
+
+def test_log_std_is_clamped():
+    params = nets.init_mlp(jax.random.PRNGKey(0), [2, 4])
+    params[-1]["b"] = jnp.array([0.0, 0.0, 100.0, -100.0])
+    _, log_std = nets.policy_apply(params, jnp.zeros((1, 2)), "gelu", -20.0, 0.5)
+    np.testing.assert_allclose(np.asarray(log_std)[0], [0.5, -20.0])

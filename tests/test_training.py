@@ -1,0 +1,114 @@
+"""End to end: sampler semantics, determinism, save/load, a learning smoke test."""
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from dsact import DSACT, load_policy
+from dsact.sampling import VectorSampler
+
+
+def test_truncated_transition_keeps_final_obs_and_bootstraps():
+    sampler = VectorSampler([lambda: gym.make("dsact-test/Point-v0")], seed=0, env_id="point")
+    out = sampler.collect(45, lambda obs: np.zeros((len(obs), 1), np.float32))
+    # step 40 (index 39) is a time-limit cut: stored as NOT terminated, with the true last obs
+    assert out["terminated"].sum() == 0
+    assert out["next_obs"][39][1] == pytest.approx(1.0)  # t/40 of the final state
+    assert out["obs"][40][1] == 0.0  # the next stored obs is the reset one
+    np.testing.assert_array_equal(out["next_obs"][:39], out["obs"][1:40])
+    assert len(sampler.pop_episode_returns()) == 1
+
+
+def test_terminated_transition_is_marked():
+    sampler = VectorSampler([lambda: gym.make("dsact-test/PointTerminating-v0")], 0, "pt")
+    out = sampler.collect(12, lambda obs: np.zeros((len(obs), 1), np.float32))
+    np.testing.assert_array_equal(np.flatnonzero(out["terminated"]), [4, 9])
+
+
+def test_reward_scale_applies_to_storage_not_to_logged_returns():
+    fns = [lambda: gym.make("dsact-test/Point-v0")]
+    a = VectorSampler(fns, 0, "p", reward_scale=1.0).collect(40, lambda o: np.ones((1, 1)))
+    s2 = VectorSampler(fns, 0, "p", reward_scale=10.0)
+    b = s2.collect(40, lambda o: np.ones((1, 1)))
+    np.testing.assert_allclose(b["reward"], 10 * a["reward"], rtol=1e-6)
+    assert s2.pop_episode_returns()[0] == pytest.approx(float(a["reward"].sum()), rel=1e-5)
+
+
+def _read(path):
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+
+def test_same_seed_gives_identical_progress(tmp_path, tiny_hparams):
+    rows = []
+    for i in range(2):
+        m = DSACT("Pendulum-v1", seed=3, run_dir=tmp_path / f"r{i}", **tiny_hparams)
+        m.learn(30)
+        m.close()
+        rows.append(_read(tmp_path / f"r{i}" / "progress.csv"))
+    assert len(rows[0]) == 3
+    assert rows[0] == rows[1]
+    other = DSACT("Pendulum-v1", seed=4, run_dir=tmp_path / "r2", **tiny_hparams)
+    other.learn(30)
+    other.close()
+    assert _read(tmp_path / "r2" / "progress.csv") != rows[0]
+
+
+def test_run_directory_contents(tmp_path, tiny_hparams):
+    m = DSACT("Pendulum-v1", seed=0, run_dir=tmp_path / "run", **{**tiny_hparams, "tensorboard": True})
+    m.learn(20)
+    m.close()
+    run = tmp_path / "run"
+    for name in ("config.json", "progress.csv", "policy_final.msgpack", "policy_best.msgpack",
+                 "learning_curve.png"):
+        assert (run / name).stat().st_size > 0, name
+    assert any((run / "tb").iterdir())
+    header = open(run / "progress.csv").readline().strip().split(",")
+    for col in ("iteration", "env_steps", "wall_s", "eval_return_mean", "eval_return_std",
+                "critic_loss", "actor_loss", "alpha", "q_mean_1", "q_mean_2", "sigma_mean_1",
+                "b_1", "b_2", "omega_1", "omega_2", "entropy"):
+        assert col in header, col
+    act, meta = load_policy(run / "policy_final.msgpack")
+    assert meta["env"]["env_id"] == "Pendulum-v1" and meta["iteration"] == 20
+    obs = np.zeros((3, 3), np.float32)
+    np.testing.assert_array_equal(act(obs), m.predict(obs))
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path, tiny_hparams):
+    m = DSACT("Pendulum-v1", seed=0, run_dir=tmp_path / "run", **tiny_hparams)
+    m.learn(12)
+    path = m.save(tmp_path / "model.dsact")
+    obs = np.random.default_rng(0).normal(size=(16, 3)).astype(np.float32)
+    loaded = DSACT.load(path, out=str(tmp_path))
+    np.testing.assert_array_equal(m.predict(obs), loaded.predict(obs))
+    np.testing.assert_array_equal(m.predict(obs[0]), loaded.predict(obs[0]))
+    assert loaded.config.algo == m.config.algo and loaded.config.run.seed == m.config.run.seed
+    # stochastic actions differ from deterministic ones but stay in bounds
+    s = loaded.predict(obs, deterministic=False)
+    assert np.all(np.abs(s) <= 2.0) and not np.array_equal(s, loaded.predict(obs))
+    m.close()
+
+
+def test_learning_smoke_beats_random(tmp_path):
+    """Sample-efficient protocol on the 1-D point task: the learned policy must beat the
+    uniform-random policy by a wide margin (random ~ -26, optimum ~ -4)."""
+    env = gym.make("dsact-test/Point-v0")
+    rng = np.random.default_rng(0)
+    random_returns = []
+    for k in range(10):
+        env.reset(seed=1000 + k)
+        total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = env.step(rng.uniform(-1, 1, 1))
+            total += r
+            done = term or trunc
+        random_returns.append(total)
+    m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", protocol="sample-efficient",
+              warmup=500, hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3, batch_size=64,
+              eval_every=500, eval_episodes=10, progress=False, tensorboard=False)
+    m.learn(2500)
+    m.close()
+    final = m.history[-1]["eval_return_mean"]
+    assert final > np.mean(random_returns) + 10, (final, np.mean(random_returns))
