@@ -112,3 +112,12 @@ def test_learning_smoke_beats_random(tmp_path):
     m.close()
     final = m.history[-1]["eval_return_mean"]
     assert final > np.mean(random_returns) + 10, (final, np.mean(random_returns))
+
+
+def test_vector_env_splits_samples_per_iteration(tmp_path, tiny_hparams):
+    m = DSACT("Pendulum-v1", seed=0, num_envs=4, run_dir=tmp_path / "run", **tiny_hparams)
+    m.learn(10)
+    m.close()
+    row = m.history[-1]
+    # warm-up 200 samples (50 steps of 4 envs), then 10 iterations x 20 samples
+    assert row["iteration"] == 10 and row["env_steps"] == 200 + 10 * 20

@@ -60,8 +60,14 @@ def critic_apply(params: Params, obs: jax.Array, act: jax.Array, activation: str
 
 
 def critics_apply(stacked: Params, obs, act, activation: str = "gelu"):
-    """All critics at once (params stacked on a leading axis): ``(Q, sigma)`` of shape (n, B)."""
-    return jax.vmap(critic_apply, in_axes=(0, None, None, None))(stacked, obs, act, activation)
+    """All critics (params stacked on a leading axis): ``(Q, sigma)`` of shape (n, B).
+
+    An unrolled loop rather than ``vmap``: XLA's CPU backend runs n plain matmuls faster than
+    one batched matmul at these sizes (measured ~10% on the whole update)."""
+    n = jax.tree_util.tree_leaves(stacked)[0].shape[0]
+    outs = [critic_apply(jax.tree_util.tree_map(lambda x: x[i], stacked), obs, act, activation)
+            for i in range(n)]
+    return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
 
 # --- tanh-Gaussian policy --------------------------------------------------------------------
