@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train an agent and write a run directory")
     _add_config_flags(t)
+    t.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
+                   help="continue RUN_DIR from its newest complete checkpoint (with --iterations:"
+                        " the new total)")
 
     e = sub.add_parser("eval", help="evaluate a run directory's saved policy")
     e.add_argument("run_dir", type=Path)
@@ -108,10 +111,12 @@ def main(argv: list[str] | None = None) -> int:
 
 def _train(args) -> int:
     from .api import DSACT
-    from .train import TrainingDivergedError
+    from .train import TrainingDivergedError, TrainingInterrupted
 
+    if args.resume is not None:
+        return _resume(args)
     overrides = {k: v for k, v in vars(args).items()
-                 if k not in ("command", "no_progress", "no_tensorboard")}
+                 if k not in ("command", "no_progress", "no_tensorboard", "resume")}
     overrides["progress"] = not args.no_progress
     overrides["tensorboard"] = not args.no_tensorboard
     model = DSACT(overrides.pop("env_id", RunConfig.env_id), **overrides)
@@ -134,12 +139,45 @@ def _train(args) -> int:
     except TrainingDivergedError as exc:
         print(f"dsact: error: {exc}", file=sys.stderr)
         return 1
+    except TrainingInterrupted as exc:
+        print(f"dsact: stopped by {exc.signal_name}; checkpoint {exc.checkpoint}; continue with"
+              f" `dsact train --resume {model.run_dir}`", file=sys.stderr)
+        return 130
     finally:
         model.close()
     wall = time.perf_counter() - t0
     last = model.history[-1]
     print(f"dsact: done in {wall:.1f} s; final eval return {last['eval_return_mean']:.2f};"
           f" curve: {model.run_dir / 'learning_curve.png'}", flush=True)
+    return 0
+
+
+def _resume(args) -> int:
+    from .train import Trainer, TrainingDivergedError, TrainingInterrupted
+
+    extra = sorted(k for k in vars(args) if k not in (
+        "command", "no_progress", "no_tensorboard", "resume", "iterations"))
+    if extra:
+        raise ConfigError(f"--resume takes only --iterations; the run's config.json fixes the rest"
+                          f" (got {', '.join('--' + k.replace('_', '-') for k in extra)})")
+    t0 = time.perf_counter()
+    trainer = Trainer.resume(args.resume, getattr(args, "iterations", None))
+    print(f"dsact: resuming {args.resume} from {trainer.resumed_from.name} (iteration"
+          f" {trainer.iteration}) to {trainer.config.run.iterations} iterations;"
+          f" loaded in {time.perf_counter() - t0:.2f} s", flush=True)
+    try:
+        trainer.run(trainer.config.run.iterations)
+    except TrainingDivergedError as exc:
+        print(f"dsact: error: {exc}", file=sys.stderr)
+        return 1
+    except TrainingInterrupted as exc:
+        print(f"dsact: stopped by {exc.signal_name}; checkpoint {exc.checkpoint}", file=sys.stderr)
+        return 130
+    finally:
+        trainer.close()
+    trainer.plot()
+    last = trainer.history[-1] if trainer.history else {}
+    print(f"dsact: done; final eval return {last.get('eval_return_mean', float('nan')):.2f}", flush=True)
     return 0
 
 

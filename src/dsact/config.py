@@ -147,6 +147,9 @@ class RunConfig:
     run_name: str | None = None
     progress: bool = True
     tensorboard: bool = True
+    checkpoint_every: int = 50_000  # iterations between full-state checkpoints; 0 = only on signals
+    keep_checkpoints: int = 2
+    checkpoint_buffer: bool = True  # include the replay buffer (needed for an exact resume)
 
     def validate(self) -> "RunConfig":
         _check_types(self)
@@ -160,6 +163,10 @@ class RunConfig:
                      "buffer_size", "batch_size", "eval_every", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer; got {getattr(self, name)}")
+        if self.checkpoint_every < 0:
+            raise ConfigError(f"checkpoint_every must be >= 0; got {self.checkpoint_every}")
+        if self.keep_checkpoints < 1:
+            raise ConfigError(f"keep_checkpoints must be a positive integer; got {self.keep_checkpoints}")
         if self.warmup < 0:
             raise ConfigError(f"warmup must be >= 0; got {self.warmup}")
         if self.samples_per_iteration % self.num_envs:

@@ -16,26 +16,26 @@ BASE_COLUMNS = ["iteration", "env_steps", "wall_s", "eval_return_mean", "eval_re
 class RunLogger:
     """Appends one row per evaluation to ``progress.csv`` and the same scalars to TensorBoard."""
 
-    def __init__(self, run_dir: Path, metric_names: list[str], tensorboard: bool = True,
-                 append: bool = False):
+    def __init__(self, run_dir: Path, metric_names: list[str], tensorboard: bool = True):
         self.run_dir = Path(run_dir)
         self.columns = BASE_COLUMNS + sorted(metric_names)
         self.path = self.run_dir / "progress.csv"
-        new = not (append and self.path.exists())
-        self._file = open(self.path, "w" if new else "a", newline="")
+        self._file = open(self.path, "w", newline="")
         self._csv = csv.DictWriter(self._file, fieldnames=self.columns, extrasaction="ignore")
-        if new:
-            self._csv.writeheader()
-            self._file.flush()
+        self._csv.writeheader()
+        self._file.flush()
         self._tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter  # imported lazily: slow import
             self._tb = SummaryWriter(str(self.run_dir / "tb"))
 
-    def log(self, row: Mapping[str, float]) -> None:
+    def write_csv(self, row: Mapping[str, float]) -> None:
         self._csv.writerow({k: _fmt(row.get(k)) for k in self.columns})
         self._file.flush()
         os.fsync(self._file.fileno())
+
+    def log(self, row: Mapping[str, float]) -> None:
+        self.write_csv(row)
         if self._tb is not None:
             step = int(row["env_steps"])
             for k in self.columns[3:]:

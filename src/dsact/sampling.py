@@ -72,6 +72,14 @@ class VectorSampler:
             self.obs = next_obs
         return {k: np.concatenate(v, axis=0) for k, v in out.items()}
 
+    def restart(self, seed: int) -> None:
+        """End the current episodes and reset every env from ``seed + i`` (checkpoints do
+        this, so a resumed run sees the same env states as one that ran straight through)."""
+        self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
+        self._ep_return[:] = 0.0
+        self._ep_len[:] = 0
+        check_finite_obs(self.obs, self.env_id, self.env_steps)
+
     def pop_episode_returns(self) -> list[float]:
         """Unscaled returns of the training episodes finished since the last call."""
         done, self._finished = self._finished, []

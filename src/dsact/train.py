@@ -38,6 +38,14 @@ class TrainingDivergedError(RuntimeError):
     """Non-finite losses or parameters: training stopped, files already written are kept."""
 
 
+class TrainingInterrupted(Exception):
+    """SIGINT/SIGTERM arrived: a checkpoint was written and training stopped."""
+
+    def __init__(self, signal_name: str, checkpoint: Path):
+        super().__init__(f"{signal_name}: checkpoint written to {checkpoint}")
+        self.signal_name, self.checkpoint = signal_name, checkpoint
+
+
 Callback = Callable[[dict[str, Any]], Any]
 
 
@@ -84,6 +92,8 @@ class Trainer:
         self.best_return = -math.inf
         self.history: list[dict[str, float]] = []
         self._pending: list[dict] = []
+        self._signal: str | None = None
+        self.resumed_from: Path | None = None
         self._logger: RunLogger | None = None
         (self.run_dir / "config.json").write_text(self.config.to_json() + "\n")
 
@@ -116,13 +126,15 @@ class Trainer:
         if iterations < 1:
             raise ConfigError(f"iterations must be a positive integer; got {iterations}")
         if self._logger is None:
-            self._logger = RunLogger(self.run_dir, self._metric_names(), rc.tensorboard,
-                                     append=bool(self.history))
+            self._logger = RunLogger(self.run_dir, self._metric_names(), rc.tensorboard)
+            for row in self.history:  # a resumed run: the rows up to its checkpoint, exactly
+                self._logger.write_csv(row)
         bar = _progress_bar(rc.progress, total=iterations, initial=self.iteration,
                             desc=f"{rc.algo} {rc.env_id}")
         steps_per_env = rc.samples_per_iteration // rc.num_envs
         k = rc.updates_per_iteration
         t0 = time.perf_counter() - self.wall_s
+        self._install_signals()
         self.warmup()
         stop = False
         try:
@@ -145,12 +157,42 @@ class Trainer:
                     row = self._evaluate_and_log()
                     info.update(row)
                     bar.set_postfix(eval_return=f"{row['eval_return_mean']:.1f}")
+                every = rc.checkpoint_every
+                if self._signal is not None or (every and self.iteration % every == 0) \
+                        or self.iteration == iterations:
+                    self.wall_s = time.perf_counter() - t0
+                    path, size, secs = self.checkpoint()
+                    info["checkpoint"] = (str(path), size, secs)
+                    if self._signal is not None:
+                        raise TrainingInterrupted(self._signal, path)
                 if callback is not None and callback(info) is False:
                     stop = True
             self.wall_s = time.perf_counter() - t0
         finally:
             bar.close()
+            self._restore_signals()
         self.save_policy(self.run_dir / "policy_final.msgpack")
+
+    def _install_signals(self) -> None:
+        import signal
+        import threading
+
+        self._signal, self._old_handlers = None, {}
+        if threading.current_thread() is not threading.main_thread():
+            return
+
+        def handler(signum, frame):
+            self._signal = signal.Signals(signum).name
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old_handlers[sig] = signal.signal(sig, handler)
+
+    def _restore_signals(self) -> None:
+        import signal
+
+        for sig, old in getattr(self, "_old_handlers", {}).items():
+            signal.signal(sig, old)
+        self._old_handlers = {}
 
     @property
     def env_steps(self) -> int:
@@ -185,6 +227,43 @@ class Trainer:
             self.best_return = row["eval_return_mean"]
             self.save_policy(self.run_dir / "policy_best.msgpack")
         return row
+
+    # --- checkpoints ------------------------------------------------------------------------
+    def restart_episodes(self) -> None:
+        self.sampler.restart(self.config.run.seed + 7919 * (self.iteration + 1))
+
+    def checkpoint(self) -> tuple[Path, int, float]:
+        """Write a full-state checkpoint, then restart the episodes; returns (path, bytes, s)."""
+        from .checkpoint import save_checkpoint
+
+        rc = self.config.run
+        t = time.perf_counter()
+        path, size = save_checkpoint(self, rc.keep_checkpoints, rc.checkpoint_buffer)
+        self.restart_episodes()
+        return path, size, time.perf_counter() - t
+
+    @classmethod
+    def resume(cls, run_dir: Path, iterations: int | None = None) -> "Trainer":
+        """A trainer restored from the newest complete checkpoint in ``run_dir``."""
+        from .checkpoint import list_checkpoints, load_checkpoint
+
+        run_dir = Path(run_dir)
+        ckpts = list_checkpoints(run_dir)
+        if not (run_dir / "config.json").is_file() or not ckpts:
+            raise ConfigError(f"{run_dir} has no config.json and checkpoints/ to resume from;"
+                              " was it trained with --checkpoint-every?")
+        import json as _json
+        try:
+            data = _json.loads((run_dir / "config.json").read_text())
+        except ValueError as exc:
+            raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
+        config = Config.from_dict(data)
+        if iterations is not None:
+            config = replace(config, run=replace(config.run, iterations=iterations).validate())
+        trainer = cls(config, run_dir)
+        load_checkpoint(trainer, ckpts[-1])
+        trainer.resumed_from = ckpts[-1]
+        return trainer
 
     # --- files ------------------------------------------------------------------------------
     def policy_meta(self) -> dict:

@@ -1,0 +1,52 @@
+"""Checkpoint size, write time and resume time for a Humanoid-shaped run with a filled buffer.
+
+    python benchmarks/checkpoint_size.py [--transitions N]
+
+Fills the replay buffer with N synthetic Humanoid-v4-shaped transitions (obs 376, act 17),
+writes one full-state checkpoint and resumes from it, printing one JSON line.
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dsact.config import build_config
+from dsact.train import Trainer
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--transitions", type=int, default=1_000_000)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        run = Path(d) / "run"
+        cfg = build_config(env_id="Humanoid-v4", iterations=1, progress=False, tensorboard=False,
+                           eval_episodes=1)
+        t = Trainer(cfg, run)
+        rng = np.random.default_rng(0)
+        chunk = 100_000
+        for start in range(0, args.transitions, chunk):
+            n = min(chunk, args.transitions - start)
+            t.buffer.add({"obs": rng.standard_normal((n, 376), np.float32),
+                          "action": rng.uniform(-0.4, 0.4, (n, 17)).astype(np.float32),
+                          "reward": rng.standard_normal(n, np.float32),
+                          "next_obs": rng.standard_normal((n, 376), np.float32),
+                          "terminated": np.zeros(n, np.float32)})
+        path, size, write_s = t.checkpoint()
+        t.close()
+        t0 = time.perf_counter()
+        r = Trainer.resume(run)
+        resume_s = time.perf_counter() - t0
+        assert len(r.buffer) == args.transitions
+        r.close()
+        print(json.dumps({"transitions": args.transitions, "buffer_bytes": t.buffer.nbytes,
+                          "checkpoint_bytes": size, "write_s": round(write_s, 2),
+                          "resume_s": round(resume_s, 2)}))
+
+
+if __name__ == "__main__":
+    main()

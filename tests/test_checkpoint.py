@@ -1,0 +1,134 @@
+"""Checkpoints: exact resume, crash in the middle of a write, unsafe or damaged files."""
+
+import csv
+import os
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dsact import DSACT
+from dsact.checkpoint import list_checkpoints
+from dsact.config import build_config
+from dsact.serialization import FileFormatError, load_arrays
+from dsact.train import Trainer
+
+HP = dict(env_id="Pendulum-v1", seed=5, hidden_sizes=[32, 32], batch_size=32, warmup=200,
+          eval_every=10, eval_episodes=2, checkpoint_every=10, progress=False, tensorboard=False)
+
+
+def _rows(path):
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    run = tmp_path_factory.mktemp("straight") / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    t.run(30)
+    t.close()
+    return _rows(run / "progress.csv")
+
+
+def test_stop_and_resume_equals_straight_through(tmp_path, straight):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    t.run(30, callback=lambda info: info["iteration"] < 15)  # stop at 15; newest ckpt is 10
+    t.close()
+    assert [p.name for p in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
+    resumed = Trainer.resume(run)
+    assert resumed.iteration == 10
+    resumed.run(30)
+    resumed.close()
+    rows = _rows(run / "progress.csv")
+    assert len(rows) == 3 and rows == straight
+    assert len(list_checkpoints(run)) == 2  # keep_checkpoints=2: 20 and 30
+
+
+def test_kill_during_checkpoint_write_then_resume(tmp_path, straight):
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "dsact", "train", "--out", str(tmp_path), "--run-name", "run",
+            "--iterations", "30", "--no-progress", "--no-tensorboard"]
+    for k, v in HP.items():
+        if k in ("progress", "tensorboard"):
+            continue
+        flag = "--" + k.replace("_", "-")
+        args += [flag, *map(str, v)] if isinstance(v, list) else [flag, str(v)]
+    env = {**os.environ, "DSACT_TEST_KILL_IN_CHECKPOINT": "20"}
+    p = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 137, p.stderr
+    assert [c.name for c in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
+    assert any(f.name.endswith(".tmp") for f in (run / "checkpoints").iterdir())  # the torn write
+    p = subprocess.run([sys.executable, "-m", "dsact", "train", "--resume", str(run)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "iteration 10" in p.stdout
+    assert _rows(run / "progress.csv") == straight
+
+
+def test_damaged_and_foreign_files_give_clear_errors(tmp_path):
+    t = Trainer(build_config(iterations=10, **HP), tmp_path / "run")
+    t.run(10)
+    t.close()
+    good = list_checkpoints(tmp_path / "run")[-1]
+    data = good.read_bytes()
+    cases = {
+        "truncated": data[: len(data) // 2],
+        "bitflip": data[:-100] + bytes([data[-100] ^ 0x01]) + data[-99:],
+        "json": b'{"format": "dsact"}',
+        "empty": b"",
+    }
+    for name, blob in cases.items():
+        bad = tmp_path / f"{name}.msgpack"
+        bad.write_bytes(blob)
+        with pytest.raises(FileFormatError) as e:
+            load_arrays(bad)
+        assert str(bad) in str(e.value)
+
+
+class _Boom:
+    def __reduce__(self):
+        return (os.system, ("touch PWNED_BY_PICKLE",))
+
+
+def test_pickle_payload_does_not_execute(tmp_path):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=10, **HP), run)
+    t.run(10)
+    t.close()
+    ckpt = list_checkpoints(run)[-1]
+    ckpt.write_bytes(pickle.dumps(_Boom()))
+    os.chdir(tmp_path)
+    with pytest.raises(FileFormatError, match="not a dsact file"):
+        Trainer.resume(run)
+    assert not (tmp_path / "PWNED_BY_PICKLE").exists()
+    p = subprocess.run([sys.executable, "-m", "dsact", "train", "--resume", str(run)],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert not (tmp_path / "PWNED_BY_PICKLE").exists()
+
+
+def test_nan_reward_is_caught_with_env_and_step(tmp_path):
+    import gymnasium as gym
+
+    from dsact.envs import EnvError
+
+    class NanReward(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.n = 0
+
+        def step(self, a):
+            o, r, te, tr, i = self.env.step(a)
+            self.n += 1
+            return o, (float("nan") if self.n == 250 else r), te, tr, i
+
+    env = NanReward(gym.make("Pendulum-v1"))
+    m = DSACT(env, eval_env=gym.make("Pendulum-v1"), run_dir=tmp_path / "r", warmup=100,
+              hidden_sizes=(16,), batch_size=16, eval_every=5, eval_episodes=1, progress=False,
+              tensorboard=False)
+    with pytest.raises(EnvError, match=r"non-finite reward at env step 250"):
+        m.learn(20)
