@@ -132,3 +132,26 @@ def test_nan_reward_is_caught_with_env_and_step(tmp_path):
               tensorboard=False)
     with pytest.raises(EnvError, match=r"non-finite reward at env step 250"):
         m.learn(20)
+
+
+def test_divergence_stops_with_iteration_and_keeps_last_checkpoint(tmp_path):
+    from dsact.train import TrainingDivergedError
+
+    run = tmp_path / "run"
+    hp = {**HP, "checkpoint_every": 10, "eval_every": 10}
+    t = Trainer(build_config(iterations=40, reward_scale=1e30, **hp), run)
+    with pytest.raises(TrainingDivergedError, match=r"diverged before iteration \d+: non-finite"):
+        t.run(40)
+    t.close()
+    for ckpt in list_checkpoints(run):  # whatever was checkpointed before is intact and loadable
+        load_arrays(ckpt)
+
+
+def test_unwritable_output_directory_is_refused_before_training(tmp_path, capsys):
+    from dsact.cli import main
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    code = main(["train", "--out", str(blocker / "runs"), "--iterations", "5"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "not writable" in err[0]
