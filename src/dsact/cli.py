@@ -111,7 +111,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _train(args) -> int:
     from .api import DSACT
-    from .train import TrainingDivergedError, TrainingInterrupted
 
     if args.resume is not None:
         return _resume(args)
@@ -125,26 +124,11 @@ def _train(args) -> int:
           f"({rc.samples_per_iteration} samples/iteration, warm-up {rc.warmup}) -> {model.run_dir}",
           flush=True)
 
-    from tqdm.auto import tqdm
-
-    def report(info):
-        if "eval_return_mean" in info:
-            tqdm.write(f"iteration {info['iteration']:>8}  env steps {info['env_steps']:>9}  "
-                  f"eval return {info['eval_return_mean']:10.2f} +- {info['eval_return_std']:.2f}"
-                  f"  wall {info['wall_s']:.0f} s")
-
     t0 = time.perf_counter()
-    try:
-        model.learn(rc.iterations, callback=report)
-    except TrainingDivergedError as exc:
-        print(f"dsact: error: {exc}", file=sys.stderr)
-        return 1
-    except TrainingInterrupted as exc:
-        print(f"dsact: stopped by {exc.signal_name}; checkpoint {exc.checkpoint}; continue with"
-              f" `dsact train --resume {model.run_dir}`", file=sys.stderr)
-        return 130
-    finally:
-        model.close()
+    code = _guarded_run(lambda: model.learn(rc.iterations, callback=_report), model.close,
+                        model.run_dir)
+    if code is not None:
+        return code
     wall = time.perf_counter() - t0
     last = model.history[-1]
     print(f"dsact: done in {wall:.1f} s; final eval return {last['eval_return_mean']:.2f};"
@@ -152,8 +136,37 @@ def _train(args) -> int:
     return 0
 
 
+def _report(info) -> None:
+    """One line per evaluation, printed above the progress bar."""
+    from tqdm.auto import tqdm
+
+    if "eval_return_mean" in info:
+        tqdm.write(f"iteration {info['iteration']:>8}  env steps {info['env_steps']:>9}  "
+                   f"eval return {info['eval_return_mean']:10.2f} +- {info['eval_return_std']:.2f}"
+                   f"  wall {info['wall_s']:.0f} s")
+
+
+def _guarded_run(run, close, run_dir) -> int | None:
+    """Run training; on divergence or a stopping signal print one line and return the exit
+    code (1 or 130); None when training completed. ``close`` runs in every case."""
+    from .train import TrainingDivergedError, TrainingInterrupted
+
+    try:
+        run()
+    except TrainingDivergedError as exc:
+        print(f"dsact: error: {exc}", file=sys.stderr)
+        return 1
+    except TrainingInterrupted as exc:
+        print(f"dsact: stopped by {exc.signal_name}; checkpoint {exc.checkpoint}; continue with"
+              f" `dsact train --resume {run_dir}`", file=sys.stderr)
+        return 130
+    finally:
+        close()
+    return None
+
+
 def _resume(args) -> int:
-    from .train import Trainer, TrainingDivergedError, TrainingInterrupted
+    from .train import Trainer
 
     extra = sorted(k for k in vars(args) if k not in (
         "command", "no_progress", "no_tensorboard", "resume", "iterations"))
@@ -165,16 +178,10 @@ def _resume(args) -> int:
     print(f"dsact: resuming {args.resume} from {trainer.resumed_from.name} (iteration"
           f" {trainer.iteration}) to {trainer.config.run.iterations} iterations;"
           f" loaded in {time.perf_counter() - t0:.2f} s", flush=True)
-    try:
-        trainer.run(trainer.config.run.iterations)
-    except TrainingDivergedError as exc:
-        print(f"dsact: error: {exc}", file=sys.stderr)
-        return 1
-    except TrainingInterrupted as exc:
-        print(f"dsact: stopped by {exc.signal_name}; checkpoint {exc.checkpoint}", file=sys.stderr)
-        return 130
-    finally:
-        trainer.close()
+    code = _guarded_run(lambda: trainer.run(trainer.config.run.iterations, _report),
+                        trainer.close, args.resume)
+    if code is not None:
+        return code
     trainer.plot()
     last = trainer.history[-1] if trainer.history else {}
     print(f"dsact: done; final eval return {last.get('eval_return_mean', float('nan')):.2f}", flush=True)

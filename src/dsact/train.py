@@ -13,6 +13,7 @@ and learning run at the same time and keeps everything deterministic.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import replace
@@ -252,9 +253,8 @@ class Trainer:
         if not (run_dir / "config.json").is_file() or not ckpts:
             raise ConfigError(f"{run_dir} has no config.json and checkpoints/ to resume from;"
                               " was it trained with --checkpoint-every?")
-        import json as _json
         try:
-            data = _json.loads((run_dir / "config.json").read_text())
+            data = json.loads((run_dir / "config.json").read_text())
         except ValueError as exc:
             raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
         config = Config.from_dict(data)
