@@ -85,19 +85,21 @@ def test_terminated_does_not_bootstrap_truncated_does():
 def test_single_critic_uses_it_alone():
     algo = _algo(algo="dsac-t-no-twin")
     state = algo.init(jax.random.PRNGKey(1))
-    assert jax.tree_util.tree_leaves(state.critic)[0].shape[0] == 1
+    assert len(state.critic) == 1
     state, m = algo.step(state, _batch(0))
     assert "q_mean_2" not in m and np.isfinite(float(m["q_mean_1"]))
 
 
+@pytest.mark.parametrize("use_phase", [False, True])
 @pytest.mark.parametrize("delay", [2, 3])
-def test_policy_delay_counts_actor_alpha_and_target_updates(delay):
+def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
+    # use_phase: the trainer's path, the actor step compiled in or out on the host's count.
     algo = _algo(algo="dsac-t", policy_delay=delay)
     state = algo.init(jax.random.PRNGKey(0))
     k = 4
     changes = {"actor": 0, "log_alpha": 0, "actor_target": 0, "critic_target": 0}
     for t in range(delay * k):
-        new, _ = algo.step(state, _batch(t))
+        new, _ = algo.step(state, _batch(t), phase=t if use_phase else None)
         for name in changes:
             before = jax.tree_util.tree_leaves(getattr(state, name))
             after = jax.tree_util.tree_leaves(getattr(new, name))
@@ -126,3 +128,46 @@ def test_multi_step_equals_single_steps():
     for a, b in zip(jax.tree_util.tree_leaves(s2), jax.tree_util.tree_leaves(s3)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert np.isfinite(float(metrics["actor_loss"]))
+
+
+@pytest.mark.parametrize("sequential", [False, True])
+def test_actor_gradient_uses_the_critics_the_switch_names(sequential):
+    # Default (the authors' code): the actor's step sees the critics from before this
+    # iteration's critic step; sequential_updates=True: the freshly updated ones.
+    algo = _algo(algo="dsac-t", sequential_updates=sequential, critic_lr=1e-2)
+    state = algo.init(jax.random.PRNGKey(4))
+    batch = _batch(7)
+    new, metrics = algo.step(state, batch)
+    k_actor = jax.random.split(state.key, 3)[2]  # as _step splits it
+    losses = [float(algo._actor_update(state, critic, batch.obs, k_actor)[1]["actor_loss"])
+              for critic in (state.critic, new.critic)]
+    assert abs(losses[0] - losses[1]) > 1e-3  # the two critics differ enough to tell
+    used = losses[1] if sequential else losses[0]
+    assert float(metrics["actor_loss"]) == pytest.approx(used, rel=1e-5)
+    # Targets always follow the updated networks.
+    expected = jax.tree_util.tree_map(lambda t, p: 0.995 * t + 0.005 * p,
+                                      state.critic_target, new.critic)
+    for a, b in zip(jax.tree_util.tree_leaves(expected),
+                    jax.tree_util.tree_leaves(new.critic_target)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_donating_step_gives_the_same_state_and_consumes_the_input():
+    algo = _algo(algo="dsac-t")
+    plain, _ = algo.step(algo.init(jax.random.PRNGKey(5)), _batch(1))
+    given = algo.init(jax.random.PRNGKey(5))
+    donated, _ = algo.step(given, _batch(1), donate=True)
+    for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(donated)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert jax.tree_util.tree_leaves(given)[0].is_deleted()
+
+
+def test_phase_given_step_matches_the_conditional_step():
+    algo = _algo(algo="dsac-t")
+    s1 = s2 = algo.init(jax.random.PRNGKey(6))
+    for t in range(4):
+        s1, m1 = algo.step(s1, _batch(t))
+        s2, m2 = algo.step(s2, _batch(t), phase=t)
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    assert np.isnan(float(m2["actor_loss"])) and np.isnan(float(m1["actor_loss"]))  # t=3: off

@@ -201,3 +201,20 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
     t.close()
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt_000000010.msgpack"]
     load_arrays(run / "checkpoints" / "ckpt_000000010.msgpack")  # still a valid file
+
+
+def test_files_with_stacked_twin_critics_still_load():
+    # Before session 3 twin critics were one tree stacked on a leading axis (critic/0/w of
+    # shape (2, in, out)); now a tuple of trees (critic/1/0/w). Old files load by slicing.
+    from dsact.serialization import unflatten_like
+    r = np.random.default_rng(0)
+    stacked = {"critic/0/w": r.normal(size=(2, 3, 4)).astype(np.float32),
+               "critic/0/b": r.normal(size=(2, 4)).astype(np.float32)}
+    template = {"critic": tuple([{"w": np.zeros((3, 4), np.float32),
+                                  "b": np.zeros(4, np.float32)}] for _ in range(2))}
+    out = unflatten_like(template, stacked, "", "old.dsact")
+    for i in range(2):
+        np.testing.assert_array_equal(out["critic"][i][0]["w"], stacked["critic/0/w"][i])
+        np.testing.assert_array_equal(out["critic"][i][0]["b"], stacked["critic/0/b"][i])
+    with pytest.raises(FileFormatError, match="missing array"):
+        unflatten_like(template, {"critic/0/w": stacked["critic/0/w"]}, "", "old.dsact")

@@ -121,3 +121,24 @@ def test_vector_env_splits_samples_per_iteration(tmp_path, tiny_hparams):
     row = m.history[-1]
     # warm-up 200 samples (50 steps of 4 envs), then 10 iterations x 20 samples
     assert row["iteration"] == 10 and row["env_steps"] == 200 + 10 * 20
+
+
+def test_each_evaluation_draws_its_own_reproducible_start_states():
+    from dsact.evaluate import Evaluator
+
+    ev = Evaluator([lambda: gym.make("Pendulum-v1") for _ in range(3)], 5, seed=7,
+                   env_id="Pendulum-v1")
+    assert ev.start_seeds(200) == ev.start_seeds(200)  # reproducible (and so on resume)
+    assert set(ev.start_seeds(200)).isdisjoint(ev.start_seeds(400))  # fresh per evaluation
+
+    def first_obs(index):
+        seen = []
+        ev.run(lambda obs: (seen.append(obs.copy()), np.zeros((len(obs), 1), np.float32))[1],
+               max_steps=1, index=index)
+        return np.concatenate(seen)  # 5 episodes: a round of 3 envs, then one of 2
+
+    a, b, c = first_obs(200), first_obs(200), first_obs(400)
+    assert a.shape == (5, 3) and len(np.unique(a[:, 0])) == 5
+    np.testing.assert_array_equal(a, b)
+    assert not np.isclose(a, c).all(axis=1).any()
+    ev.close()

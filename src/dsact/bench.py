@@ -77,22 +77,30 @@ def matmul_peak_gflops(size: int = 2048, seconds: float = 1.5) -> float:
     return best
 
 
-def _time_steps(step, state, batch, cycle: int, seconds: float) -> tuple[float, object]:
-    """Iterations per second over whole cycles of ``cycle`` steps, for about ``seconds``."""
+def _time_steps(learner, state, batch, cycle: int, seconds: float) -> tuple[float, object]:
+    """Iterations per second over whole cycles of ``cycle`` steps, for about ``seconds``.
+    The steps are called as the trainer calls them (state donated, phase from the host)."""
+    done = 0
+
+    def step(state):
+        nonlocal done
+        state, _ = learner.step(state, batch, donate=True, phase=done)
+        done += 1
+        return state
+
     for _ in range(2 * cycle):  # compile and warm up
-        state, _ = step(state, batch)
+        state = step(state)
     jax.block_until_ready(state)
-    done, t0 = 0, time.perf_counter()
+    start, t0 = done, time.perf_counter()
     while True:
         for _ in range(cycle):
-            state, _ = step(state, batch)
-        done += cycle
-        if done % (8 * cycle) == 0:
+            state = step(state)
+        if (done - start) % (8 * cycle) == 0:
             jax.block_until_ready(state)
             if time.perf_counter() - t0 >= seconds:
                 break
     jax.block_until_ready(state)
-    return done / (time.perf_counter() - t0), state
+    return (done - start) / (time.perf_counter() - t0), state
 
 
 def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str = "dsac-t",
@@ -114,9 +122,9 @@ def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str =
     low, high = -np.ones(act_dim), np.ones(act_dim)
     learner = algos.make(algo, acfg, obs_dim, low, high)
     state = learner.init(jax.random.PRNGKey(0))
-    its, _ = _time_steps(learner.step, state, batch, acfg.policy_delay, seconds * 0.6)
+    its, _ = _time_steps(learner, state, batch, acfg.policy_delay, seconds * 0.6)
     full = algos.make(algo, dataclasses.replace(acfg, policy_delay=1), obs_dim, low, high)
-    ups, _ = _time_steps(full.step, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
+    ups, _ = _time_steps(full, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
     peak = matmul_peak_gflops(seconds=max(0.5, seconds * 0.15))
     flops = flops_per_iteration(acfg, obs_dim, act_dim, batch_size, algo)
     return {

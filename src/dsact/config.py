@@ -82,6 +82,11 @@ class AlgoConfig:
     critic_lr: float = 1e-4
     alpha_lr: float = 3e-4
     policy_delay: int = 2
+    # False (default, the authors' code): the actor's and alpha's gradients are taken with the
+    # critics from before this iteration's critic step, so the two steps are independent.
+    # True: the actor sees the freshly updated critics (the paper's algorithm box read
+    # literally; SAC and TD3 here always work this way).
+    sequential_updates: bool = False
     hidden_sizes: tuple[int, ...] = (256, 256, 256)
     activation: str = "gelu"
 

@@ -14,8 +14,14 @@ class Evaluator:
     """Plays ``episodes`` evaluation episodes on the envs made by ``env_fns``, side by side
     (one episode per env and round; with fewer envs than episodes, in several rounds).
 
-    Episode k always starts from ``reset(seed=seed + k)``, so successive evaluations compare
-    the policy on the same start states and two runs with one seed evaluate identically.
+    Start states are drawn afresh for each evaluation but reproducibly: evaluation ``index``
+    (the trainer passes its iteration) resets episode k with the k-th seed of
+    ``SeedSequence([seed, index])``, so two runs with one seed evaluate identically and a
+    resumed run continues the same sequence. Fresh states, as the authors' evaluator and SB3's
+    draw them, keep one unlucky set of start states from biasing a whole learning curve:
+    measured on Pendulum-v1 (seed 1, 8,000 iterations), the final policy scored -197.6 on the
+    one fixed set of 10 start states earlier versions reused, and -161.3 +- 9.5 on 100 random
+    ones (docs/pendulum_eval_states.md).
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], episodes: int, seed: int,
@@ -25,19 +31,24 @@ class Evaluator:
         self.seed = int(seed)
         self.env_id = env_id
 
+    def start_seeds(self, index: int) -> list[int]:
+        """The reset seeds of evaluation ``index``'s episodes."""
+        seq = np.random.SeedSequence([self.seed, int(index)])
+        return [int(x) for x in seq.generate_state(self.episodes)]
+
     def run(self, act: Callable[[np.ndarray], np.ndarray], max_steps: int | None = None,
-            on_frame: Callable[[int], None] | None = None) -> np.ndarray:
+            on_frame: Callable[[int], None] | None = None, index: int = 0) -> np.ndarray:
         """Undiscounted, unscaled returns, shape (episodes,). ``act`` maps an
         (n_envs, obs_dim) array to actions; finished envs are not stepped."""
-        out = []
+        seeds, out = self.start_seeds(index), []
         for first in range(0, self.episodes, len(self.envs)):
             envs = self.envs[: min(len(self.envs), self.episodes - first)]
-            out.append(self._round(envs, first, act, max_steps, on_frame))
+            out.append(self._round(envs, seeds[first:first + len(envs)], act, max_steps, on_frame))
         return np.concatenate(out)
 
-    def _round(self, envs, first_episode, act, max_steps, on_frame):
+    def _round(self, envs, seeds, act, max_steps, on_frame):
         n = len(envs)
-        first = [env.reset(seed=self.seed + first_episode + k)[0] for k, env in enumerate(envs)]
+        first = [env.reset(seed=s)[0] for s, env in zip(seeds, envs)]
         obs = np.stack(first).astype(np.float32)
         returns = np.zeros(n)
         active = np.ones(n, bool)

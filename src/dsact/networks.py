@@ -81,14 +81,10 @@ def critic_apply(params: Params, obs: jax.Array, act: jax.Array, activation: str
     return out[..., 0], jax.nn.softplus(out[..., 1])
 
 
-def critics_apply(stacked: Params, obs, act, activation: str = "gelu"):
-    """All critics (params stacked on a leading axis): ``(Q, sigma)`` of shape (n, B).
-
-    An unrolled loop rather than ``vmap``: XLA's CPU backend runs n plain matmuls faster than
-    one batched matmul at these sizes (measured ~10% on the whole update)."""
-    n = jax.tree_util.tree_leaves(stacked)[0].shape[0]
-    outs = [critic_apply(jax.tree_util.tree_map(lambda x: x[i], stacked), obs, act, activation)
-            for i in range(n)]
+def critics_apply(critics, obs, act, activation: str = "gelu"):
+    """All critics (a tuple of parameter trees, see ``algos.base.init_critics``):
+    ``(Q, sigma)`` of shape (n, B)."""
+    outs = [critic_apply(p, obs, act, activation) for p in critics]
     return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
 
@@ -137,19 +133,18 @@ def deterministic_action(params, obs, bounds, activation, log_std_min, log_std_m
 
 # --- plain Q-functions and deterministic policies (baselines) ------------------------------
 
-def ensemble_apply(stacked: Params, x: jax.Array, activation: str = "gelu") -> jax.Array:
-    """Every MLP of a stacked ensemble on the same input: (n, B, out). Twin critics run as an
-    unrolled loop (faster on XLA's CPU backend, see critics_apply), larger ensembles as vmap."""
-    n = jax.tree_util.tree_leaves(stacked)[0].shape[0]
-    if n <= 2:
-        return jnp.stack([mlp(jax.tree_util.tree_map(lambda p: p[i], stacked), x, activation)
-                          for i in range(n)])
-    return jax.vmap(lambda p: mlp(p, x, activation))(stacked)
+def ensemble_apply(critics, x: jax.Array, activation: str = "gelu") -> jax.Array:
+    """Every MLP of an ensemble on the same input: (n, B, out). ``critics``: a tuple of
+    parameter trees (run one after another) or, for large ensembles, one tree stacked on a
+    leading axis (run as ``vmap``); see ``algos.base.init_critics``."""
+    if isinstance(critics, tuple):
+        return jnp.stack([mlp(p, x, activation) for p in critics])
+    return jax.vmap(lambda p: mlp(p, x, activation))(critics)
 
 
-def q_values(stacked: Params, obs, act, activation: str = "gelu") -> jax.Array:
-    """Q(s, a) of each stacked critic: (n, B)."""
-    return ensemble_apply(stacked, jnp.concatenate([obs, act], axis=-1), activation)[..., 0]
+def q_values(critics, obs, act, activation: str = "gelu") -> jax.Array:
+    """Q(s, a) of each critic: (n, B)."""
+    return ensemble_apply(critics, jnp.concatenate([obs, act], axis=-1), activation)[..., 0]
 
 
 def deterministic_policy(params: Params, obs, bounds, activation: str) -> jax.Array:

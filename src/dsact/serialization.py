@@ -241,9 +241,10 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
     out = []
     for p, ref in leaves:
         name = prefix + _path_name(p)
-        if name not in arrays:
+        a = arrays[name] if name in arrays else _from_stacked(arrays, prefix, p)
+        if a is None:
             raise FileFormatError(f"{source}: missing array {name!r}")
-        a, ref = arrays[name], np.asarray(ref)
+        ref = np.asarray(ref)
         if a.shape != ref.shape or a.dtype != ref.dtype:
             raise FileFormatError(
                 f"{source}: array {name!r} is {a.dtype}{list(a.shape)}, expected"
@@ -251,6 +252,18 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
             )
         out.append(a)
     return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _from_stacked(arrays, prefix: str, path):
+    """Files written before session 3 kept twin critics as one tree stacked on a leading
+    axis (``critic/0/w`` of shape (2, in, out)); now they are a tuple of trees
+    (``critic/1/0/w``). Find such a leaf as the slice of its stacked ancestor, or None."""
+    for j, k in enumerate(path):
+        if isinstance(getattr(k, "idx", None), int):
+            stacked = prefix + _path_name(path[:j] + path[j + 1:])
+            if stacked in arrays and arrays[stacked].ndim and arrays[stacked].shape[0] > k.idx:
+                return arrays[stacked][k.idx]
+    return None
 
 
 def _path_name(path) -> str:

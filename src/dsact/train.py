@@ -109,6 +109,7 @@ class Trainer:
         k_init, self.act_key = jax.random.split(key)
         self.state = self.algo.init(k_init)
         self._act = self.algo.make_act_fn(deterministic=False)
+        self._donate = rc.host_acting and hasattr(self.algo, "host_act")
         self._act_det = self.algo.make_act_fn(deterministic=True)
         self._bias_probe = self.algo.make_bias_probe() if rc.bias_every else None
         self.iteration = 0
@@ -166,16 +167,21 @@ class Trainer:
         stop = False
         try:
             while self.iteration < iterations and not stop:
-                actor_before = self.state.actor
+                # The policy that collects while this update runs: the one from before it.
+                # With host acting its parameters are on the host before the update is
+                # dispatched, so the update may take over the state's buffers (donate).
+                policy = self._policy(self.state.actor)
                 if k == 1:
                     batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
-                    self.state, metrics = self.algo.step(self.state, batch)
+                    self.state, metrics = self.algo.step(self.state, batch, donate=self._donate,
+                                                         phase=self.iteration)
                 else:
                     many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
                     batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
-                    self.state, metrics = self.algo.multi_step(self.state, batch)
+                    self.state, metrics = self.algo.multi_step(self.state, batch,
+                                                               donate=self._donate)
                 self._pending.append(metrics)
-                self.buffer.add(self.sampler.collect(steps_per_env, self._policy(actor_before)))
+                self.buffer.add(self.sampler.collect(steps_per_env, policy))
                 info = self._after_update(iterations, bar, t0)
                 every = rc.checkpoint_every
                 if self._signal is not None or (every and self.iteration % every == 0) \
@@ -268,7 +274,8 @@ class Trainer:
                 " are kept. Try a smaller learning rate or reward scale.")
         actor = self.state.actor
         t_eval, eval_before = time.perf_counter(), self.eval_s
-        returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0))
+        returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0),
+                                     index=self.iteration)
         bias = {}
         if self.bias_estimator is not None and self.iteration % self.config.run.bias_every == 0:
             bias["value_bias"] = self.bias_estimator.run(

@@ -1,8 +1,10 @@
 """What every off-policy algorithm shares: the jitted update loop, acting, Polyak averaging.
 
 An algorithm subclasses :class:`OffPolicyAlgorithm` and writes three things: ``init(key)``
-(its state pytree, with the policy parameters under ``.actor``), ``_step(state, batch)``
-(one pure update returning ``(state, metrics)``) and ``act(params, obs, key, deterministic)``.
+(its state pytree, with the policy parameters under ``.actor``), ``_step(state, batch,
+phase=None)`` (one pure update returning ``(state, metrics)``; it asks :meth:`actor_due`
+whether the delayed actor step is due and branches with :meth:`branch`) and
+``act(params, obs, key, deterministic)``.
 Metrics that are only computed on some iterations (the delayed actor update) are NaN on the
 others; the loop and the trainer average them over the iterations that computed them.
 """
@@ -45,13 +47,14 @@ def action_bounds(act_low, act_high):
 
 
 def init_critics(key, sizes: list[int], n: int) -> Any:
-    """``n`` MLPs of layer ``sizes``, stacked on a leading axis."""
+    """``n`` MLPs of layer ``sizes``: a tuple of separate parameter trees for twin (or single)
+    critics, whose matmuls XLA's CPU backend runs fastest one by one, and whose gradients then
+    need no slicing of a stacked array (measured 8% on the DSAC-T update at the Humanoid
+    shape); one tree stacked on a leading axis for larger ensembles (RAC-SAC), run as vmap."""
     from .. import networks as nets
-    return stack_params([nets.init_mlp(k, sizes) for k in jax.random.split(key, n)])
-
-
-def stack_params(trees: list) -> Any:
-    """Critics stacked on a leading axis, so all of them live in one pytree."""
+    trees = [nets.init_mlp(k, sizes) for k in jax.random.split(key, n)]
+    if n <= 2:
+        return tuple(trees)
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
@@ -64,10 +67,15 @@ class OffPolicyAlgorithm:
         self.cfg = cfg
         self.obs_dim = int(obs_dim)
         self.act_dim, self.bounds = action_bounds(act_low, act_high)  # (center, half_range)
-        self._loop = jax.jit(self._update_loop)
-        self._single = jax.jit(lambda state, batch, n: self._update_loop(
-            state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n))
+        single = lambda state, batch, n: self._update_loop(  # noqa: E731
+            state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
+        # (plain, donating) pairs: a donating call may write the new state into the old
+        # state's buffers, which saves XLA copying every leaf into the loop (~12% of an update
+        # at the Humanoid shape), but the state passed in is deleted.
+        self._loop = (jax.jit(self._update_loop), jax.jit(self._update_loop, donate_argnums=0))
+        self._single = (jax.jit(single), jax.jit(single, donate_argnums=0))
         self._one = np.int32(1)
+        self._phased: dict[tuple[bool, int], Any] = {}
 
     # --- to be written by each algorithm ----------------------------------------------------
     def init(self, key: jax.Array):
@@ -80,14 +88,29 @@ class OffPolicyAlgorithm:
         raise NotImplementedError
 
     # --- shared -----------------------------------------------------------------------------
-    def step(self, state, batch: Batch):
-        """One update: ``(state, batch) -> (state, metrics)``, jitted."""
-        return self._single(state, batch, self._one)
+    def step(self, state, batch: Batch, donate: bool = False, phase: int | None = None):
+        """One update: ``(state, batch) -> (state, metrics)``, jitted.
 
-    def multi_step(self, state, batches: Batch):
+        ``donate=True`` lets the update reuse ``state``'s memory: faster, but ``state`` must
+        not be used afterwards. ``phase``: the number of updates ``state`` has had (its
+        ``step``), if the caller knows it without asking the device, as the trainer does.
+        Then the delayed actor step is compiled in or out (one program per position in the
+        policy-delay cycle) instead of being chosen by ``lax.cond`` on the device, which
+        spares copying every untouched array through the conditional (~10% at the Humanoid
+        shape). A wrong ``phase`` puts the actor steps on the wrong iterations."""
+        if phase is None:
+            return self._single[donate](state, batch, self._one)
+        slot = (bool(donate), int(phase) % self.cfg.policy_delay)
+        if slot not in self._phased:
+            fn = lambda state, batch, p=slot[1]: self._step(  # noqa: E731
+                state, Batch(*(jnp.asarray(x, jnp.float32) for x in batch)), phase=p)
+            self._phased[slot] = jax.jit(fn, donate_argnums=0 if donate else ())
+        return self._phased[slot](state, batch)
+
+    def multi_step(self, state, batches: Batch, donate: bool = False):
         """``k`` updates in one call; ``batches`` carry a leading axis of size k. Bit for bit
         the same as k calls of :meth:`step` (same compiled loop body, see _update_loop)."""
-        return self._loop(state, batches, np.int32(batches.reward.shape[0]))
+        return self._loop[donate](state, batches, np.int32(batches.reward.shape[0]))
 
     def _update_loop(self, state, batches: Batch, n):
         """``n`` updates (``n`` a traced int, batches stacked on a leading axis).
@@ -114,6 +137,20 @@ class OffPolicyAlgorithm:
 
         state, sums = jax.lax.fori_loop(0, n, body, (state, zeros))
         return state, {k: s / c for k, (s, c) in sums.items()}
+
+    def actor_due(self, state, phase: int | None):
+        """Whether this update includes the delayed actor/alpha/target step: a Python bool when
+        ``phase`` is given (see :meth:`step`), else a traced bool from ``state.step``."""
+        if phase is None:
+            return state.step % self.cfg.policy_delay == 0
+        return phase % self.cfg.policy_delay == 0
+
+    @staticmethod
+    def branch(pred, true_fn, false_fn, *operands):
+        """``lax.cond``, or just the chosen function when ``pred`` is a Python bool."""
+        if isinstance(pred, bool):
+            return (true_fn if pred else false_fn)(*operands)
+        return jax.lax.cond(pred, true_fn, false_fn, *operands)
 
     def host_act(self, actor_params, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Exploration actions computed in numpy on the host (``actor_params``: numpy arrays).

@@ -3,8 +3,9 @@
 Read top to bottom: targets (eq. target_Z_min), the critic's surrogate loss whose gradient is
 eq. scale_return_gradient, the moving averages b and omega, the actor (eq. actor_objetive_2),
 the temperature (eq. alpha_learning), the Polyak targets. ``step`` is one pure function
-``(state, batch) -> (state, metrics)`` and is jitted once; the actor/alpha/target work sits in
-a ``lax.cond`` so it is computed only on the iterations where it is applied (policy delay).
+``(state, batch) -> (state, metrics)``, jitted; the actor/alpha/target work is computed only on
+the iterations where it is applied (policy delay): behind a ``lax.cond``, or compiled in or out
+when the caller passes the update's phase (see ``OffPolicyAlgorithm.step``).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def huber(x, delta):
 class TrainState(NamedTuple):
     """Everything the update reads and writes; a checkpoint is this pytree (plus the buffer)."""
     actor: Any
-    critic: Any              # critics stacked on a leading axis of size n_critics (2 or 1)
+    critic: Any              # a tuple of n_critics (2 or 1) parameter trees
     actor_target: Any
     critic_target: Any
     actor_opt: Any
@@ -69,14 +70,14 @@ class DSAC(OffPolicyAlgorithm):
         actor = nets.init_mlp(k_actor, [self.obs_dim, *hidden, 2 * self.act_dim])
         critic = init_critics(k_critic, [self.obs_dim + self.act_dim, *hidden, 2], self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
-        zeros = jnp.zeros((self.n_critics,), jnp.float32)
         return TrainState(
             actor=actor, critic=critic,
             actor_target=jax.tree_util.tree_map(jnp.copy, actor),
             critic_target=jax.tree_util.tree_map(jnp.copy, critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
             log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
-            sigma_mean=zeros, sigma_sq_mean=zeros,
+            sigma_mean=jnp.zeros((self.n_critics,), jnp.float32),
+            sigma_sq_mean=jnp.zeros((self.n_critics,), jnp.float32),
             step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key,
         )
 
@@ -165,7 +166,7 @@ class DSAC(OffPolicyAlgorithm):
         return jnp.sum(weight[:, 0] * jnp.mean(per_sample, axis=-1))
 
     # --- one update --------------------------------------------------------------------------
-    def _step(self, state: TrainState, batch: Batch):
+    def _step(self, state: TrainState, batch: Batch, phase: int | None = None):
         cfg = self.cfg
         key, k_target, k_actor = jax.random.split(state.key, 3)
         y_q, y_z = self.targets(state, batch, k_target)
@@ -179,13 +180,27 @@ class DSAC(OffPolicyAlgorithm):
         grads, (q, sigma, m, m2, b, weight) = jax.grad(critic_loss, has_aux=True)(state.critic)
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, updates)
-        state = state._replace(critic=critic, critic_opt=critic_opt, sigma_mean=m,
-                               sigma_sq_mean=m2, key=key)
 
-        # Actor, temperature and targets only every policy_delay-th iteration.
-        do_actor = state.step % cfg.policy_delay == 0
-        state, actor_metrics = jax.lax.cond(
-            do_actor, self._actor_update, self._skip_actor, state, batch.obs, k_actor)
+        # Actor and temperature only every policy_delay-th iteration. By default their
+        # gradients use the critics from before this iteration's critic step, as the authors'
+        # code does; then nothing in the actor's step waits for the critic's, and XLA runs the
+        # two side by side.
+        do_actor = self.actor_due(state, phase)
+        actor_critic = critic if cfg.sequential_updates else state.critic
+        (actor, actor_opt, log_alpha, alpha_opt), actor_metrics = self.branch(
+            do_actor, self._actor_update, self._skip_actor, state, actor_critic, batch.obs,
+            k_actor)
+        # Targets follow the updated networks, on the same iterations.
+        actor_target, critic_target = self.branch(
+            do_actor,
+            lambda: (polyak(cfg.tau, state.actor_target, actor),
+                     polyak(cfg.tau, state.critic_target, critic)),
+            lambda: (state.actor_target, state.critic_target))
+        state = state._replace(
+            critic=critic, critic_opt=critic_opt, sigma_mean=m, sigma_sq_mean=m2, key=key,
+            actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
+            actor_target=actor_target, critic_target=critic_target,
+            actor_steps=state.actor_steps + jnp.asarray(do_actor, jnp.int32))
 
         nll = 0.5 * ((y_q - q) / sigma) ** 2 + jnp.log(sigma)
         metrics = {
@@ -200,31 +215,28 @@ class DSAC(OffPolicyAlgorithm):
             metrics[f"omega_{i + 1}"] = weight[i]
         return state._replace(step=state.step + 1), metrics
 
-    def _actor_update(self, state: TrainState, obs, key):
+    def _actor_update(self, state: TrainState, critic, obs, key):
+        """The actor's step (eq. actor_objetive_2, against ``critic``) and alpha's step
+        (eq. alpha_learning, through log_alpha)."""
         cfg = self.cfg
         alpha = jnp.exp(state.log_alpha)
 
         def actor_loss(actor):
             act, logp = nets.sample_action(actor, obs, key, **self._policy_kw())
-            q, _ = nets.critics_apply(state.critic, obs, act, cfg.activation)
-            q_min = jnp.min(q, axis=0)  # eq. actor_objetive_2: the twin minimum
+            q, _ = nets.critics_apply(critic, obs, act, cfg.activation)
+            q_min = jnp.min(q, axis=0)  # the twin minimum
             return jnp.mean(alpha * logp - q_min), logp
 
         (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
         logp = jax.lax.stop_gradient(logp)
-        # eq. alpha_learning, through log_alpha.
         alpha_grad = -jnp.mean(logp + self.target_entropy)
         a_updates, alpha_opt = self.alpha_tx.update(alpha_grad, state.alpha_opt, state.log_alpha)
         log_alpha = optax.apply_updates(state.log_alpha, a_updates)
-        state = state._replace(
-            actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,
-            actor_target=polyak(cfg.tau, state.actor_target, actor),
-            critic_target=polyak(cfg.tau, state.critic_target, state.critic),
-            actor_steps=state.actor_steps + 1,
-        )
-        return state, {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)}
+        return ((actor, actor_opt, log_alpha, alpha_opt),
+                {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)})
 
-    def _skip_actor(self, state: TrainState, obs, key):
-        return state, {**self.skipped(("actor_loss", "entropy")), "alpha": jnp.exp(state.log_alpha)}
+    def _skip_actor(self, state: TrainState, critic, obs, key):
+        return ((state.actor, state.actor_opt, state.log_alpha, state.alpha_opt),
+                {**self.skipped(("actor_loss", "entropy")), "alpha": jnp.exp(state.log_alpha)})

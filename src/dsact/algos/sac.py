@@ -35,7 +35,7 @@ from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
 class SACState(NamedTuple):
     actor: Any
-    critic: Any          # n critics stacked on a leading axis
+    critic: Any          # n critics: a tuple (n <= 2) or stacked (ensembles), see init_critics
     critic_target: Any
     actor_opt: Any
     critic_opt: Any
@@ -123,7 +123,7 @@ class SAC(OffPolicyAlgorithm):
         return jax.lax.stop_gradient(
             batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * soft)
 
-    def _step(self, state: SACState, batch: Batch):
+    def _step(self, state: SACState, batch: Batch, phase: int | None = None):
         cfg = self.cfg
         key, k_next, k_actor, k_beta = jax.random.split(state.key, 4)
         beta = self._sample_beta(k_beta, batch.reward.shape[0])
@@ -138,8 +138,8 @@ class SAC(OffPolicyAlgorithm):
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
         state = state._replace(critic=jax.tree_util.tree_map(jnp.add, state.critic, updates),
                                critic_opt=critic_opt, key=key)
-        state, actor_metrics = jax.lax.cond(
-            state.step % cfg.policy_delay == 0, self._actor_update, self._skip_actor,
+        state, actor_metrics = self.branch(
+            self.actor_due(state, phase), self._actor_update, self._skip_actor,
             state, obs, beta, k_actor)
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}

@@ -96,7 +96,7 @@ class TD3(OffPolicyAlgorithm):
         y = batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * jnp.min(q_next, axis=0)
         return jax.lax.stop_gradient(y)
 
-    def _step(self, state: TD3State, batch: Batch):
+    def _step(self, state: TD3State, batch: Batch, phase: int | None = None):
         cfg = self.cfg
         key, k_target = jax.random.split(state.key)
         y = self.td_target(state, batch, k_target)
@@ -109,8 +109,8 @@ class TD3(OffPolicyAlgorithm):
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
         state = state._replace(critic=jax.tree_util.tree_map(jnp.add, state.critic, updates),
                                critic_opt=critic_opt, key=key)
-        state, actor_metrics = jax.lax.cond(
-            state.step % cfg.policy_delay == 0, self._actor_update,
+        state, actor_metrics = self.branch(
+            self.actor_due(state, phase), self._actor_update,
             lambda s, o: (s, self.skipped(("actor_loss",))), state, batch.obs)
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}
@@ -118,7 +118,7 @@ class TD3(OffPolicyAlgorithm):
 
     def _actor_update(self, state: TD3State, obs):
         cfg = self.cfg
-        first = jax.tree_util.tree_map(lambda p: p[:1], state.critic)  # TD3: Q_1 only
+        first = state.critic[:1]  # TD3: Q_1 only
 
         def actor_loss(actor):
             a = nets.deterministic_policy(actor, obs, self.bounds, cfg.activation)
