@@ -7,8 +7,8 @@ Off-policy algorithms (dsac-t, sac, td3, ddpg, rac-sac) run the paper's protocol
 per iteration, warm-up 1e4) for ``--iterations`` (default 8000, = `make train`); PPO and TRPO
 run their own (batches of 2000 steps) for ``--on-policy-env-steps`` env steps. Each run is a
 normal run directory under ``--out``. Printed per algorithm: the mean evaluation return over
-the last 5 evaluations, the uniform-random policy's return on the same 10 evaluation start
-states (measured in this run), the fraction of the gap from random to -150 (about the best
+the last 5 evaluations, the uniform-random policy's mean return from the start states of the
+off-policy runs' last 5 evaluations (measured in this run; each evaluation draws its own), the fraction of the gap from random to -150 (about the best
 Pendulum return) that was closed, the threshold, and PASS/FAIL.
 
 Thresholds (what we state an algorithm must reach at this budget): off-policy >= -400 (the
@@ -31,7 +31,7 @@ THRESHOLD = {**{a: -400.0 for a in OFF_POLICY}, **{a: -1000.0 for a in ON_POLICY
 BEST = -150.0
 
 
-def random_return(env_id: str, seed: int) -> float:
+def random_return(env_id: str, seed: int, indices) -> float:
     from dsact.envs import make_env
     from dsact.evaluate import Evaluator
 
@@ -39,7 +39,8 @@ def random_return(env_id: str, seed: int) -> float:
     rng = np.random.default_rng(0)
     env = ev.envs[0]
     low, high = env.action_space.low, env.action_space.high
-    out = ev.run(lambda obs: rng.uniform(low, high, (len(obs), len(low))).astype(np.float32))
+    out = [ev.run(lambda obs: rng.uniform(low, high, (len(obs), len(low))).astype(np.float32),
+                  index=i) for i in indices]
     ev.close()
     return float(np.mean(out))
 
@@ -59,7 +60,8 @@ def main() -> None:
     from dsact.config import build_config
     from dsact.train import Trainer
 
-    rand = random_return(args.env, args.seed)
+    rand = random_return(args.env, args.seed,
+                         [args.iterations - 200 * k for k in range(5)])  # the last 5 evaluations
     results = []
     for algo in args.algos:
         if algo in ON_POLICY:

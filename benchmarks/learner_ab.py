@@ -1,0 +1,76 @@
+"""What each learner optimisation is worth, measured side by side in one process.
+
+    python benchmarks/learner_ab.py [--obs-dim 376] [--act-dim 17] [--rounds 8]
+
+Variants, each timed for 1 s per round in interleaved rounds (the machine is noisy, so only
+ratios within a round are compared): ``plain`` (state not donated, actor step behind
+``lax.cond``: the session-2 path), ``donate`` (state donated), ``donate+phase`` (donated, actor
+step compiled in or out from the host's count: what the trainer does) and ``relu`` (the same
+with ReLU instead of exact GELU, for scale). Prints per variant the median it/s and the median
+ratio to ``plain``.
+"""
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dsact import algos
+from dsact.algos import Batch
+from dsact.config import build_config
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--obs-dim", type=int, default=376)
+    ap.add_argument("--act-dim", type=int, default=17)
+    ap.add_argument("--rounds", type=int, default=8)
+    args = ap.parse_args()
+    od, ad, b = args.obs_dim, args.act_dim, 256
+    rng = np.random.default_rng(0)
+    batch = Batch(*(jnp.asarray(x, jnp.float32) for x in (
+        rng.normal(size=(b, od)), rng.uniform(-1, 1, (b, ad)), rng.normal(size=b),
+        rng.normal(size=(b, od)), np.zeros(b))))
+
+    def learner(**kw):
+        return algos.make("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
+                          np.ones(ad))
+
+    gelu, relu = learner(), learner(activation="relu")
+    variants = {"plain": (gelu, False, False), "donate": (gelu, True, False),
+                "donate+phase": (gelu, True, True), "relu": (relu, True, True)}
+    states = {k: v[0].init(jax.random.PRNGKey(0)) for k, v in variants.items()}
+    counts = {k: 0 for k in variants}
+    rates = {k: [] for k in variants}
+
+    def run(name, seconds):
+        algo, donate, phased = variants[name]
+        state, n, t0 = states[name], 0, time.perf_counter()
+        while True:
+            for _ in range(8):
+                state, _ = algo.step(state, batch, donate=donate,
+                                     phase=counts[name] if phased else None)
+                counts[name] += 1
+                n += 1
+            jax.block_until_ready(state)
+            if time.perf_counter() - t0 >= seconds:
+                break
+        states[name] = state
+        return n / (time.perf_counter() - t0)
+
+    for name in variants:
+        run(name, 0.3)  # compile and warm up
+    for _ in range(args.rounds):
+        for name in variants:
+            rates[name].append(run(name, 1.0))
+    for name, r in rates.items():
+        ratio = statistics.median(a / p for a, p in zip(r, rates["plain"]))
+        print(f"{name:14s} {statistics.median(r):7.1f} it/s (median of {args.rounds})"
+              f"  ratio to plain {ratio:.3f}")
+
+
+if __name__ == "__main__":
+    main()
