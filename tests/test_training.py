@@ -27,6 +27,25 @@ def test_terminated_transition_is_marked():
     np.testing.assert_array_equal(np.flatnonzero(out["terminated"]), [4, 9])
 
 
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "dsact-test/PointTerminating-v0"])
+def test_single_env_path_matches_the_vector_env(env_id):
+    # One env skips SyncVectorEnv; across truncations and terminations it must store exactly
+    # what the vector env stores.
+    outs, returns = [], []
+    for vector in (False, True):
+        sampler = VectorSampler([lambda: gym.make(env_id)], seed=3, env_id=env_id,
+                                vector_env=vector)
+        rng = np.random.default_rng(0)
+        outs.append(sampler.collect(450, lambda obs: rng.uniform(-1, 1, (len(obs), 1)).astype(
+            np.float32)))
+        returns.append(sampler.pop_episode_returns())
+        sampler.close()
+    assert returns[0] == returns[1] and len(returns[0]) >= 2
+    for k in outs[0]:
+        assert outs[0][k].dtype == outs[1][k].dtype
+        np.testing.assert_array_equal(outs[0][k], outs[1][k])
+
+
 def test_reward_scale_applies_to_storage_not_to_logged_returns():
     fns = [lambda: gym.make("dsact-test/Point-v0")]
     a = VectorSampler(fns, 0, "p", reward_scale=1.0).collect(40, lambda o: np.ones((1, 1)))
