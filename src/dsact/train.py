@@ -109,7 +109,9 @@ class Trainer:
         k_init, self.act_key = jax.random.split(key)
         self.state = self.algo.init(k_init)
         self._act = self.algo.make_act_fn(deterministic=False)
-        self._donate = rc.host_acting and hasattr(self.algo, "host_act")
+        # Host acting fetches the policy before each update, so the update may take over the
+        # state's buffers (donate); the jitted act function would still need them.
+        self._host_acting = rc.host_acting and hasattr(self.algo, "host_act")
         self._act_det = self.algo.make_act_fn(deterministic=True)
         self._bias_probe = self.algo.make_bias_probe() if rc.bias_every else None
         self.iteration = 0
@@ -132,7 +134,7 @@ class Trainer:
         the envs step while the device computes the update just dispatched (a jitted act
         call would wait for that update on XLA's CPU backend); otherwise the jitted act
         function runs on the device, one call per step."""
-        if self.config.run.host_acting and hasattr(self.algo, "host_act"):
+        if self._host_acting:
             params = jax.device_get(actor_params)
             return lambda obs: self.algo.host_act(params, np.asarray(obs, np.float32), self.act_rng)
 
@@ -173,13 +175,13 @@ class Trainer:
                 policy = self._policy(self.state.actor)
                 if k == 1:
                     batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
-                    self.state, metrics = self.algo.step(self.state, batch, donate=self._donate,
-                                                         phase=self.iteration)
+                    self.state, metrics = self.algo.step(
+                        self.state, batch, donate=self._host_acting, phase=self.iteration)
                 else:
                     many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
                     batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
                     self.state, metrics = self.algo.multi_step(self.state, batch,
-                                                               donate=self._donate)
+                                                               donate=self._host_acting)
                 self._pending.append(metrics)
                 self.buffer.add(self.sampler.collect(steps_per_env, policy))
                 info = self._after_update(iterations, bar, t0)

@@ -70,8 +70,8 @@ class OffPolicyAlgorithm:
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
-        # state's buffers, which saves XLA copying every leaf into the loop (~12% of an update
-        # at the Humanoid shape), but the state passed in is deleted.
+        # state's buffers, which saves XLA copying every leaf into the loop (1.07x at the
+        # Humanoid shape, benchmarks/learner_ab.py), but the state passed in is deleted.
         self._loop = (jax.jit(self._update_loop), jax.jit(self._update_loop, donate_argnums=0))
         self._single = (jax.jit(single), jax.jit(single, donate_argnums=0))
         self._one = np.int32(1)
@@ -96,8 +96,9 @@ class OffPolicyAlgorithm:
         ``step``), if the caller knows it without asking the device, as the trainer does.
         Then the delayed actor step is compiled in or out (one program per position in the
         policy-delay cycle) instead of being chosen by ``lax.cond`` on the device, which
-        spares copying every untouched array through the conditional (~10% at the Humanoid
-        shape). A wrong ``phase`` puts the actor steps on the wrong iterations."""
+        spares copying every untouched array through the conditional (1.07x more at the
+        Humanoid shape, benchmarks/learner_ab.py). A wrong ``phase`` puts the actor steps on
+        the wrong iterations."""
         if phase is None:
             return self._single[donate](state, batch, self._one)
         slot = (bool(donate), int(phase) % self.cfg.policy_delay)
