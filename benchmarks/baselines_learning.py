@@ -8,8 +8,9 @@ per iteration, warm-up 1e4) for ``--iterations`` (default 8000, = `make train`);
 run their own (batches of 2000 steps) for ``--on-policy-env-steps`` env steps. Each run is a
 normal run directory under ``--out``. Printed per algorithm: the mean evaluation return over
 the last 5 evaluations, the uniform-random policy's mean return from the start states of the
-off-policy runs' last 5 evaluations (measured in this run; each evaluation draws its own), the fraction of the gap from random to -150 (about the best
-Pendulum return) that was closed, the threshold, and PASS/FAIL.
+off-policy runs' last 5 evaluations (measured in this run; each evaluation draws its own), the
+fraction of the gap from random to -150 (about the best Pendulum return) that was closed, the
+threshold, and PASS/FAIL.
 
 Thresholds (what we state an algorithm must reach at this budget): off-policy >= -400 (the
 swing-up is learned; DSAC-T itself targets -200), on-policy >= -1000 (clearly better than
@@ -29,6 +30,7 @@ OFF_POLICY = ("dsac-t", "sac", "td3", "ddpg", "rac-sac")
 ON_POLICY = ("ppo", "trpo")
 THRESHOLD = {**{a: -400.0 for a in OFF_POLICY}, **{a: -1000.0 for a in ON_POLICY}}
 BEST = -150.0
+EVAL_EVERY = 200  # off-policy runs: iterations between evaluations
 
 
 def random_return(env_id: str, seed: int, indices) -> float:
@@ -61,14 +63,14 @@ def main() -> None:
     from dsact.train import Trainer
 
     rand = random_return(args.env, args.seed,
-                         [args.iterations - 200 * k for k in range(5)])  # the last 5 evaluations
+                         [args.iterations - EVAL_EVERY * k for k in range(5)])  # the last 5
     results = []
     for algo in args.algos:
         if algo in ON_POLICY:
             iters = args.on_policy_env_steps // 2000 * (10 if algo == "ppo" else 1)
             eval_every = max(1, iters // 20)
         else:
-            iters, eval_every = args.iterations, 200
+            iters, eval_every = args.iterations, EVAL_EVERY
         cfg = build_config(env_id=args.env, algo=algo, seed=args.seed, iterations=iters,
                            eval_every=eval_every, progress=False, checkpoint_every=0,
                            run_name=algo, out=args.out)

@@ -20,8 +20,8 @@ class Evaluator:
     resumed run continues the same sequence. Fresh states, as the authors' evaluator and SB3's
     draw them, keep one unlucky set of start states from biasing a whole learning curve:
     measured on Pendulum-v1 (seed 1, 8,000 iterations), the final policy scored -197.6 on the
-    one fixed set of 10 start states earlier versions reused, and -161.3 +- 9.5 on 100 random
-    ones (docs/pendulum_eval_states.md).
+    one fixed set of 10 start states earlier versions reused, and -160.7 +- 10.8 on 100 random
+    ones (benchmarks/eval_start_states.py, docs/pendulum_eval_states.md).
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], episodes: int, seed: int,
