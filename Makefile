@@ -16,7 +16,7 @@ setup: $(VENV)/.installed
 
 train: setup
 	$(VENV)/bin/dsact train --env Pendulum-v1 --seed 1 --iterations 8000 --eval-every 200 \
-		--out $(dir $(RUN)) --run-name $(notdir $(RUN))
+		--out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
 
 test: setup
 	$(PY) -m pytest

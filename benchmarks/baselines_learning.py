@@ -75,7 +75,7 @@ def main() -> None:
                            eval_every=eval_every, progress=False, checkpoint_every=0,
                            run_name=algo, out=args.out)
         t0 = time.perf_counter()
-        trainer = Trainer(cfg, Path(args.out) / algo)
+        trainer = Trainer(cfg, Path(args.out) / algo, mode="overwrite")  # a rerun replaces it
         trainer.run(iters)
         trainer.plot()
         trainer.close()

@@ -61,7 +61,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
     cfg = build_config(env_id=env_id, protocol=protocol, seed=seed, iterations=10**9,
                        eval_every=every // spi, eval_episodes=EVAL_EPISODES, progress=False,
                        tensorboard=False, checkpoint_every=0, **(overrides or {}))
-    trainer = Trainer(cfg, out / f"run-{protocol}")
+    trainer = Trainer(cfg, out / f"run-{protocol}", mode="overwrite")  # a rerun replaces it
     start = time.perf_counter()
     rows = []
 

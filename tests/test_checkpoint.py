@@ -162,7 +162,7 @@ def test_divergence_stops_with_iteration_and_keeps_last_checkpoint(tmp_path):
     run = tmp_path / "run"
     hp = {**HP, "checkpoint_every": 10, "eval_every": 10}
     t = Trainer(build_config(iterations=40, reward_scale=1e30, **hp), run)
-    with pytest.raises(TrainingDivergedError, match=r"diverged before iteration \d+: non-finite"):
+    with pytest.raises(TrainingDivergedError, match=r"diverged at iteration \d+: non-finite"):
         t.run(40)
     t.close()
     for ckpt in list_checkpoints(run):  # whatever was checkpointed before is intact and loadable

@@ -83,6 +83,8 @@ def load_checkpoint(trainer, path: Path) -> None:
     if meta["buffer_included"]:
         trainer.buffer.load_state_dict(
             {k[len("buffer/"):]: v for k, v in arrays.items() if k.startswith("buffer/")})
+    elif int(meta["iteration"]) > 0:
+        trainer.random_warmup = False  # no buffer: the trained policy refills a minibatch
     n = int(meta["n_pending"])
     names = [k[len("pending/"):] for k in arrays if k.startswith("pending/")]
     trainer._pending = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]

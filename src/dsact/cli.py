@@ -30,14 +30,32 @@ class _UsageError(Exception):
     pass
 
 
+def _protocol_text(name: str) -> str:
+    p = PROTOCOL_PRESETS[name]
+    return (f"{name} ({p['samples_per_iteration']} env steps and {p['updates_per_iteration']}"
+            f" update per iteration, warm-up {p['warmup']})")
+
+
 _FLAG_HELP = {
     "env_id": "gymnasium env id (alias --env)",
-    "algo": "preset: " + ", ".join(ALGO_PRESETS),
-    "protocol": "sampling preset: " + ", ".join(f"{k} {v}" for k, v in PROTOCOL_PRESETS.items()),
+    "algo": "algorithm: " + ", ".join(ALGO_PRESETS),
+    "protocol": "sampling preset: " + "; ".join(_protocol_text(k) for k in PROTOCOL_PRESETS),
     "iterations": "total iterations of the run (one iteration = collect + update)",
     "warmup": "uniform-random samples before learning starts",
     "critic_loss": "paper (default), official or official-2025",
+    "eval_max_steps": "step limit of an evaluation episode (0: the env's own, else 1000)",
+    "seed": "random seed, 0 to 2**32 - 1",
 }
+
+
+def _preset_defaults(name: str) -> str:
+    """'; --algo dsacv1, ddpg: False' for the presets that change this field's default."""
+    by_value: dict[str, list[str]] = {}
+    for flag, table in (("--algo", ALGO_PRESETS), ("--protocol", PROTOCOL_PRESETS)):
+        for preset, values in table.items():
+            if name in values:
+                by_value.setdefault(f"{flag} {{}}: {values[name]}", []).append(preset)
+    return "".join(f"; {text.format(', '.join(names))}" for text, names in by_value.items())
 
 
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
@@ -48,7 +66,8 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
             names = [f"--{f.name.replace('_', '-')}"] + (["--env"] if f.name == "env_id" else [])
             kind = str(f.type).replace(" | None", "")
             default = f.default if f.default is not dataclasses.MISSING else None
-            help_ = f"{_FLAG_HELP.get(f.name, '')} (default: {default})".strip()
+            help_ = (f"{_FLAG_HELP.get(f.name, '')} (default: {default}"
+                     f"{_preset_defaults(f.name)})").strip()
             kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_)
             if kind == "bool":
                 p.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
@@ -61,7 +80,10 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = _Parser(prog="dsact", description="DSAC-T in JAX: train, evaluate, benchmark.")
+    p.add_argument("--version", action="version", version=f"dsact {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, required=True)
 
     t = sub.add_parser("train", help="train an agent and write a run directory")
@@ -69,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue RUN_DIR from its newest complete checkpoint (with --iterations:"
                         " the new total)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="delete what the run directory holds and start a new run there"
+                        " (without it, a non-empty run directory is refused)")
 
     e = sub.add_parser("eval", help="evaluate a run directory's saved policy")
     e.add_argument("run_dir", type=Path)
@@ -147,10 +172,11 @@ def _train(args) -> int:
     if args.resume is not None:
         return _resume(args)
     overrides = {k: v for k, v in vars(args).items()
-                 if k not in ("command", "no_progress", "no_tensorboard", "resume")}
+                 if k not in ("command", "no_progress", "no_tensorboard", "resume", "overwrite")}
     overrides["progress"] = not args.no_progress
     overrides["tensorboard"] = not args.no_tensorboard
-    model = DSACT(overrides.pop("env_id", RunConfig.env_id), **overrides)
+    model = DSACT(overrides.pop("env_id", RunConfig.env_id), overwrite=args.overwrite, **overrides)
+    model._get_trainer()  # validates the env and claims the run directory before the banner
     rc = model.config.run
     from .config import ON_POLICY
     protocol = (f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
@@ -210,7 +236,8 @@ def _resume(args) -> int:
     from .train import Trainer
 
     extra = sorted(k for k in vars(args) if k not in (
-        "command", "no_progress", "no_tensorboard", "resume", "iterations"))
+        "command", "no_progress", "no_tensorboard", "resume", "iterations", "overwrite")) + (
+        ["overwrite"] if args.overwrite else [])
     if extra:
         raise ConfigError(f"--resume takes only --iterations; the run's config.json fixes the rest"
                           f" (got {', '.join('--' + k.replace('_', '-') for k in extra)})")
@@ -238,8 +265,11 @@ def _eval(args) -> int:
     from .envs import make_env
     from .evaluate import Evaluator
 
+    from .config import check_seed
+
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
+    check_seed(args.seed, "--seed")
     if args.render_video is not None and args.render_video.suffix.lower() != ".gif":
         raise ConfigError(f"--render-video writes GIF files; give a name ending in .gif, not"
                           f" {args.render_video.name!r}")

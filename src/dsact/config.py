@@ -202,6 +202,9 @@ class RunConfig:
     reward_scale: float = 1.0
     eval_every: int = 2_500
     eval_episodes: int = 10
+    # Step limit of an evaluation episode: 0 = the env's own time limit, or 1,000 steps for
+    # an env without one (an endless episode would stall the run).
+    eval_max_steps: int = 0
     out: str = "runs"
     run_name: str | None = None
     progress: bool = True
@@ -230,6 +233,10 @@ class RunConfig:
                      "buffer_size", "batch_size", "eval_every", "eval_episodes", "rollout_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer; got {getattr(self, name)}")
+        check_seed(self.seed)
+        if self.eval_max_steps < 0:
+            raise ConfigError(f"eval_max_steps must be >= 0 (0 = the env's own limit); got"
+                              f" {self.eval_max_steps}")
         if self.bias_every < 0 or self.bias_episodes < 1:
             raise ConfigError("bias_every must be >= 0 and bias_episodes >= 1")
         if self.bias_every and self.bias_every % self.eval_every:
@@ -363,6 +370,17 @@ def _check_types(obj) -> None:
             raise ConfigError(f"{f.name} must be of type {base}; got {type(value).__name__} {value!r}")
         if base == "float" and not math.isfinite(value):
             raise ConfigError(f"{f.name} must be finite; got {value}")
+
+
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(seed, name: str = "seed") -> int:
+    """A seed must be an integer in [0, 2**32 - 1] (numpy's and gymnasium's seeds are
+    non-negative; JAX's PRNGKey takes at most 64 bits)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"{name} must be an integer from 0 to {MAX_SEED}; got {seed!r}")
+    return seed
 
 
 def _positive(obj, name: str) -> None:

@@ -10,6 +10,10 @@ import numpy as np
 from .envs import check_finite_obs
 
 
+#: Evaluation step limit for envs that have no time limit of their own (``--eval-max-steps``).
+DEFAULT_MAX_STEPS = 1000
+
+
 class Evaluator:
     """Plays ``episodes`` evaluation episodes on the envs made by ``env_fns``, side by side
     (one episode per env and round; with fewer envs than episodes, in several rounds).
@@ -25,11 +29,17 @@ class Evaluator:
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], episodes: int, seed: int,
-                 env_id: str):
+                 env_id: str, max_steps: int | None = None):
         self.envs = [fn() for fn in env_fns[:episodes]]
         self.episodes = int(episodes)
         self.seed = int(seed)
         self.env_id = env_id
+        # An env without a time limit would make an evaluation episode endless: cap every
+        # episode at max_steps, by default the env's own limit, else DEFAULT_MAX_STEPS.
+        spec = getattr(self.envs[0], "spec", None) if self.envs else None
+        own = getattr(spec, "max_episode_steps", None)
+        self.max_steps = int(max_steps or own or DEFAULT_MAX_STEPS)
+        self.cut_episodes = 0  # episodes of the last run() that hit max_steps without ending
 
     def start_seeds(self, index: int) -> list[int]:
         """The reset seeds of evaluation ``index``'s episodes."""
@@ -39,7 +49,10 @@ class Evaluator:
     def run(self, act: Callable[[np.ndarray], np.ndarray], max_steps: int | None = None,
             on_frame: Callable[[int], None] | None = None, index: int = 0) -> np.ndarray:
         """Undiscounted, unscaled returns, shape (episodes,). ``act`` maps an
-        (n_envs, obs_dim) array to actions; finished envs are not stepped."""
+        (n_envs, obs_dim) array to actions; finished envs are not stepped. An episode ends at
+        ``max_steps`` (default: the evaluator's) and is then counted in ``cut_episodes``."""
+        max_steps = self.max_steps if max_steps is None else int(max_steps)
+        self.cut_episodes = 0
         seeds, out = self.start_seeds(index), []
         for first in range(0, self.episodes, len(self.envs)):
             envs = self.envs[: min(len(self.envs), self.episodes - first)]
@@ -53,7 +66,7 @@ class Evaluator:
         returns = np.zeros(n)
         active = np.ones(n, bool)
         t = 0
-        while active.any() and (max_steps is None or t < max_steps):
+        while active.any() and t < max_steps:
             actions = np.asarray(act(obs))
             for k in np.flatnonzero(active):
                 o, r, term, trunc, _ = envs[k].step(actions[k])
@@ -65,6 +78,7 @@ class Evaluator:
                 on_frame(t)
             t += 1
             check_finite_obs(obs, self.env_id, t)
+        self.cut_episodes += int(active.sum())
         return returns
 
     def close(self) -> None:

@@ -23,7 +23,9 @@ class RunLogger:
         self.columns = BASE_COLUMNS + sorted(metric_names)
         self.path = self.run_dir / "progress.csv"
         self._file = open(self.path, "w", newline="")
-        self._csv = csv.DictWriter(self._file, fieldnames=self.columns, extrasaction="ignore")
+        # "\n", not the csv module's default "\r\n": a run's files are read by Unix tools.
+        self._csv = csv.DictWriter(self._file, fieldnames=self.columns, extrasaction="ignore",
+                                   lineterminator="\n")
         self._csv.writeheader()
         self._file.flush()
         self._tb = None

@@ -16,6 +16,10 @@ import numpy as np
 from .envs import EnvError, check_finite_obs
 
 
+class NonFiniteActionError(RuntimeError):
+    """The policy produced a NaN/Inf action: the learner diverged (the env is not to blame)."""
+
+
 class SingleEnv:
     """One env behind the slice of ``SyncVectorEnv``'s interface the sampler uses (batched
     reset/step, same-step autoreset with ``info["final_obs"]``), without its per-step
@@ -55,8 +59,10 @@ class VectorSampler:
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], seed: int, env_id: str,
-                 reward_scale: float = 1.0, vector_env: bool = False):
+                 reward_scale: float = 1.0, vector_env: bool = False,
+                 obs_shape: tuple[int, ...] | None = None):
         self.env_id = env_id
+        self.obs_shape = None if obs_shape is None else tuple(obs_shape)
         self.num_envs = len(env_fns)
         if self.num_envs == 1 and not vector_env:
             self.envs = SingleEnv(env_fns[0])
@@ -69,7 +75,7 @@ class VectorSampler:
         self._ep_len = np.zeros(self.num_envs, np.int64)
         self._finished: list[float] = []
         self.env_steps = 0
-        check_finite_obs(self.obs, env_id, 0)
+        self._check_obs(self.obs, 0)
 
     def collect(self, steps_per_env: int, policy: Callable[[np.ndarray], np.ndarray],
                 with_done: bool = False):
@@ -80,13 +86,15 @@ class VectorSampler:
         out = {k: [] for k in fields}
         for _ in range(steps_per_env):
             action = np.asarray(policy(self.obs), dtype=np.float32)
+            if not np.all(np.isfinite(action)):
+                raise NonFiniteActionError(f"a non-finite action at env step {self.env_steps}")
             next_obs, reward, terminated, truncated, info = self.envs.step(action)
             self.env_steps += self.num_envs
             reward = np.asarray(reward, np.float64)
             if not np.all(np.isfinite(reward)):
                 raise EnvError(f"env {self.env_id!r} returned a non-finite reward at env step"
                                f" {self.env_steps}")
-            check_finite_obs(next_obs, self.env_id, self.env_steps)
+            self._check_obs(next_obs, self.env_steps)
             done = np.logical_or(terminated, truncated)
             # With same-step autoreset, next_obs of a finished env is already the reset obs;
             # the true last observation is in info["final_obs"].
@@ -118,7 +126,16 @@ class VectorSampler:
         self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
         self._ep_return[:] = 0.0
         self._ep_len[:] = 0
-        check_finite_obs(self.obs, self.env_id, self.env_steps)
+        self._check_obs(self.obs, self.env_steps)
+
+    def _check_obs(self, obs, step: int) -> None:
+        """Finite, and of the shape the observation space declares (else a clear EnvError
+        instead of a numpy error deep inside the buffer)."""
+        if self.obs_shape is not None and np.shape(obs)[1:] != self.obs_shape:
+            raise EnvError(f"env {self.env_id!r} returned an observation of shape"
+                           f" {np.shape(obs)[1:]} at env step {step}; its observation space"
+                           f" declares {self.obs_shape}")
+        check_finite_obs(obs, self.env_id, step)
 
     def pop_episode_returns(self) -> list[float]:
         """Unscaled returns of the training episodes finished since the last call."""

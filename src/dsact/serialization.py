@@ -30,7 +30,8 @@ import jax
 import msgpack
 import numpy as np
 
-FORMAT, VERSION = "dsact", 1
+FORMAT = "dsact"
+VERSION = 2  # the version this module writes; version 1 files are still read
 _ALLOWED_DTYPES = {"float32", "float64", "int32", "int64", "uint32", "uint8", "bool", "float16"}
 
 
@@ -46,6 +47,8 @@ def atomic_file(path: str | os.PathLike):
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp makes the file 0600; results get the mode any new file of the user's gets.
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
@@ -58,6 +61,21 @@ def atomic_file(path: str | os.PathLike):
             pass
         raise
     _fsync_dir(path.parent)
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux allows (no race with other
+    threads creating files), else by the set-and-restore idiom."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -87,7 +105,7 @@ def save_arrays(path, arrays: Mapping[str, Any], meta: Mapping[str, Any] | None 
     path = Path(path)
     items = [(name, _check_name_and_array(name, v)) for name, v in arrays.items()]
     header = msgpack.packb({
-        "format": FORMAT, "version": 2, "meta": dict(meta or {}),
+        "format": FORMAT, "version": VERSION, "meta": dict(meta or {}),
         "arrays": [[name, a.dtype.name, list(a.shape), int(a.nbytes)] for name, a in items],
     }, use_bin_type=True)
     digest, written = hashlib.sha256(), 0
@@ -142,6 +160,23 @@ def load_arrays(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
             f.seek(0)
             return _load_v1(path, f.read())
         return _load_v2(path, f)
+
+
+def read_meta(path) -> dict[str, Any]:
+    """The ``meta`` of a version-2 file from its header alone (no arrays read, no checksum
+    verified: use :func:`load_arrays` to trust the contents)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                return load_arrays(path)[1]
+            n = int.from_bytes(f.read(8), "little")
+            header = msgpack.unpackb(f.read(n), raw=False, strict_map_key=True)
+        return dict(header["meta"])
+    except FileFormatError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, msgpack.UnpackException) as exc:
+        raise FileFormatError(f"{path}: unreadable dsact header ({type(exc).__name__})") from None
 
 
 def _load_v2(path: Path, f) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -201,7 +236,7 @@ def _load_v1(path: Path, raw: bytes) -> tuple[dict[str, np.ndarray], dict[str, A
                               " be truncated or of another format") from None
     if not isinstance(outer, dict) or outer.get("format") != FORMAT:
         raise FileFormatError(f"{path}: not a dsact file (missing the dsact format marker)")
-    if outer.get("version") != VERSION:
+    if outer.get("version") != 1:
         raise FileFormatError(f"{path}: unsupported dsact file version {outer.get('version')!r}")
     payload = outer.get("payload")
     if not isinstance(payload, bytes) or hashlib.sha256(payload).hexdigest() != outer.get("sha256"):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -27,13 +28,14 @@ import numpy as np
 
 from . import serialization
 from . import algos
+from . import rundir
 from .algos import Batch
 from .config import ON_POLICY, Config, ConfigError
 from .envs import EnvSpec, env_spec, make_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
 from .replay import ReplayBuffer
-from .sampling import VectorSampler
+from .sampling import NonFiniteActionError, VectorSampler
 
 
 class TrainingDivergedError(RuntimeError):
@@ -64,7 +66,11 @@ class Trainer:
     """Runs the protocol of ``config.run`` for the algorithm of ``config.algo``.
 
     ``env``/``eval_env``: optional gymnasium env instances (otherwise made from ``env_id``).
-    ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go.
+    ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go; it is
+    locked for the trainer's life (until :meth:`close`) and must be empty unless ``mode`` is
+    ``"resume"`` (used by :meth:`resume`) or ``"overwrite"`` (its old content is removed
+    first); see :mod:`dsact.rundir`. Nothing is created before the env and config are
+    validated.
     """
 
     uses_replay = True
@@ -77,11 +83,25 @@ class Trainer:
         return super().__new__(cls)
 
     def __init__(self, config: Config, run_dir: Path, env: gym.Env | None = None,
-                 eval_env: gym.Env | None = None):
+                 eval_env: gym.Env | None = None, mode: str = "new"):
         self.config = config
         rc = config.run
         self.run_dir = Path(run_dir)
-        _prepare_run_dir(self.run_dir)
+        self._lock: rundir.RunDirLock | None = None
+        self.sampler = self.evaluator = self.bias_estimator = None
+        try:
+            self._build(env, eval_env)
+            self._lock = rundir.claim(self.run_dir, mode)
+            serialization.atomic_write_bytes(self.run_dir / "config.json",
+                                             (self.config.to_json() + "\n").encode())
+        except BaseException:
+            self.close()
+            if self._lock is not None:
+                self._lock.abandon()
+            raise
+
+    def _build(self, env, eval_env) -> None:
+        config, rc = self.config, self.config.run
         env_fns, eval_fns = _env_factories(rc, env, eval_env)
         probe = env_fns[0]()
         self.spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
@@ -89,9 +109,10 @@ class Trainer:
         if not probe_is_user_env:
             probe.close()
         self.algo = make_algorithm(config, self.spec)
-        self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale)
-        self.evaluator = Evaluator(eval_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id)
-        self.bias_estimator = None
+        self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
+                                     obs_shape=self.spec.obs_shape)
+        self.evaluator = Evaluator(eval_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
+                                   max_steps=rc.eval_max_steps or None)
         if rc.bias_every:
             if env is not None:
                 raise ConfigError("bias_every needs an env id, not an env instance")
@@ -115,6 +136,7 @@ class Trainer:
         self._act_det = self.algo.make_act_fn(deterministic=True)
         self._bias_probe = self.algo.make_bias_probe() if rc.bias_every else None
         self.iteration = 0
+        self.random_warmup = True  # False after adopt(): a trained policy collects instead
         self.act_calls = 0
         self.wall_s = 0.0
         self.eval_s = 0.0  # part of wall_s spent in evaluation
@@ -124,8 +146,7 @@ class Trainer:
         self._signal: str | None = None
         self.resumed_from: Path | None = None
         self._logger: RunLogger | None = None
-        serialization.atomic_write_bytes(self.run_dir / "config.json",
-                                         (self.config.to_json() + "\n").encode())
+        self._eval_limit_told = False
 
     # --- acting -----------------------------------------------------------------------------
     def _policy(self, actor_params):
@@ -151,13 +172,40 @@ class Trainer:
         return np.asarray(self._act_det(self.state.actor, obs, self.act_key, 0))
 
     # --- the loop ---------------------------------------------------------------------------
+    def adopt(self, state, iteration: int, env_steps: int, random_warmup: bool = False) -> None:
+        """Continue from trained parameters (``DSACT.load``): the state, the iteration and
+        env-step counters carry on, and the policy-delay phase follows ``state.step``. With no
+        replay buffer to continue, the warm-up is skipped: the loaded policy collects the
+        ``batch_size`` samples the first minibatch needs, unless ``random_warmup`` asks for
+        the usual uniform-random warm-up of ``warmup`` samples."""
+        self.state = state
+        self.iteration = int(iteration)
+        self.sampler.env_steps = int(env_steps)
+        self.random_warmup = bool(random_warmup)
+
     def warmup(self) -> None:
+        """Fill the buffer before the first update: ``warmup`` uniform-random samples (at
+        least one minibatch), or after :meth:`adopt` one minibatch from the current policy.
+        Collected in chunks so that a stopping signal is honoured within a second or so."""
         rc = self.config.run
-        need = max(rc.warmup, rc.batch_size) - self.buffer.total_added
-        if need > 0:
-            steps = math.ceil(need / rc.num_envs)
-            self.buffer.add(self.sampler.collect(steps, self._random_policy))
-            self.sampler.pop_episode_returns()
+        if self.random_warmup:
+            need, policy = max(rc.warmup, rc.batch_size) - self.buffer.total_added, self._random_policy
+        else:
+            need, policy = rc.batch_size - len(self.buffer), self._policy(self.state.actor)
+        steps = math.ceil(max(need, 0) / rc.num_envs)
+        while steps > 0:
+            chunk = min(steps, _WARMUP_CHUNK)
+            self.buffer.add(self._collect(chunk, policy))
+            steps -= chunk
+            if self._signal is not None:
+                raise TrainingInterrupted(self._signal, self.checkpoint()[0])
+        self.sampler.pop_episode_returns()
+
+    def _collect(self, steps_per_env: int, policy) -> dict:
+        try:
+            return self.sampler.collect(steps_per_env, policy)
+        except NonFiniteActionError as exc:
+            self._diverged(f"the policy's actions became non-finite ({exc})")
 
     def run(self, iterations: int, callback: Callback | None = None) -> None:
         """Run until ``self.iteration == iterations`` (a total, not an increment)."""
@@ -165,9 +213,11 @@ class Trainer:
         bar, t0 = self._start_run(iterations)
         steps_per_env = rc.samples_per_iteration // rc.num_envs
         k = rc.updates_per_iteration
-        self.warmup()
+        # The phase of the policy-delay cycle is the number of updates the state has had.
+        updates = int(jax.device_get(getattr(self.state, "step", 0)))
         stop = False
         try:
+            self.warmup()
             while self.iteration < iterations and not stop:
                 # The policy that collects while this update runs: the one from before it.
                 # With host acting its parameters are on the host before the update is
@@ -176,14 +226,15 @@ class Trainer:
                 if k == 1:
                     batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
                     self.state, metrics = self.algo.step(
-                        self.state, batch, donate=self._host_acting, phase=self.iteration)
+                        self.state, batch, donate=self._host_acting, phase=updates)
                 else:
                     many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
                     batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
                     self.state, metrics = self.algo.multi_step(self.state, batch,
                                                                donate=self._host_acting)
+                updates += k
                 self._pending.append(metrics)
-                self.buffer.add(self.sampler.collect(steps_per_env, policy))
+                self.buffer.add(self._collect(steps_per_env, policy))
                 info = self._after_update(iterations, bar, t0)
                 every = rc.checkpoint_every
                 if self._signal is not None or (every and self.iteration % every == 0) \
@@ -208,6 +259,9 @@ class Trainer:
         ``time.perf_counter() - t0`` the run's wall time including earlier sessions."""
         if iterations < 1:
             raise ConfigError(f"iterations must be a positive integer; got {iterations}")
+        if iterations < self.iteration:
+            raise ConfigError(f"the run is already at iteration {self.iteration}; iterations"
+                              f" ({iterations}) is the run's total and cannot be smaller")
         rc = self.config.run
         self._open_logger()
         bar = _progress_bar(rc.progress, total=iterations, initial=self.iteration,
@@ -236,6 +290,9 @@ class Trainer:
                 self._logger.write_csv(row)
 
     def _install_signals(self) -> None:
+        """SIGINT/SIGTERM ask for a checkpoint and a stop at the next safe point (within an
+        iteration, or a warm-up chunk); a second one aborts at once (KeyboardInterrupt; the
+        atomic writers leave no half-written file)."""
         import signal
         import threading
 
@@ -244,7 +301,12 @@ class Trainer:
             return
 
         def handler(signum, frame):
+            if self._signal is not None:
+                self._restore_signals()
+                raise KeyboardInterrupt(f"second {signal.Signals(signum).name}")
             self._signal = signal.Signals(signum).name
+            print(f"dsact: {self._signal} received: writing a checkpoint and stopping"
+                  " (send it again to abort at once)", file=sys.stderr, flush=True)
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old_handlers[sig] = signal.signal(sig, handler)
@@ -266,18 +328,37 @@ class Trainer:
         _, m = jax.eval_shape(self.algo.step, self.state, dummy)
         return list(m)
 
-    def _evaluate_and_log(self) -> dict[str, float]:
+    def _diverged(self, what: str):
+        """Stop with :class:`TrainingDivergedError` naming the iteration, the cause and the
+        last checkpoint (all checkpoints are written from finite states)."""
+        from .checkpoint import list_checkpoints
+
+        kept = list_checkpoints(self.run_dir)
+        last = (f"the last good checkpoint is {kept[-1]}" if kept else
+                "no checkpoint had been written yet")
+        raise TrainingDivergedError(
+            f"training diverged at iteration {self.iteration}: {what}; {last}, and the other"
+            f" files written so far in {self.run_dir} are kept. Try a smaller learning rate or"
+            " reward scale.")
+
+    def _check_finite(self) -> None:
+        """The divergence guard: the state (networks, targets, optimisers, alpha, b, omega)
+        and the metrics the update uses must be finite. Diagnostics the update does not use
+        (``algo.diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run."""
         metrics, bad = _mean_metrics(jax.device_get(self._pending))
-        self._pending = []
+        bad = [k for k in bad if k not in getattr(self.algo, "diagnostic_metrics", ())]
         if bad or not _all_finite(self.state):
-            raise TrainingDivergedError(
-                f"training diverged before iteration {self.iteration}: non-finite"
-                f" {', '.join(bad) or 'parameters'}; the files written so far in {self.run_dir}"
-                " are kept. Try a smaller learning rate or reward scale.")
+            self._diverged(f"non-finite {', '.join(bad) or 'parameters'}")
+        return metrics
+
+    def _evaluate_and_log(self) -> dict[str, float]:
+        metrics = self._check_finite()
+        self._pending = []
         actor = self.state.actor
         t_eval, eval_before = time.perf_counter(), self.eval_s
         returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0),
                                      index=self.iteration)
+        self._tell_eval_limit()
         bias = {}
         if self.bias_estimator is not None and self.iteration % self.config.run.bias_every == 0:
             bias["value_bias"] = self.bias_estimator.run(
@@ -297,6 +378,16 @@ class Trainer:
             self.save_policy(self.run_dir / "policy_best.msgpack")
         return row
 
+    def _tell_eval_limit(self) -> None:
+        """Say (once per run) that evaluation episodes were cut at the step limit."""
+        cut, limit = self.evaluator.cut_episodes, self.evaluator.max_steps
+        if cut and not self._eval_limit_told:
+            self._eval_limit_told = True
+            _say(f"dsact: note: {cut} evaluation episode(s) at iteration {self.iteration} reached"
+                 f" the evaluation step limit ({limit} steps) without ending; the env has no"
+                 " time limit of its own. Their returns are those of the first"
+                 f" {limit} steps; change the limit with --eval-max-steps.")
+
     # --- checkpoints ------------------------------------------------------------------------
     def restart_episodes(self) -> None:
         self.sampler.restart(self.config.run.seed + 7919 * (self.iteration + 1))
@@ -306,6 +397,8 @@ class Trainer:
         from .checkpoint import list_checkpoints, save_checkpoint
 
         rc = self.config.run
+        if not _all_finite(self.state):  # a checkpoint is always a state worth resuming
+            self._diverged("non-finite parameters")
         t = time.perf_counter()
         try:
             path, size = save_checkpoint(self, rc.keep_checkpoints,
@@ -336,8 +429,14 @@ class Trainer:
             raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
         config = Config.from_dict(data)
         if iterations is not None:
+            done = int(serialization.read_meta(ckpts[-1]).get("iteration", 0))
+            if iterations < done:
+                raise ConfigError(
+                    f"{run_dir} is at iteration {done} (checkpoint {ckpts[-1].name});"
+                    f" --iterations is the run's total and cannot be {iterations}: give"
+                    f" {done} or more")
             config = replace(config, run=replace(config.run, iterations=iterations).validate())
-        trainer = Trainer(config, run_dir)
+        trainer = Trainer(config, run_dir, mode="resume")
         load_checkpoint(trainer, ckpts[-1])
         trainer.resumed_from = ckpts[-1]
         return trainer
@@ -358,14 +457,17 @@ class Trainer:
         return plot_learning_curve(self.run_dir, f"{self.config.run.algo} on {self.config.run.env_id}")
 
     def close(self) -> None:
-        """Close the log files and the envs."""
-        if self._logger is not None:
+        """Close the log files and the envs, and release the run directory's lock."""
+        if getattr(self, "_logger", None) is not None:
             self._logger.close()
             self._logger = None
-        self.sampler.close()
-        self.evaluator.close()
-        if self.bias_estimator is not None:
-            self.bias_estimator.close()
+        if not getattr(self, "_closed", False):
+            self._closed = True
+            for part in (self.sampler, self.evaluator, self.bias_estimator):
+                if part is not None:
+                    part.close()
+        if self._lock is not None:
+            self._lock.release()
 
 
 # --- helpers ------------------------------------------------------------------------------
@@ -384,17 +486,6 @@ def _env_factories(rc, env, eval_env):
         raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
                           " pass eval_env=... as well")
     return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
-
-
-def _prepare_run_dir(run_dir: Path) -> None:
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
-        probe.write_bytes(b"ok")
-        probe.unlink()
-    except OSError as exc:
-        raise ConfigError(f"output directory {run_dir} is not writable ({exc.strerror});"
-                          " choose another with --out") from None
 
 
 def _mean_metrics(pending: list[dict]) -> tuple[dict[str, float], list[str]]:
@@ -426,6 +517,45 @@ def _finite(leaves):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def _progress_bar(enabled: bool, **kw):
+_WARMUP_CHUNK = 500  # env steps per env between two looks at the signal flag in the warm-up
+
+
+def _say(line: str) -> None:
+    """A line for the person at the terminal, above the progress bar if one is drawn."""
     from tqdm.auto import tqdm
+    tqdm.write(line, file=sys.stderr)
+
+
+def _progress_bar(enabled: bool, **kw):
+    """A tqdm bar on a terminal; elsewhere (a redirected log) a plain line every
+    :data:`PlainProgress.every_s` seconds, so logs get no carriage-return redraws."""
+    from tqdm.auto import tqdm
+    if enabled and not sys.stderr.isatty():
+        return PlainProgress(**kw)
     return tqdm(disable=not enabled, dynamic_ncols=True, unit="it", **kw)
+
+
+class PlainProgress:
+    """The slice of tqdm's interface the trainers use, printing plain lines to stderr."""
+
+    every_s = 30.0
+
+    def __init__(self, total: int, initial: int = 0, desc: str = ""):
+        self.total, self.n, self.desc = total, initial, desc
+        self._start_n, self._t0 = initial, time.perf_counter()
+        self._last, self._postfix = self._t0, ""
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        now = time.perf_counter()
+        if now - self._last >= self.every_s:
+            self._last = now
+            rate = (self.n - self._start_n) / max(now - self._t0, 1e-9)
+            print(f"{self.desc}: iteration {self.n}/{self.total} ({100 * self.n / self.total:.0f}%),"
+                  f" {rate:.1f} it/s{self._postfix}", file=sys.stderr, flush=True)
+
+    def set_postfix(self, **kw) -> None:
+        self._postfix = "".join(f", {k.replace('_', ' ')} {v}" for k, v in kw.items())
+
+    def close(self) -> None:
+        pass

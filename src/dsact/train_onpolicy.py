@@ -24,12 +24,12 @@ from .train import Callback, Trainer, TrainingInterrupted
 class OnPolicyTrainer(Trainer):
     uses_replay = False
 
-    def __init__(self, config, run_dir, env=None, eval_env=None):
+    def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new"):
         rc = config.run
         if rc.rollout_steps % rc.num_envs:
             raise ConfigError(f"rollout_steps ({rc.rollout_steps}) must be a multiple of"
                               f" num_envs ({rc.num_envs})")
-        super().__init__(config, run_dir, env, eval_env)
+        super().__init__(config, run_dir, env, eval_env, mode)
         self._sample = self.algo.make_sample_fn()
 
     def warmup(self) -> None:  # on-policy: no random warm-up

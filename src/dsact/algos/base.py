@@ -62,6 +62,9 @@ class OffPolicyAlgorithm:
     """Base of DSAC, SAC, TD3/DDPG and RAC-SAC (see the module docstring)."""
 
     name = "off-policy"
+    #: Metrics that describe the update but that it does not use; the trainer's divergence
+    #: guard skips them (it judges the state and the quantities the update uses).
+    diagnostic_metrics: tuple[str, ...] = ()
 
     def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
         self.cfg = cfg

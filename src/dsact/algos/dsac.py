@@ -27,6 +27,17 @@ def huber(x, delta):
     return jnp.where(a < delta, 0.5 * x**2, delta * (a - 0.5 * delta))
 
 
+def gaussian_nll(y, q, sigma, epsilon):
+    """Mean Gaussian NLL of ``y`` under N(q, sigma^2 + epsilon), up to the constant.
+
+    Logged as ``critic_loss``; a diagnostic, not what the update minimises. The epsilon is
+    the one in the gradient's coefficients, so a few samples whose sigma underflows towards
+    0 (softplus) do not blow the figure up while the update, whose coefficients that epsilon
+    bounds, is healthy."""
+    var = sigma**2 + epsilon
+    return jnp.mean(0.5 * (y - q) ** 2 / var + 0.5 * jnp.log(var))
+
+
 class TrainState(NamedTuple):
     """Everything the update reads and writes; a checkpoint is this pytree (plus the buffer)."""
     actor: Any
@@ -52,6 +63,9 @@ class DSAC(OffPolicyAlgorithm):
     """
 
     name = "dsac"
+    #: Metrics that describe the update but are not used by it; the divergence guard ignores
+    #: them (it judges the state and the quantities the update uses).
+    diagnostic_metrics = ("critic_loss",)
 
     def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
         super().__init__(cfg, obs_dim, act_low, act_high)
@@ -202,15 +216,15 @@ class DSAC(OffPolicyAlgorithm):
             actor_target=actor_target, critic_target=critic_target,
             actor_steps=state.actor_steps + jnp.asarray(do_actor, jnp.int32))
 
-        nll = 0.5 * ((y_q - q) / sigma) ** 2 + jnp.log(sigma)
         metrics = {
-            "critic_loss": jnp.mean(nll),  # Gaussian NLL of y_q, summed over critics' means
+            "critic_loss": gaussian_nll(y_q, q, sigma, cfg.epsilon),
             "td_error": jnp.mean(jnp.abs(y_q - q)),
             **actor_metrics,
         }
         for i in range(self.n_critics):
             metrics[f"q_mean_{i + 1}"] = jnp.mean(q[i])
             metrics[f"sigma_mean_{i + 1}"] = jnp.mean(sigma[i])
+            metrics[f"sigma_min_{i + 1}"] = jnp.min(sigma[i])
             metrics[f"b_{i + 1}"] = b[i]
             metrics[f"omega_{i + 1}"] = weight[i]
         return state._replace(step=state.step + 1), metrics

@@ -58,6 +58,21 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
         raise EnvError(f"env {env_id!r} needs a missing package: {exc}") from None
 
 
+def with_action_bounds(env: gym.Env, low, high) -> gym.Env:
+    """``env`` with a finite action space ``Box(low, high)`` declared on top of its own
+    (e.g. an unbounded one); actions are clipped to the box before they reach ``env``.
+    ``low``/``high``: scalars or arrays of the action shape. (gymnasium's ``ClipAction``
+    cannot do this: it declares the *inner* space's bounds, infinite here, and
+    ``RescaleAction`` refuses infinite bounds.)"""
+    shape = env.action_space.shape
+    lo = np.broadcast_to(np.asarray(low, np.float32), shape).copy()
+    hi = np.broadcast_to(np.asarray(high, np.float32), shape).copy()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise EnvError(f"with_action_bounds needs finite bounds with high > low; got {low}, {high}")
+    box = gym.spaces.Box(lo, hi, shape, np.float32)
+    return gym.wrappers.TransformAction(env, lambda a: np.clip(a, lo, hi), box)
+
+
 def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
     """Validate the spaces and return the :class:`EnvSpec`; raises :class:`EnvError`."""
     if not isinstance(action_space, gym.spaces.Box):
@@ -69,7 +84,8 @@ def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
         raise EnvError(
             f"env {env_id!r} has an unbounded action space (low={low.tolist()}, high={high.tolist()});"
-            " wrap it with gymnasium.wrappers.RescaleAction or ClipAction to give it finite bounds"
+            " dsact's policies act inside a finite box: declare the range the env should get"
+            " with dsact.envs.with_action_bounds(env, low, high) and pass that env instance"
         )
     if low.ndim != 1:
         raise EnvError(f"env {env_id!r} has a {low.ndim}-d action space; dsact needs a flat vector")

@@ -1,0 +1,199 @@
+"""Reliability figures: what happens to a run directory when things go wrong.
+
+    python benchmarks/reliability.py [--trials N] [--seed S] [--json]
+
+Runs small `dsact train` processes (Pendulum-v1, 32x32 networks, 60 iterations, a checkpoint
+every 10) and, for each case, checks the run directory against a reference run that went
+straight through. "rows lost" counts the reference's progress.csv rows (without the timing
+columns wall_s and eval_s) that are missing or different at the end; "intact" means a run
+that must be left alone has exactly its old files.
+
+Cases:
+  kill -9 during training        SIGKILL at a random moment of the run, then `--resume` (or
+                                 `--overwrite` when no checkpoint existed yet) to the end
+  kill -9 inside a checkpoint    the process dies half-way through writing a checkpoint, then
+                                 `--resume`
+  SIGINT, then resume            checkpoint and exit 130, then `--resume`; rows logged before
+                                 the stop must survive (later ones differ from the reference:
+                                 the stop's checkpoint restarts the episodes)
+  second run, same directory     started while the first runs: must exit 2; the first's rows
+  train into a finished run      must exit 2; the old run stays intact
+  resume to a smaller total      must exit 2; the run stays intact
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ITER, CKPT = 60, 10
+BASE = ["--env", "Pendulum-v1", "--iterations", str(ITER), "--checkpoint-every", str(CKPT),
+        "--hidden-sizes", "32", "32", "--batch-size", "32", "--warmup", "200",
+        "--eval-every", "10", "--eval-episodes", "2", "--no-tensorboard", "--no-progress",
+        "--seed", "7"]
+
+
+def dsact(*args, env=None, wait=True):
+    cmd = [sys.executable, "-m", "dsact", *args]
+    if not wait:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=env)
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+
+
+def rows(run: Path) -> list[dict]:
+    path = run / "progress.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")}
+                for r in csv.DictReader(f)]
+
+
+def lost(reference: list[dict], got: list[dict]) -> int:
+    return sum(1 for i, r in enumerate(reference) if i >= len(got) or got[i] != r)
+
+
+def snapshot(run: Path) -> dict[str, bytes]:
+    return {p.relative_to(run).as_posix(): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def train(out: Path, name: str, *extra, env=None, wait=True):
+    return dsact("train", *BASE, "--out", str(out), "--run-name", name, *extra, env=env, wait=wait)
+
+
+def finish(run: Path) -> str:
+    """Bring a broken run to its end: resume from a checkpoint, or start over without one."""
+    if (run / "checkpoints").is_dir() and any((run / "checkpoints").glob("ckpt_*.msgpack")):
+        p = dsact("train", "--resume", str(run))
+        how = "resume"
+    else:
+        p = train(run.parent, run.name, "--overwrite")
+        how = "overwrite (no checkpoint yet)"
+    if p.returncode != 0:
+        raise RuntimeError(f"{how} failed: {p.stderr[-500:]}")
+    return how
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=5, help="trials of each kill case")
+    ap.add_argument("--seed", type=int, default=0, help="seeds the kill times")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    rnd = random.Random(args.seed)
+    work = Path(tempfile.mkdtemp(prefix="dsact-reliability-"))
+    results = []
+
+    def record(case, trials, failures, rows_lost, note):
+        results.append({"case": case, "trials": trials, "failures": failures,
+                        "rows_lost": rows_lost, "note": note})
+        if not args.json:
+            print(f"{case:34s} trials {trials:2d}  failures {failures}  rows lost {rows_lost}"
+                  f"  {note}", flush=True)
+
+    try:
+        t0 = time.perf_counter()
+        ref = train(work, "reference")
+        duration = time.perf_counter() - t0
+        assert ref.returncode == 0, ref.stderr
+        reference = rows(work / "reference")
+        assert len(reference) == ITER // 10
+
+        # kill -9 at a random moment
+        fails, total_lost, hows = 0, 0, {}
+        for k in range(args.trials):
+            name = f"kill{k}"
+            p = train(work, name, wait=False)
+            time.sleep(rnd.uniform(0.0, duration))
+            p.send_signal(signal.SIGKILL)
+            p.wait()
+            how = finish(work / name) if p.returncode != 0 else "finished before the kill"
+            hows[how] = hows.get(how, 0) + 1
+            n = lost(reference, rows(work / name))
+            total_lost += n
+            fails += n > 0
+        record("kill -9 during training", args.trials, fails, total_lost,
+               "; ".join(f"{v}x {k}" for k, v in sorted(hows.items())))
+
+        # kill -9 half-way through a checkpoint write
+        fails, total_lost = 0, 0
+        for k in range(args.trials):
+            name = f"ckptkill{k}"
+            at = CKPT * rnd.randint(1, ITER // CKPT)
+            env = {**os.environ, "DSACT_TEST_KILL_IN_CHECKPOINT": str(at)}
+            p = train(work, name, env=env)
+            ok = p.returncode == 137
+            finish(work / name)
+            n = lost(reference, rows(work / name))
+            total_lost += n
+            fails += (n > 0) or not ok
+        record("kill -9 inside a checkpoint write", args.trials, fails, total_lost,
+               "torn temp file ignored, previous checkpoint resumed")
+
+        # SIGINT then resume
+        fails, total_lost = 0, 0
+        for k in range(args.trials):
+            name = f"sigint{k}"
+            p = train(work, name, wait=False)
+            time.sleep(rnd.uniform(0.3, 1.0) * duration)
+            p.send_signal(signal.SIGINT)
+            p.communicate()
+            before = rows(work / name)
+            if p.returncode not in (0, 130):
+                fails += 1
+            if p.returncode == 130:
+                finish(work / name)
+            after = rows(work / name)
+            # The SIGINT checkpoint restarts the episodes at another iteration than a straight
+            # run would, so rows after it differ from the reference; none logged may be lost.
+            n = lost(before, after)
+            total_lost += n
+            fails += n > 0 or len(after) != ITER // 10
+        record("SIGINT, then resume", args.trials, fails, total_lost,
+               "exit 130 with a checkpoint; rows logged before the stop kept, run completed")
+
+        # a second run into the same directory while the first runs
+        first = train(work, "dup", wait=False)
+        while not (work / "dup" / "config.json").exists() and first.poll() is None:
+            time.sleep(0.05)
+        second = train(work, "dup", "--seed", "8")
+        first.communicate()
+        n = lost(reference, rows(work / "dup"))
+        record("second run, same directory", 1, int(second.returncode != 2 or n > 0), n,
+               f"second exits {second.returncode}: {second.stderr.strip()[:60]}...")
+
+        # train into a finished run; resume to a smaller total
+        before = snapshot(work / "reference")
+        again = train(work, "reference", "--seed", "8")
+        intact = snapshot(work / "reference") == before
+        record("train into a finished run", 1, int(again.returncode != 2 or not intact),
+               lost(reference, rows(work / "reference")),
+               f"exit {again.returncode}, old run {'intact' if intact else 'CHANGED'}")
+        smaller = dsact("train", "--resume", str(work / "reference"), "--iterations", "20")
+        intact = snapshot(work / "reference") == before
+        record("resume to a smaller total", 1, int(smaller.returncode != 2 or not intact),
+               lost(reference, rows(work / "reference")),
+               f"exit {smaller.returncode}, run {'intact' if intact else 'CHANGED'}")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if args.json:
+        print(json.dumps(results))
+    else:
+        total = sum(r["rows_lost"] for r in results)
+        print(f"rows lost in all: {total}; failures in all: {sum(r['failures'] for r in results)}")
+
+
+if __name__ == "__main__":
+    main()
