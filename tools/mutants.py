@@ -1,0 +1,455 @@
+"""Mutation testing of the maths: do the tests fail when a formula is wrong?
+
+    python tools/mutants.py [--module NAME ...] [--only ID ...] [--list] [--json FILE]
+    make mutants
+
+Each mutant below is one named, plausible mistake in the maths modules (a sign flip, a
+swapped min/max, a dropped term, an off-by-one in the policy delay, y_q and y_z swapped, a
+wrong discount, ...), written as an exact piece of source and its replacement. For each
+mutant the tool copies ``src/dsact`` into a scratch directory, applies the one change, and
+runs that module's tests (``TESTS``) against the copy (``PYTHONPATH`` puts it ahead of the
+installed package; checked before the first mutant). A mutant is **killed** when the tests
+fail (or time out), **survives** when they pass. The unmutated tree must pass first.
+
+Prints one line per mutant and a table per module (generated / killed / survived), and exits
+1 if any mutant of the DSAC family's update survives. Equivalent mutants (changes that cannot
+alter behaviour) are not listed; ``EXPLAINED`` documents the ones we keep for the record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "dsact"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    module: str        # path under src/dsact
+    old: str           # must occur exactly once in the module
+    new: str
+    what: str
+
+
+def M(id, module, old, new, what):
+    return Mutant(id, module, old, new, what)
+
+
+DSAC = "algos/dsac.py"
+BASE = "algos/base.py"
+SAC = "algos/sac.py"
+TD3 = "algos/td3.py"
+ONP = "algos/onpolicy.py"
+NETS = "networks.py"
+REPLAY = "replay.py"
+METRICS = "experiments/metrics.py"
+EVAL = "evaluate.py"
+
+MUTANTS = [
+    # --- the DSAC family's update: targets ---------------------------------------------------
+    M("dsac-argmax-target", DSAC, "i_bar = jnp.argmin(q_next, axis=0)",
+      "i_bar = jnp.argmax(q_next, axis=0)", "the larger target critic builds the targets"),
+    M("dsac-no-sample-clip", DSAC,
+      "z_min = q_min + jnp.clip(noise, -cfg.target_sample_clip, cfg.target_sample_clip) * std_min",
+      "z_min = q_min + noise * std_min", "the target sample's noise is not clipped"),
+    M("dsac-yz-other-critic-std", DSAC, "std_min = jnp.take_along_axis(std_next, i_bar[None], axis=0)[0]",
+      "std_min = std_next[0]", "y_z takes sigma from critic 1, not from the critic i_bar"),
+    M("dsac-no-terminal", DSAC, "discount = cfg.gamma * (1.0 - terminated)",
+      "discount = cfg.gamma", "terminal states bootstrap"),
+    M("dsac-discount-squared", DSAC, "discount = cfg.gamma * (1.0 - terminated)",
+      "discount = cfg.gamma ** 2 * (1.0 - terminated)", "wrong discount"),
+    M("dsac-yq-entropy-sign", DSAC, "y_q = reward + discount * (q_min - alpha * next_logp)",
+      "y_q = reward + discount * (q_min + alpha * next_logp)", "y_q: entropy bonus sign flipped"),
+    M("dsac-yq-no-entropy", DSAC, "y_q = reward + discount * (q_min - alpha * next_logp)",
+      "y_q = reward + discount * q_min", "y_q: entropy bonus dropped"),
+    M("dsac-yz-is-yq", DSAC, "y_z = reward + discount * (z_min - alpha * next_logp)",
+      "y_z = reward + discount * (q_min - alpha * next_logp)", "y_z without the sampled return"),
+    M("dsac-yz-entropy-sign", DSAC, "y_z = reward + discount * (z_min - alpha * next_logp)",
+      "y_z = reward + discount * (z_min + alpha * next_logp)", "y_z: entropy bonus sign flipped"),
+    M("dsac-no-reward", DSAC, "y_q = reward + discount * (q_min - alpha * next_logp)",
+      "y_q = discount * (q_min - alpha * next_logp)", "y_q: reward dropped"),
+    M("dsac-target-online-actor", DSAC, "            state.actor_target, batch.next_obs, k_act,",
+      "            state.actor, batch.next_obs, k_act,", "a' from the online actor, not the target"),
+    M("dsac-target-online-critic", DSAC,
+      "            state.critic_target, batch.next_obs, next_act, self.cfg.activation)",
+      "            state.critic, batch.next_obs, next_act, self.cfg.activation)",
+      "targets from the online critics"),
+    M("dsac-target-alpha-log", DSAC,
+      "        return self.soft_targets(q_next, std_next, next_logp, batch.reward, batch.terminated,\n"
+      "                                 jnp.exp(state.log_alpha), noise)",
+      "        return self.soft_targets(q_next, std_next, next_logp, batch.reward, batch.terminated,\n"
+      "                                 state.log_alpha, noise)", "targets use log alpha as alpha"),
+    # --- moving averages, bound and weight ---------------------------------------------------
+    M("dsac-tau-swapped", DSAC,
+      "m = jnp.where(first, batch_mean, tau * batch_mean + (1 - tau) * state.sigma_mean)",
+      "m = jnp.where(first, batch_mean, (1 - tau) * batch_mean + tau * state.sigma_mean)",
+      "moving average of E[sigma] with tau and 1 - tau swapped"),
+    M("dsac-tau-swapped-sq", DSAC,
+      "m2 = jnp.where(first, batch_sq, tau * batch_sq + (1 - tau) * state.sigma_sq_mean)",
+      "m2 = jnp.where(first, batch_sq, (1 - tau) * batch_sq + tau * state.sigma_sq_mean)",
+      "moving average of E[sigma^2] with tau and 1 - tau swapped"),
+    M("dsac-first-batch-off", DSAC, "first = state.step == 0", "first = state.step == 1",
+      "the averages do not start from the first batch"),
+    M("dsac-sq-of-mean", DSAC, "batch_sq = jnp.mean(sigma**2, axis=-1)",
+      "batch_sq = jnp.mean(sigma, axis=-1) ** 2", "E[sigma]^2 in place of E[sigma^2]"),
+    M("dsac-bound-from-sq", DSAC, "b = cfg.xi * sigma_mean  #", "b = cfg.xi * sigma_sq_mean  #",
+      "b from E[sigma^2]"),
+    M("dsac-omega-official-in-paper", DSAC,
+      'omega = sigma_sq_mean if cfg.critic_loss == "paper" else sigma_mean**2',
+      "omega = sigma_mean**2", "the paper's omega replaced by the official m^2"),
+    M("dsac-omega-paper-in-official", DSAC,
+      'omega = sigma_sq_mean if cfg.critic_loss == "paper" else sigma_mean**2',
+      "omega = sigma_sq_mean", "the official omega replaced by the paper's"),
+    M("dsac-no-eps-omega", DSAC, "return b, omega + cfg.epsilon_omega", "return b, omega",
+      "eps_omega dropped"),
+    M("dsac-v1-adaptive-bound", DSAC,
+      "return jnp.full_like(sigma_mean, cfg.fixed_bound), jnp.ones_like(sigma_mean)",
+      "return cfg.xi * sigma_mean, jnp.ones_like(sigma_mean)",
+      "without the adjustment, the bound still adapts"),
+    M("dsac-v1-weighted", DSAC,
+      "return jnp.full_like(sigma_mean, cfg.fixed_bound), jnp.ones_like(sigma_mean)",
+      "return jnp.full_like(sigma_mean, cfg.fixed_bound), sigma_sq_mean + 0.1",
+      "without the adjustment, the gradient is still weighted"),
+    # --- critic surrogate --------------------------------------------------------------------
+    M("dsac-evs-swapped", DSAC, "y_mean = y_q if cfg.expected_value_substitution else y_z",
+      "y_mean = y_z if cfg.expected_value_substitution else y_q", "y_q and y_z swapped in the mean term"),
+    M("dsac-no-clip", DSAC, "clipped = jnp.clip(y_z, q_d - b, q_d + b)", "clipped = y_z",
+      "the sampled return is not clipped"),
+    M("dsac-clip-yq", DSAC, "clipped = jnp.clip(y_z, q_d - b, q_d + b)",
+      "clipped = jnp.clip(y_q, q_d - b, q_d + b)", "the variance term clips y_q"),
+    M("dsac-mean-sign", DSAC, "mean_coef = -(y_mean - q_d) / (s_d**2 + eps)",
+      "mean_coef = (y_mean - q_d) / (s_d**2 + eps)", "mean gradient sign flipped"),
+    M("dsac-mean-no-eps", DSAC, "mean_coef = -(y_mean - q_d) / (s_d**2 + eps)",
+      "mean_coef = -(y_mean - q_d) / s_d**2", "epsilon dropped from the mean term"),
+    M("dsac-mean-sigma-power", DSAC, "mean_coef = -(y_mean - q_d) / (s_d**2 + eps)",
+      "mean_coef = -(y_mean - q_d) / (s_d + eps)", "sigma instead of sigma^2 in the mean term"),
+    M("dsac-var-sign", DSAC, "var_coef = -((clipped - q_d) ** 2 - s_d**2) / (s_d**3 + eps)",
+      "var_coef = ((clipped - q_d) ** 2 - s_d**2) / (s_d**3 + eps)", "variance gradient sign flipped"),
+    M("dsac-var-plus", DSAC, "var_coef = -((clipped - q_d) ** 2 - s_d**2) / (s_d**3 + eps)",
+      "var_coef = -((clipped - q_d) ** 2 + s_d**2) / (s_d**3 + eps)", "variance term: + sigma^2"),
+    M("dsac-var-power", DSAC, "var_coef = -((clipped - q_d) ** 2 - s_d**2) / (s_d**3 + eps)",
+      "var_coef = -((clipped - q_d) ** 2 - s_d**2) / (s_d**2 + eps)", "sigma^2 for sigma^3"),
+    M("dsac-eps-always", DSAC, "eps = cfg.epsilon if cfg.variance_adjustment else 0.0",
+      "eps = cfg.epsilon", "DSACv1 gets the epsilon too"),
+    M("dsac-eps-never", DSAC, "eps = cfg.epsilon if cfg.variance_adjustment else 0.0",
+      "eps = 0.0", "DSAC-T loses the epsilon"),
+    M("dsac-no-weight", DSAC, "return jnp.sum(weight[:, 0] * jnp.mean(per_sample, axis=-1))",
+      "return jnp.sum(jnp.mean(per_sample, axis=-1))", "the weight omega dropped"),
+    M("dsac-2025-ratio-clip", DSAC,
+      "ratio = jnp.clip(sg(weight - cfg.epsilon_omega) / (s_d**2 + cfg.epsilon), 0.1, 10.0)",
+      "ratio = jnp.clip(sg(weight - cfg.epsilon_omega) / (s_d**2 + cfg.epsilon), 0.01, 100.0)",
+      "official-2025: wrong clamp of the ratio weight"),
+    M("dsac-2025-var-sign", DSAC,
+      "var_coef = (s_d**2 - huber(q_d - clipped, delta)) / (s_d + cfg.epsilon)",
+      "var_coef = (huber(q_d - clipped, delta) - s_d**2) / (s_d + cfg.epsilon)",
+      "official-2025: variance term sign flipped"),
+    M("dsac-huber-quadratic", DSAC, "return jnp.where(a < delta, 0.5 * x**2, delta * (a - 0.5 * delta))",
+      "return 0.5 * x**2", "Huber loss without its linear part"),
+    # --- actor, temperature, targets, delay --------------------------------------------------
+    M("dsac-actor-max", DSAC, "q_min = jnp.min(q, axis=0)  # the twin minimum",
+      "q_min = jnp.max(q, axis=0)", "the actor maximises max(Q1, Q2)"),
+    M("dsac-actor-first-critic", DSAC, "q_min = jnp.min(q, axis=0)  # the twin minimum",
+      "q_min = q[0]", "the actor sees critic 1 only"),
+    M("dsac-actor-sign", DSAC, "return jnp.mean(alpha * logp - q_min), logp",
+      "return jnp.mean(alpha * logp + q_min), logp", "the actor minimises Q"),
+    M("dsac-actor-no-alpha", DSAC, "return jnp.mean(alpha * logp - q_min), logp",
+      "return jnp.mean(logp - q_min), logp", "the actor's entropy term without alpha"),
+    M("dsac-actor-entropy-sign", DSAC, "return jnp.mean(alpha * logp - q_min), logp",
+      "return jnp.mean(-alpha * logp - q_min), logp", "the actor minimises entropy"),
+    M("dsac-alpha-sign", DSAC, "alpha_grad = -jnp.mean(logp + self.target_entropy)",
+      "alpha_grad = jnp.mean(logp + self.target_entropy)", "temperature gradient sign flipped"),
+    M("dsac-alpha-target-sign", DSAC, "alpha_grad = -jnp.mean(logp + self.target_entropy)",
+      "alpha_grad = -jnp.mean(logp - self.target_entropy)", "target entropy with the wrong sign"),
+    M("dsac-target-entropy", DSAC, "-float(self.act_dim) if cfg.target_entropy is None",
+      "-0.5 * float(self.act_dim) if cfg.target_entropy is None", "target entropy -dim(A)/2"),
+    M("dsac-actor-alpha-log", DSAC,
+      "        cfg = self.cfg\n        alpha = jnp.exp(state.log_alpha)\n\n        def actor_loss(actor):",
+      "        cfg = self.cfg\n        alpha = state.log_alpha\n\n        def actor_loss(actor):",
+      "the actor uses log alpha as alpha"),
+    M("dsac-init-log-alpha", DSAC, "log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)",
+      "log_alpha = jnp.asarray(0.0, jnp.float32)", "init_log_alpha ignored"),
+    M("dsac-update-order-swapped", DSAC,
+      "actor_critic = critic if cfg.sequential_updates else state.critic",
+      "actor_critic = state.critic if cfg.sequential_updates else critic",
+      "the update-order switch does the opposite"),
+    M("dsac-polyak-old-critic", DSAC, "polyak(cfg.tau, state.critic_target, critic)),",
+      "polyak(cfg.tau, state.critic_target, state.critic)),",
+      "critic targets follow the critics from before the step"),
+    M("dsac-polyak-old-actor", DSAC, "lambda: (polyak(cfg.tau, state.actor_target, actor),",
+      "lambda: (polyak(cfg.tau, state.actor_target, state.actor),",
+      "the actor target follows the actor from before the step"),
+    M("dsac-targets-every-step", DSAC,
+      "        actor_target, critic_target = self.branch(\n            do_actor,",
+      "        actor_target, critic_target = self.branch(\n            True,",
+      "targets updated on every iteration, not with the delayed actor"),
+    M("dsac-sigma-avg-no-stopgrad", DSAC,
+      "m, m2 = self.update_sigma_averages(state, jax.lax.stop_gradient(sigma))",
+      "m, m2 = self.update_sigma_averages(state, sigma)", "gradient through b and omega"),
+    M("polyak-swapped", BASE, "lambda t, p: (1.0 - tau) * t + tau * p",
+      "lambda t, p: tau * t + (1.0 - tau) * p", "Polyak with tau and 1 - tau swapped"),
+    M("delay-off-by-one", BASE, "return state.step % self.cfg.policy_delay == 0",
+      "return state.step % self.cfg.policy_delay == 1", "policy delay: actor on the odd steps"),
+    M("delay-phase-off-by-one", BASE, "return phase % self.cfg.policy_delay == 0",
+      "return phase % self.cfg.policy_delay == 1", "policy delay (host phase) off by one"),
+    M("adam-betas", BASE, "optax.adam(lr, b1=0.9, b2=0.999)", "optax.adam(lr, b1=0.5, b2=0.999)",
+      "Adam's beta1 not the paper's"),
+    M("host-act-no-clip", BASE, "log_std = np.clip(log_std, c.log_std_min, c.log_std_max)",
+      "log_std = log_std", "host acting without the log_std clamp"),
+    M("host-act-noise-scale", BASE, "u = mean + np.exp(log_std) * rng.standard_normal",
+      "u = mean + np.exp(2 * log_std) * rng.standard_normal", "host acting: variance as std"),
+    # --- SAC / RAC-SAC -------------------------------------------------------------------------
+    M("sac-target-max", SAC, "            return jnp.min(q, axis=0)\n",
+      "            return jnp.max(q, axis=0)\n", "SAC: max of the twins"),
+    M("rac-plus-std", SAC, "return jnp.mean(q, axis=0) - beta * jnp.std(q, axis=0)",
+      "return jnp.mean(q, axis=0) + beta * jnp.std(q, axis=0)", "RAC: mean + beta std"),
+    M("sac-entropy-sign", SAC, "soft = self.aggregate(q_next, beta) - jnp.exp(state.log_alpha) * next_logp",
+      "soft = self.aggregate(q_next, beta) + jnp.exp(state.log_alpha) * next_logp",
+      "SAC target: entropy sign"),
+    M("sac-no-terminal", SAC, "batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * soft",
+      "batch.reward + self.cfg.gamma * soft", "SAC: terminal states bootstrap"),
+    M("sac-alpha-sign", SAC, "alpha_grad = -jnp.mean(logp + self.target_entropy)  #",
+      "alpha_grad = jnp.mean(logp + self.target_entropy)  #", "SAC: temperature gradient sign"),
+    M("sac-actor-sign", SAC, "return jnp.mean(alpha * logp - self.aggregate(q, beta)), logp",
+      "return jnp.mean(alpha * logp + self.aggregate(q, beta)), logp", "SAC actor minimises Q"),
+    M("sac-polyak-target", SAC, "critic_target=polyak(cfg.tau, state.critic_target, state.critic),",
+      "critic_target=state.critic,", "SAC: hard target copy"),
+    M("rac-beta-not-input", SAC, "return obs if beta is None else jnp.concatenate([obs, beta[:, None]], axis=-1)",
+      "return obs if beta is None else jnp.concatenate([obs, 0.0 * beta[:, None]], axis=-1)",
+      "RAC: beta not fed to the networks"),
+    # --- TD3 / DDPG ----------------------------------------------------------------------------
+    M("td3-target-max", TD3, "* jnp.min(q_next, axis=0)", "* jnp.max(q_next, axis=0)",
+      "TD3: max of the twins"),
+    M("td3-no-noise-clip", TD3,
+      "eps = jnp.clip(cfg.target_noise * jax.random.normal(key, a.shape),\n"
+      "                       -cfg.target_noise_clip, cfg.target_noise_clip) * self.bounds[1]",
+      "eps = cfg.target_noise * jax.random.normal(key, a.shape) * self.bounds[1]",
+      "TD3: smoothing noise not clipped"),
+    M("td3-no-box-clip", TD3, "        return jnp.clip(a + eps, self.low, self.high)",
+      "        return a + eps", "TD3: smoothed target action leaves the box"),
+    M("td3-actor-sign", TD3, "return -jnp.mean(nets.q_values(first, obs, a, cfg.activation))",
+      "return jnp.mean(nets.q_values(first, obs, a, cfg.activation))", "TD3 actor minimises Q"),
+    M("td3-no-terminal", TD3, "y = batch.reward + self.cfg.gamma * (1.0 - batch.terminated) *",
+      "y = batch.reward + self.cfg.gamma *", "TD3: terminal states bootstrap"),
+    M("td3-exploration-scale", TD3,
+      "noise = self.cfg.exploration_noise * self.bounds[1] * jax.random.normal(key, a.shape)",
+      "noise = self.cfg.exploration_noise * jax.random.normal(key, a.shape)",
+      "TD3: exploration noise not scaled to the half-range"),
+    # --- on-policy -----------------------------------------------------------------------------
+    M("gae-no-lambda", ONP, "adv = d + gamma * lam * (1.0 - dn) * carry",
+      "adv = d + gamma * (1.0 - dn) * carry", "GAE without lambda"),
+    M("gae-through-done", ONP, "adv = d + gamma * lam * (1.0 - dn) * carry",
+      "adv = d + gamma * lam * carry", "GAE crosses episode ends"),
+    M("gae-delta-no-terminal", ONP, "delta = reward + gamma * (1.0 - terminated) * next_value - value",
+      "delta = reward + gamma * next_value - value", "TD residual bootstraps terminal states"),
+    M("ppo-clip-max", ONP, "return jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv))",
+      "return jnp.mean(jnp.maximum(ratio * adv, jnp.clip(ratio, 1 - eps, 1 + eps) * adv))",
+      "PPO: max instead of min (no pessimism)"),
+    M("cg-sign", ONP, "x, r = x + alpha * p, r - alpha * ap", "x, r = x - alpha * p, r - alpha * ap",
+      "conjugate gradient steps the wrong way"),
+    M("line-search-no-kl", ONP, "ok = (surr > base) & (kls <= max_kl) &",
+      "ok = (surr > base) &", "line search ignores the KL bound"),
+    M("kl-formula", ONP, "(var0 + (mean0 - mean1) ** 2) / (2 * var1) - 0.5",
+      "(var0 + (mean0 - mean1) ** 2) / var1 - 0.5", "Gaussian KL without the 1/2"),
+    # --- networks --------------------------------------------------------------------------------
+    M("nets-sigma-exp", NETS, "return out[..., 0], jax.nn.softplus(out[..., 1])",
+      "return out[..., 0], jnp.exp(out[..., 1])", "sigma = exp(raw), not softplus"),
+    M("nets-tanh-jacobian-sign", NETS,
+      "return jnp.sum(gauss - log_one_minus_tanh_sq(u) - jnp.log(half_range), axis=-1)",
+      "return jnp.sum(gauss + log_one_minus_tanh_sq(u) - jnp.log(half_range), axis=-1)",
+      "tanh Jacobian sign"),
+    M("nets-no-scale-jacobian", NETS,
+      "return jnp.sum(gauss - log_one_minus_tanh_sq(u) - jnp.log(half_range), axis=-1)",
+      "return jnp.sum(gauss - log_one_minus_tanh_sq(u), axis=-1)", "rescaling Jacobian dropped"),
+    M("nets-gauss-no-logstd", NETS, "gauss = -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)",
+      "gauss = -0.5 * z**2 - 0.5 * math.log(2 * math.pi)", "Gaussian log-density without log std"),
+    M("nets-squash-no-center", NETS, "return center + half_range * jnp.tanh(u)",
+      "return half_range * jnp.tanh(u)", "asymmetric bounds lose their centre"),
+    M("nets-log-std-unclamped", NETS, "return mean, jnp.clip(log_std, log_std_min, log_std_max)",
+      "return mean, log_std", "log_std not clamped"),
+    M("nets-tanh-identity", NETS, "return 2.0 * (_LOG_2 - u - jax.nn.softplus(-2.0 * u))",
+      "return 2.0 * (_LOG_2 - u - jax.nn.softplus(2.0 * u))", "log(1 - tanh^2) wrong"),
+    M("nets-init-bound", NETS, "bound = 1.0 / math.sqrt(n_in)", "bound = 1.0 / n_in",
+      "initialisation not torch's"),
+    M("nets-np-gelu", NETS, "return 0.5 * x * (1.0 + erf(x * np.float32(1.0 / math.sqrt(2.0))))",
+      "return 0.5 * x * (1.0 + erf(x * np.float32(1.0 / math.sqrt(3.0))))", "numpy GELU wrong"),
+    # --- replay ------------------------------------------------------------------------------------
+    M("replay-sample-unfilled", REPLAY, "idx = rng.integers(0, self.size, size=batch_size)",
+      "idx = rng.integers(0, self.size + 1, size=batch_size)", "samples an unfilled slot"),
+    M("replay-never-newest", REPLAY, "idx = rng.integers(0, self.size, size=batch_size)",
+      "idx = rng.integers(0, max(1, self.size - 1), size=batch_size)", "never samples the newest slot"),
+    M("replay-wrap-off-by-one", REPLAY, "idx = (self.pos + np.arange(n)) % self.capacity",
+      "idx = (self.pos + np.arange(n)) % max(1, self.capacity - 1)", "ring wraps one slot early"),
+    M("replay-pos", REPLAY, "self.pos = int((self.pos + n) % self.capacity)",
+      "self.pos = int((self.pos + n - 1) % self.capacity)", "write position off by one"),
+    M("replay-size", REPLAY, "self.size = int(min(self.capacity, self.size + n))",
+      "self.size = int(min(self.capacity, self.size + n + 1))", "size counts one too many"),
+    # --- metrics -------------------------------------------------------------------------------------
+    M("metrics-window", METRICS, "return np.flatnonzero(it > (1.0 - frac) * iterations)",
+      "return np.flatnonzero(it >= (1.0 - 2 * frac) * iterations)", "final window 20%"),
+    M("metrics-final-mean", METRICS, 'return float(np.max(np.asarray(progress["eval_return_mean"])[idx]))',
+      'return float(np.mean(np.asarray(progress["eval_return_mean"])[idx]))',
+      "average final return: mean, not max"),
+    M("metrics-bias-nan", METRICS, "vals = vals[np.isfinite(vals)]", "vals = vals",
+      "final bias: NaN rows not skipped"),
+    M("metrics-cost-with-eval", METRICS,
+      'train = np.asarray(progress["wall_s"]) - np.asarray(progress.get("eval_s", np.zeros(it.size)))',
+      'train = np.asarray(progress["wall_s"])', "cost includes evaluation time"),
+    M("metrics-cost-scale", METRICS, "return float((train[-1] - train[0]) / (it[-1] - it[0]) * 1000.0)",
+      "return float((train[-1] - train[0]) / (it[-1] - it[0]) * 100.0)", "cost per 100, not 1000"),
+    M("metrics-std-ddof", METRICS, "return mean, t * curves.std(axis=0, ddof=1) / math.sqrt(n)",
+      "return mean, t * curves.std(axis=0) / math.sqrt(n)", "confidence band with ddof 0"),
+    M("metrics-iqm-range", METRICS, "lo, hi = int(math.floor(0.25 * n)), int(math.ceil(0.75 * n))",
+      "lo, hi = 0, n", "IQM is the plain mean"),
+    M("metrics-ci-percentiles", METRICS,
+      "return float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))",
+      "return float(np.percentile(boots, 5)), float(np.percentile(boots, 95))", "90% interval"),
+    M("metrics-aligned-union", METRICS, "        common &= set(r.progress[\"iteration\"])",
+      "        common |= set(r.progress[\"iteration\"])", "curves aligned on the union"),
+    M("eval-soft-return-k0", EVAL, "out[t] = acc + alpha * logps[t]  # remove the k = 0 entropy term",
+      "out[t] = acc", "soft value keeps the k = 0 entropy term"),
+    M("eval-bias-first", EVAL, "diffs.append(np.asarray(q, np.float64)[:first] - true[:first])",
+      "diffs.append(np.asarray(q, np.float64) - true)", "bias over all states, not the first 200"),
+]
+
+#: Survivors that cannot change behaviour, with the reason (none at present).
+EXPLAINED: dict[str, str] = {}
+
+# Which tests run for which module: the fast maths tests, each able to catch that module's
+# mistakes (a mutant outside the DSAC update may need the trainer tests as well).
+_ALGO_UNIT = ["tests/test_critic_gradient.py", "tests/test_algorithm.py", "tests/test_dsac_maths.py"]
+_BASELINE_UNIT = ["tests/test_baselines.py", "-k", "not trains_through and not resume"]
+TESTS = {
+    DSAC: _ALGO_UNIT,
+    BASE: _ALGO_UNIT + ["tests/test_baselines.py::test_host_acting_is_the_same_policy_as_the_jitted_one"],
+    SAC: _BASELINE_UNIT,
+    TD3: _BASELINE_UNIT,
+    ONP: _BASELINE_UNIT,
+    NETS: ["tests/test_networks.py", "tests/test_critic_gradient.py", "tests/test_algorithm.py",
+           "tests/test_baselines.py::test_host_acting_is_the_same_policy_as_the_jitted_one"],
+    REPLAY: ["tests/test_replay.py"],
+    METRICS: ["tests/test_metrics.py", "tests/test_suite.py", "-k",
+              "final or bias or confidence or soft or metric or iqm or bootstrap or cost or aligned"],
+    EVAL: ["tests/test_metrics.py", "tests/test_suite.py", "-k", "bias or soft"],
+}
+#: Modules whose every mutant must be killed (the DSAC family's update).
+MUST_KILL = {DSAC, BASE}
+
+
+def run_tests(pythonpath: Path, tests: list[str], timeout: float) -> tuple[str, float]:
+    env = {**os.environ, "PYTHONPATH": str(pythonpath), "JAX_PLATFORMS": "cpu",
+           "MPLBACKEND": "Agg", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
+    # test files not written yet are left out (to measure a catalogue against older tests)
+    tests = [t for t in tests if not t.startswith("tests/") or (ROOT / t.split("::")[0]).exists()]
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
+    t = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return "timeout", time.perf_counter() - t
+    dt = time.perf_counter() - t
+    if p.returncode == 0:
+        return "passed", dt
+    if p.returncode == 1:
+        return "failed", dt
+    raise RuntimeError(f"pytest could not run {tests} (exit {p.returncode}):\n{p.stdout[-2000:]}"
+                       f"\n{p.stderr[-2000:]}")
+
+
+def scratch_copy(into: Path) -> Path:
+    dst = into / "src" / "dsact"
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(SRC, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    return into / "src"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--module", nargs="+", default=None, help="e.g. algos/dsac.py networks.py")
+    ap.add_argument("--only", nargs="+", default=None, help="mutant ids")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--timeout", type=float, default=600.0, help="seconds per mutant's tests")
+    ap.add_argument("--jobs", type=int, default=2, help="mutants tested at a time")
+    ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    args = ap.parse_args()
+    chosen = [m for m in MUTANTS if (args.module is None or m.module in args.module)
+              and (args.only is None or m.id in args.only)]
+    ids = [m.id for m in MUTANTS]
+    dup = {i for i in ids if ids.count(i) > 1}
+    if dup:
+        raise SystemExit(f"duplicate mutant ids: {sorted(dup)}")
+    for m in MUTANTS:  # every mutant must apply to today's source
+        n = (SRC / m.module).read_text().count(m.old)
+        if n != 1:
+            raise SystemExit(f"mutant {m.id}: its source text occurs {n} times in {m.module}"
+                             " (must be once); update the catalogue")
+    if args.list:
+        for m in chosen:
+            print(f"{m.id:32s} {m.module:24s} {m.what}")
+        return 0
+    t_start = time.perf_counter()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="dsact-mutants-") as tmp:
+        tmp = Path(tmp)
+        path = scratch_copy(tmp)
+        probe = subprocess.run([sys.executable, "-c", "import dsact; print(dsact.__file__)"],
+                               env={**os.environ, "PYTHONPATH": str(path)}, capture_output=True,
+                               text=True, cwd=ROOT)
+        if not probe.stdout.strip().startswith(str(path)):
+            raise SystemExit(f"the scratch copy is not what Python imports ({probe.stdout.strip()}"
+                             f" {probe.stderr.strip()[-300:]})")
+        modules = sorted({m.module for m in chosen})
+        for mod in modules:  # the unmutated tree must pass each module's tests
+            outcome, dt = run_tests(path, TESTS[mod], args.timeout)
+            if outcome != "passed":
+                raise SystemExit(f"the tests for {mod} do not pass on the unmutated tree ({outcome})")
+            print(f"baseline {mod}: passed in {dt:.0f} s", flush=True)
+        def one(job):
+            k, m = job
+            path = scratch_copy(tmp / f"w{k % args.jobs}")
+            target = path / "dsact" / m.module
+            target.write_text(target.read_text().replace(m.old, m.new))
+            outcome, dt = run_tests(path, TESTS[m.module], args.timeout)
+            status = "survived" if outcome == "passed" else "killed"
+            print(f"{status:8s} {m.id:32s} {m.module:24s} {dt:5.0f} s  {m.what}", flush=True)
+            return {"id": m.id, "module": m.module, "what": m.what, "status": status,
+                    "outcome": outcome, "seconds": round(dt, 1)}
+
+        # worker k % jobs owns scratch directory w<k % jobs>: jobs run in lock step batches
+        from concurrent.futures import ThreadPoolExecutor
+        jobs = list(enumerate(chosen))
+        with ThreadPoolExecutor(args.jobs) as pool:
+            for start in range(0, len(jobs), args.jobs):
+                results += list(pool.map(one, jobs[start:start + args.jobs]))
+    print()
+    print(f"{'module':24s} {'generated':>9s} {'killed':>7s} {'survived':>8s}")
+    for mod in sorted({r["module"] for r in results}):
+        rs = [r for r in results if r["module"] == mod]
+        k = sum(r["status"] == "killed" for r in rs)
+        print(f"{mod:24s} {len(rs):9d} {k:7d} {len(rs) - k:8d}")
+    killed = sum(r["status"] == "killed" for r in results)
+    print(f"{'all':24s} {len(results):9d} {killed:7d} {len(results) - killed:8d}"
+          f"   ({100 * killed / max(1, len(results)):.1f}% killed, {time.perf_counter() - t_start:.0f} s)")
+    survivors = [r for r in results if r["status"] == "survived"]
+    for r in survivors:
+        print(f"survivor: {r['id']} ({r['module']}): {r['what']}"
+              + (f" -- equivalent: {EXPLAINED[r['id']]}" if r["id"] in EXPLAINED else ""))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    bad = [r for r in survivors if r["module"] in MUST_KILL and r["id"] not in EXPLAINED]
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
