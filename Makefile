@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 RUN ?= runs/pendulum-dsac-t
 
-.PHONY: setup train test bench clean
+.PHONY: setup train test bench mutants reliability clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -21,9 +21,17 @@ train: setup
 test: setup
 	$(PY) -m pytest
 
+# Mutation testing of the maths (long: see README "Tests"); exits 1 if a mutant of the
+# DSAC family's update survives.
+mutants: setup
+	$(PY) tools/mutants.py --json mutants.json
+
+reliability: setup
+	$(PY) benchmarks/reliability.py
+
 bench: setup
 	$(VENV)/bin/dsact bench learner --obs-dim 376 --act-dim 17 --json
 	$(VENV)/bin/dsact bench learner --obs-dim 17 --act-dim 6 --json
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache mutants.json

@@ -2,15 +2,17 @@
 
     python benchmarks/reliability.py [--trials N] [--seed S] [--json]
 
-Runs small `dsact train` processes (Pendulum-v1, 32x32 networks, 60 iterations, a checkpoint
-every 10) and, for each case, checks the run directory against a reference run that went
+Runs small `dsact train` processes (Pendulum-v1, 32x32 networks, 100 iterations, a
+checkpoint every 10) and, for each case, checks the run directory against a reference run that went
 straight through. "rows lost" counts the reference's progress.csv rows (without the timing
 columns wall_s and eval_s) that are missing or different at the end; "intact" means a run
 that must be left alone has exactly its old files.
 
 Cases:
-  kill -9 during training        SIGKILL at a random moment of the run, then `--resume` (or
-                                 `--overwrite` when no checkpoint existed yet) to the end
+  kill -9 during training        SIGKILL at a random moment of the training (uniform between
+                                 the first checkpoint and the reference run's end), then
+                                 `--resume` to the end
+  kill -9 at start-up            SIGKILL before the first checkpoint, then `--overwrite`
   kill -9 inside a checkpoint    the process dies half-way through writing a checkpoint, then
                                  `--resume`
   SIGINT, then resume            checkpoint and exit 130, then `--resume`; rows logged before
@@ -36,7 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ITER, CKPT = 60, 10
+ITER, CKPT = 100, 10
 BASE = ["--env", "Pendulum-v1", "--iterations", str(ITER), "--checkpoint-every", str(CKPT),
         "--hidden-sizes", "32", "32", "--batch-size", "32", "--warmup", "200",
         "--eval-every", "10", "--eval-episodes", "2", "--no-tensorboard", "--no-progress",
@@ -103,29 +105,47 @@ def main() -> None:
             print(f"{case:34s} trials {trials:2d}  failures {failures}  rows lost {rows_lost}"
                   f"  {note}", flush=True)
 
+    def first_checkpoint(proc, run: Path) -> float | None:
+        """Wait for the run's first checkpoint; the time it appeared, or None if it ended."""
+        while proc.poll() is None:
+            if (run / "checkpoints").is_dir() and any((run / "checkpoints").glob("ckpt_*.msgpack")):
+                return time.perf_counter()
+            time.sleep(0.02)
+        return None
+
     try:
-        t0 = time.perf_counter()
-        ref = train(work, "reference")
-        duration = time.perf_counter() - t0
-        assert ref.returncode == 0, ref.stderr
+        ref = train(work, "reference", wait=False)
+        t_first = first_checkpoint(ref, work / "reference")
+        ref.communicate()
+        training = time.perf_counter() - t_first  # from the first checkpoint to the end
+        assert ref.returncode == 0
         reference = rows(work / "reference")
         assert len(reference) == ITER // 10
 
-        # kill -9 at a random moment
-        fails, total_lost, hows = 0, 0, {}
-        for k in range(args.trials):
-            name = f"kill{k}"
-            p = train(work, name, wait=False)
-            time.sleep(rnd.uniform(0.0, duration))
-            p.send_signal(signal.SIGKILL)
-            p.wait()
-            how = finish(work / name) if p.returncode != 0 else "finished before the kill"
-            hows[how] = hows.get(how, 0) + 1
-            n = lost(reference, rows(work / name))
-            total_lost += n
-            fails += n > 0
-        record("kill -9 during training", args.trials, fails, total_lost,
-               "; ".join(f"{v}x {k}" for k, v in sorted(hows.items())))
+        def kill_case(case, start_after_checkpoint: bool):
+            fails, total_lost, hows = 0, 0, {}
+            for k in range(args.trials):
+                name = f"{case.split()[-1]}{k}"
+                p = train(work, name, wait=False)
+                if start_after_checkpoint:
+                    first_checkpoint(p, work / name)
+                    time.sleep(rnd.uniform(0.0, training))
+                else:
+                    while not (work / name / "config.json").exists() and p.poll() is None:
+                        time.sleep(0.02)
+                    time.sleep(rnd.uniform(0.0, 1.0))
+                p.send_signal(signal.SIGKILL)
+                p.communicate()
+                how = finish(work / name) if p.returncode != 0 else "finished before the kill"
+                hows[how] = hows.get(how, 0) + 1
+                n = lost(reference, rows(work / name))
+                total_lost += n
+                fails += n > 0
+            record(case, args.trials, fails, total_lost,
+                   "; ".join(f"{v}x {k}" for k, v in sorted(hows.items())))
+
+        kill_case("kill -9 during training", True)
+        kill_case("kill -9 at start-up", False)
 
         # kill -9 half-way through a checkpoint write
         fails, total_lost = 0, 0
@@ -147,7 +167,8 @@ def main() -> None:
         for k in range(args.trials):
             name = f"sigint{k}"
             p = train(work, name, wait=False)
-            time.sleep(rnd.uniform(0.3, 1.0) * duration)
+            first_checkpoint(p, work / name)
+            time.sleep(rnd.uniform(0.0, 0.8) * training)
             p.send_signal(signal.SIGINT)
             p.communicate()
             before = rows(work / name)

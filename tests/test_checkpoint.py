@@ -94,14 +94,14 @@ class _Boom:
         return (os.system, ("touch PWNED_BY_PICKLE",))
 
 
-def test_pickle_payload_does_not_execute(tmp_path):
+def test_pickle_payload_does_not_execute(tmp_path, monkeypatch):
     run = tmp_path / "run"
     t = Trainer(build_config(iterations=10, **HP), run)
     t.run(10)
     t.close()
     ckpt = list_checkpoints(run)[-1]
     ckpt.write_bytes(pickle.dumps(_Boom()))
-    os.chdir(tmp_path)
+    monkeypatch.chdir(tmp_path)  # where the payload would write; restored after the test
     with pytest.raises(FileFormatError, match="not a dsact file"):
         Trainer.resume(run)
     assert not (tmp_path / "PWNED_BY_PICKLE").exists()
@@ -160,13 +160,20 @@ def test_divergence_stops_with_iteration_and_keeps_last_checkpoint(tmp_path):
     from dsact.train import TrainingDivergedError
 
     run = tmp_path / "run"
-    hp = {**HP, "checkpoint_every": 10, "eval_every": 10}
-    t = Trainer(build_config(iterations=40, reward_scale=1e30, **hp), run)
-    with pytest.raises(TrainingDivergedError, match=r"diverged at iteration \d+: non-finite"):
-        t.run(40)
+    # learning rates that blow up within a few dozen updates, checkpoints every iteration
+    hp = {**HP, "checkpoint_every": 1, "keep_checkpoints": 1000, "eval_every": 1000}
+    t = Trainer(build_config(iterations=400, reward_scale=1e6, critic_lr=100.0, actor_lr=100.0,
+                             alpha_lr=100.0, **hp), run)
+    with pytest.raises(TrainingDivergedError, match=r"diverged at iteration (\d+): ") as exc:
+        t.run(400)
     t.close()
-    for ckpt in list_checkpoints(run):  # whatever was checkpointed before is intact and loadable
-        load_arrays(ckpt)
+    ckpts = list_checkpoints(run)
+    assert ckpts, "the run diverged before its first checkpoint: the test checks nothing"
+    assert str(ckpts[-1]) in str(exc.value)  # the message names the last good checkpoint
+    for ckpt in ckpts:  # every checkpoint written before is intact, loadable and finite
+        arrays, _ = load_arrays(ckpt)
+        assert all(np.all(np.isfinite(a)) for k, a in arrays.items()
+                   if k.startswith("state/") and a.dtype.kind == "f")
 
 
 def test_unwritable_output_directory_is_refused_before_training(tmp_path, capsys):

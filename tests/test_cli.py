@@ -84,3 +84,38 @@ def test_bench_learner_json(capsys):
         assert res[k] > 0, k
     assert res["roofline_fraction"] == pytest.approx(
         res["iterations_per_s"] * res["flops_per_iteration"] / (res["matmul_gflops"] * 1e9), rel=0.02)
+    # the FLOP count is that of the matmuls JAX traces for the update (actor step every 2nd)
+    assert res["flops_per_iteration"] == _traced_matmul_flops(5, 2, 256)
+
+
+def _traced_matmul_flops(obs_dim, act_dim, batch):
+    """2 x M x N x K of every dot_general in the jaxpr of DSAC-T's update, averaged over the
+    two positions of the policy-delay cycle: an independent count of what bench reports."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from dsact.algos import DSAC, Batch
+    from dsact.config import build_config
+
+    algo = DSAC(build_config(algo="dsac-t").algo, obs_dim, -np.ones(act_dim), np.ones(act_dim))
+    state = algo.init(jax.random.PRNGKey(0))
+    z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
+    b = Batch(z(batch, obs_dim), z(batch, act_dim), z(batch), z(batch, obs_dim), z(batch))
+
+    def count(jaxpr):
+        total = 0
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "dot_general":
+                (contract, _), _ = eqn.params["dimension_numbers"]
+                k = int(np.prod([eqn.invars[0].aval.shape[i] for i in contract]))
+                total += 2 * int(np.prod(eqn.outvars[0].aval.shape)) * k
+            for p in eqn.params.values():
+                inner = getattr(p, "jaxpr", p)
+                if hasattr(inner, "eqns"):
+                    total += count(inner)
+        return total
+
+    per_phase = [count(jax.make_jaxpr(lambda s, x, p=p: algo._step(s, x, phase=p))(state, b).jaxpr)
+                 for p in (0, 1)]
+    return int(sum(per_phase) / 2)

@@ -1,4 +1,4 @@
-"""The critic surrogate's gradient equals the paper's closed form (eq. scale_return_gradient),
+"""The critic surrogate's gradient equals the paper's closed form (eq. (8) of docs/algorithm.md),
 and the authors' code's formulas for the `official` variants, on random inputs."""
 
 
@@ -44,7 +44,7 @@ def _autodiff(algo, q, sigma, y_q, y_z, m, m2):
 
 
 def _paper_closed_form(q, sigma, y_mean, y_z, b, weight, eps):
-    """eq. scale_return_gradient, written from the paper: d/dQ_i and d/dsigma_i of the
+    """eq. (8) of docs/algorithm.md, written from the paper: d/dQ_i and d/dsigma_i of the
     expectation (batch mean) for each critic i."""
     b, weight = b[:, None], weight[:, None]
     clipped = np.clip(y_z, q - b, q + b)
@@ -113,7 +113,7 @@ def test_without_variance_adjustment_fixed_bound_and_no_weight():
     q, sigma, y_q, y_z, m, m2 = _inputs(6)
     y_z = y_q + np.random.default_rng(1).normal(0, 30, B)  # beyond b = 20 sometimes
     gq, gs = _autodiff(_algo(algo="dsac-t-no-va"), q, sigma, y_q, y_z, m, m2)
-    # eq. revised_gradient: b = 20, no omega, plain 1/sigma^2 and 1/sigma^3 denominators.
+    # DSACv1 (eq. (8) without the adjustment): b = 20, no omega, plain 1/sigma^2 and 1/sigma^3 denominators.
     eq, es = _paper_closed_form(q, sigma, y_q, y_z, np.full(N, 20.0), np.ones(N), 0.0)
     np.testing.assert_allclose(gq, eq, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(gs, es, rtol=1e-10, atol=1e-14)
@@ -132,24 +132,31 @@ def test_dsacv1_is_eq_clipped_gradient():
 
 
 def test_gradient_reaches_network_parameters_through_q_and_sigma():
-    """Chain rule through the critic networks: grad_theta = dL/dQ dQ/dtheta + dL/dsigma dsigma/dtheta."""
+    """The parameter gradient of the surrogate is the paper's closed form chained through
+    the networks: grad_theta = sum_i dJ/dQ_i dQ_i/dtheta + dJ/dsigma_i dsigma_i/dtheta, with
+    dJ/dQ and dJ/dsigma written from the paper (not from the surrogate)."""
     from dsact import networks as nets
 
     algo = _algo(algo="dsac-t", hidden_sizes=(16, 16))
     state = algo.init(jax.random.PRNGKey(0))
     r = np.random.default_rng(0)
-    obs, act = jnp.asarray(r.normal(size=(B, 3)), jnp.float32), jnp.asarray(r.uniform(-1, 1, (B, 1)), jnp.float32)
-    y_q, y_z = jnp.asarray(r.normal(size=B), jnp.float32), jnp.asarray(r.normal(size=B), jnp.float32)
-    b, w = jnp.array([2.0, 3.0]), jnp.array([1.5, 0.7])
+    obs, act = jnp.asarray(r.normal(size=(B, 3))), jnp.asarray(r.uniform(-1, 1, (B, 1)))
+    critic = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), state.critic)
+    q, s = (np.asarray(x) for x in nets.critics_apply(critic, obs, act))
+    y_q = q.mean(axis=0) + r.normal(0, 0.5, B)
+    y_z = y_q + r.normal(0, 3, B)
+    b, w = np.array([2.0, 3.0]), np.array([1.5, 0.7])
 
     def loss(critic):
-        q, s = nets.critics_apply(critic, obs, act)
-        return algo.critic_surrogate(q, s, y_q, y_z, b, w)
+        q_, s_ = nets.critics_apply(critic, obs, act)
+        return algo.critic_surrogate(q_, s_, jnp.asarray(y_q), jnp.asarray(y_z), jnp.asarray(b),
+                                     jnp.asarray(w))
 
-    g_auto = jax.grad(loss)(state.critic)
-    q, s = nets.critics_apply(state.critic, obs, act)
-    gq, gs = jax.grad(lambda q_, s_: algo.critic_surrogate(q_, s_, y_q, y_z, b, w), argnums=(0, 1))(q, s)
-    _, vjp = jax.vjp(lambda c: nets.critics_apply(c, obs, act), state.critic)
-    g_chain = vjp((gq, gs))[0]
-    for a, c in zip(jax.tree_util.tree_leaves(g_auto), jax.tree_util.tree_leaves(g_chain)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-4, atol=1e-7)
+    g_auto = jax.grad(loss)(critic)
+    gq, gs = _paper_closed_form(q, s, y_q, y_z, b, w, 0.1)  # the paper's coefficients
+    _, vjp = jax.vjp(lambda c: nets.critics_apply(c, obs, act), critic)
+    g_paper = vjp((jnp.asarray(gq), jnp.asarray(gs)))[0]
+    leaves = list(zip(jax.tree_util.tree_leaves(g_auto), jax.tree_util.tree_leaves(g_paper)))
+    assert max(float(jnp.max(jnp.abs(c))) for _, c in leaves) > 1e-3  # a real gradient
+    for a, c in leaves:
+        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-8, atol=1e-12)

@@ -428,3 +428,24 @@ def test_progress_csv_uses_lf_and_files_follow_the_umask(tmp_path, tiny_hparams)
     for name in ("config.json", "policy_final.msgpack", "progress.csv",
                  f"checkpoints/{list_checkpoints(run)[-1].name}"):
         assert stat.S_IMODE((run / name).stat().st_mode) == 0o640, name
+
+
+def test_sigterm_during_training_checkpoints_exits_130_and_resumes(tmp_path):
+    args = ["train", "--out", str(tmp_path), "--run-name", "t", "--iterations", "100000",
+            "--checkpoint-every", "0", *TINY]
+    proc = subprocess.Popen([sys.executable, "-m", "dsact", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd="/tmp")
+    assert proc.stdout.readline().startswith("dsact: training")
+    assert proc.stdout.readline().startswith("iteration")  # the first evaluation: training runs
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "stopped by SIGTERM" in err and "--resume" in err
+    ckpts = list_checkpoints(tmp_path / "t")
+    assert len(ckpts) == 1
+    stopped_at = read_meta(ckpts[0])["iteration"]
+    assert 10 <= stopped_at < 100000
+    p = _cli("train", "--resume", str(tmp_path / "t"), "--iterations", str(stopped_at + 10))
+    assert p.returncode == 0, p.stderr
+    rows = (tmp_path / "t" / "progress.csv").read_text().splitlines()[1:]
+    assert int(rows[-1].split(",")[0]) == stopped_at + 10

@@ -84,7 +84,10 @@ def test_average_final_return_is_the_max_in_the_last_ten_percent():
                 "eval_return_mean": [50.0, 99.0, 70.0, 10.0, 30.0, 20.0]}
     # final 10% of 1000 iterations: rows with iteration > 900 -> 950, 1000
     assert metrics.average_final_return(progress, 1000) == 30.0
-    assert metrics.average_final_return(progress, 10_000) != metrics.average_final_return(progress, 1000)
+    # with a 1,100-iteration budget the window (> 990) holds only the row at 1000
+    assert metrics.average_final_return(progress, 1100) == 20.0
+    # a budget whose final 10% no row reached has no final return (NaN, not a number)
+    assert np.isnan(metrics.average_final_return(progress, 10_000))
 
 
 def test_soft_returns_and_value_bias_on_a_known_mdp():

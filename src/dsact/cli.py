@@ -48,12 +48,12 @@ _FLAG_HELP = {
 }
 
 
-def _preset_defaults(name: str) -> str:
+def _preset_defaults(name: str, default) -> str:
     """'; --algo dsacv1, ddpg: False' for the presets that change this field's default."""
     by_value: dict[str, list[str]] = {}
     for flag, table in (("--algo", ALGO_PRESETS), ("--protocol", PROTOCOL_PRESETS)):
         for preset, values in table.items():
-            if name in values:
+            if name in values and values[name] != default:
                 by_value.setdefault(f"{flag} {{}}: {values[name]}", []).append(preset)
     return "".join(f"; {text.format(', '.join(names))}" for text, names in by_value.items())
 
@@ -67,7 +67,7 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
             kind = str(f.type).replace(" | None", "")
             default = f.default if f.default is not dataclasses.MISSING else None
             help_ = (f"{_FLAG_HELP.get(f.name, '')} (default: {default}"
-                     f"{_preset_defaults(f.name)})").strip()
+                     f"{_preset_defaults(f.name, default)})").strip()
             kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_)
             if kind == "bool":
                 p.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)

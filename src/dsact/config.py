@@ -32,7 +32,7 @@ ALGO_PRESETS: dict[str, dict[str, Any]] = {
     "dsac-t-no-evs": dict(expected_value_substitution=False, twin_critics=True, variance_adjustment=True),
     "dsac-t-no-twin": dict(expected_value_substitution=True, twin_critics=False, variance_adjustment=True),
     "dsac-t-no-va": dict(expected_value_substitution=True, twin_critics=True, variance_adjustment=False),
-    # Baselines (issue 4): the same networks and shared hyperparameters (Table t.hyper).
+    # Baselines (issue 4): the same networks and shared hyperparameters (the paper's hyperparameter table; spec section 6).
     "sac": dict(twin_critics=True),
     "td3": dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
     "ddpg": dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
@@ -65,13 +65,13 @@ CRITIC_LOSSES = ("paper", "official", "official-2025")
 
 @dataclass
 class AlgoConfig:
-    """Hyperparameters of the DSAC family (defaults: the paper's Table t.hyper)."""
+    """Hyperparameters of the DSAC family (defaults: the paper's; spec section 6)."""
 
     # The three refinements (spec section 5).
     expected_value_substitution: bool = True
     twin_critics: bool = True
     variance_adjustment: bool = True
-    # Which variance-adjusted critic gradient: the paper's eq. scale_return_gradient, the
+    # Which variance-adjusted critic gradient: the paper's eq. (8) of docs/algorithm.md, the
     # authors' code (omega = m^2 from one moving average m of sigma), or its 2025 revision
     # (Huber terms, clamped per-sample ratio weight).
     critic_loss: str = "paper"
@@ -90,9 +90,9 @@ class AlgoConfig:
     hidden_sizes: tuple[int, ...] = (256, 256, 256)
     activation: str = "gelu"
 
-    xi: float = 3.0  # b = xi * E[sigma]   (eq. adaptive_boundary)
+    xi: float = 3.0  # b = xi * E[sigma]   (eq. (7) of docs/algorithm.md)
     fixed_bound: float = 20.0  # DSACv1's clipping bound b
-    epsilon: float = 0.1  # eps in the denominators of eq. scale_return_gradient
+    epsilon: float = 0.1  # eps in the denominators of eq. (8)
     epsilon_omega: float = 0.1  # eps_omega added to the weight omega
     huber_delta: float = 50.0  # official-2025 only
     target_sample_clip: float = 3.0  # Z = mean + clip(eps, -c, c) * std
@@ -216,7 +216,7 @@ class RunConfig:
     # Exploration actions by a numpy forward pass on the host, so env stepping overlaps the
     # device's update (off: the jitted act function, one device call per env step).
     host_acting: bool = True
-    # Value-estimation bias (Table t.bias) every bias_every iterations, at an evaluation
+    # Value-estimation bias (the paper's bias table; spec section 8) every bias_every iterations, at an evaluation
     # (so a multiple of eval_every); 0 = off. bias_episodes stochastic episodes each.
     bias_every: int = 0
     bias_episodes: int = 10

@@ -86,7 +86,7 @@ class Evaluator:
             env.close()
 
 
-# --- value-estimation bias (spec section 8, Table t.bias) -----------------------------------
+# --- value-estimation bias (spec section 8, the paper's bias table) -----------------------------------
 
 def soft_returns(rewards: np.ndarray, logps: np.ndarray, alpha: float, gamma: float) -> np.ndarray:
     """The true soft value of each visited (s_t, a_t) of one episode:

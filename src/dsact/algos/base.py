@@ -36,7 +36,7 @@ def polyak(tau: float, target: Any, online: Any) -> Any:
 
 
 def adam(lr: float) -> optax.GradientTransformation:
-    return optax.adam(lr, b1=0.9, b2=0.999)  # Table t.hyper: Adam (0.9, 0.999) everywhere
+    return optax.adam(lr, b1=0.9, b2=0.999)  # the paper: Adam (0.9, 0.999) everywhere (eq. (13))
 
 
 def action_bounds(act_low, act_high):

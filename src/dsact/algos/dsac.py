@@ -1,8 +1,8 @@
 """The DSAC family -- DSAC-T, DSACv1 and the paper's ablations -- as one algorithm with switches.
 
-Read top to bottom: targets (eq. target_Z_min), the critic's surrogate loss whose gradient is
-eq. scale_return_gradient, the moving averages b and omega, the actor (eq. actor_objetive_2),
-the temperature (eq. alpha_learning), the Polyak targets. ``step`` is one pure function
+Read top to bottom: targets (eqs. (3)-(5) of docs/algorithm.md), the critic's surrogate loss
+whose gradient is eq. (8), the moving averages b and omega (eqs. (6), (7)), the actor (eq. (11)),
+the temperature (eq. (12)), the Polyak targets (eq. (13)). ``step`` is one pure function
 ``(state, batch) -> (state, metrics)``, jitted; the actor/alpha/target work is computed only on
 the iterations where it is applied (policy delay): behind a ``lax.cond``, or compiled in or out
 when the caller passes the update's phase (see ``OffPolicyAlgorithm.step``).
@@ -107,7 +107,7 @@ class DSAC(OffPolicyAlgorithm):
         q, _ = nets.critics_apply(state.critic, obs, act, self.cfg.activation)
         return act, logp, jnp.min(q, axis=0), jnp.exp(state.log_alpha)
 
-    # --- targets (eq. target_Z_min) ----------------------------------------------------------
+    # --- targets (eqs. (3)-(5)) --------------------------------------------------------------
     def targets(self, state: TrainState, batch: Batch, key):
         """``(y_q, y_z)``, each (B,): a' ~ target policy, then :meth:`soft_targets`."""
         k_act, k_z = jax.random.split(key)
@@ -137,7 +137,7 @@ class DSAC(OffPolicyAlgorithm):
 
     # --- moving averages of sigma ------------------------------------------------------------
     def update_sigma_averages(self, state: TrainState, sigma):
-        """Recurrences of eq. scale_return_gradient, per critic, started from the first batch."""
+        """The recurrences (6), per critic, started from the first batch."""
         tau = self.cfg.tau
         batch_mean = jnp.mean(sigma, axis=-1)
         batch_sq = jnp.mean(sigma**2, axis=-1)
@@ -155,7 +155,7 @@ class DSAC(OffPolicyAlgorithm):
         omega = sigma_sq_mean if cfg.critic_loss == "paper" else sigma_mean**2
         return b, omega + cfg.epsilon_omega
 
-    # --- critic surrogate loss (eq. scale_return_gradient) -----------------------------------
+    # --- critic surrogate loss (eq. (8); the official variants (7), (9)) ---------------------
     def critic_surrogate(self, q, sigma, y_q, y_z, b, weight):
         """Scalar whose gradient w.r.t. (q, sigma) is the paper's critic gradient (or a named
         variant's). ``q, sigma``: (n, B); ``y_q, y_z``: (B,); ``b, weight``: (n,).
@@ -165,7 +165,7 @@ class DSAC(OffPolicyAlgorithm):
         q_d, s_d = sg(q), sg(sigma)
         b, weight = sg(b)[:, None], sg(weight)[:, None]
         y_mean = y_q if cfg.expected_value_substitution else y_z
-        clipped = jnp.clip(y_z, q_d - b, q_d + b)  # C(y_z; b), eq. clip
+        clipped = jnp.clip(y_z, q_d - b, q_d + b)  # C(y_z; b) of eq. (8)
         if cfg.critic_loss == "official-2025":
             delta = cfg.huber_delta
             ratio = jnp.clip(sg(weight - cfg.epsilon_omega) / (s_d**2 + cfg.epsilon), 0.1, 10.0)
@@ -230,8 +230,8 @@ class DSAC(OffPolicyAlgorithm):
         return state._replace(step=state.step + 1), metrics
 
     def _actor_update(self, state: TrainState, critic, obs, key):
-        """The actor's step (eq. actor_objetive_2, against ``critic``) and alpha's step
-        (eq. alpha_learning, through log_alpha)."""
+        """The actor's step (eq. (11), against ``critic``) and alpha's step (eq. (12), through
+        log_alpha)."""
         cfg = self.cfg
         alpha = jnp.exp(state.log_alpha)
 

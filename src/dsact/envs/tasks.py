@@ -88,10 +88,10 @@ class Task:
     paper_obs: str                     # as the paper's Fig. f:envs states it
     settings: dict[str, Any] = field(default_factory=dict)
     alternative: str | None = None     # a newer gymnasium id (different obs size)
-    paper_dsac_t: float | None = None  # Table t.benchmark, DSAC-T average final return
-    paper_sac: float | None = None     # Table t.benchmark, SAC
+    paper_dsac_t: float | None = None  # the paper's benchmark table: DSAC-T average final return
+    paper_sac: float | None = None     # the paper's benchmark table: SAC
     paper_dsac_t_std: float | None = None
-    paper_bias: float | None = None    # Table t.bias, DSAC-T
+    paper_bias: float | None = None    # the paper's bias table: DSAC-T
     note: str = ""
 
     def to_dict(self) -> dict:
@@ -100,7 +100,7 @@ class Task:
                 "alternative": self.alternative, "note": self.note}
 
 
-#: The paper's tasks, in its order (Table t.benchmark). Results from spec section 9.
+#: The paper's tasks, in its order (its benchmark table). Results from spec section 9.
 TASKS: dict[str, Task] = {t.name: t for t in [
     Task("Humanoid", "Humanoid-v4", (376,), 17, "376", {}, "Humanoid-v5 (348 obs)",
          10829, 9335, 243, -42.29),

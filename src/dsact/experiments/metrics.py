@@ -61,7 +61,7 @@ def final_window(progress: dict[str, list[float]], iterations: int, frac: float 
 
 
 def average_final_return(progress: dict[str, list[float]], iterations: int) -> float:
-    """The highest evaluation return within the final 10% of iterations (Table t.benchmark)."""
+    """The highest evaluation return within the final 10% of iterations (the paper's benchmark table)."""
     idx = final_window(progress, iterations)
     if idx.size == 0:
         return math.nan
