@@ -284,3 +284,58 @@ def test_host_acting_is_the_same_policy_as_the_jitted_one(name):
     noisy = algo.host_act(jax.device_get(state.actor), obs, np.random.default_rng(1))
     assert noisy.dtype == np.float32 and np.all(noisy >= LOW) and np.all(noisy <= HIGH)
     assert not np.allclose(noisy, det)
+
+
+# --- added for the mutation run (tools/mutants.py): each fails under a named mutant ---------
+
+@pytest.mark.parametrize("name", ["dsac-t", "sac"])
+def test_host_acting_noise_is_the_clamped_policy_std(name):
+    """The host policy's pre-tanh samples have std exp(clip(log_std, min, max)): with the
+    log_std head pinned to 3 (above the 0.5 clamp) the std is exp(0.5)."""
+    algo = _make(name)
+    state = algo.init(jax.random.PRNGKey(0))
+    actor = jax.device_get(state.actor)
+    last = dict(actor[-1])
+    last["w"] = np.array(last["w"]); last["w"][:, ACT:] = 0.0
+    last["b"] = np.array(last["b"]); last["b"][ACT:] = 3.0
+    actor = [*actor[:-1], last]
+    obs = np.zeros((20000, OBS + (1 if name == "rac-sac" else 0)), np.float32)
+    a = algo.host_act(actor, obs, np.random.default_rng(0))
+    center, half = (HIGH + LOW) / 2, (HIGH - LOW) / 2
+    u = np.arctanh(np.clip((a - center) / half, -1 + 1e-6, 1 - 1e-6))
+    np.testing.assert_allclose(u.std(axis=0), np.exp(0.5), rtol=0.05)
+
+
+def test_sac_targets_follow_the_critics_by_polyak_on_actor_steps():
+    algo = _make("sac", critic_lr=1e-2)
+    state = algo.init(jax.random.PRNGKey(3))
+    other = algo.init(jax.random.PRNGKey(4))
+    state = state._replace(critic_target=other.critic)
+    new, _ = algo.step(state, _batch(), phase=0)
+    for t_old, online, t_new in zip(*(jax.tree_util.tree_leaves(x) for x in
+                                      (state.critic_target, new.critic, new.critic_target))):
+        np.testing.assert_allclose(np.asarray(t_new), 0.995 * np.asarray(t_old)
+                                   + 0.005 * np.asarray(online), rtol=1e-5, atol=1e-7)
+
+
+def test_rac_feeds_beta_to_the_networks():
+    algo = _make("rac-sac", ensemble_size=3)
+    obs, beta = jnp.zeros((5, OBS)), jnp.linspace(0.0, 1.0, 5)
+    np.testing.assert_array_equal(np.asarray(algo.with_beta(obs, beta))[:, -1], np.asarray(beta))
+
+
+def test_td3_actor_maximises_the_first_critic():
+    algo = _make("td3")
+    state = algo.init(jax.random.PRNGKey(5))
+    obs = _batch().obs
+    new, m = algo._actor_update(state, obs)
+    a = nets.deterministic_policy(state.actor, obs, algo.bounds, "gelu")
+    q1 = nets.q_values(state.critic[:1], obs, a)[0]
+    assert float(m["actor_loss"]) == pytest.approx(-float(jnp.mean(q1)), rel=1e-5)
+    grads = jax.grad(lambda p: -jnp.mean(nets.q_values(
+        state.critic[:1], obs, nets.deterministic_policy(p, obs, algo.bounds, "gelu"))[0]))(state.actor)
+    for g, n, o in zip(*(jax.tree_util.tree_leaves(x) for x in (grads, new.actor, state.actor))):
+        g, step = np.asarray(g), np.asarray(n) - np.asarray(o)
+        big = np.abs(g) > 1e-4
+        assert big.any() or g.size < 4
+        np.testing.assert_array_equal(np.sign(step[big]), -np.sign(g[big]))  # descent on -Q1

@@ -69,3 +69,24 @@ def test_log_std_is_clamped():
     params[-1]["b"] = jnp.array([0.0, 0.0, 100.0, -100.0])
     _, log_std = nets.policy_apply(params, jnp.zeros((1, 2)), "gelu", -20.0, 0.5)
     np.testing.assert_allclose(np.asarray(log_std)[0], [0.5, -20.0])
+
+
+def test_critic_sigma_is_the_softplus_of_its_second_output():
+    params = nets.init_mlp(jax.random.PRNGKey(0), [5, 16, 2])
+    last = dict(params[-1])
+    last["b"] = jnp.array([0.0, -3.0])  # raw around -3: softplus and exp differ by ~5%
+    params = [*params[:-1], last]
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(64, 5)), jnp.float32)
+    q, sigma = nets.critic_apply(params, x[:, :3], x[:, 3:])
+    raw = np.asarray(nets.mlp(params, x), np.float64)
+    np.testing.assert_allclose(np.asarray(q), raw[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(sigma), np.log1p(np.exp(raw[:, 1])), rtol=1e-5)
+
+
+def test_initialisation_is_torchs_uniform():
+    params = nets.init_mlp(jax.random.PRNGKey(1), [100, 400, 3])
+    for layer, fan_in in zip(params, (100, 400)):
+        w = np.asarray(layer["w"])
+        bound = 1.0 / np.sqrt(fan_in)
+        assert np.all(np.abs(w) <= bound) and np.all(np.abs(np.asarray(layer["b"])) <= bound)
+        assert w.std() == pytest.approx(bound / np.sqrt(3.0), rel=0.05)  # U(-bound, bound)

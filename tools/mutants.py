@@ -31,6 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "dsact"
+CACHE = Path(tempfile.gettempdir()) / "dsact-mutants-jax-cache"
 
 
 @dataclass(frozen=True)
@@ -330,7 +331,9 @@ _ALGO_UNIT = ["tests/test_critic_gradient.py", "tests/test_algorithm.py", "tests
 _BASELINE_UNIT = ["tests/test_baselines.py", "-k", "not trains_through and not resume"]
 TESTS = {
     DSAC: _ALGO_UNIT,
-    BASE: _ALGO_UNIT + ["tests/test_baselines.py::test_host_acting_is_the_same_policy_as_the_jitted_one"],
+    BASE: _ALGO_UNIT + ["tests/test_baselines.py", "-k", "host_acting or not trains_through"
+                        " and not resume and not gae and not ppo and not trpo and not conjugate"
+                        " and not line_search and not kl"],
     SAC: _BASELINE_UNIT,
     TD3: _BASELINE_UNIT,
     ONP: _BASELINE_UNIT,
@@ -347,7 +350,9 @@ MUST_KILL = {DSAC, BASE}
 
 def run_tests(pythonpath: Path, tests: list[str], timeout: float) -> tuple[str, float]:
     env = {**os.environ, "PYTHONPATH": str(pythonpath), "JAX_PLATFORMS": "cpu",
-           "MPLBACKEND": "Agg", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
+           "MPLBACKEND": "Agg", "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
+           # programs a mutant does not change compile once for the whole run
+           "JAX_COMPILATION_CACHE_DIR": str(CACHE), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"}
     # test files not written yet are left out (to measure a catalogue against older tests)
     tests = [t for t in tests if not t.startswith("tests/") or (ROOT / t.split("::")[0]).exists()]
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
