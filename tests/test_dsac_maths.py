@@ -74,6 +74,9 @@ def test_temperature_step_is_the_closed_form(log_std, direction):
     expected = 0.3 + _adam_first_step(g, LR_ALPHA)
     assert float(log_alpha) == pytest.approx(float(expected), abs=1e-7)
     assert np.sign(float(log_alpha) - 0.3) == direction
+    # Adam's first moment after one step is (1 - beta1) g: the gradient's value, not only its sign
+    (_, _, _, alpha_opt), _ = algo._actor_update(state, state.critic, obs, key)
+    assert float(alpha_opt[0].mu) == pytest.approx(0.1 * g, rel=1e-5)
     assert float(m["alpha"]) == pytest.approx(float(np.exp(expected)), rel=1e-6)
     assert float(m["entropy"]) == pytest.approx(-float(np.mean(logp)), rel=1e-4)
 
@@ -83,11 +86,15 @@ def test_actor_objective_and_its_gradient_are_the_papers():
     the logged actor_loss and the actor's first Adam step has the sign of -grad J_pi."""
     algo = _algo(algo="dsac-t", init_log_alpha=0.5)
     state = algo.init(jax.random.PRNGKey(2))
-    # make the twins disagree a lot so that min, max and critic 1 give different objectives
+    # make the twins disagree, each the smaller on about half the states, so that min, max,
+    # critic 1 and critic 2 all give different objectives
     last = dict(state.critic[1][-1])
-    last["b"] = last["b"].at[0].add(3.0)
+    last["w"] = last["w"].at[:, 0].multiply(8.0)
     state = state._replace(critic=(state.critic[0], [*state.critic[1][:-1], last]))
     obs, key = _batch(3).obs, jax.random.PRNGKey(9)
+    a0 = nets.sample_action(state.actor, obs, key, **algo._policy_kw())[0]
+    q_both = np.stack([np.asarray(nets.critic_apply(c, obs, a0)[0]) for c in state.critic])
+    assert 0.2 < np.mean(q_both[0] < q_both[1]) < 0.8
     alpha = float(np.exp(0.5))
     center, half = algo.bounds
 

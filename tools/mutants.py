@@ -162,6 +162,8 @@ MUTANTS = [
       "q_min = jnp.max(q, axis=0)", "the actor maximises max(Q1, Q2)"),
     M("dsac-actor-first-critic", DSAC, "q_min = jnp.min(q, axis=0)  # the twin minimum",
       "q_min = q[0]", "the actor sees critic 1 only"),
+    M("dsac-actor-second-critic", DSAC, "q_min = jnp.min(q, axis=0)  # the twin minimum",
+      "q_min = q[-1]", "the actor sees critic 2 only"),
     M("dsac-actor-sign", DSAC, "return jnp.mean(alpha * logp - q_min), logp",
       "return jnp.mean(alpha * logp + q_min), logp", "the actor minimises Q"),
     M("dsac-actor-no-alpha", DSAC, "return jnp.mean(alpha * logp - q_min), logp",
