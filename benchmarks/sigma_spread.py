@@ -16,13 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from dsact import networks as nets
+from dsact.algos import Batch
 from dsact.checkpoint import list_checkpoints, load_checkpoint
+from dsact.config import Config
 from dsact.train import Trainer
 
 
@@ -32,21 +36,17 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     ckpt = list_checkpoints(args.run_dir)[-1]
-    # read the run without claiming it: a copy of its config in a scratch directory
-    import json as _json
-    import tempfile
-    from dsact.config import Config
-    cfg = Config.from_dict(_json.loads((args.run_dir / "config.json").read_text()))
+    # read the run without claiming its directory: a trainer of its config in a scratch one
+    cfg = Config.from_dict(json.loads((args.run_dir / "config.json").read_text()))
     trainer = Trainer(cfg, Path(tempfile.mkdtemp()) / "probe")
     load_checkpoint(trainer, ckpt)
     data = trainer.buffer.state_dict()
     obs, act = data["data/obs"], data["data/action"]
     eps = cfg.algo.epsilon
-    from dsact.algos import Batch
     state, algo = trainer.state, trainer.algo
     sig, td = [], []
     for start in range(0, len(obs), 4096):
-        part = Batch(*(jax.numpy.asarray(data[f"data/{k}"][start:start + 4096]) for k in
+        part = Batch(*(jnp.asarray(data[f"data/{k}"][start:start + 4096]) for k in
                        ("obs", "action", "reward", "next_obs", "terminated")))
         q, s = nets.critics_apply(state.critic, part.obs, part.action, cfg.algo.activation)
         y_q, _ = algo.targets(state, part, jax.random.PRNGKey(start))

@@ -334,8 +334,10 @@ def test_td3_actor_maximises_the_first_critic():
     assert float(m["actor_loss"]) == pytest.approx(-float(jnp.mean(q1)), rel=1e-5)
     grads = jax.grad(lambda p: -jnp.mean(nets.q_values(
         state.critic[:1], obs, nets.deterministic_policy(p, obs, algo.bounds, "gelu"))[0]))(state.actor)
+    checked = 0
     for g, n, o in zip(*(jax.tree_util.tree_leaves(x) for x in (grads, new.actor, state.actor))):
         g, step = np.asarray(g), np.asarray(n) - np.asarray(o)
         big = np.abs(g) > 1e-4
-        assert big.any() or g.size < 4
         np.testing.assert_array_equal(np.sign(step[big]), -np.sign(g[big]))  # descent on -Q1
+        checked += int(big.sum())
+    assert checked > 100

@@ -167,7 +167,7 @@ def test_guard_ignores_a_non_finite_diagnostic_but_not_a_used_metric(tmp_path, t
         t.close()
 
 
-def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tiny_hparams):
+def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tmp_path, tiny_hparams):
     from dsact.algos.dsac import gaussian_nll
     y, q = np.array([1.0, 2.0], np.float32), np.array([0.5, 2.5], np.float32)
     tiny = np.array([1e-30, 1e-30], np.float32)
@@ -175,7 +175,7 @@ def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tiny_hparams):
     sigma = np.array([2.0, 3.0], np.float32)
     exact = np.mean(0.5 * (y - q) ** 2 / (sigma**2 + 0.1) + 0.5 * np.log(sigma**2 + 0.1))
     assert float(gaussian_nll(y, q, sigma, 0.1)) == pytest.approx(exact, rel=1e-6)
-    t = Trainer(build_config(iterations=10, **tiny_hparams), _tmp_run())
+    t = Trainer(build_config(iterations=10, **tiny_hparams), tmp_path / "run")
     try:
         t.run(10)
         row = t.history[-1]
@@ -183,12 +183,6 @@ def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tiny_hparams):
             assert 0 < row[f"sigma_min_{i}"] <= row[f"sigma_mean_{i}"]
     finally:
         t.close()
-
-
-def _tmp_run():
-    import tempfile
-    from pathlib import Path
-    return Path(tempfile.mkdtemp()) / "run"
 
 
 # --- 6. continuing after load() ------------------------------------------------------------------

@@ -341,10 +341,11 @@ class Trainer:
             f" files written so far in {self.run_dir} are kept. Try a smaller learning rate or"
             " reward scale.")
 
-    def _check_finite(self) -> None:
+    def _check_finite(self) -> dict[str, float]:
         """The divergence guard: the state (networks, targets, optimisers, alpha, b, omega)
         and the metrics the update uses must be finite. Diagnostics the update does not use
-        (``algo.diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run."""
+        (``algo.diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run.
+        Returns the pending metrics' means (the row's training columns)."""
         metrics, bad = _mean_metrics(jax.device_get(self._pending))
         bad = [k for k in bad if k not in getattr(self.algo, "diagnostic_metrics", ())]
         if bad or not _all_finite(self.state):
