@@ -6,10 +6,12 @@ RUN ?= runs/pendulum-dsac-t
 
 .PHONY: setup train test bench mutants reliability clean
 
-$(VENV)/.installed: pyproject.toml
+# constraints.txt pins the exact versions the README's figures were measured with
+# (`pip freeze` of this venv); pyproject.toml keeps the compatible ranges for other installs.
+$(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $@
 
 setup: $(VENV)/.installed
