@@ -67,10 +67,9 @@ def test_second_run_into_a_locked_directory_is_refused(tmp_path, tiny_hparams):
 
 
 def test_lock_is_released_when_the_process_is_killed(tmp_path):
-    code = ("import sys, time; sys.path.insert(0, %r)\n"
-            "from dsact.rundir import claim\n"
+    code = ("import time\nfrom dsact.rundir import claim\n"
             "lock = claim(%r)\nprint('locked', flush=True)\ntime.sleep(60)\n"
-            % (os.path.dirname(__file__), str(tmp_path / "run")))
+            % str(tmp_path / "run"))
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "locked"

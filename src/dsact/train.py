@@ -328,13 +328,16 @@ class Trainer:
         _, m = jax.eval_shape(self.algo.step, self.state, dummy)
         return list(m)
 
+    def _newest_checkpoint(self) -> Path | None:
+        from .checkpoint import list_checkpoints
+        kept = list_checkpoints(self.run_dir)
+        return kept[-1] if kept else None
+
     def _diverged(self, what: str):
         """Stop with :class:`TrainingDivergedError` naming the iteration, the cause and the
         last checkpoint (all checkpoints are written from finite states)."""
-        from .checkpoint import list_checkpoints
-
-        kept = list_checkpoints(self.run_dir)
-        last = (f"the last good checkpoint is {kept[-1]}" if kept else
+        newest = self._newest_checkpoint()
+        last = (f"the last good checkpoint is {newest}" if newest else
                 "no checkpoint had been written yet")
         raise TrainingDivergedError(
             f"training diverged at iteration {self.iteration}: {what}; {last}, and the other"
@@ -395,7 +398,7 @@ class Trainer:
 
     def checkpoint(self) -> tuple[Path, int, float]:
         """Write a full-state checkpoint, then restart the episodes; returns (path, bytes, s)."""
-        from .checkpoint import list_checkpoints, save_checkpoint
+        from .checkpoint import save_checkpoint
 
         rc = self.config.run
         if not _all_finite(self.state):  # a checkpoint is always a state worth resuming
@@ -405,8 +408,9 @@ class Trainer:
             path, size = save_checkpoint(self, rc.keep_checkpoints,
                                          rc.checkpoint_buffer and self.uses_replay)
         except OSError as exc:
-            kept = list_checkpoints(self.run_dir)
-            last = f"the previous checkpoint {kept[-1]} is intact" if kept else "no earlier checkpoint exists"
+            newest = self._newest_checkpoint()
+            last = (f"the previous checkpoint {newest} is intact" if newest else
+                    "no earlier checkpoint exists")
             raise CheckpointWriteError(
                 f"could not write the checkpoint at iteration {self.iteration} in {self.run_dir}"
                 f" ({exc.strerror or exc}); {last}. Free disk space (or use"
