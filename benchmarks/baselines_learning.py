@@ -59,14 +59,15 @@ def main() -> None:
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = p.parse_args()
 
+    from dsact import registry
     from dsact.config import build_config
-    from dsact.train import Trainer
+    from dsact.train import make_trainer
 
     rand = random_return(args.env, args.seed,
                          [args.iterations - EVAL_EVERY * k for k in range(5)])  # the last 5
     results = []
     for algo in args.algos:
-        if algo in ON_POLICY:
+        if registry.get(algo).on_policy:
             iters = args.on_policy_env_steps // 2000 * (10 if algo == "ppo" else 1)
             eval_every = max(1, iters // 20)
         else:
@@ -75,7 +76,7 @@ def main() -> None:
                            eval_every=eval_every, progress=False, checkpoint_every=0,
                            run_name=algo, out=args.out)
         t0 = time.perf_counter()
-        trainer = Trainer(cfg, Path(args.out) / algo, mode="overwrite")  # a rerun replaces it
+        trainer = make_trainer(cfg, Path(args.out) / algo, mode="overwrite")  # a rerun replaces it
         trainer.run(iters)
         trainer.plot()
         trainer.close()

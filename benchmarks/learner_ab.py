@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dsact import algos
+from dsact import registry
 from dsact.algos import Batch
 from dsact.config import build_config
 
@@ -36,7 +36,7 @@ def main():
         rng.normal(size=(b, od)), np.zeros(b))))
 
     def learner(**kw):
-        return algos.make("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
+        return registry.make_algorithm("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
                           np.ones(ad))
 
     gelu, relu = learner(), learner(activation="relu")

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dsact import algos
+from dsact import registry
 from dsact.algos import Batch
 from dsact.bench import matmul_peak_gflops
 from dsact.config import build_config
@@ -34,7 +34,7 @@ def profile(algo: str, obs_dim: int, act_dim: int, n: int = 40) -> None:
     batch = Batch(*(jnp.asarray(x, jnp.float32) for x in (
         rng.normal(size=(b, obs_dim)), rng.uniform(-1, 1, (b, act_dim)), rng.normal(size=b),
         rng.normal(size=(b, obs_dim)), np.zeros(b))))
-    learner = algos.make(algo, build_config(algo=algo).algo, obs_dim, -np.ones(act_dim),
+    learner = registry.make_algorithm(algo, build_config(algo=algo).algo, obs_dim, -np.ones(act_dim),
                          np.ones(act_dim))
     state, done = learner.init(jax.random.PRNGKey(0)), 0
     for _ in range(10):

@@ -9,14 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dsact import algos
 from dsact import networks as nets
+from dsact import registry
 from dsact.algos import Batch
 from dsact.algos.onpolicy import (Rollout, conjugate_gradient, gae, gaussian_kl,
                                   line_search)
 from dsact.api import load_policy
 from dsact.config import build_config
-from dsact.train import Trainer
+from dsact.train import Trainer, make_trainer
 
 OBS, ACT, B = 4, 2, 16
 LOW, HIGH = np.array([-1.0, 0.0]), np.array([1.0, 3.0])  # asymmetric bounds
@@ -24,7 +24,7 @@ LOW, HIGH = np.array([-1.0, 0.0]), np.array([1.0, 3.0])  # asymmetric bounds
 
 def _make(name, **kw):
     cfg = build_config(algo=name, hidden_sizes=(16, 16), **kw)
-    return algos.make(name, cfg.algo, OBS, LOW, HIGH)
+    return registry.make_algorithm(name, cfg.algo, OBS, LOW, HIGH)
 
 
 def _batch(seed=0):
@@ -226,9 +226,10 @@ def test_each_algorithm_trains_through_the_shared_trainer(tmp_path, tiny_hparams
     hp = {**tiny_hparams, "eval_every": iterations // 2}
     if algo in ("ppo", "trpo"):
         hp.update(rollout_steps=200, batch_size=100)
+        del hp["warmup"]
     cfg = build_config(env_id="dsact-test/Point-v0", algo=algo, iterations=iterations, seed=3,
                        checkpoint_every=0, **hp)
-    t = Trainer(cfg, tmp_path / "run")
+    t = make_trainer(cfg, tmp_path / "run")
     t.run(iterations)
     t.close()
     assert t.iteration == iterations and len(t.history) == 2
@@ -249,12 +250,13 @@ def test_each_algorithm_trains_through_the_shared_trainer(tmp_path, tiny_hparams
 def test_on_policy_resume_equals_straight_through(tmp_path, tiny_hparams):
     hp = {**tiny_hparams, "eval_every": 4, "rollout_steps": 100, "batch_size": 50,
           "ppo_epochs": 2}
+    del hp["warmup"]
     cfg = build_config(env_id="dsact-test/Point-v0", algo="ppo", iterations=20, seed=1,
                        checkpoint_every=8, **hp)
-    straight = Trainer(cfg, tmp_path / "a")
+    straight = make_trainer(cfg, tmp_path / "a")
     straight.run(20)
     straight.close()
-    first = Trainer(build_config(env_id="dsact-test/Point-v0", algo="ppo", iterations=16,
+    first = make_trainer(build_config(env_id="dsact-test/Point-v0", algo="ppo", iterations=16,
                                  seed=1, checkpoint_every=8, **hp), tmp_path / "b")
     first.run(16)  # stops at 16: a checkpoint at a batch boundary, as in the straight run
     first.close()

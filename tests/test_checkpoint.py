@@ -131,7 +131,7 @@ def test_nan_reward_is_caught_with_env_and_step(tmp_path):
               hidden_sizes=(16,), batch_size=16, eval_every=5, eval_episodes=1, progress=False,
               tensorboard=False)
     with pytest.raises(EnvError, match=r"non-finite reward at env step 250"):
-        m.learn(20)
+        m.learn(iterations=20)
 
 
 def test_nan_observation_is_caught_with_env_and_step(tmp_path):
@@ -153,7 +153,7 @@ def test_nan_observation_is_caught_with_env_and_step(tmp_path):
               run_dir=tmp_path / "r", warmup=100, hidden_sizes=(16,), batch_size=16,
               eval_every=5, eval_episodes=1, progress=False, tensorboard=False)
     with pytest.raises(EnvError, match=r"env 'Pendulum-v1' returned a non-finite observation at env step 130"):
-        m.learn(20)
+        m.learn(iterations=20)
 
 
 def test_divergence_stops_with_iteration_and_keeps_last_checkpoint(tmp_path):

@@ -22,6 +22,9 @@ def _run(*args, timeout=240):
     (["train", "--iterations", "0"], "iterations must be a positive integer"),
     (["train", "--batch-size", "-3"], "batch_size must be a positive integer"),
     (["train", "--algo", "ppo9"], "unknown algo"),
+    (["train", "--algo", "td3", "--xi", "5"], "td3 does not read --xi (xi) (a setting of dsac-t"),
+    (["train", "--algo", "ppo", "--warmup", "5"], "it is an off-policy setting"),
+    (["train", "--algo", "dsacv1", "--xi", "5"], "variance_adjustment is off"),
     (["train", "--critic-lr", "abc"], "invalid float value"),
     (["train", "--num-envs", "3"], "multiple of num_envs"),
     (["eval", "/nonexistent/run"], "not a run directory"),
@@ -119,3 +122,24 @@ def _traced_matmul_flops(obs_dim, act_dim, batch):
     per_phase = [count(jax.make_jaxpr(lambda s, x, p=p: algo._step(s, x, phase=p))(state, b).jaxpr)
                  for p in (0, 1)]
     return int(sum(per_phase) / 2)
+
+
+def test_train_help_shows_every_flag_with_its_docstring(capsys):
+    from dsact.config import RunConfig, algo_config_classes, field_docs
+    import dataclasses
+
+    with pytest.raises(SystemExit) as info:
+        main(["train", "--help"])
+    assert info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "algorithm settings (the DSAC family (dsac-t, dsacv1" in text
+    assert "on-policy run settings (ppo, trpo)" in text
+    for cls in [RunConfig, *algo_config_classes()]:
+        for f in dataclasses.fields(cls):
+            if f.name in ("progress", "tensorboard", "algo"):
+                continue  # --no-progress / --no-tensorboard; --algo lists the registry
+            flag = "--" + f.name.replace("_", "-")
+            assert flag in text, flag
+            doc = field_docs(cls)[f.name]
+            assert doc[:40] in text, (flag, doc)
+    assert "dsacv1 (DSACv1: one distribution" in text

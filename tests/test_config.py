@@ -1,4 +1,6 @@
+import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 
@@ -48,10 +50,13 @@ def test_protocol_presets():
     (dict(actor_lr="fast"), "actor_lr must be of type float"),
     (dict(twin_critics=1), "twin_critics must be of type bool"),
     (dict(reward_scale=0.0), "reward_scale"), (dict(hidden_sizes=(0,)), "hidden_sizes"),
-    (dict(ensemble_size=1), "ensemble_size must be 0"), (dict(clip_ratio=0.0), "clip_ratio"),
-    (dict(gae_lambda=1.5), "gae_lambda"), (dict(bias_every=7, eval_every=5), "multiple of eval_every"),
-    (dict(algo="ppo", bias_every=10, eval_every=10), "no value bias"),
-    (dict(rollout_steps=0), "rollout_steps"),
+    (dict(algo="sac", ensemble_size=1), "ensemble_size must be 0"),
+    (dict(algo="ppo", clip_ratio=0.0), "clip_ratio"),
+    (dict(algo="trpo", gae_lambda=1.5), "gae_lambda"),
+    (dict(bias_every=7, eval_every=5), "multiple of eval_every"),
+    (dict(algo="ppo", bias_every=10, eval_every=10), "does not read --bias-every"),
+    (dict(algo="ppo", rollout_steps=0), "rollout_steps"),
+    (dict(algo="ppo", rollout_steps=300, num_envs=7), "multiple of num_envs"),
 ])
 def test_invalid_values_are_rejected(kw, msg):
     with pytest.raises(ConfigError, match=msg):
@@ -77,3 +82,126 @@ def test_flop_count_by_hand_for_a_tiny_net():
     actor = a_f + 2 * c_f * 2 + a_f + (a_f - 2 * 3 * 4)
     assert f["critic_step"] == critic and f["actor_step"] == actor
     assert f["per_iteration"] == critic + actor / 2
+
+
+# --- settings the algorithm does not read (issue 12) ----------------------------------------
+
+@pytest.mark.parametrize("kw,needle", [
+    (dict(algo="td3", xi=5.0), "td3 does not read --xi (xi) (a setting of dsac-t"),
+    (dict(algo="td3", gae_lambda=0.5), "td3 does not read --gae-lambda"),
+    (dict(algo="dsac-t", ensemble_size=4), "dsac-t does not read --ensemble-size"),
+    (dict(algo="ppo", warmup=100), "ppo does not read --warmup (warmup): it is an off-policy"),
+    (dict(algo="trpo", samples_per_iteration=5), "trpo does not read --samples-per-iteration"),
+    (dict(algo="dsac-t", rollout_steps=100), "dsac-t does not read --rollout-steps"),
+    (dict(algo="trpo", actor_lr=1e-3), "trpo does not read --actor-lr"),
+    (dict(algo="ppo", value_epochs=3), "ppo does not read --value-epochs"),
+    (dict(algo="dsacv1", xi=5.0), "variance_adjustment is off"),
+    (dict(algo="dsac-t", fixed_bound=10.0), "variance_adjustment is on"),
+    (dict(algo="dsac-t", huber_delta=10.0), "not 'official-2025'"),
+    (dict(algo="sac", rac_beta_max=2.0), "ensemble_size is 0"),
+    (dict(algo="rac-sac", twin_critics=False), "ensemble_size (10) sets the critics"),
+    (dict(algo="ddpg", target_noise=0.3), "target_policy_smoothing is off"),
+])
+def test_a_setting_the_algorithm_does_not_read_is_refused(kw, needle):
+    with pytest.raises(ConfigError) as info:
+        build_config(**kw)
+    assert needle in str(info.value), str(info.value)
+
+
+def test_settings_that_are_read_are_accepted():
+    assert build_config(algo="dsacv1", variance_adjustment=True, xi=5.0).algo.xi == 5.0
+    assert build_config(algo="dsac-t", critic_loss="official-2025",
+                        huber_delta=10.0).algo.huber_delta == 10.0
+    assert build_config(algo="sac", ensemble_size=4, rac_beta_max=2.0).algo.rac_beta_max == 2.0
+    assert build_config(algo="ddpg", target_policy_smoothing=True,
+                        target_noise=0.3).algo.target_noise == 0.3
+    p = build_config(algo="ppo", rollout_steps=100, batch_size=50)
+    assert (p.run.rollout_steps, p.run.batch_size) == (100, 50)
+    assert build_config(env_id="Hopper-v4", algo="ppo").algo.gamma == 0.999  # task table
+
+
+def test_each_family_has_its_own_config_class():
+    from dsact.config import DSACConfig, PPOConfig, SACConfig, TD3Config, TRPOConfig
+    kinds = {a: type(build_config(algo=a).algo) for a in ("dsac-t", "dsacv1", "sac", "rac-sac",
+                                                          "td3", "ddpg", "ppo", "trpo")}
+    assert kinds == {"dsac-t": DSACConfig, "dsacv1": DSACConfig, "sac": SACConfig,
+                     "rac-sac": SACConfig, "td3": TD3Config, "ddpg": TD3Config,
+                     "ppo": PPOConfig, "trpo": TRPOConfig}
+    assert not hasattr(kinds["td3"](), "xi") and not hasattr(kinds["trpo"](), "actor_lr")
+
+
+def test_with_settings_follows_the_same_rules():
+    c = build_config(algo="dsac-t", seed=3)
+    d = c.with_settings(seed=4, gamma=0.9)
+    assert (d.run.seed, d.algo.gamma, c.run.seed, c.algo.gamma) == (4, 0.9, 3, 0.99)
+    with pytest.raises(ConfigError, match="does not read --gae-lambda"):
+        c.with_settings(gae_lambda=0.9)
+    with pytest.raises(ConfigError, match="cannot be changed"):
+        c.with_settings(algo="sac")
+    with pytest.raises(ConfigError, match="gamma must be in"):
+        c.with_settings(gamma=2.0)
+
+
+# --- config files of older versions -----------------------------------------------------------
+
+DATA = Path(__file__).parent / "data" / "session4"
+_SESSION4_SETTINGS = {"dsac-t": dict(xi=2.5, critic_loss="official"),
+                      "td3": dict(exploration_noise=0.2), "ppo": dict(ppo_epochs=3)}
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "dsacv1", "td3", "rac-sac", "ppo", "trpo"])
+def test_config_json_written_before_the_per_family_configs_still_loads(algo):
+    """tests/data/session4/config_*.json were written by session 4's code (one flat algorithm
+    section with every family's fields, no config_version)."""
+    old = json.loads((DATA / f"config_{algo}.json").read_text())
+    assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
+    cfg = Config.from_dict(old)
+    fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
+                         hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}))
+    assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
+    for name, value in dataclasses.asdict(cfg.algo).items():
+        assert old["algo"][name] == (list(value) if isinstance(value, tuple) else value)
+    again = Config.from_dict(json.loads(cfg.to_json()))
+    assert again == cfg and json.loads(cfg.to_json())["config_version"] == 2
+
+
+def test_new_config_files_are_strict():
+    c = json.loads(build_config(algo="td3").to_json())
+    c["algo"]["xi"] = 3.0  # a field of another family: only old files may carry those
+    with pytest.raises(ConfigError, match="unknown key.*xi"):
+        Config.from_dict(c)
+    c = json.loads(build_config(algo="td3").to_json())
+    c["config_version"] = 99
+    with pytest.raises(ConfigError, match="newer dsact"):
+        Config.from_dict(c)
+
+
+def test_model_and_policy_files_written_before_the_change_still_load(tmp_path):
+    import numpy as np
+    from dsact import DSACT, load_policy
+
+    obs, actions = np.load(DATA / "obs.npy"), np.load(DATA / "actions.npy")
+    model = DSACT.load(DATA / "model_dsac-t.dsact", out=str(tmp_path))
+    np.testing.assert_array_equal(model.predict(obs)[0], actions)
+    policy, meta = load_policy(DATA / "policy_dsac-t.msgpack")
+    np.testing.assert_array_equal(policy(obs), actions)  # the policy of the same run
+    assert meta["config"]["run"]["algo"] == "dsac-t"
+
+
+# --- help text from the field docstrings --------------------------------------------------------
+
+def test_every_field_has_a_one_line_docstring():
+    from dsact.config import RunConfig, algo_config_classes, field_docs
+    for cls in [RunConfig, *algo_config_classes()]:
+        docs = field_docs(cls)
+        missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+        assert not missing, (cls.__name__, missing)
+
+
+def test_a_field_has_one_type_and_default_in_every_family():
+    from dsact.config import algo_config_classes
+    seen = {}
+    for cls in algo_config_classes():
+        for f in dataclasses.fields(cls):
+            key = (str(f.type), f.default)
+            assert seen.setdefault(f.name, key) == key, (cls.__name__, f.name)

@@ -114,19 +114,19 @@ def test_overwrite_replaces_the_old_run_entirely(tmp_path):
 
 def test_learn_after_load_continues_in_a_new_directory_and_keeps_the_old(tmp_path, tiny_hparams):
     model = DSACT("Pendulum-v1", out=str(tmp_path), run_name="orig", **tiny_hparams)
-    model.learn(20)
+    model.learn(iterations=20)
     model.save(tmp_path / "m.dsact")
     model.close()
     before = _snapshot(tmp_path / "orig")
     again = DSACT.load(tmp_path / "m.dsact")
-    again.learn(10)
+    again.learn(iterations=10)
     again.close()
     assert again.run_dir != tmp_path / "orig" and again.run_dir.parent == tmp_path
     assert _snapshot(tmp_path / "orig") == before
     assert [r["iteration"] for r in again.history] == [30]
     # a run_name pointing at the old run is refused, not truncated
     with pytest.raises(ConfigError, match="already holds a run"):
-        DSACT.load(tmp_path / "m.dsact", run_name="orig").learn(5)
+        DSACT.load(tmp_path / "m.dsact", run_name="orig").learn(iterations=5)
     assert _snapshot(tmp_path / "orig") == before
 
 
@@ -189,17 +189,17 @@ def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tmp_path, tiny_hpara
 def test_continue_after_load_at_an_odd_iteration_keeps_counters_and_phase(tmp_path, tiny_hparams):
     hp = dict(tiny_hparams, eval_every=4)
     straight = DSACT("Pendulum-v1", out=str(tmp_path), **hp)
-    straight.learn(12)
+    straight.learn(iterations=12)
     s_state = straight._trainer.state
     straight.close()
 
     first = DSACT("Pendulum-v1", out=str(tmp_path), **hp)
-    first.learn(5)  # odd: the next update is an odd one, without the actor step
+    first.learn(iterations=5)  # odd: the next update is an odd one, without the actor step
     first.save(tmp_path / "m.dsact")
     env_steps_at_save = first._trainer.env_steps
     first.close()
     cont = DSACT.load(tmp_path / "m.dsact", out=str(tmp_path))
-    cont.learn(7)
+    cont.learn(iterations=7)
     c = cont._trainer
     cont.close()
     assert c.iteration == 12 and [r["iteration"] for r in cont.history] == [8, 12]
@@ -212,12 +212,12 @@ def test_continue_after_load_at_an_odd_iteration_keeps_counters_and_phase(tmp_pa
 
 def test_random_warmup_after_load_on_request(tmp_path, tiny_hparams):
     m = DSACT("Pendulum-v1", out=str(tmp_path), **tiny_hparams)
-    m.learn(4)
+    m.learn(iterations=4)
     m.save(tmp_path / "m.dsact")
     steps = m._trainer.env_steps
     m.close()
     again = DSACT.load(tmp_path / "m.dsact", random_warmup=True)
-    again.learn(1)
+    again.learn(iterations=1)
     assert again._trainer.env_steps == steps + tiny_hparams["warmup"] + 20
     again.close()
 
@@ -256,7 +256,7 @@ def test_bad_seeds_are_one_line_errors(seed, tmp_path, capsys):
 
 def test_the_advice_for_an_unbounded_action_space_works(tmp_path, tiny_hparams):
     with pytest.raises(EnvError, match="with_action_bounds") as exc:
-        DSACT(UnboundedEnv(), eval_env=UnboundedEnv(), out=str(tmp_path), **tiny_hparams).learn(1)
+        DSACT(UnboundedEnv(), eval_env=UnboundedEnv(), out=str(tmp_path), **tiny_hparams).learn(iterations=1)
     assert "ClipAction" not in str(exc.value)
     env = with_action_bounds(UnboundedEnv(), -1.0, 1.0)
     assert np.all(np.isfinite(env.action_space.low)) and np.all(np.isfinite(env.action_space.high))
@@ -264,7 +264,7 @@ def test_the_advice_for_an_unbounded_action_space_works(tmp_path, tiny_hparams):
     model = DSACT(with_action_bounds(UnboundedEnv(), -1.0, 1.0),
                   eval_env=with_action_bounds(UnboundedEnv(), -1.0, 1.0), out=str(tmp_path),
                   **tiny_hparams)
-    model.learn(10)
+    model.learn(iterations=10)
     model.close()
     assert model.history[-1]["iteration"] == 10
 
@@ -283,10 +283,10 @@ def test_api_errors_are_clear(tmp_path, tiny_hparams):
         DSACT(vec)
     vec.close()
     with pytest.raises(EnvError, match=r"observation of shape \(4,\).*declares \(2,\)"):
-        DSACT(WrongShapeEnv(), eval_env=PointEnv(), out=str(tmp_path), **tiny_hparams).learn(5)
+        DSACT(WrongShapeEnv(), eval_env=PointEnv(), out=str(tmp_path), **tiny_hparams).learn(iterations=5)
 
     model = DSACT("Pendulum-v1", out=str(tmp_path), **tiny_hparams)
-    model.learn(np.int64(10))  # numpy integers count as integers
+    model.learn(iterations=np.int64(10))  # numpy integers count as integers
     with pytest.raises(ConfigError, match="it is a directory"):
         model.save(tmp_path)
     with pytest.raises(ConfigError, match="does not exist"):
@@ -325,7 +325,7 @@ def test_evaluation_of_an_endless_env_stops_at_the_limit(tmp_path, tiny_hparams,
 
     model = DSACT(EndlessEnv(), eval_env=EndlessEnv(), out=str(tmp_path), eval_max_steps=50,
                   **tiny_hparams)
-    model.learn(10)
+    model.learn(iterations=10)
     model.close()
     assert "reached the evaluation step limit (50 steps)" in capsys.readouterr().err
 

@@ -1,8 +1,29 @@
-"""dsact: DSAC-T (Distributional Soft Actor-Critic with Three Refinements) in JAX."""
+"""dsact: DSAC-T (Distributional Soft Actor-Critic with Three Refinements) in JAX.
 
-from .api import DSACT, load_policy
-from .config import AlgoConfig, Config, ConfigError, RunConfig, build_config
+The names below are imported on first use, so that reading a config or running
+``dsact --help`` does not import JAX.
+"""
 
-__all__ = ["DSACT", "load_policy", "AlgoConfig", "RunConfig", "Config", "ConfigError",
-           "build_config"]
+from __future__ import annotations
+
+import importlib
+
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "DSACT": "dsact.api", "Policy": "dsact.policy", "load_policy": "dsact.policy",
+    **dict.fromkeys(("Config", "ConfigError", "RunConfig", "AlgoConfig", "DSACConfig",
+                     "SACConfig", "TD3Config", "PPOConfig", "TRPOConfig", "build_config"),
+                    "dsact.config"),
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'dsact' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

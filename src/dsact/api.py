@@ -1,8 +1,8 @@
-"""The Python API, in the style users know from Stable-Baselines3.
+"""The Python API, with Stable-Baselines3's surface.
 
->>> model = DSACT("Pendulum-v1", seed=1, iterations=8000, eval_every=500)
->>> model.learn(8000)
->>> action = model.predict(obs)           # deterministic by default
+>>> model = DSACT("Pendulum-v1", seed=1, eval_every=500)
+>>> model.learn(total_timesteps=100_000)  # env steps, as SB3; or learn(iterations=8000)
+>>> action, _ = model.predict(obs)        # deterministic by default
 >>> model.save("pendulum.dsact")
 >>> model = DSACT.load("pendulum.dsact")
 """
@@ -20,36 +20,47 @@ import numpy as np
 from . import rundir, serialization
 from .config import Config, ConfigError, build_config
 from .envs import EnvError, EnvSpec, env_spec, make_env
+from .policy import Policy, check_obs, load_policy
 from .serialization import FileFormatError
-from .train import Callback, Trainer, make_algorithm
+from .train import Callback, Trainer, make_algorithm, make_trainer
+
+__all__ = ["DSACT", "Policy", "load_policy"]
 
 
 class DSACT:
     """DSAC-T on one environment; through ``algo=``, DSACv1, the ablations and the baselines
-    (``sac``, ``td3``, ``ddpg``, ``rac-sac``, ``ppo``, ``trpo``) with the same interface.
+    (``sac``, ``td3``, ``ddpg``, ``rac-sac``, ``ppo``, ``trpo``; :mod:`dsact.registry`) with
+    the same interface.
 
     ``env``: a gymnasium id or an env instance. ``eval_env``: optional env for evaluation
     (default: a fresh copy). ``run_dir``: where logs and policies go (default:
     ``<out>/<env>_<algo>_s<seed>_<time>``, unique); it must not hold another run unless
     ``overwrite=True``, which deletes that run first. ``**hyperparameters``: any field of
-    :class:`dsact.config.RunConfig` or :class:`dsact.config.AlgoConfig`.
+    :class:`dsact.config.RunConfig` or of the algorithm's config class (e.g.
+    :class:`dsact.config.DSACConfig`); one the algorithm does not read is a ConfigError.
     """
 
     def __init__(self, env: str | gym.Env = "Pendulum-v1", *, eval_env: gym.Env | None = None,
                  run_dir: str | Path | None = None, overwrite: bool = False,
                  **hyperparameters: Any):
+        env_id = self._take_env(env)
+        self._setup(build_config(env_id=env_id, **hyperparameters), eval_env, run_dir, overwrite)
+
+    def _take_env(self, env) -> str:
         if isinstance(env, gym.vector.VectorEnv):
             raise ConfigError(
                 "DSACT takes a single env, not a gymnasium vector env; for several envs pass"
                 " the env id with num_envs=N (e.g. DSACT('Pendulum-v1', num_envs=4,"
                 " samples_per_iteration=20))")
         if isinstance(env, str):
-            env_id, self._env = env, None
-        else:
-            env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-            self._env = env
+            self._env = None
+            return env
+        self._env = env
+        return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+
+    def _setup(self, config: Config, eval_env, run_dir, overwrite: bool) -> None:
+        self.config = config
         self._eval_env = eval_env
-        self.config: Config = build_config(env_id=env_id, **hyperparameters)
         self._run_dir = Path(run_dir) if run_dir is not None else None
         self._overwrite = bool(overwrite)
         self._trainer: Trainer | None = None
@@ -57,7 +68,7 @@ class DSACT:
         self._state = None  # the algorithm's state pytree after load()
         self._loaded: dict[str, Any] | None = None  # counters of a loaded model
         self.spec: EnvSpec | None = None
-        self._predict_calls = 0
+        self._policy: Policy | None = None
 
     # --- training ---------------------------------------------------------------------------
     @property
@@ -70,55 +81,82 @@ class DSACT:
 
     def _get_trainer(self) -> Trainer:
         if self._trainer is None:
-            self._trainer = Trainer(self.config, self.run_dir, self._env, self._eval_env,
-                                    mode="overwrite" if self._overwrite else "new")
+            self._trainer = make_trainer(self.config, self.run_dir, self._env, self._eval_env,
+                                         mode="overwrite" if self._overwrite else "new")
             if self._loaded is not None:  # continue from loaded parameters and counters
                 self._trainer.adopt(self._state, **self._loaded)
             self._algo, self.spec = self._trainer.algo, self._trainer.spec
         return self._trainer
 
-    def learn(self, iterations: int, callback: Callback | None = None) -> "DSACT":
-        """Train for ``iterations`` more iterations; ``callback(info)`` is called after each
-        iteration (``info`` has iteration, env_steps, and the evaluation row when one ran)
-        and stops training by returning ``False``. After :meth:`load`, the iteration and
-        env-step counters continue from the saved model's, in a new run directory."""
-        if isinstance(iterations, bool) or not isinstance(iterations, numbers.Integral) \
-                or iterations < 1:
-            raise ConfigError(f"iterations must be a positive integer; got {iterations!r}")
-        iterations = int(iterations)
+    def learn(self, total_timesteps: int | None = None, callback: Callback | None = None, *,
+              iterations: int | None = None) -> "DSACT":
+        """Train for ``total_timesteps`` more env steps (as SB3 counts them: the warm-up's
+        included, rounded up to whole iterations), or for ``iterations`` more iterations (the
+        paper's unit: for the paper protocol 20 env steps and one update each).
+        ``callback(info)`` is called after each iteration (``info`` has iteration,
+        env_steps, and the evaluation row when one ran) and stops training by returning
+        ``False``. Calling learn() again continues; after :meth:`load`, the counters
+        continue from the saved model's, in a new run directory."""
+        if (total_timesteps is None) == (iterations is None):
+            raise ConfigError("learn() takes total_timesteps (env steps, as in SB3) or"
+                              " iterations= (the paper's unit), one of them")
+        name, n = (("iterations", iterations) if iterations is not None
+                   else ("total_timesteps", total_timesteps))
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+            raise ConfigError(f"{name} must be a positive integer; got {n!r}")
         trainer = self._get_trainer()
-        trainer.run(trainer.iteration + iterations, callback)
+        more = int(n) if iterations is not None else trainer.iterations_for_env_steps(int(n))
+        trainer.run(trainer.iteration + more, callback)
         self._state = trainer.state
         trainer.plot()
         return self
+
+    @property
+    def num_timesteps(self) -> int:
+        """Env steps collected so far (SB3's name)."""
+        if self._trainer is not None:
+            return self._trainer.env_steps
+        return int((self._loaded or {}).get("env_steps", 0))
 
     @property
     def history(self) -> list[dict[str, float]]:
         """The evaluation rows (as in progress.csv) logged so far."""
         return [] if self._trainer is None else list(self._trainer.history)
 
+    def get_env(self) -> gym.Env | gym.vector.VectorEnv | None:
+        """The env the model trains on: the instance given to the constructor, else (once
+        training has started) the one the trainer made -- one gymnasium env, or its vector
+        env when ``num_envs > 1``; None before that."""
+        if self._env is not None:
+            return self._env
+        return None if self._trainer is None else self._trainer.sampler.env
+
     def close(self) -> None:
         if self._trainer is not None:
             self._trainer.close()
 
     # --- acting -----------------------------------------------------------------------------
-    def predict(self, obs, deterministic: bool = True) -> np.ndarray:
-        """Action(s) for one observation (obs_dim,) or a batch (n, obs_dim)."""
+    @property
+    def policy(self) -> Policy:
+        """The current policy, for inference on its own (:class:`dsact.policy.Policy`):
+        ``policy.predict(obs)``, ``policy(obs)``, ``policy.save(path)``. It follows further
+        training: the same object acts with the newest parameters."""
         if self._state is None and self._trainer is None:
             raise RuntimeError("the model has no parameters yet: call learn() or load() first")
-        state = self._trainer.state if self._trainer is not None else self._state
-        obs = _check_obs(obs, self.spec)
-        single = obs.ndim == 1
-        fn = self._act_fn(deterministic)
-        self._predict_calls += 1
-        out = np.asarray(fn(state.actor, obs[None] if single else obs, state.key, self._predict_calls))
-        return out[0] if single else out
+        if self._policy is None:
+            meta = {"config": self.config.to_dict(), "env": self.spec.to_dict()}
+            self._policy = Policy(self._algo, lambda: self._current_state().actor, self.spec,
+                                  meta, key=self._current_state().key)
+        return self._policy
 
-    def _act_fn(self, deterministic: bool):
-        attr = "_act_det" if deterministic else "_act_sto"
-        if not hasattr(self, attr):
-            setattr(self, attr, self._algo.make_act_fn(deterministic))
-        return getattr(self, attr)
+    def _current_state(self):
+        return self._trainer.state if self._trainer is not None else self._state
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """``(action, state)`` for one observation or a batch, as SB3's ``predict``: the
+        action(s) in the env's units and ``state`` passed through (the policy is not
+        recurrent). Deterministic (the tanh of the mean) unless ``deterministic=False``."""
+        return self.policy.predict(obs, state, episode_start, deterministic)
 
     # --- files ------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -140,11 +178,12 @@ class DSACT:
 
     @classmethod
     def load(cls, path: str | Path, env: str | gym.Env | None = None, *,
-             random_warmup: bool = False, **overrides) -> "DSACT":
+             eval_env: gym.Env | None = None, run_dir: str | Path | None = None,
+             overwrite: bool = False, random_warmup: bool = False, **settings) -> "DSACT":
         """Load a model written by :meth:`save`; ``env`` (an id or an instance with the same
-        spaces) defaults to the saved env id. ``overrides`` may change run settings (e.g.
-        ``out``, ``run_name``, ``run_dir``) for further learning; the network shapes must stay
-        those of the file.
+        spaces) defaults to the saved env id. ``settings`` may change run settings (e.g.
+        ``out``, ``run_name``, ``eval_every``) for further learning; the network shapes
+        must stay those of the file.
 
         :meth:`learn` then continues the saved run's iteration and env-step counters (and its
         policy-delay phase) in a **new** run directory (a fresh default name unless
@@ -155,57 +194,23 @@ class DSACT:
         if meta.get("kind") != "model":
             raise FileFormatError(f"{path}: not a dsact model file (kind={meta.get('kind')!r});"
                                   " policies from a run directory are loaded with load_policy()")
-        cfg = Config.from_dict(meta["config"])
+        saved = Config.from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         if env is not None:
             _check_same_spaces(spec, env, path)
-        hyper = {**cfg.run.__dict__, **cfg.algo.__dict__, "run_name": None}
-        hyper.pop("env_id")
-        hyper.update(overrides)
-        model = cls(env if env is not None else spec.env_id, **hyper)
+        model = cls.__new__(cls)
+        env_id = model._take_env(env if env is not None else spec.env_id)
+        config = saved.with_settings(**{"env_id": env_id, "run_name": None, **settings})
+        model._setup(config, eval_env, run_dir, overwrite)
         model.spec = spec
         model._algo = make_algorithm(model.config, spec)
         template = model._algo.init(jax.random.PRNGKey(0))
         model._state = serialization.unflatten_like(template, arrays, "state/", str(path))
         updates = int(np.asarray(model._state.step))
         model._loaded = {
-            "iteration": int(meta.get("iteration", updates // cfg.run.updates_per_iteration)),
+            "iteration": int(meta.get("iteration", updates // saved.run.updates_per_iteration)),
             "env_steps": int(meta.get("env_steps", 0)), "random_warmup": bool(random_warmup)}
         return model
-
-
-def load_policy(path: str | Path):
-    """A saved policy (``policy_final.msgpack`` / ``policy_best.msgpack``) as
-    ``(act_fn, meta)``, where ``act_fn(obs_batch) -> deterministic actions``."""
-    arrays, meta = serialization.load_arrays(path)
-    if meta.get("kind") != "policy":
-        raise FileFormatError(f"{path}: not a dsact policy file (kind={meta.get('kind')!r})")
-    cfg = Config.from_dict(meta["config"])
-    spec = EnvSpec.from_dict(meta["env"])
-    algo = make_algorithm(cfg, spec)
-    template = algo.init(jax.random.PRNGKey(0)).actor
-    actor = serialization.unflatten_like(template, arrays, "actor/", str(path))
-    det = algo.make_act_fn(deterministic=True)
-    key = jax.random.PRNGKey(0)
-
-    def act(obs):
-        obs = _check_obs(obs, spec)
-        out = np.asarray(det(actor, obs[None] if obs.ndim == 1 else obs, key, 0))
-        return out[0] if obs.ndim == 1 else out
-    return act, meta
-
-
-def _check_obs(obs, spec: EnvSpec) -> np.ndarray:
-    """``obs`` as float32 of shape (obs_dim,) or (n, obs_dim), else a ValueError that says
-    what the policy expects."""
-    try:
-        a = np.asarray(obs, np.float32)
-    except (TypeError, ValueError):
-        raise ValueError(f"observation must be an array of numbers; got {type(obs).__name__}") from None
-    if a.ndim not in (1, 2) or a.shape[-1] != spec.obs_dim:
-        raise ValueError(f"observation has shape {a.shape}; this policy ({spec.env_id}) expects"
-                         f" ({spec.obs_dim},) or (n, {spec.obs_dim})")
-    return a
 
 
 def _check_file_target(path) -> Path:

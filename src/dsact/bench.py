@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import algos
+from . import registry
 from .algos import Batch
-from .config import ALGO_FAMILY, AlgoConfig, ConfigError, build_config
+from .config import AlgoConfig, ConfigError, build_config
 
 
 def _mlp_fwd(batch: int, sizes: list[int]) -> int:
@@ -40,7 +40,7 @@ def flops_per_iteration(cfg: AlgoConfig, obs_dim: int, act_dim: int, batch: int,
     DSAC critics have two outputs (mean, sigma), SAC/TD3 critics one; RAC-SAC's networks take
     beta as one more input.
     """
-    family = ALGO_FAMILY.get(algo)
+    family = registry.get(algo).family
     hidden = list(cfg.hidden_sizes)
     extra = 0
     if family == "dsac":
@@ -108,7 +108,7 @@ def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str =
     """Run the learner benchmark; returns the JSON-able result dictionary."""
     if obs_dim < 1 or act_dim < 1:
         raise ValueError("obs_dim and act_dim must be positive")
-    if ALGO_FAMILY.get(algo) in ("ppo", "trpo"):
+    if registry.get(algo).on_policy:
         raise ConfigError(f"the learner benchmark times off-policy updates; {algo!r} is on-policy")
     cfg = build_config(algo=algo, batch_size=batch_size, **overrides)
     acfg = cfg.algo
@@ -120,10 +120,11 @@ def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str =
         next_obs=jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
         terminated=jnp.asarray(rng.uniform(size=batch_size) < 0.01, jnp.float32))
     low, high = -np.ones(act_dim), np.ones(act_dim)
-    learner = algos.make(algo, acfg, obs_dim, low, high)
+    learner = registry.make_algorithm(algo, acfg, obs_dim, low, high)
     state = learner.init(jax.random.PRNGKey(0))
     its, _ = _time_steps(learner, state, batch, acfg.policy_delay, seconds * 0.6)
-    full = algos.make(algo, dataclasses.replace(acfg, policy_delay=1), obs_dim, low, high)
+    full = registry.make_algorithm(algo, dataclasses.replace(acfg, policy_delay=1), obs_dim,
+                                   low, high)
     ups, _ = _time_steps(full, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
     peak = matmul_peak_gflops(seconds=max(0.5, seconds * 0.15))
     flops = flops_per_iteration(acfg, obs_dim, act_dim, batch_size, algo)
@@ -161,7 +162,7 @@ def bench_actor(obs_dim: int, act_dim: int, seconds: float = 6.0, algo: str = "d
     run, and ``act_vs_env`` = actions/s over env steps/s (> 1: acting is not the bottleneck).
     """
     cfg = build_config(algo=algo).algo
-    learner = algos.make(algo, cfg, obs_dim, -np.ones(act_dim), np.ones(act_dim))
+    learner = registry.make_algorithm(algo, cfg, obs_dim, -np.ones(act_dim), np.ones(act_dim))
     params = learner.init(jax.random.PRNGKey(0)).actor
     stochastic, deterministic = learner.make_act_fn(False), learner.make_act_fn(True)
     key = jax.random.PRNGKey(1)

@@ -1,9 +1,10 @@
-"""The ``dsact`` command: ``train``, ``eval`` and ``bench learner``.
+"""The ``dsact`` command: ``train``, ``eval``, ``bench`` and ``suite``.
 
-Every hyperparameter of :class:`RunConfig` and :class:`AlgoConfig` is a ``train`` flag
-(``--critic-lr 3e-4``, ``--no-twin-critics``). Bad input -- an unknown option, an unknown env
-id, a discrete or unbounded action space, a non-positive count -- prints ONE line
-``dsact: error: ...`` and exits with code 2.
+Every field of :class:`RunConfig` and of the algorithm config classes is a ``train`` flag
+(``--critic-lr 3e-4``, ``--no-twin-critics``), with its docstring as help, grouped by which
+algorithms read it; a flag the chosen ``--algo`` does not read is refused. Bad input -- an
+unknown option, an unknown env id, a discrete or unbounded action space, a non-positive
+count -- prints ONE line ``dsact: error: ...`` and exits with code 2.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-from .config import AlgoConfig, ALGO_PRESETS, ConfigError, PROTOCOL_PRESETS, RunConfig
+from . import registry
+from .config import (OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, PROTOCOL_PRESETS,
+                     ConfigError, RunConfig, algo_config_classes, field_docs)
 
 EXIT_USAGE = 2
 
@@ -30,51 +33,84 @@ class _UsageError(Exception):
     pass
 
 
-def _protocol_text(name: str) -> str:
-    p = PROTOCOL_PRESETS[name]
-    return (f"{name} ({p['samples_per_iteration']} env steps and {p['updates_per_iteration']}"
-            f" update per iteration, warm-up {p['warmup']})")
-
-
-_FLAG_HELP = {
-    "env_id": "gymnasium env id (alias --env)",
-    "algo": "algorithm: " + ", ".join(ALGO_PRESETS),
-    "protocol": "sampling preset: " + "; ".join(_protocol_text(k) for k in PROTOCOL_PRESETS),
-    "iterations": "total iterations of the run (one iteration = collect + update)",
-    "warmup": "uniform-random samples before learning starts",
-    "critic_loss": "paper (default), official or official-2025",
-    "eval_max_steps": "step limit of an evaluation episode (0: the env's own, else 1000)",
-    "seed": "random seed, 0 to 2**32 - 1",
-}
-
-
 def _preset_defaults(name: str, default) -> str:
     """'; --algo dsacv1, ddpg: False' for the presets that change this field's default."""
     by_value: dict[str, list[str]] = {}
-    for flag, table in (("--algo", ALGO_PRESETS), ("--protocol", PROTOCOL_PRESETS)):
+    tables = (("--algo", {n: s.preset for n, s in registry.ALGORITHMS.items()}),
+              ("--protocol", PROTOCOL_PRESETS))
+    for flag, table in tables:
         for preset, values in table.items():
             if name in values and values[name] != default:
                 by_value.setdefault(f"{flag} {{}}: {values[name]}", []).append(preset)
     return "".join(f"; {text.format(', '.join(names))}" for text, names in by_value.items())
 
 
-def _add_config_flags(p: argparse.ArgumentParser) -> None:
-    for cls in (RunConfig, AlgoConfig):
+def _readers_label(classes: tuple[type, ...]) -> str:
+    """Who reads a field, in few words: 'every algorithm but trpo', 'the off-policy
+    algorithms', 'sac, rac-sac', 'the DSAC family (dsac-t, dsacv1, ...)'."""
+    names = [n for n, s in registry.ALGORITHMS.items() if s.config in classes]
+    missing = [n for n in registry.names() if n not in names]
+    if not missing:
+        return "every algorithm"
+    if names == registry.names(on_policy=False):
+        return "the off-policy algorithms"
+    if len(missing) <= 2:
+        return "every algorithm but " + ", ".join(missing)
+    if len(classes) == 1 and len(names) > 2:
+        return f"the {registry.get(names[0]).family.upper()} family ({', '.join(names)})"
+    return ", ".join(names)
+
+
+def _flag_groups() -> list[tuple[str, list[dataclasses.Field], type]]:
+    """(title, fields, class each is taken from): run settings, then algorithm settings by
+    the set of algorithms that read them."""
+    run_fields = [f for f in dataclasses.fields(RunConfig) if f.name not in ("progress", "tensorboard")]
+    groups = [
+        ("run settings (every algorithm)",
+         [f for f in run_fields if f.name not in OFF_POLICY_RUN_FIELDS + ON_POLICY_RUN_FIELDS],
+         RunConfig),
+        (f"off-policy run settings ({', '.join(registry.names(on_policy=False))})",
+         [f for f in run_fields if f.name in OFF_POLICY_RUN_FIELDS], RunConfig),
+        (f"on-policy run settings ({', '.join(registry.names(on_policy=True))})",
+         [f for f in run_fields if f.name in ON_POLICY_RUN_FIELDS], RunConfig),
+    ]
+    classes = algo_config_classes()
+    by_readers: dict[tuple, list] = {}
+    owner: dict[str, type] = {}
+    for cls in classes:
         for f in dataclasses.fields(cls):
-            if f.name in ("progress", "tensorboard"):
+            if f.name in owner:
                 continue
+            owner[f.name] = cls
+            readers = tuple(c for c in classes if f.name in {g.name for g in dataclasses.fields(c)})
+            by_readers.setdefault(readers, []).append(f)
+    for readers, flds in by_readers.items():
+        title = f"algorithm settings ({_readers_label(readers)})"
+        groups.append((title, flds, readers[0]))
+    return groups
+
+
+def _algo_help() -> str:
+    return "algorithm: " + "; ".join(f"{n} ({s.summary})" for n, s in registry.ALGORITHMS.items())
+
+
+def _add_config_flags(p: argparse.ArgumentParser) -> None:
+    for title, flds, cls in _flag_groups():
+        group = p.add_argument_group(title)
+        docs = field_docs(cls)
+        for f in flds:
             names = [f"--{f.name.replace('_', '-')}"] + (["--env"] if f.name == "env_id" else [])
             kind = str(f.type).replace(" | None", "")
             default = f.default if f.default is not dataclasses.MISSING else None
-            help_ = (f"{_FLAG_HELP.get(f.name, '')} (default: {default}"
-                     f"{_preset_defaults(f.name, default)})").strip()
-            kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_)
+            doc = _algo_help() if f.name == "algo" else docs.get(f.name, "")
+            help_ = f"{doc} (default: {default}{_preset_defaults(f.name, default)})".strip()
+            kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_.replace("%", "%%"))
             if kind == "bool":
-                p.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
+                group.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
             elif kind.startswith("tuple"):
-                p.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
+                group.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
             else:
-                p.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
+                group.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
 
@@ -110,14 +146,14 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--obs-dim", type=int, required=True)
     bl.add_argument("--act-dim", type=int, required=True)
     bl.add_argument("--seconds", type=float, default=10.0)
-    bl.add_argument("--algo", default="dsac-t", choices=list(ALGO_PRESETS))
+    bl.add_argument("--algo", default="dsac-t", choices=registry.names())
     bl.add_argument("--batch-size", type=int, default=256)
     bl.add_argument("--json", action="store_true")
     ba = bsub.add_parser("actor", help="single-observation action throughput (sampling side)")
     ba.add_argument("--obs-dim", type=int, required=True)
     ba.add_argument("--act-dim", type=int, required=True)
     ba.add_argument("--seconds", type=float, default=6.0)
-    ba.add_argument("--algo", default="dsac-t", choices=list(ALGO_PRESETS))
+    ba.add_argument("--algo", default="dsac-t", choices=registry.names())
     ba.add_argument("--env", default=None, metavar="ENV_ID",
                     help="also time this env's step under random actions, for the ratio")
     ba.add_argument("--json", action="store_true")
@@ -178,15 +214,14 @@ def _train(args) -> int:
     model = DSACT(overrides.pop("env_id", RunConfig.env_id), overwrite=args.overwrite, **overrides)
     model._get_trainer()  # validates the env and claims the run directory before the banner
     rc = model.config.run
-    from .config import ON_POLICY
     protocol = (f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
-                if rc.algo in ON_POLICY else
+                if registry.get(rc.algo).on_policy else
                 f"{rc.samples_per_iteration} samples/iteration, warm-up {rc.warmup}")
     print(f"dsact: training {rc.algo} on {rc.env_id} for {rc.iterations} iterations "
           f"({protocol}) -> {model.run_dir}", flush=True)
 
     t0 = time.perf_counter()
-    code = _guarded_run(lambda: model.learn(rc.iterations, callback=_report), model.close,
+    code = _guarded_run(lambda: model.learn(iterations=rc.iterations, callback=_report), model.close,
                         model.run_dir)
     if code is not None:
         return code

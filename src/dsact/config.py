@@ -1,19 +1,31 @@
 """Typed, validated configuration: the paper's hyperparameters are the defaults.
 
-Two dataclasses keep the algorithm apart from the protocol that feeds it:
+A run's :class:`Config` has two parts:
 
-* :class:`AlgoConfig` -- everything the jitted update needs (spec sections 2-6).
-* :class:`RunConfig`  -- the training protocol: env, budget, sampling, evaluation, output.
+* :class:`RunConfig` -- the training protocol around the algorithm: env, budget, sampling,
+  evaluation, output. Some of its fields only mean something to off-policy algorithms
+  (:data:`OFF_POLICY_RUN_FIELDS`: warm-up, replay buffer, ...) or to on-policy ones
+  (:data:`ON_POLICY_RUN_FIELDS`).
+* one **algorithm config** per family -- :class:`DSACConfig`, :class:`SACConfig`,
+  :class:`TD3Config`, :class:`PPOConfig`, :class:`TRPOConfig` -- holding exactly the fields
+  that family's update reads. Which family an algo name uses is in :mod:`dsact.registry`.
 
-Presets are plain dictionaries of overrides, applied only to the fields the user did not set
-explicitly, so ``--algo dsacv1 --twin-critics`` means "DSACv1, but with twin critics".
+Every field has a one-line docstring (the string under it); ``dsact train --help`` shows it
+(:func:`field_docs`). :func:`build_config` resolves presets and explicit settings; a setting
+the chosen algorithm does not read is an error that names both, so that no flag is silently
+ignored. Presets (the algorithm's, the protocol's, the per-task table) fill only the fields not
+given explicitly, so ``algo="dsacv1", twin_critics=True`` is DSACv1 with twin critics.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
 import json
 import math
+import textwrap
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
@@ -22,36 +34,8 @@ class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says what to do instead."""
 
 
-# --- presets -------------------------------------------------------------------------------
-
-#: The DSAC family: one algorithm, three switches (spec section 5).
-ALGO_PRESETS: dict[str, dict[str, Any]] = {
-    "dsac-t": dict(expected_value_substitution=True, twin_critics=True, variance_adjustment=True),
-    "dsacv1": dict(expected_value_substitution=False, twin_critics=False, variance_adjustment=False),
-    # The paper's ablations: DSAC-T without one refinement each.
-    "dsac-t-no-evs": dict(expected_value_substitution=False, twin_critics=True, variance_adjustment=True),
-    "dsac-t-no-twin": dict(expected_value_substitution=True, twin_critics=False, variance_adjustment=True),
-    "dsac-t-no-va": dict(expected_value_substitution=True, twin_critics=True, variance_adjustment=False),
-    # Baselines (issue 4): the same networks and shared hyperparameters (the paper's hyperparameter table; spec section 6).
-    "sac": dict(twin_critics=True),
-    "td3": dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
-    "ddpg": dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
-    "rac-sac": dict(ensemble_size=10),
-    # On-policy: "sample batch 2000, replay batch 2000" (spec section 6).
-    "ppo": dict(rollout_steps=2000, batch_size=2000),
-    "trpo": dict(rollout_steps=2000, batch_size=2000),
-}
-
-#: Which implementation each algo name runs: one class per family, switches for the rest.
-ALGO_FAMILY: dict[str, str] = {
-    **{name: "dsac" for name in ("dsac-t", "dsacv1", "dsac-t-no-evs", "dsac-t-no-twin",
-                                 "dsac-t-no-va")},
-    "sac": "sac", "rac-sac": "sac", "td3": "td3", "ddpg": "td3", "ppo": "ppo", "trpo": "trpo",
-}
-ON_POLICY = ("ppo", "trpo")
-
-#: Training protocols (issue: sample-efficient protocol). ``paper`` is the authors' protocol:
-#: 20 environment steps and one update per iteration after 10,000 uniform-random samples.
+#: Training protocols of the off-policy algorithms. ``paper`` is the authors' protocol: 20
+#: environment steps and one update per iteration after 10,000 uniform-random samples.
 #: ``sample-efficient`` is the usual SAC protocol (update-to-data ratio 1) with a 5,000-sample
 #: warm-up, as CleanRL and most MuJoCo SAC set-ups use.
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
@@ -59,172 +43,78 @@ PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
     "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=5_000),
 }
 
-
 CRITIC_LOSSES = ("paper", "official", "official-2025")
-
-
-@dataclass
-class AlgoConfig:
-    """Hyperparameters of the DSAC family (defaults: the paper's; spec section 6)."""
-
-    # The three refinements (spec section 5).
-    expected_value_substitution: bool = True
-    twin_critics: bool = True
-    variance_adjustment: bool = True
-    # Which variance-adjusted critic gradient: the paper's eq. (8) of docs/algorithm.md, the
-    # authors' code (omega = m^2 from one moving average m of sigma), or its 2025 revision
-    # (Huber terms, clamped per-sample ratio weight).
-    critic_loss: str = "paper"
-
-    gamma: float = 0.99
-    tau: float = 0.005
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-4
-    alpha_lr: float = 3e-4
-    policy_delay: int = 2
-    # False (default, the authors' code): the actor's and alpha's gradients are taken with the
-    # critics from before this iteration's critic step, so the two steps are independent.
-    # True: the actor sees the freshly updated critics (the paper's algorithm box read
-    # literally; SAC and TD3 here always work this way).
-    sequential_updates: bool = False
-    hidden_sizes: tuple[int, ...] = (256, 256, 256)
-    activation: str = "gelu"
-
-    xi: float = 3.0  # b = xi * E[sigma]   (eq. (7) of docs/algorithm.md)
-    fixed_bound: float = 20.0  # DSACv1's clipping bound b
-    epsilon: float = 0.1  # eps in the denominators of eq. (8)
-    epsilon_omega: float = 0.1  # eps_omega added to the weight omega
-    huber_delta: float = 50.0  # official-2025 only
-    target_sample_clip: float = 3.0  # Z = mean + clip(eps, -c, c) * std
-    # The authors' code starts at log_alpha = 1 (alpha = e). We start at log_alpha = 0
-    # (alpha = 1, as SB3 and CleanRL do): with Adam at lr 3e-4, log_alpha moves about 3e-4
-    # per actor update, so alpha = e takes ~3,000 more actor updates to come down. Measured on
-    # Pendulum-v1, seed 1, 8,000 iterations (session 1): mean of the last 5 evaluations -200.2 with 0,
-    # -236.8 with 1 (README, "Choices"). Pass init_log_alpha=1.0 for the authors' setting.
-    init_log_alpha: float = 0.0
-    target_entropy: float | None = None  # None -> -dim(A)
-    log_std_min: float = -20.0
-    log_std_max: float = 0.5
-
-    # --- baselines (issue 4); the fields above that they share keep their meaning ----------
-    # TD3 / DDPG: Gaussian exploration noise N(0, (noise * half_range)^2) (spec: 0.1), TD3's
-    # target policy smoothing N(0, 0.2^2) clipped to +-0.5 (Fujimoto et al. 2018), in units
-    # of the action half-range. ``twin_critics`` is TD3's clipped double Q.
-    exploration_noise: float = 0.1
-    target_policy_smoothing: bool = True
-    target_noise: float = 0.2
-    target_noise_clip: float = 0.5
-    # RAC-SAC (Li et al. 2023): SAC with an ensemble of ensemble_size Q functions (0 = off:
-    # plain SAC); the target and the actor use mean - beta * std over the ensemble, with
-    # beta ~ U(rac_beta_min, rac_beta_max) per sample, fed to actor and critics as an input
-    # (UVFA); acting uses beta = rac_act_beta.
-    ensemble_size: int = 0
-    rac_beta_min: float = 0.0
-    rac_beta_max: float = 1.0
-    rac_act_beta: float = 0.0
-    # PPO / TRPO (on-policy): GAE(lambda), PPO's clip ratio and epochs per batch, TRPO's
-    # KL bound, conjugate-gradient iterations, damping and backtracking steps; both fit the
-    # value function with value_epochs full-batch Adam steps (lr critic_lr) per batch.
-    gae_lambda: float = 0.95
-    clip_ratio: float = 0.2
-    ppo_epochs: int = 10
-    entropy_coef: float = 0.0
-    max_kl: float = 0.01
-    cg_iters: int = 10
-    cg_damping: float = 0.1
-    line_search_steps: int = 10
-    value_epochs: int = 10
-
-    def validate(self) -> "AlgoConfig":
-        _check_types(self)
-        if self.critic_loss not in CRITIC_LOSSES:
-            raise ConfigError(
-                f"critic_loss must be one of {', '.join(CRITIC_LOSSES)}; got {self.critic_loss!r}"
-            )
-        if self.critic_loss != "paper" and not self.variance_adjustment:
-            raise ConfigError(
-                f"critic_loss={self.critic_loss!r} is a variant of the variance-based adjustment;"
-                " use it with variance_adjustment=True, or use critic_loss='paper'"
-            )
-        _in_range(self, "gamma", 0.0, 1.0, lo_open=False, hi_open=True)
-        _in_range(self, "tau", 0.0, 1.0, lo_open=True, hi_open=False)
-        for name in ("actor_lr", "critic_lr", "alpha_lr", "xi", "fixed_bound", "huber_delta",
-                     "target_sample_clip"):
-            _positive(self, name)
-        for name in ("epsilon", "epsilon_omega"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        if self.policy_delay < 1:
-            raise ConfigError(f"policy_delay must be a positive integer; got {self.policy_delay}")
-        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
-            raise ConfigError(f"hidden_sizes must be positive integers; got {self.hidden_sizes}")
-        if self.activation not in ACTIVATIONS:
-            raise ConfigError(
-                f"activation must be one of {', '.join(ACTIVATIONS)}; got {self.activation!r}"
-            )
-        if self.log_std_min >= self.log_std_max:
-            raise ConfigError("log_std_min must be smaller than log_std_max")
-        for name in ("exploration_noise", "target_noise", "target_noise_clip", "entropy_coef",
-                     "rac_beta_min"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0; got {getattr(self, name)}")
-        for name in ("clip_ratio", "max_kl", "cg_damping"):
-            _positive(self, name)
-        _in_range(self, "gae_lambda", 0.0, 1.0, lo_open=False, hi_open=False)
-        if self.ensemble_size < 0 or self.ensemble_size == 1:
-            raise ConfigError(f"ensemble_size must be 0 (off) or >= 2; got {self.ensemble_size}")
-        for name in ("ppo_epochs", "cg_iters", "line_search_steps", "value_epochs"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be a positive integer; got {getattr(self, name)}")
-        if self.rac_beta_max < self.rac_beta_min:
-            raise ConfigError("rac_beta_max must be >= rac_beta_min")
-        return self
-
-
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
 
+#: Version of the layout written by :meth:`Config.to_dict`. Files without it were written
+#: before the per-family configs (one flat algorithm section); they still load.
+CONFIG_VERSION = 2
+
+
+# --- the run --------------------------------------------------------------------------------
 
 @dataclass
 class RunConfig:
     """The training protocol around the algorithm."""
 
     env_id: str = "Pendulum-v1"
+    """gymnasium env id (alias --env)"""
     algo: str = "dsac-t"
+    """algorithm (see the list above)"""
     protocol: str = "paper"
+    """off-policy sampling preset: paper (20 env steps and 1 update per iteration, warm-up 10000) or sample-efficient (1 and 1, warm-up 5000)"""
     seed: int = 0
-    iterations: int = 1_500_000  # the paper's budget; `make train` uses far fewer
-    warmup: int = 10_000  # uniform-random samples before the first update
+    """random seed, 0 to 2**32 - 1 (networks, exploration, minibatches, env resets)"""
+    iterations: int = 1_500_000
+    """total iterations of the run (off-policy: samples_per_iteration env steps and updates_per_iteration updates; on-policy: one network update)"""
+    warmup: int = 10_000
+    """uniform-random env steps collected before the first update"""
     samples_per_iteration: int = 20
+    """env steps per iteration, split over num_envs"""
     updates_per_iteration: int = 1
+    """updates per iteration, each on its own minibatch"""
     num_envs: int = 1
+    """training envs stepped side by side"""
     buffer_size: int = 1_000_000
+    """replay buffer capacity, in transitions"""
     batch_size: int = 256
+    """minibatch size (on-policy: the samples of one update)"""
     reward_scale: float = 1.0
+    """rewards are multiplied by this before learning; logged returns stay the env's own"""
     eval_every: int = 2_500
+    """iterations between evaluations"""
     eval_episodes: int = 10
-    # Step limit of an evaluation episode: 0 = the env's own time limit, or 1,000 steps for
-    # an env without one (an endless episode would stall the run).
+    """deterministic episodes per evaluation"""
     eval_max_steps: int = 0
+    """step limit of an evaluation episode; 0: the env's own time limit, or 1000 steps for an env without one"""
     out: str = "runs"
+    """directory the run directory is made in"""
     run_name: str | None = None
+    """name of the run directory under --out (default: <env>_<algo>_s<seed>_<time>, made unique)"""
     progress: bool = True
+    """draw a progress bar (when stderr is not a terminal: a plain line every 30 s)"""
     tensorboard: bool = True
-    checkpoint_every: int = 50_000  # iterations between full-state checkpoints; 0 = only on signals
+    """write TensorBoard event files to RUN_DIR/tb"""
+    checkpoint_every: int = 50_000
+    """iterations between full-state checkpoints; 0: only at the end and on SIGINT/SIGTERM"""
     keep_checkpoints: int = 2
-    checkpoint_buffer: bool = True  # include the replay buffer (needed for an exact resume)
-    rollout_steps: int = 2000  # on-policy algorithms only: env steps per batch (all envs)
-    # Exploration actions by a numpy forward pass on the host, so env stepping overlaps the
-    # device's update (off: the jitted act function, one device call per env step).
+    """how many of the newest checkpoints are kept"""
+    checkpoint_buffer: bool = True
+    """include the replay buffer in checkpoints (needed for an exact resume)"""
+    rollout_steps: int = 2000
+    """env steps per batch, all envs together"""
     host_acting: bool = True
-    # Value-estimation bias (the paper's bias table; spec section 8) every bias_every iterations, at an evaluation
-    # (so a multiple of eval_every); 0 = off. bias_episodes stochastic episodes each.
+    """exploration actions by a numpy forward pass on the host, so env stepping overlaps the update (off: the jitted act function, one device call per step)"""
     bias_every: int = 0
+    """estimate the value bias (the paper's bias table) every N iterations, at an evaluation; 0: off"""
     bias_episodes: int = 10
+    """stochastic episodes per value-bias estimate"""
 
     def validate(self) -> "RunConfig":
+        from . import registry
+
         _check_types(self)
-        if self.algo not in ALGO_PRESETS:
-            raise ConfigError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGO_PRESETS)}")
+        spec = registry.get(self.algo)
         if self.protocol not in PROTOCOL_PRESETS:
             raise ConfigError(
                 f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
@@ -242,7 +132,7 @@ class RunConfig:
         if self.bias_every and self.bias_every % self.eval_every:
             raise ConfigError(f"bias_every ({self.bias_every}) must be a multiple of eval_every"
                               f" ({self.eval_every}): the bias is computed at evaluations")
-        if self.bias_every and self.algo in ON_POLICY:
+        if self.bias_every and spec.on_policy:
             raise ConfigError(f"{self.algo} learns no Q function, so it has no value bias;"
                               " use bias_every=0")
         if self.checkpoint_every < 0:
@@ -251,74 +141,406 @@ class RunConfig:
             raise ConfigError(f"keep_checkpoints must be a positive integer; got {self.keep_checkpoints}")
         if self.warmup < 0:
             raise ConfigError(f"warmup must be >= 0; got {self.warmup}")
-        if self.samples_per_iteration % self.num_envs:
+        per_env = "rollout_steps" if spec.on_policy else "samples_per_iteration"
+        if getattr(self, per_env) % self.num_envs:
             raise ConfigError(
-                f"samples_per_iteration ({self.samples_per_iteration}) must be a multiple of"
-                f" num_envs ({self.num_envs}): each env steps samples_per_iteration/num_envs times"
+                f"{per_env} ({getattr(self, per_env)}) must be a multiple of num_envs"
+                f" ({self.num_envs}): each env steps {per_env}/num_envs times"
             )
         if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
             raise ConfigError(f"reward_scale must be a positive finite number; got {self.reward_scale}")
-        if self.batch_size > self.buffer_size:
+        if not spec.on_policy and self.batch_size > self.buffer_size:
             raise ConfigError(
                 f"batch_size ({self.batch_size}) must not exceed buffer_size ({self.buffer_size})"
             )
         return self
 
 
+#: RunConfig fields only the off-policy trainer reads; only the on-policy trainer reads these.
+OFF_POLICY_RUN_FIELDS = ("protocol", "warmup", "samples_per_iteration", "updates_per_iteration",
+                         "buffer_size", "checkpoint_buffer", "host_acting", "bias_every",
+                         "bias_episodes")
+ON_POLICY_RUN_FIELDS = ("rollout_steps",)
+
+
+# --- the algorithms ---------------------------------------------------------------------------
+# A family's config class holds exactly the fields its update reads. Shared groups of fields
+# are small base classes, so each field is declared (and documented) once.
+
+@dataclass
+class AlgoConfig:
+    """What every algorithm reads; the base of the family configs."""
+
+    gamma: float = 0.99
+    """discount factor"""
+    critic_lr: float = 1e-4
+    """learning rate of the critics (on-policy: of the value network); Adam (0.9, 0.999)"""
+    hidden_sizes: tuple[int, ...] = (256, 256, 256)
+    """hidden layer widths of every network"""
+    activation: str = "gelu"
+    """hidden activation: gelu (exact), relu, tanh or elu"""
+
+    def validate(self):
+        """Types, ranges and the combinations that cannot work; returns ``self``."""
+        _check_types(self)
+        names = {f.name for f in fields(self)}
+        for name in sorted(names & set(_RULES)):
+            _RULES[name](self, name)
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ConfigError(f"hidden_sizes must be positive integers; got {self.hidden_sizes}")
+        if "log_std_min" in names and self.log_std_min >= self.log_std_max:
+            raise ConfigError("log_std_min must be smaller than log_std_max")
+        self._check()
+        return self
+
+    def _check(self) -> None:
+        """Checks of one family's field combinations (overridden)."""
+
+    def unread(self) -> dict[str, str]:
+        """Fields of this config that the update does not read with the other values as they
+        are, each with the reason: e.g. DSACv1 (variance_adjustment off) reads no ``xi``.
+        :func:`build_config` refuses these when they are given explicitly."""
+        return {}
+
+
+@dataclass
+class _ActorLearningRate:
+    actor_lr: float = 1e-4
+    """learning rate of the policy; Adam (0.9, 0.999)"""
+
+
+@dataclass
+class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
+    tau: float = 0.005
+    """Polyak rate of the target networks (and of DSAC's moving averages b, omega)"""
+    policy_delay: int = 2
+    """critic updates per actor (and temperature and target) update"""
+    twin_critics: bool = True
+    """two critics; targets and the actor use the smaller value"""
+
+
+@dataclass
+class _TanhGaussianPolicy:
+    log_std_min: float = -20.0
+    """lower clamp of the policy's log standard deviation"""
+    log_std_max: float = 0.5
+    """upper clamp of the policy's log standard deviation"""
+
+
+@dataclass
+class _Temperature:
+    alpha_lr: float = 3e-4
+    """learning rate of log(alpha), the entropy temperature; Adam (0.9, 0.999)"""
+    init_log_alpha: float = 0.0
+    """initial log(alpha): 0 is alpha = 1, as SB3 and CleanRL start; the authors' code uses 1.0"""
+    target_entropy: float | None = None
+    """entropy the temperature steers the policy to (default: -dim(A))"""
+
+
+@dataclass
+class DSACConfig(_Temperature, _TanhGaussianPolicy, _OffPolicyFields):
+    """The DSAC family: DSAC-T, DSACv1 and the ablations (spec sections 2-6)."""
+
+    expected_value_substitution: bool = True
+    """refinement 1: the mean-related critic gradient uses the target Q-value y_q, not the sampled return y_z"""
+    variance_adjustment: bool = True
+    """refinement 3: clipping bound b = xi * E[sigma] and gradient weight omega as moving averages (off: b = fixed_bound, no weight)"""
+    critic_loss: str = "paper"
+    """variance-adjusted critic gradient: paper (eq. (8) of docs/algorithm.md), official (the authors' code: omega = m^2) or official-2025 (their revision: Huber terms, clamped per-sample weight)"""
+    sequential_updates: bool = False
+    """the actor's gradient sees this iteration's updated critics (off: the critics from before it, as the authors' code)"""
+    xi: float = 3.0
+    """b = xi * E[sigma], eq. (7)"""
+    fixed_bound: float = 20.0
+    """DSACv1's clipping bound b (variance adjustment off)"""
+    epsilon: float = 0.1
+    """epsilon in the denominators of the critic gradient, eq. (8)"""
+    epsilon_omega: float = 0.1
+    """epsilon_omega added to the gradient weight omega"""
+    huber_delta: float = 50.0
+    """delta of the Huber terms of critic_loss official-2025"""
+    target_sample_clip: float = 3.0
+    """the target return sample is Q + clip(noise, -c, c) * sigma"""
+
+    def _check(self) -> None:
+        if self.critic_loss not in CRITIC_LOSSES:
+            raise ConfigError(
+                f"critic_loss must be one of {', '.join(CRITIC_LOSSES)}; got {self.critic_loss!r}"
+            )
+        if self.critic_loss != "paper" and not self.variance_adjustment:
+            raise ConfigError(
+                f"critic_loss={self.critic_loss!r} is a variant of the variance-based adjustment;"
+                " use it with variance_adjustment=True, or use critic_loss='paper'"
+            )
+
+    def unread(self) -> dict[str, str]:
+        out = {}
+        if self.variance_adjustment:
+            out["fixed_bound"] = "variance_adjustment is on, so b = xi * E[sigma]"
+        else:
+            why = "variance_adjustment is off (b = fixed_bound, no gradient weight)"
+            out.update(dict.fromkeys(("xi", "epsilon", "epsilon_omega", "critic_loss"), why))
+        if self.critic_loss != "official-2025":
+            out["huber_delta"] = f"critic_loss is {self.critic_loss!r}, not 'official-2025'"
+        return out
+
+
+@dataclass
+class SACConfig(_Temperature, _TanhGaussianPolicy, _OffPolicyFields):
+    """SAC, and RAC-SAC when ensemble_size > 0."""
+
+    ensemble_size: int = 0
+    """RAC-SAC: the number of Q functions (0: plain SAC)"""
+    rac_beta_min: float = 0.0
+    """RAC-SAC: beta ~ U(min, max) per sample, in the target and actor's mean - beta * std"""
+    rac_beta_max: float = 1.0
+    """RAC-SAC: upper end of beta's range"""
+    rac_act_beta: float = 0.0
+    """RAC-SAC: the beta the policy acts with"""
+
+    def _check(self) -> None:
+        if self.ensemble_size < 0 or self.ensemble_size == 1:
+            raise ConfigError(f"ensemble_size must be 0 (off) or >= 2; got {self.ensemble_size}")
+        if self.rac_beta_max < self.rac_beta_min:
+            raise ConfigError("rac_beta_max must be >= rac_beta_min")
+
+    def unread(self) -> dict[str, str]:
+        if self.ensemble_size:
+            return {"twin_critics": f"ensemble_size ({self.ensemble_size}) sets the critics"}
+        why = "ensemble_size is 0 (plain SAC; rac-sac uses 10)"
+        return dict.fromkeys(("rac_beta_min", "rac_beta_max", "rac_act_beta"), why)
+
+
+@dataclass
+class TD3Config(_OffPolicyFields):
+    """TD3, and DDPG (one critic, no target smoothing, no delay)."""
+
+    exploration_noise: float = 0.1
+    """exploration: Gaussian noise of this std, in units of the action half-range"""
+    target_policy_smoothing: bool = True
+    """TD3's noise on the target action"""
+    target_noise: float = 0.2
+    """std of the target smoothing noise (action half-ranges)"""
+    target_noise_clip: float = 0.5
+    """the target smoothing noise is clipped to +- this (action half-ranges)"""
+
+    def unread(self) -> dict[str, str]:
+        if self.target_policy_smoothing:
+            return {}
+        return dict.fromkeys(("target_noise", "target_noise_clip"),
+                             "target_policy_smoothing is off")
+
+
+@dataclass
+class _OnPolicyFields(_TanhGaussianPolicy, AlgoConfig):
+    gae_lambda: float = 0.95
+    """lambda of the generalised advantage estimates"""
+
+
+@dataclass
+class PPOConfig(_ActorLearningRate, _OnPolicyFields):
+    """PPO: clipped surrogate, GAE."""
+
+    clip_ratio: float = 0.2
+    """the probability ratio is clipped to [1 - c, 1 + c]"""
+    ppo_epochs: int = 10
+    """passes over each batch"""
+    entropy_coef: float = 0.0
+    """weight of the policy entropy bonus"""
+
+
+@dataclass
+class TRPOConfig(_OnPolicyFields):
+    """TRPO: natural gradient by conjugate gradient, KL-bounded line search, GAE."""
+
+    max_kl: float = 0.01
+    """bound on the mean KL divergence of one policy step"""
+    cg_iters: int = 10
+    """conjugate-gradient iterations per step"""
+    cg_damping: float = 0.1
+    """damping added to the Fisher-vector products"""
+    line_search_steps: int = 10
+    """halvings of the step the backtracking line search tries"""
+    value_epochs: int = 10
+    """full-batch Adam steps of the value network per batch"""
+
+
+def _positive(obj, name: str) -> None:
+    if not getattr(obj, name) > 0:
+        raise ConfigError(f"{name} must be > 0; got {getattr(obj, name)}")
+
+
+def _non_negative(obj, name: str) -> None:
+    if getattr(obj, name) < 0:
+        raise ConfigError(f"{name} must be >= 0; got {getattr(obj, name)}")
+
+
+def _positive_int(obj, name: str) -> None:
+    if getattr(obj, name) < 1:
+        raise ConfigError(f"{name} must be a positive integer; got {getattr(obj, name)}")
+
+
+def _in_range(lo, hi, lo_open, hi_open):
+    def check(obj, name):
+        v = getattr(obj, name)
+        ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+        if not ok:
+            lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+            raise ConfigError(f"{name} must be in {lb}{lo}, {hi}{rb}; got {v}")
+    return check
+
+
+def _one_of(choices):
+    def check(obj, name):
+        if getattr(obj, name) not in choices:
+            raise ConfigError(f"{name} must be one of {', '.join(choices)}; got"
+                              f" {getattr(obj, name)!r}")
+    return check
+
+
+#: Range checks by field name, applied to whichever of these fields a config has.
+_RULES = {
+    "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
+    "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),
+    "gae_lambda": _in_range(0.0, 1.0, lo_open=False, hi_open=False),
+    "activation": _one_of(ACTIVATIONS),
+    **dict.fromkeys(("actor_lr", "critic_lr", "alpha_lr", "xi", "fixed_bound", "huber_delta",
+                     "target_sample_clip", "clip_ratio", "max_kl", "cg_damping"), _positive),
+    **dict.fromkeys(("epsilon", "epsilon_omega", "exploration_noise", "target_noise",
+                     "target_noise_clip", "entropy_coef", "rac_beta_min"), _non_negative),
+    **dict.fromkeys(("policy_delay", "ppo_epochs", "cg_iters", "line_search_steps",
+                     "value_epochs"), _positive_int),
+}
+
+
+# --- the whole config -------------------------------------------------------------------------
+
 @dataclass
 class Config:
     """Everything needed to rerun a training run; written to ``config.json``."""
 
     run: RunConfig = field(default_factory=RunConfig)
-    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    algo: AlgoConfig = field(default_factory=DSACConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"run": dataclasses.asdict(self.run), "algo": dataclasses.asdict(self.algo)}
+        return {"config_version": CONFIG_VERSION, "run": dataclasses.asdict(self.run),
+                "algo": dataclasses.asdict(self.algo)}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "Config":
-        if not isinstance(data, Mapping) or set(data) - {"run", "algo"}:
+        """Read a config written by :meth:`to_dict`, of this version or an older one (whose
+        single algorithm section listed every family's fields: those the run's algorithm
+        does not read are dropped, as they had no effect on it)."""
+        from . import registry
+
+        if not isinstance(data, Mapping) or set(data) - {"config_version", "run", "algo"}:
             raise ConfigError("a config must be an object with the keys 'run' and 'algo'")
+        version = data.get("config_version", 1)
+        if version not in (1, CONFIG_VERSION):
+            raise ConfigError(f"config_version {version!r} is not one this dsact reads (1 or"
+                              f" {CONFIG_VERSION}); it was written by a newer dsact")
         run = _from_mapping(RunConfig, data.get("run", {}), "run")
-        algo = _from_mapping(AlgoConfig, data.get("algo", {}), "algo")
+        algo_cls = registry.get(run.algo).config
+        section = data.get("algo", {})
+        if version == 1 and isinstance(section, Mapping):
+            known = all_algo_fields()
+            section = {k: v for k, v in section.items()
+                       if k in _field_names(algo_cls) or k not in known}
+        algo = _from_mapping(algo_cls, section, "algo")
         return cls(run=run.validate(), algo=algo.validate())
 
+    def with_settings(self, **settings: Any) -> "Config":
+        """This config with ``settings`` changed, under :func:`build_config`'s rules (each
+        must be read by the algorithm); the algorithm itself stays."""
+        from . import registry
 
-def build_config(**overrides: Any) -> Config:
-    """Resolve presets and overrides into one validated :class:`Config`.
+        spec = registry.get(self.run.algo)
+        if settings.get("algo", spec.name) != spec.name:
+            raise ConfigError(f"this config is {spec.name}'s; the algorithm cannot be changed"
+                              f" to {settings['algo']!r} (build a new config instead)")
+        _check_settings_apply(spec, settings)
+        if "hidden_sizes" in settings:
+            settings["hidden_sizes"] = tuple(settings["hidden_sizes"])
+        run_names = _field_names(RunConfig)
+        run = dataclasses.replace(self.run, **{k: v for k, v in settings.items() if k in run_names})
+        algo = dataclasses.replace(self.algo, **{k: v for k, v in settings.items()
+                                                 if k not in run_names})
+        config = Config(run=run.validate(), algo=algo.validate())
+        _check_settings_read(spec, config.algo, settings)
+        return config
 
-    ``overrides`` may name any field of :class:`RunConfig` or :class:`AlgoConfig`. Presets
-    (``algo``, ``protocol`` and the per-task table) fill only the fields not given here.
+
+def build_config(**settings: Any) -> Config:
+    """Resolve presets and ``settings`` into one validated :class:`Config`.
+
+    ``settings`` may name any field of :class:`RunConfig` or of the chosen algorithm's
+    config class (``algo``, default ``dsac-t``; see :mod:`dsact.registry`). Presets (the
+    algorithm's, ``protocol``'s and the per-task table's) fill only the fields not given. A
+    setting the algorithm does not read is a :class:`ConfigError` naming both.
     """
-    run_names = {f.name for f in fields(RunConfig)}
-    algo_names = {f.name for f in fields(AlgoConfig)}
-    unknown = sorted(set(overrides) - run_names - algo_names)
-    if unknown:
-        raise ConfigError(
-            f"unknown option(s): {', '.join(unknown)}; see `dsact train --help` for the valid ones"
-        )
-    algo_name = overrides.get("algo", RunConfig.algo)
-    protocol = overrides.get("protocol", RunConfig.protocol)
-    if algo_name not in ALGO_PRESETS:
-        raise ConfigError(f"unknown algo {algo_name!r}; choose one of {', '.join(ALGO_PRESETS)}")
+    from . import registry
+
+    algo_name = settings.get("algo", RunConfig.algo)
+    spec = registry.get(algo_name)
+    _check_settings_apply(spec, settings)
+    protocol = settings.get("protocol", RunConfig.protocol)
     if protocol not in PROTOCOL_PRESETS:
         raise ConfigError(
             f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
         )
-    env_id = overrides.get("env_id", RunConfig.env_id)
+    run_names, algo_names = _field_names(RunConfig), _field_names(spec.config)
     resolved: dict[str, Any] = {}
-    resolved.update(ALGO_PRESETS[algo_name])
-    resolved.update(PROTOCOL_PRESETS[protocol])
-    resolved.update(task_overrides(env_id))
-    resolved.update(overrides)
+    if not spec.on_policy:
+        resolved.update(PROTOCOL_PRESETS[protocol])
+    resolved.update(spec.preset)
+    task = task_overrides(settings.get("env_id", RunConfig.env_id))
+    resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
+    resolved.update(settings)
     if "hidden_sizes" in resolved:
         resolved["hidden_sizes"] = tuple(resolved["hidden_sizes"])
     run = RunConfig(**{k: v for k, v in resolved.items() if k in run_names})
-    algo = AlgoConfig(**{k: v for k, v in resolved.items() if k in algo_names})
-    return Config(run=run.validate(), algo=algo.validate())
+    algo = spec.config(**{k: v for k, v in resolved.items() if k in algo_names})
+    config = Config(run=run.validate(), algo=algo.validate())
+    _check_settings_read(spec, config.algo, settings)
+    return config
+
+
+def _check_settings_apply(spec, settings: Mapping[str, Any]) -> None:
+    """Every explicit setting must be a field the algorithm (or its trainer) reads."""
+    from . import registry
+
+    run_names, algo_names = _field_names(RunConfig), _field_names(spec.config)
+    unknown = sorted(set(settings) - run_names - all_algo_fields())
+    if unknown:
+        raise ConfigError(
+            f"unknown option(s): {', '.join(unknown)}; see `dsact train --help` for the valid ones"
+        )
+    kind = "on-policy" if spec.on_policy else "off-policy"
+    wrong_run = ON_POLICY_RUN_FIELDS if not spec.on_policy else OFF_POLICY_RUN_FIELDS
+    for name in sorted(set(settings)):
+        if name in wrong_run:
+            other = "an on-policy" if not spec.on_policy else "an off-policy"
+            raise ConfigError(f"{spec.name} does not read {_flag(name)}: it is {other} setting"
+                              f" and {spec.name} is {kind}; remove it")
+        if name not in run_names and name not in algo_names:
+            users = [s.name for s in registry.ALGORITHMS.values()
+                     if name in _field_names(s.config)]
+            raise ConfigError(f"{spec.name} does not read {_flag(name)} (a setting of"
+                              f" {', '.join(users)}); remove it or choose one of those algorithms")
+
+
+def _check_settings_read(spec, algo: AlgoConfig, settings: Mapping[str, Any]) -> None:
+    unread = algo.unread()
+    for name in sorted(set(settings) & set(unread)):
+        raise ConfigError(f"{spec.name} does not read {_flag(name)} here: {unread[name]};"
+                          " remove it")
+
+
+def _flag(name: str) -> str:
+    return f"--{name.replace('_', '-')} ({name})"
 
 
 def task_overrides(env_id: str) -> dict[str, Any]:
@@ -329,15 +551,57 @@ def task_overrides(env_id: str) -> dict[str, Any]:
     return dict(task.settings) if task is not None else {}
 
 
-# --- helpers -------------------------------------------------------------------------------
+# --- field documentation ----------------------------------------------------------------------
+
+@functools.cache
+def field_docs(cls) -> dict[str, str]:
+    """``{field: its one-line docstring}`` for a config class (the string literal under each
+    field, as tyro reads them), base classes included."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):  # no source (e.g. a frozen install): no help text
+            continue
+        body = tree.body[0].body
+        for node, after in zip(body, body[1:]):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                    and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                    and isinstance(after.value.value, str)):
+                docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
+
+
+def algo_config_classes() -> list[type]:
+    """The family config classes of the registered algorithms, in registry order."""
+    from . import registry
+    out: list[type] = []
+    for spec in registry.ALGORITHMS.values():
+        if spec.config not in out:
+            out.append(spec.config)
+    return out
+
+
+def all_algo_fields() -> set[str]:
+    """Every field of any registered algorithm's config."""
+    return set().union(*(_field_names(c) for c in algo_config_classes()))
+
+
+def _field_names(cls) -> set[str]:
+    return {f.name for f in fields(cls)}
+
+
+# --- helpers ----------------------------------------------------------------------------------
 
 def _from_mapping(cls, data: Any, where: str):
     if not isinstance(data, Mapping):
         raise ConfigError(f"config section {where!r} must be an object")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(set(data) - _field_names(cls))
     if unknown:
-        raise ConfigError(f"unknown key(s) in config section {where!r}: {', '.join(unknown)}")
+        raise ConfigError(f"unknown key(s) in config section {where!r} for {cls.__name__}:"
+                          f" {', '.join(unknown)}")
     values = dict(data)
     if "hidden_sizes" in values and isinstance(values["hidden_sizes"], list):
         values["hidden_sizes"] = tuple(values["hidden_sizes"])
@@ -381,16 +645,3 @@ def check_seed(seed, name: str = "seed") -> int:
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
         raise ConfigError(f"{name} must be an integer from 0 to {MAX_SEED}; got {seed!r}")
     return seed
-
-
-def _positive(obj, name: str) -> None:
-    if not getattr(obj, name) > 0:
-        raise ConfigError(f"{name} must be > 0; got {getattr(obj, name)}")
-
-
-def _in_range(obj, name, lo, hi, lo_open, hi_open) -> None:
-    v = getattr(obj, name)
-    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
-        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-        raise ConfigError(f"{name} must be in {lb}{lo}, {hi}{rb}; got {v}")

@@ -137,6 +137,20 @@ class VectorSampler:
                            f" declares {self.obs_shape}")
         check_finite_obs(obs, self.env_id, step)
 
+    @property
+    def env(self):
+        """The gymnasium env stepped (one env), or the vector env of several."""
+        return self.envs.env if isinstance(self.envs, SingleEnv) else self.envs
+
+    def state_dict(self) -> dict:
+        """The counters a checkpoint keeps (JSON-able): env steps done and the returns of
+        episodes finished but not yet logged."""
+        return {"env_steps": self.env_steps, "finished_returns": list(self._finished)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.env_steps = int(state["env_steps"])
+        self._finished = [float(x) for x in state["finished_returns"]]
+
     def pop_episode_returns(self) -> list[float]:
         """Unscaled returns of the training episodes finished since the last call."""
         done, self._finished = self._finished, []

@@ -26,11 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import serialization
-from . import algos
-from . import rundir
+from . import registry, rundir, serialization
 from .algos import Batch
-from .config import ON_POLICY, Config, ConfigError
+from .config import Config, ConfigError
 from .envs import EnvSpec, env_spec, make_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
@@ -59,11 +57,21 @@ Callback = Callable[[dict[str, Any]], Any]
 
 def make_algorithm(cfg: Config, spec: EnvSpec):
     """The algorithm named by ``cfg.run.algo`` for an env of this spec."""
-    return algos.make(cfg.run.algo, cfg.algo, spec.obs_dim, spec.act_low, spec.act_high)
+    return registry.make_algorithm(cfg.run.algo, cfg.algo, spec.obs_dim, spec.act_low,
+                                   spec.act_high)
+
+
+def make_trainer(config: Config, run_dir: Path, env: gym.Env | None = None,
+                 eval_env: gym.Env | None = None, mode: str = "new") -> "Trainer":
+    """The trainer the registry names for ``config.run.algo`` (off- or on-policy), built
+    with these arguments (see :class:`Trainer`)."""
+    cls = registry.get(config.run.algo).trainer_class()
+    return cls(config, run_dir, env, eval_env, mode)
 
 
 class Trainer:
-    """Runs the protocol of ``config.run`` for the algorithm of ``config.algo``.
+    """Runs the off-policy protocol of ``config.run`` for the algorithm of ``config.algo``
+    (:func:`make_trainer` picks this class or the on-policy one from the registry).
 
     ``env``/``eval_env``: optional gymnasium env instances (otherwise made from ``env_id``).
     ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go; it is
@@ -71,21 +79,22 @@ class Trainer:
     ``"resume"`` (used by :meth:`resume`) or ``"overwrite"`` (its old content is removed
     first); see :mod:`dsact.rundir`. Nothing is created before the env and config are
     validated.
+
+    What it calls on the algorithm is :class:`dsact.algos.protocol.OffPolicyLearner`.
     """
 
     uses_replay = True
-
-    def __new__(cls, config: Config, *args, **kwargs):
-        # An on-policy algo gets the on-policy trainer, whoever constructs it.
-        if cls is Trainer and config.run.algo in ON_POLICY:
-            from .train_onpolicy import OnPolicyTrainer
-            cls = OnPolicyTrainer
-        return super().__new__(cls)
+    on_policy = False
 
     def __init__(self, config: Config, run_dir: Path, env: gym.Env | None = None,
                  eval_env: gym.Env | None = None, mode: str = "new"):
+        spec = registry.get(config.run.algo)
+        if spec.on_policy != self.on_policy:
+            kind = "on-policy" if spec.on_policy else "off-policy"
+            raise ConfigError(
+                f"{spec.name} is {kind}; {type(self).__name__} cannot run it: build the trainer"
+                " with dsact.train.make_trainer(config, run_dir), which picks the right one")
         self.config = config
-        rc = config.run
         self.run_dir = Path(run_dir)
         self._lock: rundir.RunDirLock | None = None
         self.sampler = self.evaluator = self.bias_estimator = None
@@ -132,7 +141,7 @@ class Trainer:
         self._act = self.algo.make_act_fn(deterministic=False)
         # Host acting fetches the policy before each update, so the update may take over the
         # state's buffers (donate); the jitted act function would still need them.
-        self._host_acting = rc.host_acting and hasattr(self.algo, "host_act")
+        self._host_acting = rc.host_acting and not self.on_policy
         self._act_det = self.algo.make_act_fn(deterministic=True)
         self._bias_probe = self.algo.make_bias_probe() if rc.bias_every else None
         self.iteration = 0
@@ -208,51 +217,72 @@ class Trainer:
             self._diverged(f"the policy's actions became non-finite ({exc})")
 
     def run(self, iterations: int, callback: Callback | None = None) -> None:
-        """Run until ``self.iteration == iterations`` (a total, not an increment)."""
-        rc = self.config.run
+        """Run until ``self.iteration == iterations`` (a total, not an increment);
+        ``callback(info)`` after each iteration stops the run by returning ``False``."""
         bar, t0 = self._start_run(iterations)
-        steps_per_env = rc.samples_per_iteration // rc.num_envs
-        k = rc.updates_per_iteration
-        # The phase of the policy-delay cycle is the number of updates the state has had.
-        updates = int(jax.device_get(getattr(self.state, "step", 0)))
-        stop = False
         try:
-            self.warmup()
-            while self.iteration < iterations and not stop:
-                # The policy that collects while this update runs: the one from before it.
-                # With host acting its parameters are on the host before the update is
-                # dispatched, so the update may take over the state's buffers (donate).
-                policy = self._policy(self.state.actor)
-                if k == 1:
-                    batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
-                    self.state, metrics = self.algo.step(
-                        self.state, batch, donate=self._host_acting, phase=updates)
-                else:
-                    many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
-                    batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
-                    self.state, metrics = self.algo.multi_step(self.state, batch,
-                                                               donate=self._host_acting)
-                updates += k
-                self._pending.append(metrics)
-                self.buffer.add(self._collect(steps_per_env, policy))
-                info = self._after_update(iterations, bar, t0)
-                every = rc.checkpoint_every
-                if self._signal is not None or (every and self.iteration % every == 0) \
-                        or self.iteration == iterations:
-                    self.wall_s = time.perf_counter() - t0
-                    path, size, secs = self.checkpoint()
-                    info["checkpoint"] = {
-                        "path": str(path), "bytes": size, "seconds": secs,
-                        "buffer_transitions": len(self.buffer) if rc.checkpoint_buffer else 0}
-                    if self._signal is not None:
-                        raise TrainingInterrupted(self._signal, path)
-                if callback is not None and callback(info) is False:
-                    stop = True
+            self._loop(iterations, callback, bar, t0)
             self.wall_s = time.perf_counter() - t0
         finally:
             bar.close()
             self._restore_signals()
         self.save_policy(self.run_dir / "policy_final.msgpack")
+
+    def _loop(self, iterations: int, callback: Callback | None, bar, t0: float) -> None:
+        rc = self.config.run
+        steps_per_env = rc.samples_per_iteration // rc.num_envs
+        k = rc.updates_per_iteration
+        # The phase of the policy-delay cycle is the number of updates the state has had.
+        updates = int(jax.device_get(self.state.step))
+        stop = False
+        self.warmup()
+        while self.iteration < iterations and not stop:
+            # The policy that collects while this update runs: the one from before it.
+            # With host acting its parameters are on the host before the update is
+            # dispatched, so the update may take over the state's buffers (donate).
+            policy = self._policy(self.state.actor)
+            if k == 1:
+                batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
+                self.state, metrics = self.algo.step(
+                    self.state, batch, donate=self._host_acting, phase=updates)
+            else:
+                many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
+                batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
+                self.state, metrics = self.algo.multi_step(self.state, batch,
+                                                           donate=self._host_acting)
+            updates += k
+            self._pending.append(metrics)
+            self.buffer.add(self._collect(steps_per_env, policy))
+            info = self._after_update(iterations, bar, t0)
+            every = rc.checkpoint_every
+            self._safe_point(info, t0, due=bool(every and self.iteration % every == 0)
+                             or self.iteration == iterations)
+            stop = _stop_requested(callback, info)
+
+    def _safe_point(self, info: dict, t0: float, due: bool) -> None:
+        """Between iterations (both trainers): write a checkpoint when one is ``due`` or a
+        stopping signal arrived (then stop with :class:`TrainingInterrupted`); the
+        checkpoint's figures go into the callback's ``info``."""
+        if not (due or self._signal is not None):
+            return
+        self.wall_s = time.perf_counter() - t0
+        path, size, secs = self.checkpoint()
+        held = self.config.run.checkpoint_buffer and self.uses_replay
+        info["checkpoint"] = {"path": str(path), "bytes": size, "seconds": secs,
+                              "buffer_transitions": len(self.buffer) if held else 0}
+        if self._signal is not None:
+            raise TrainingInterrupted(self._signal, path)
+
+    def iterations_for_env_steps(self, env_steps: int) -> int:
+        """How many more iterations collect at least ``env_steps`` more env steps, the
+        warm-up still to come included (``DSACT.learn(total_timesteps)``); at least 1."""
+        rc = self.config.run
+        if self.random_warmup:
+            warm = max(rc.warmup, rc.batch_size) - self.buffer.total_added
+        else:
+            warm = rc.batch_size - len(self.buffer)
+        warm = math.ceil(max(warm, 0) / rc.num_envs) * rc.num_envs
+        return max(1, math.ceil((env_steps - warm) / rc.samples_per_iteration))
 
     def _start_run(self, iterations: int):
         """Checks, log files, progress bar, signal handlers; returns (bar, t0) where t0 makes
@@ -350,7 +380,7 @@ class Trainer:
         (``algo.diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run.
         Returns the pending metrics' means (the row's training columns)."""
         metrics, bad = _mean_metrics(jax.device_get(self._pending))
-        bad = [k for k in bad if k not in getattr(self.algo, "diagnostic_metrics", ())]
+        bad = [k for k in bad if k not in self.algo.diagnostic_metrics]
         if bad or not _all_finite(self.state):
             self._diverged(f"non-finite {', '.join(bad) or 'parameters'}")
         return metrics
@@ -392,6 +422,62 @@ class Trainer:
                  " time limit of its own. Their returns are those of the first"
                  f" {limit} steps; change the limit with --eval-max-steps.")
 
+    # --- the trainer's state -----------------------------------------------------------------
+    def state_dict(self, include_buffer: bool | None = None) -> tuple[dict[str, np.ndarray], dict]:
+        """Everything needed to continue this run exactly, as ``(arrays, meta)``: named numpy
+        arrays (the algorithm's state, the replay buffer unless ``include_buffer`` is False --
+        default: the run's ``checkpoint_buffer`` -- and the metrics not yet logged) and
+        JSON-able metadata (counters, RNG states, the evaluation history). A checkpoint file
+        is exactly this (:mod:`dsact.checkpoint`)."""
+        if include_buffer is None:
+            include_buffer = self.config.run.checkpoint_buffer
+        include_buffer = bool(include_buffer and self.uses_replay)
+        arrays = serialization.flatten_pytree(jax.device_get(self.state), "state/")
+        if include_buffer:
+            for k, v in self.buffer.state_dict().items():
+                arrays[f"buffer/{k}"] = v
+        pending = jax.device_get(self._pending)
+        for k in (pending[0] if pending else {}):
+            arrays[f"pending/{k}"] = np.array([np.asarray(p[k]) for p in pending])
+        meta = {
+            "config": self.config.to_dict(), "env": self.spec.to_dict(),
+            "iteration": self.iteration, "act_calls": self.act_calls,
+            "wall_s": self.wall_s, "eval_s": self.eval_s,
+            "best_return": self.best_return if np.isfinite(self.best_return) else None,
+            "history": self.history, "n_pending": len(pending),
+            "buffer_included": include_buffer,
+            "numpy_rng": json.dumps(self.rng.bit_generator.state),
+            "act_rng": json.dumps(self.act_rng.bit_generator.state),
+            **self.sampler.state_dict(),
+        }
+        return arrays, meta
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict, where: str = "state") -> None:
+        """Continue from :meth:`state_dict`'s output (this trainer built from the same
+        config); the training episodes restart as after a checkpoint. ``where`` names the
+        source in error messages."""
+        self.state = jax.device_put(
+            serialization.unflatten_like(self.state, arrays, "state/", where))
+        if meta["buffer_included"]:
+            self.buffer.load_state_dict(
+                {k[len("buffer/"):]: v for k, v in arrays.items() if k.startswith("buffer/")})
+        elif int(meta["iteration"]) > 0:
+            self.random_warmup = False  # no buffer: the trained policy refills a minibatch
+        n = int(meta["n_pending"])
+        names = [k[len("pending/"):] for k in arrays if k.startswith("pending/")]
+        self._pending = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]
+        self.iteration = int(meta["iteration"])
+        self.sampler.load_state_dict(meta)
+        self.act_calls = int(meta["act_calls"])
+        self.wall_s = float(meta["wall_s"])
+        self.eval_s = float(meta.get("eval_s", 0.0))
+        self.best_return = -np.inf if meta["best_return"] is None else float(meta["best_return"])
+        self.history = list(meta["history"])
+        self.rng.bit_generator.state = json.loads(meta["numpy_rng"])
+        if "act_rng" in meta:
+            self.act_rng.bit_generator.state = json.loads(meta["act_rng"])
+        self.restart_episodes()
+
     # --- checkpoints ------------------------------------------------------------------------
     def restart_episodes(self) -> None:
         self.sampler.restart(self.config.run.seed + 7919 * (self.iteration + 1))
@@ -405,8 +491,7 @@ class Trainer:
             self._diverged("non-finite parameters")
         t = time.perf_counter()
         try:
-            path, size = save_checkpoint(self, rc.keep_checkpoints,
-                                         rc.checkpoint_buffer and self.uses_replay)
+            path, size = save_checkpoint(self, rc.keep_checkpoints)
         except OSError as exc:
             newest = self._newest_checkpoint()
             last = (f"the previous checkpoint {newest} is intact" if newest else
@@ -420,7 +505,8 @@ class Trainer:
 
     @classmethod
     def resume(cls, run_dir: Path, iterations: int | None = None) -> "Trainer":
-        """A trainer restored from the newest complete checkpoint in ``run_dir``."""
+        """The trainer of ``run_dir``'s algorithm (off- or on-policy, whichever class this
+        is called on), restored from the newest complete checkpoint in ``run_dir``."""
         from .checkpoint import list_checkpoints, load_checkpoint
 
         run_dir = Path(run_dir)
@@ -441,7 +527,7 @@ class Trainer:
                     f" --iterations is the run's total and cannot be {iterations}: give"
                     f" {done} or more")
             config = replace(config, run=replace(config.run, iterations=iterations).validate())
-        trainer = Trainer(config, run_dir, mode="resume")
+        trainer = make_trainer(config, run_dir, mode="resume")
         load_checkpoint(trainer, ckpts[-1])
         trainer.resumed_from = ckpts[-1]
         return trainer
@@ -452,8 +538,8 @@ class Trainer:
                 "iteration": self.iteration, "env_steps": self.env_steps}
 
     def save_policy(self, path: Path) -> None:
-        arrays = serialization.flatten_pytree(jax.device_get(self.state.actor), "actor/")
-        serialization.save_arrays(path, arrays, self.policy_meta())
+        from .policy import Policy
+        Policy(self.algo, self.state.actor, self.spec, self.policy_meta()).save(path)
 
     def plot(self) -> Path | None:
         """Draw learning_curve.png from progress.csv; returns its path."""
@@ -491,6 +577,11 @@ def _env_factories(rc, env, eval_env):
         raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
                           " pass eval_env=... as well")
     return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
+
+
+def _stop_requested(callback: Callback | None, info: dict) -> bool:
+    """Call the user's callback; True when it asks to stop (returns ``False``)."""
+    return callback is not None and callback(info) is False
 
 
 def _mean_metrics(pending: list[dict]) -> tuple[dict[str, float], list[str]]:

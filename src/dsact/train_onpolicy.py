@@ -1,7 +1,8 @@
 """The on-policy trainer (PPO, TRPO): collect a batch, prepare advantages, update, repeat.
 
 It shares the off-policy :class:`~dsact.train.Trainer`'s sampler, evaluator, logging,
-checkpoints, divergence guard and signal handling; only the loop differs. One **iteration** is
+checkpoints (``state_dict``), divergence guard, signal handling and safe points; only the
+loop differs. What it calls on the algorithm is :class:`dsact.algos.protocol.OnPolicyLearner`. One **iteration** is
 one network update, as the paper counts for on-policy methods: a batch of ``rollout_steps``
 env steps (split over ``num_envs``) feeds ``algo.updates_per_batch`` iterations (PPO:
 ppo_epochs x minibatches; TRPO: 1). Evaluation happens every ``eval_every`` iterations;
@@ -11,18 +12,19 @@ checkpoints are written at batch boundaries only (the first one at or after each
 
 from __future__ import annotations
 
-import time
+import math
 
 import jax
 import numpy as np
 
 from .algos.onpolicy import Rollout, Samples
 from .config import ConfigError
-from .train import Callback, Trainer, TrainingInterrupted
+from .train import Callback, Trainer, _stop_requested
 
 
 class OnPolicyTrainer(Trainer):
     uses_replay = False
+    on_policy = True
 
     def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new"):
         rc = config.run
@@ -76,31 +78,32 @@ class OnPolicyTrainer(Trainer):
             idx = order[(j % per_epoch) * size:(j % per_epoch + 1) * size]
             yield Samples(*(x[idx] for x in samples))
 
-    def run(self, iterations: int, callback: Callback | None = None) -> None:
-        rc = self.config.run
-        bar, t0 = self._start_run(iterations)
+    def _loop(self, iterations: int, callback: Callback | None, bar, t0: float) -> None:
+        every = self.config.run.checkpoint_every
         stop = False
-        try:
-            while self.iteration < iterations and not stop:
-                samples = self.algo.prepare(self.state, self.collect_rollout())
-                start = self.iteration
-                for mb in self._minibatches(samples):
-                    if self.iteration >= iterations or stop:
-                        break
-                    self.state, metrics = self.algo.step(self.state, mb)
-                    self._pending.append(metrics)
-                    info = self._after_update(iterations, bar, t0)
-                    if callback is not None and callback(info) is False:
-                        stop = True
-                every = rc.checkpoint_every
-                crossed = every and (self.iteration // every) > (start // every)
-                if self._signal is not None or crossed or self.iteration == iterations:
-                    self.wall_s = time.perf_counter() - t0
-                    path, _, _ = self.checkpoint()
-                    if self._signal is not None:
-                        raise TrainingInterrupted(self._signal, path)
-            self.wall_s = time.perf_counter() - t0
-        finally:
-            bar.close()
-            self._restore_signals()
-        self.save_policy(self.run_dir / "policy_final.msgpack")
+        while self.iteration < iterations and not stop:
+            samples = self.algo.prepare(self.state, self.collect_rollout())
+            start = self.iteration
+            info = None  # the last update's, handed to the callback one step late so that
+            # the batch's last one can carry the checkpoint written after it
+            for mb in self._minibatches(samples):
+                if info is not None:
+                    stop, info = _stop_requested(callback, info), None
+                if self.iteration >= iterations or stop:
+                    break
+                self.state, metrics = self.algo.step(self.state, mb)
+                self._pending.append(metrics)
+                info = self._after_update(iterations, bar, t0)
+            # Checkpoints only at batch boundaries, so a resumed run continues exactly.
+            crossed = bool(every and (self.iteration // every) > (start // every))
+            self._safe_point(info if info is not None else {}, t0,
+                             due=crossed or self.iteration == iterations)
+            if info is not None:
+                stop = _stop_requested(callback, info)
+
+    def iterations_for_env_steps(self, env_steps: int) -> int:
+        """Iterations of the whole batches that collect at least ``env_steps`` env steps."""
+        rc = self.config.run
+        batches = max(1, math.ceil(env_steps / rc.rollout_steps))
+        size = min(rc.batch_size, rc.rollout_steps)
+        return batches * self.algo.updates_per_batch(rc.rollout_steps, size)

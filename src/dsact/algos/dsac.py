@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ..config import AlgoConfig
+from ..config import DSACConfig
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -67,7 +67,7 @@ class DSAC(OffPolicyAlgorithm):
     #: them (it judges the state and the quantities the update uses).
     diagnostic_metrics = ("critic_loss",)
 
-    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+    def __init__(self, cfg: DSACConfig, obs_dim: int, act_low, act_high):
         super().__init__(cfg, obs_dim, act_low, act_high)
         self.n_critics = 2 if cfg.twin_critics else 1
         self.target_entropy = (
@@ -166,7 +166,7 @@ class DSAC(OffPolicyAlgorithm):
         b, weight = sg(b)[:, None], sg(weight)[:, None]
         y_mean = y_q if cfg.expected_value_substitution else y_z
         clipped = jnp.clip(y_z, q_d - b, q_d + b)  # C(y_z; b) of eq. (8)
-        if cfg.critic_loss == "official-2025":
+        if cfg.variance_adjustment and cfg.critic_loss == "official-2025":
             delta = cfg.huber_delta
             ratio = jnp.clip(sg(weight - cfg.epsilon_omega) / (s_d**2 + cfg.epsilon), 0.1, 10.0)
             mean_term = huber(q - y_mean, delta)  # grad: clip(q - y, -delta, delta)
@@ -217,7 +217,7 @@ class DSAC(OffPolicyAlgorithm):
             actor_steps=state.actor_steps + jnp.asarray(do_actor, jnp.int32))
 
         metrics = {
-            "critic_loss": gaussian_nll(y_q, q, sigma, cfg.epsilon),
+            "critic_loss": gaussian_nll(y_q, q, sigma, cfg.epsilon if cfg.variance_adjustment else 0.0),
             "td_error": jnp.mean(jnp.abs(y_q - q)),
             **actor_metrics,
         }

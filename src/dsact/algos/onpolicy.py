@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from ..config import AlgoConfig
+from ..config import PPOConfig, TRPOConfig
 from .. import networks as nets
 from .base import action_bounds, adam
 
@@ -125,12 +125,13 @@ class OnPolicyAlgorithm:
 
     name = "on-policy"
     on_policy = True
+    diagnostic_metrics: tuple[str, ...] = ()  # every logged metric is one the update uses
 
-    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+    def __init__(self, cfg: PPOConfig | TRPOConfig, obs_dim: int, act_low, act_high):
         self.cfg = cfg
         self.obs_dim = int(obs_dim)
         self.act_dim, self.bounds = action_bounds(act_low, act_high)
-        self.actor_tx, self.value_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+        self.actor_tx, self.value_tx = self._actor_optimizer(), adam(cfg.critic_lr)
         self.prepare = jax.jit(self._prepare)
         self.step = jax.jit(self._step)
 
@@ -199,6 +200,9 @@ class OnPolicyAlgorithm:
     def updates_per_batch(self, batch_samples: int, minibatch: int) -> int:
         raise NotImplementedError
 
+    def _actor_optimizer(self):
+        raise NotImplementedError
+
 
 def _normalise(adv):
     return (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
@@ -206,6 +210,9 @@ def _normalise(adv):
 
 class PPO(OnPolicyAlgorithm):
     name = "ppo"
+
+    def _actor_optimizer(self):
+        return adam(self.cfg.actor_lr)
 
     def updates_per_batch(self, batch_samples: int, minibatch: int) -> int:
         return self.cfg.ppo_epochs * math.ceil(batch_samples / minibatch)
@@ -240,6 +247,11 @@ class PPO(OnPolicyAlgorithm):
 
 class TRPO(OnPolicyAlgorithm):
     name = "trpo"
+
+    def _actor_optimizer(self):
+        # Never applied (the natural-gradient step moves the actor); kept so that TRPO's state
+        # has PPO's layout, as in checkpoints written before the per-family configs.
+        return adam(1e-4)
 
     def updates_per_batch(self, batch_samples: int, minibatch: int) -> int:
         return 1

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import AlgoConfig
+from ..config import SACConfig
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -51,7 +51,7 @@ class SAC(OffPolicyAlgorithm):
 
     name = "sac"
 
-    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+    def __init__(self, cfg: SACConfig, obs_dim: int, act_low, act_high):
         super().__init__(cfg, obs_dim, act_low, act_high)
         self.rac = cfg.ensemble_size > 0
         self.n_critics = cfg.ensemble_size if self.rac else (2 if cfg.twin_critics else 1)

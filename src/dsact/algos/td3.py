@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import AlgoConfig
+from ..config import TD3Config
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -42,7 +42,7 @@ class TD3(OffPolicyAlgorithm):
 
     name = "td3"
 
-    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+    def __init__(self, cfg: TD3Config, obs_dim: int, act_low, act_high):
         super().__init__(cfg, obs_dim, act_low, act_high)
         self.n_critics = 2 if cfg.twin_critics else 1
         self.actor_tx, self.critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)

@@ -26,15 +26,14 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-
+from .. import registry
 from ..envs.tasks import TASKS, task_for_env
 from .metrics import (RunRecord, aligned_curves, average_final_return, bootstrap_ci,
                       confidence_band, final_bias, iqm, load_run, mean_std,
                       seconds_per_1000_iterations)
 
 PAPER_COST = {"dsac-t": 35.51, "dsacv1": 29.00, "sac": 35.02, "td3": 31.41, "ddpg": 25.20}
-ALGO_ORDER = ("dsac-t", "dsacv1", "dsac-t-no-evs", "dsac-t-no-twin", "dsac-t-no-va", "sac",
-              "rac-sac", "td3", "ddpg", "ppo", "trpo")
+ALGO_ORDER = tuple(registry.ALGORITHMS)  # tables list algorithms in the registry's order
 
 
 def collect(directory: Path) -> list[RunRecord]:

@@ -24,7 +24,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from ..config import ALGO_PRESETS, ConfigError
+from .. import registry
+from ..config import ConfigError
 from ..envs.tasks import TASKS, resolve_task
 from .metrics import load_run
 
@@ -87,8 +88,7 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
     tasks = [resolve_task(t).name for t in (tasks or exp.tasks)]
     algos = list(algos or exp.algos)
     for a in algos:
-        if a not in ALGO_PRESETS:
-            raise ConfigError(f"unknown algo {a!r}; choose one of {', '.join(ALGO_PRESETS)}")
+        registry.get(a)  # a clear error for an unknown name
     seeds = [int(s) for s in (seeds or PAPER_SEEDS)]
     iterations = int(iterations or PAPER_ITERATIONS)
     if iterations < 1:
@@ -102,7 +102,7 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
             raise ConfigError("CarRacing needs the image pipeline (a conv encoder), which is not"
                               " built yet; leave it out of --tasks")
         for algo in algos:
-            if exp.settings.get("bias") and algo in ("ppo", "trpo"):
+            if exp.settings.get("bias") and registry.get(algo).on_policy:
                 continue
             for scale in exp.reward_scales:
                 for seed in seeds:

@@ -1,0 +1,99 @@
+"""A trained policy for inference, on its own: observations in, actions out.
+
+:class:`Policy` is what ``DSACT.policy`` returns, what :func:`load_policy` reads from a run's
+``policy_final.msgpack`` / ``policy_best.msgpack`` and what the trainer writes there. It holds
+the actor's parameters, the env's spaces and the config; nothing of the training state.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import serialization
+from .config import Config
+from .envs import EnvSpec
+from .serialization import FileFormatError
+
+
+class Policy:
+    """``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
+    as Stable-Baselines3 has it (``state`` is passed through: the policy is not recurrent),
+    and ``policy(obs) -> action``. ``obs``: one observation or a batch.
+
+    ``actor_params``: the parameters, or a function returning the current ones (a model's
+    policy follows its training that way)."""
+
+    def __init__(self, algo, actor_params, spec: EnvSpec, meta: dict[str, Any],
+                 key: jax.Array | None = None):
+        self.algo, self.spec, self.meta = algo, spec, dict(meta)
+        self._params = actor_params
+        self._key = jax.random.PRNGKey(0) if key is None else key
+        self._calls = 0  # folded into the key: each stochastic call draws fresh noise
+        self._fns: dict[bool, Any] = {}
+
+    @property
+    def actor(self):
+        """The actor's parameters (a pytree of arrays)."""
+        return self._params() if callable(self._params) else self._params
+
+    @property
+    def config(self) -> Config:
+        return Config.from_dict(self.meta["config"])
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        obs = check_obs(obs, self.spec)
+        single = obs.ndim == len(self.spec.obs_shape)
+        if deterministic not in self._fns:
+            self._fns[deterministic] = self.algo.make_act_fn(bool(deterministic))
+        self._calls += 1
+        out = np.asarray(self._fns[deterministic](
+            self.actor, obs[None] if single else obs, self._key, self._calls))
+        return (out[0] if single else out), state
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.predict(obs)[0]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the policy file (msgpack with a checksum, atomically; no pickle)."""
+        arrays = serialization.flatten_pytree(jax.device_get(self.actor), "actor/")
+        serialization.save_arrays(path, arrays, {**self.meta, "kind": "policy"})
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Policy":
+        from .train import make_algorithm
+
+        arrays, meta = serialization.load_arrays(path)
+        if meta.get("kind") != "policy":
+            raise FileFormatError(f"{path}: not a dsact policy file (kind={meta.get('kind')!r})")
+        cfg = Config.from_dict(meta["config"])
+        spec = EnvSpec.from_dict(meta["env"])
+        algo = make_algorithm(cfg, spec)
+        template = algo.init(jax.random.PRNGKey(0)).actor
+        actor = serialization.unflatten_like(template, arrays, "actor/", str(path))
+        return cls(algo, actor, spec, meta)
+
+
+def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
+    """A saved policy as ``(policy, meta)``; ``policy(obs)`` gives deterministic actions."""
+    policy = Policy.load(path)
+    return policy, policy.meta
+
+
+def check_obs(obs, spec: EnvSpec) -> np.ndarray:
+    """``obs`` as float32 of the env's shape, or a batch of them, else a ValueError that says
+    what the policy expects."""
+    try:
+        a = np.asarray(obs, np.float32)
+    except (TypeError, ValueError):
+        raise ValueError(f"observation must be an array of numbers; got {type(obs).__name__}") from None
+    shape = tuple(spec.obs_shape)
+    if a.shape[-len(shape):] != shape or a.ndim not in (len(shape), len(shape) + 1):
+        want = ", ".join(map(str, shape))
+        raise ValueError(f"observation has shape {a.shape}; this policy ({spec.env_id}) expects"
+                         f" {shape} or (n, {want})")
+    return a

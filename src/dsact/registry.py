@@ -1,0 +1,114 @@
+"""The algorithm registry: every algorithm is declared here once, and only here.
+
+An entry names the algorithm, the class that implements it, its config class, its preset (the
+values it sets on that config, and on the run where it needs to), whether it learns on-policy,
+and the trainer that runs it. The CLI's choices and help, the presets, the benchmarks, the
+suite and the API all read this table. Adding an algorithm is one entry here plus its module
+(and its config class in :mod:`dsact.config` if no existing family fits).
+
+Classes are named as ``"module:Class"`` strings and imported on first use, so that reading a
+config (or ``dsact train --help``) does not import JAX.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from .config import (ConfigError, DSACConfig, PPOConfig, SACConfig, TD3Config, TRPOConfig)
+
+OFF_POLICY_TRAINER = "dsact.train:Trainer"
+ON_POLICY_TRAINER = "dsact.train_onpolicy:OnPolicyTrainer"
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """One registered algorithm."""
+
+    name: str
+    """the ``--algo`` name"""
+    algorithm: str
+    """the implementing class, ``"module:Class"``; one class may serve several names"""
+    config: type
+    """its config class (the family's fields)"""
+    preset: Mapping[str, Any] = field(default_factory=dict)
+    """values this algorithm sets, on its config or the run; explicit settings override them"""
+    on_policy: bool = False
+    """learns from the current policy's batches (no replay buffer)"""
+    trainer: str = OFF_POLICY_TRAINER
+    """the trainer class that runs it, ``"module:Class"``"""
+    summary: str = ""
+    """one line for ``--help``"""
+
+    @property
+    def family(self) -> str:
+        """The implementation's short name (``dsac``, ``sac``, ``td3``, ``ppo``, ``trpo``)."""
+        return self.algorithm.rsplit(":", 1)[1].lower()
+
+    def algorithm_class(self):
+        return _load(self.algorithm)
+
+    def trainer_class(self):
+        return _load(self.trainer)
+
+
+def _dsac(name: str, evs: bool, twin: bool, va: bool, summary: str) -> AlgoSpec:
+    return AlgoSpec(name, "dsact.algos.dsac:DSAC", DSACConfig,
+                    dict(expected_value_substitution=evs, twin_critics=twin,
+                         variance_adjustment=va), summary=summary)
+
+
+_ON_POLICY_BATCH = dict(rollout_steps=2000, batch_size=2000)  # spec section 6: "sample batch
+# 2000, replay batch 2000"
+
+ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
+    # The DSAC family (spec section 5): one algorithm, three switches.
+    _dsac("dsac-t", True, True, True, "DSAC-T (DSACv2): the three refinements"),
+    _dsac("dsacv1", False, False, False, "DSACv1: one distribution, sampled-return mean "
+          "gradient, fixed clipping bound 20"),
+    _dsac("dsac-t-no-evs", False, True, True, "ablation: DSAC-T without expected value substitution"),
+    _dsac("dsac-t-no-twin", True, False, True, "ablation: DSAC-T without twin value distributions"),
+    _dsac("dsac-t-no-va", True, True, False, "ablation: DSAC-T without the variance-based adjustment"),
+    # Baselines: the same networks and shared hyperparameters (spec section 6).
+    AlgoSpec("sac", "dsact.algos.sac:SAC", SACConfig, dict(twin_critics=True),
+             summary="SAC: twin Q, automatic temperature"),
+    AlgoSpec("rac-sac", "dsact.algos.sac:SAC", SACConfig, dict(ensemble_size=10),
+             summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std"),
+    AlgoSpec("td3", "dsact.algos.td3:TD3", TD3Config,
+             dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
+             summary="TD3: clipped double Q, target smoothing, delayed actor"),
+    AlgoSpec("ddpg", "dsact.algos.td3:TD3", TD3Config,
+             dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
+             summary="DDPG: one critic, deterministic policy"),
+    AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", PPOConfig, _ON_POLICY_BATCH, on_policy=True,
+             trainer=ON_POLICY_TRAINER, summary="PPO: clipped surrogate, GAE"),
+    AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", TRPOConfig, _ON_POLICY_BATCH, on_policy=True,
+             trainer=ON_POLICY_TRAINER, summary="TRPO: natural gradient, KL line search, GAE"),
+]}
+
+
+def get(name: str) -> AlgoSpec:
+    """The entry of ``name``, or a :class:`ConfigError` listing the choices."""
+    spec = ALGORITHMS.get(name) if isinstance(name, str) else None
+    if spec is None:
+        raise ConfigError(f"unknown algo {name!r}; choose one of {', '.join(ALGORITHMS)}")
+    return spec
+
+
+def names(on_policy: bool | None = None) -> list[str]:
+    """Registered names, optionally only the on-policy (True) or off-policy (False) ones."""
+    return [n for n, s in ALGORITHMS.items() if on_policy is None or s.on_policy == on_policy]
+
+
+def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high):
+    """An instance of algorithm ``name`` with config ``cfg`` for this env's shapes."""
+    spec = get(name)
+    if not isinstance(cfg, spec.config):
+        raise ConfigError(f"{name} takes a {spec.config.__name__}, not a {type(cfg).__name__}")
+    return spec.algorithm_class()(cfg, obs_dim, act_low, act_high)
+
+
+def _load(target: str):
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
