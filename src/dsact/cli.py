@@ -1,4 +1,4 @@
-"""The ``dsact`` command: ``train``, ``eval``, ``bench`` and ``suite``.
+"""The ``dsact`` command: ``train``, ``eval``, ``export``, ``deploy``, ``bench`` and ``suite``.
 
 Every field of :class:`RunConfig` and of the algorithm config classes is a ``train`` flag
 (``--critic-lr 3e-4``, ``--no-twin-critics``), with its docstring as help, grouped by which
@@ -140,6 +140,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the first episode as an animated GIF (FILE must end in .gif)")
     e.add_argument("--json", action="store_true")
 
+    x = sub.add_parser("export", help="export a policy for deployment (numpy runtime or ONNX)")
+    x.add_argument("source", type=Path, metavar="RUN_DIR_OR_POLICY")
+    x.add_argument("--format", choices=("npz", "onnx"), default="npz",
+                   help="npz: for dsact.runtime (numpy only); onnx: for onnxruntime and others")
+    x.add_argument("--which", choices=("final", "best"), default="final",
+                   help="with a run directory: which of its policies")
+    x.add_argument("--out", type=Path, default=None,
+                   help="output file (default: beside the policy, e.g. policy_final.npz)")
+
+    r = sub.add_parser("robot", help="the mobile-robot application (dsact/MobileRobot-v0)")
+    rsub = r.add_subparsers(dest="robot", parser_class=_Parser, required=True)
+    re_ = rsub.add_parser("eval", help="success and collision rates over seeded scenarios")
+    re_.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY",
+                     help="run directory, policy_*.msgpack or exported .npz (for --controller dsac)")
+    re_.add_argument("--controller", choices=("dsac", "classical"), default="dsac",
+                     help="dsac: the policy; classical: pure pursuit with a speed loop and"
+                          " reactive avoidance")
+    re_.add_argument("--scenarios", type=int, default=100)
+    re_.add_argument("--first-seed", type=int, default=10_000)
+    re_.add_argument("--path", default="straight", help="straight, curved or a JSON file of points")
+    re_.add_argument("--out", type=Path, default=None, help="also write the results here (JSON)")
+    re_.add_argument("--json", action="store_true")
+
+    d = sub.add_parser("deploy", help="deployment runtimes")
+    dsub = d.add_subparsers(dest="deploy", parser_class=_Parser, required=True)
+    db = dsub.add_parser("bench", help="per-action latency on one core: numpy runtime and ONNX")
+    db.add_argument("source", type=Path, metavar="RUN_DIR_OR_POLICY")
+    db.add_argument("--which", choices=("final", "best"), default="final")
+    db.add_argument("--calls", type=int, default=10_000)
+    db.add_argument("--json", action="store_true")
+
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", parser_class=_Parser, required=True)
     bl = bsub.add_parser("learner", help="update throughput against the matmul roofline")
@@ -193,6 +224,12 @@ def main(argv: list[str] | None = None) -> int:
             return _eval(args)
         if args.command == "suite":
             return _suite(args)
+        if args.command == "export":
+            return _export(args)
+        if args.command == "deploy":
+            return _deploy(args)
+        if args.command == "robot":
+            return _robot(args)
         return _bench(args)
     except (_UsageError, ConfigError, FileFormatError) as exc:
         print(f"dsact: error: {exc}", file=sys.stderr)
@@ -343,6 +380,70 @@ def _write_gif(path: Path, frames) -> None:
         raise ConfigError("the env rendered no frames")
     images = [Image.fromarray(f) for f in frames[::2]]
     images[0].save(path, save_all=True, append_images=images[1:], duration=40, loop=0)
+
+
+def _export(args) -> int:
+    from .export import export_npz, export_onnx, load_source
+
+    policy = load_source(args.source, args.which)
+    base = args.source / f"policy_{args.which}" if args.source.is_dir() else args.source.with_suffix("")
+    out = args.out or base.with_suffix(f".{args.format}")
+    if out.is_dir() or not out.parent.is_dir():
+        raise ConfigError(f"cannot write {out}: give a file name in an existing directory")
+    path = (export_npz if args.format == "npz" else export_onnx)(policy, out)
+    print(f"dsact: wrote {path} ({path.stat().st_size / 1e3:.1f} kB, {args.format}) from"
+          f" {policy.config.run.algo} on {policy.spec.env_id}", flush=True)
+    return 0
+
+
+def _deploy(args) -> int:
+    import json
+
+    from .deploy import bench_deploy, format_result
+
+    if args.calls < 1000:
+        raise ConfigError(f"--calls must be at least 1000 for a p99; got {args.calls}")
+    res = bench_deploy(args.source, args.calls, args.which)
+    print(json.dumps(res) if args.json else format_result(res), flush=True)
+    return 0
+
+
+def _robot(args) -> int:
+    import json
+
+    from .config import check_seed
+    from .experiments.robot import PurePursuit, evaluate
+
+    if args.scenarios < 1:
+        raise ConfigError(f"--scenarios must be a positive integer; got {args.scenarios}")
+    check_seed(args.first_seed, "--first-seed")
+    if args.controller == "classical":
+        controller, source = PurePursuit(), "classical (pure pursuit + reactive avoidance)"
+    else:
+        if args.policy is None:
+            raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
+                              " policy_*.msgpack or an exported .npz)")
+        if args.policy.suffix == ".npz":
+            from .runtime import NumpyPolicy
+            act = NumpyPolicy.load(args.policy)
+        else:
+            from .export import load_source
+            act = load_source(args.policy)
+        controller, source = (lambda obs, env: act(obs)), str(args.policy)
+    res = {"controller": args.controller, "policy": source, "path": args.path,
+           **evaluate(controller, args.scenarios, args.first_seed, path=args.path)}
+    if args.out is not None:
+        args.out.write_text(json.dumps(res, indent=1) + "\n")
+    if args.json:
+        print(json.dumps(res), flush=True)
+    else:
+        print(f"{args.controller} on {args.scenarios} scenarios ({args.path} path): success"
+              f" {res['success_rate']:.2f}, collision {res['collision_rate']:.2f}, corridor left"
+              f" {res['left_corridor_rate']:.2f}, timeout {res['timeout_rate']:.2f}; lateral error"
+              f" mean {res['mean_lateral_error_m']:.3f} m, max {res['max_lateral_error_m']:.3f} m;"
+              f" speed error on free stretches {res['mean_free_speed_error_m_s']:.3f} m/s; time"
+              f" to complete {res['mean_time_to_complete_s']:.1f} s", flush=True)
+    return 0
 
 
 def _bench(args) -> int:

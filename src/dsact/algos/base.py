@@ -170,6 +170,11 @@ class OffPolicyAlgorithm:
         center, half = self.bounds
         return (center + half * np.tanh(u)).astype(np.float32)
 
+    def extra_policy_inputs(self) -> tuple[float, ...]:
+        """Fixed values the policy's input has after the observation when acting (none here;
+        RAC-SAC's beta); export folds them into the first layer."""
+        return ()
+
     def make_act_fn(self, deterministic: bool):
         """A jitted ``act(actor_params, obs, key, counter) -> action``; the key is folded with
         the counter on the device, so the host never splits keys (one round trip per step)."""

@@ -154,6 +154,9 @@ class OnPolicyAlgorithm:
             return nets.deterministic_action(actor_params, obs, **kw)
         return nets.sample_action(actor_params, obs, key, **kw)[0]
 
+    def extra_policy_inputs(self) -> tuple[float, ...]:
+        return ()
+
     def make_act_fn(self, deterministic: bool):
         def act(params, obs, key, counter):
             key = jax.random.fold_in(key, counter)

@@ -108,6 +108,9 @@ class SAC(OffPolicyAlgorithm):
         q = nets.q_values(state.critic, obs, act, self.cfg.activation)
         return act, logp, self.aggregate(q, beta), jnp.exp(state.log_alpha)
 
+    def extra_policy_inputs(self) -> tuple[float, ...]:
+        return (float(self.cfg.rac_act_beta),) if self.rac else ()
+
     def host_act(self, actor_params, obs, rng):
         if self.rac:
             beta = np.full((obs.shape[0], 1), self.cfg.rac_act_beta, np.float32)

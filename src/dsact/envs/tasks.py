@@ -76,6 +76,8 @@ def register_tasks() -> None:
         gym.register("dsact/Ant-v4-contact", entry_point=_make_ant_contact)
     if "dsact/CarRacing-2action-v3" not in gym.registry:
         gym.register("dsact/CarRacing-2action-v3", entry_point=_make_car_racing)
+    from .robot import register as register_robot
+    register_robot()
     _REGISTERED = True
 
 
@@ -125,6 +127,8 @@ TASKS: dict[str, Task] = {t.name: t for t in [
     Task("CarRacing", "dsact/CarRacing-2action-v3", (96, 96, 3), 2, "96x96x3", {}, None,
          903, -12, 7, -117.07,
          note="[steer, gas-brake] mapped to gymnasium's 3 actions; needs the image pipeline"),
+    Task("MobileRobot", "dsact/MobileRobot-v0", (13,), 2, "path and obstacle relative states",
+         {}, None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
 ]}
 
 

@@ -43,7 +43,8 @@ class Experiment:
     settings: dict = field(default_factory=dict)  # extra `dsact train` settings
 
 
-_ALL_TASKS = tuple(t for t in TASKS if t != "CarRacing")  # CarRacing needs the image pipeline
+# The paper's tables: CarRacing needs the image pipeline; MobileRobot is its application.
+_ALL_TASKS = tuple(t for t in TASKS if t not in ("CarRacing", "MobileRobot"))
 _BENCH_ALGOS = ("dsac-t", "dsacv1", "sac", "td3", "ddpg", "ppo", "trpo")
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [

@@ -1,0 +1,351 @@
+"""The paper's application: a wheeled robot that tracks a reference path at 0.28 m/s and
+avoids obstacles moving at a steady speed (``dsact/MobileRobot-v0``; imports no JAX).
+
+Kinematic unicycle at 50 Hz: state (x, y, heading, v, w), actions = (linear acceleration,
+angular acceleration), integrated by forward Euler on the clipped speeds. Every physical
+constant is in :class:`RobotParams`; those the paper does not give are marked *assumed*.
+
+Observation (float32, :data:`OBS_NAMES`): the robot relative to the path (lateral error,
+heading error, heading error of the path 1 m ahead, progress as a fraction), its v and w, and
+for the nearest obstacle(s) its position and velocity in the robot's frame, its heading
+relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet).
+
+Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v - v_ref)^2 + w_acc (a/a_max)^2
++ w_alpha (alpha/alpha_max)^2); a collision (circle overlap) or leaving the corridor around the
+path ends the episode with ``-collision_penalty`` / ``-corridor_penalty``; reaching the end of
+the path ends it with ``info["success"] = True``; the time limit truncates.
+
+Geometry (:class:`PolylinePath`) and dynamics (:func:`unicycle_step`) are pure numpy functions,
+tested on their own; rendering (:meth:`MobileRobotEnv.render`) draws with plain numpy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical constants (SI units)."""
+
+    dt: float = 0.02
+    """control period, s (the paper: 50 Hz)"""
+    v_ref: float = 0.28
+    """desired speed, m/s (the paper)"""
+    v_max: float = 0.8
+    """speed limit, m/s (assumed; the paper's robot reached 0.5)"""
+    v_min: float = 0.0
+    """lowest speed, m/s (assumed: no reversing)"""
+    w_max: float = 1.5
+    """turn-rate limit, rad/s (assumed)"""
+    a_max: float = 1.0
+    """linear acceleration bound, m/s^2 (assumed)"""
+    alpha_max: float = 3.0
+    """angular acceleration bound, rad/s^2 (assumed)"""
+    robot_radius: float = 0.35
+    """footprint circle, m (assumed: a Geekplus M200 is about 0.7 m long)"""
+    obstacle_radius: float = 0.3
+    """obstacle circle, m (assumed)"""
+    corridor: float = 1.5
+    """an episode ends when the lateral error exceeds this, m (assumed)"""
+    lookahead: float = 1.0
+    """distance along the path of the second heading error, m"""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    lateral: float = 1.0
+    heading: float = 0.1
+    speed: float = 5.0
+    acc: float = 0.02
+    alpha: float = 0.02
+    collision_penalty: float = 100.0
+    corridor_penalty: float = 100.0
+
+
+OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
+OBSTACLE_OBS = ("dx", "dy", "dvx", "dvy", "rel_heading", "gap", "present")
+
+
+def wrap(angle):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def unicycle_step(state: np.ndarray, action: np.ndarray, p: RobotParams) -> np.ndarray:
+    """(x, y, heading, v, w) after one step of (acceleration, angular acceleration), both
+    clipped to their bounds; speeds clipped to their limits before they move the robot."""
+    x, y, th, v, w = state
+    a = float(np.clip(action[0], -p.a_max, p.a_max))
+    al = float(np.clip(action[1], -p.alpha_max, p.alpha_max))
+    v = float(np.clip(v + a * p.dt, p.v_min, p.v_max))
+    w = float(np.clip(w + al * p.dt, -p.w_max, p.w_max))
+    return np.array([x + v * math.cos(th) * p.dt, y + v * math.sin(th) * p.dt,
+                     float(wrap(th + w * p.dt)), v, w])
+
+
+class PolylinePath:
+    """A reference path through ``points`` (k, 2), k >= 2, travelled from first to last."""
+
+    def __init__(self, points):
+        pts = np.asarray(points, np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+            raise ValueError(f"a path needs at least 2 points (x, y); got shape {pts.shape}")
+        seg = np.diff(pts, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        keep = np.concatenate([[True], length > 1e-9])
+        self.points = pts[keep]
+        seg = np.diff(self.points, axis=0)
+        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        self.seg_dir = seg / self.seg_len[:, None]
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.length = float(self.cum[-1])
+
+    def project(self, xy) -> tuple[float, float, float]:
+        """``(s, lateral_error, path_heading)`` at the nearest point: arc length s (m), the
+        signed distance (m, positive to the left of the direction of travel) and the path's
+        heading there (rad)."""
+        p = np.asarray(xy, np.float64)
+        rel = p - self.points[:-1]
+        t = np.clip(np.einsum("ij,ij->i", rel, self.seg_dir), 0.0, self.seg_len)
+        nearest = self.points[:-1] + t[:, None] * self.seg_dir
+        d = np.hypot(*(p - nearest).T)
+        i = int(np.argmin(d))
+        dx, dy = p - nearest[i]
+        ux, uy = self.seg_dir[i]
+        # The distance, signed by the cross product (left of the path is positive); at a
+        # vertex the offset is not perpendicular to either segment, so the distance is used.
+        lateral = math.copysign(float(d[i]), ux * dy - uy * dx)
+        return float(self.cum[i] + t[i]), float(lateral), float(math.atan2(uy, ux))
+
+    def point_at(self, s: float) -> tuple[np.ndarray, float]:
+        """The point (x, y) and heading at arc length ``s`` (clipped to the path)."""
+        s = float(np.clip(s, 0.0, self.length))
+        i = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.seg_len) - 1))
+        return (self.points[i] + (s - self.cum[i]) * self.seg_dir[i],
+                float(math.atan2(self.seg_dir[i][1], self.seg_dir[i][0])))
+
+
+def make_path(kind: str | Sequence = "straight") -> PolylinePath:
+    """``straight`` (6 m along x), ``curved`` (an S-bend over 6 m), a list of (x, y) points, or the
+    name of a JSON file holding such a list."""
+    if isinstance(kind, str):
+        if kind == "straight":
+            return PolylinePath([[0.0, 0.0], [6.0, 0.0]])
+        if kind == "curved":  # y = 0.8 sin(2 pi x / 6): smallest radius of curvature 1.14 m
+            x = np.linspace(0.0, 6.0, 121)
+            return PolylinePath(np.stack([x, 0.8 * np.sin(2 * np.pi * x / 6.0)], axis=1))
+        if Path(kind).is_file():
+            return PolylinePath(json.loads(Path(kind).read_text()))
+        raise ValueError(f"unknown path {kind!r}: use 'straight', 'curved', a list of (x, y)"
+                         " points or a JSON file of them")
+    return PolylinePath(kind)
+
+
+@dataclass
+class Obstacle:
+    """A disc moving at a steady velocity, present from time ``t_appear`` on."""
+    start: np.ndarray      # position at t_appear, m
+    velocity: np.ndarray   # m/s
+    t_appear: float
+    radius: float
+
+    def position(self, t: float) -> np.ndarray:
+        return self.start + self.velocity * (t - self.t_appear)
+
+    def present(self, t: float) -> bool:
+        return t >= self.t_appear
+
+
+class MobileRobotEnv(gym.Env):
+    """Path tracking with moving obstacles (see the module docstring).
+
+    ``path``: see :func:`make_path`. ``n_obstacles``: obstacles per episode, each appearing
+    at a random time and crossing the path ahead of where a robot at ``v_ref`` would be, from a
+    random direction, at a speed in ``obstacle_speed``. ``n_observed``: nearest obstacles in
+    the observation. ``time_limit``: seconds (default: the path at ``v_ref`` plus 50%)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(self, path="straight", n_obstacles: int = 1, n_observed: int = 1,
+                 obstacle_speed: tuple[float, float] = (0.1, 0.3), time_limit: float | None = None,
+                 params: RobotParams = RobotParams(), weights: RewardWeights = RewardWeights(),
+                 render_mode: str | None = None):
+        self.p, self.weights = params, weights
+        self.path = make_path(path)
+        self.n_obstacles, self.n_observed = int(n_obstacles), int(n_observed)
+        self.obstacle_speed = tuple(obstacle_speed)
+        self.time_limit = time_limit or 1.5 * self.path.length / params.v_ref
+        self.render_mode = render_mode
+        n = len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        self.action_space = gym.spaces.Box(
+            np.array([-params.a_max, -params.alpha_max], np.float32),
+            np.array([params.a_max, params.alpha_max], np.float32))
+        self.state = np.zeros(5)
+        self.t = 0.0
+        self.obstacles: list[Obstacle] = []
+        self.trace: list[np.ndarray] = []
+
+    # --- episode --------------------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        (x, y), heading = self.path.point_at(0.0)
+        self.state = np.array([x, y, heading, 0.0, 0.0])  # at rest, on the path
+        self.t = 0.0
+        self.obstacles = [self._spawn(rng) for _ in range(self.n_obstacles)]
+        self.trace = [self.state.copy()]
+        return self._obs(), self._info()
+
+    def _spawn(self, rng) -> Obstacle:
+        """An obstacle that reaches the path at the point a robot at v_ref would reach at the
+        same moment, coming from a random direction at a random steady speed. It appears at
+        least 2 m from that point and at least 1.5 m clear of where the robot is then, so a
+        controller always has time to react (drawn again until both hold)."""
+        p = self.p
+        for _ in range(100):
+            t_cross = float(rng.uniform(3.0, max(3.5, 0.8 * self.path.length / p.v_ref)))
+            cross, _ = self.path.point_at(p.v_ref * t_cross)
+            direction = rng.uniform(0, 2 * np.pi)
+            speed = rng.uniform(*self.obstacle_speed)
+            velocity = speed * np.array([math.cos(direction), math.sin(direction)])
+            t_appear = max(0.0, t_cross - max(float(rng.uniform(4.0, 8.0)), 2.0 / speed))
+            start = cross - velocity * (t_cross - t_appear)
+            robot_then, _ = self.path.point_at(p.v_ref * t_appear)
+            clear = np.hypot(*(start - robot_then)) - p.robot_radius - p.obstacle_radius
+            if clear >= 1.5 and np.hypot(*(start - cross)) >= 2.0 - 1e-9:
+                break
+        return Obstacle(start, velocity, t_appear, p.obstacle_radius)
+
+    def step(self, action):
+        p, wts = self.p, self.weights
+        action = np.asarray(action, np.float64).reshape(2)
+        a = float(np.clip(action[0], -p.a_max, p.a_max))
+        al = float(np.clip(action[1], -p.alpha_max, p.alpha_max))
+        self.state = unicycle_step(self.state, np.array([a, al]), p)
+        self.t += p.dt
+        self.trace.append(self.state.copy())
+        s, lat, path_heading = self.path.project(self.state[:2])
+        head = float(wrap(self.state[2] - path_heading))
+        v = self.state[3]
+        reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v - p.v_ref) ** 2
+                   + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2)
+        collided = self.min_gap() < 0.0
+        left = abs(lat) > p.corridor
+        done_path = s >= self.path.length - 0.05
+        if collided:
+            reward -= wts.collision_penalty
+        elif left:
+            reward -= wts.corridor_penalty
+        terminated = collided or left or done_path
+        truncated = not terminated and self.t >= self.time_limit - 1e-9
+        info = self._info(s=s, lat=lat)
+        info.update(collision=collided, left_corridor=left and not collided,
+                    success=done_path and not collided and not left)
+        return self._obs(), float(reward), terminated, truncated, info
+
+    # --- observation ----------------------------------------------------------------------------
+    def min_gap(self) -> float:
+        """Smallest distance between the robot's and a present obstacle's circles (inf if none)."""
+        gaps = [float(np.hypot(*(o.position(self.t) - self.state[:2]))) - o.radius - self.p.robot_radius
+                for o in self.obstacles if o.present(self.t)]
+        return min(gaps, default=math.inf)
+
+    def _obs(self) -> np.ndarray:
+        p = self.p
+        x, y, th, v, w = self.state
+        s, lat, path_heading = self.path.project((x, y))
+        _, ahead = self.path.point_at(s + p.lookahead)
+        out = [lat, float(wrap(th - path_heading)), float(wrap(ahead - th)),
+               s / self.path.length, v, w]
+        c, sn = math.cos(th), math.sin(th)
+        seen = sorted((o for o in self.obstacles if o.present(self.t)),
+                      key=lambda o: float(np.hypot(*(o.position(self.t) - self.state[:2]))))
+        for k in range(self.n_observed):
+            if k >= len(seen):
+                out += [0.0] * len(OBSTACLE_OBS)
+                continue
+            o = seen[k]
+            d = o.position(self.t) - self.state[:2]
+            rel_v = o.velocity - v * np.array([c, sn])
+            out += [c * d[0] + sn * d[1], -sn * d[0] + c * d[1],
+                    c * rel_v[0] + sn * rel_v[1], -sn * rel_v[0] + c * rel_v[1],
+                    float(wrap(math.atan2(o.velocity[1], o.velocity[0]) - th)),
+                    float(np.hypot(*d)) - o.radius - p.robot_radius, 1.0]
+        return np.asarray(out, np.float32)
+
+    def _info(self, s=None, lat=None) -> dict:
+        if s is None:
+            s, lat, _ = self.path.project(self.state[:2])
+        obstacles = [(o.position(self.t).tolist(), o.present(self.t)) for o in self.obstacles]
+        return {"t": self.t, "state": self.state.tolist(), "progress": s, "lateral_error": lat,
+                "obstacles": obstacles}
+
+    def config(self) -> dict:
+        return {"params": asdict(self.p), "weights": asdict(self.weights),
+                "path_length": self.path.length, "n_obstacles": self.n_obstacles,
+                "time_limit": self.time_limit}
+
+    # --- drawing --------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return render_frame(self.path, self.trace, self.obstacles, self.t, self.p)
+
+
+def render_frame(path: PolylinePath, trace, obstacles, t: float, p: RobotParams,
+                 size: int = 400) -> np.ndarray:
+    """An RGB image (size, size, 3) uint8: path (grey), robot trace (blue), robot (blue disc
+    with a heading tick), present obstacles (red discs)."""
+    pts = path.points
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    scale = (size - 1) / float(max(hi - lo))
+    img = np.full((size, size, 3), 255, np.uint8)
+
+    def to_px(xy):
+        q = (np.asarray(xy) - lo) * scale
+        return q[..., 0], (size - 1) - q[..., 1]
+
+    def line(a, b, color, width=1):
+        n = int(max(2, np.hypot(*(np.subtract(b, a))) * scale * 2))
+        xs, ys = to_px(np.linspace(a, b, n))
+        for dx in range(-width + 1, width):
+            for dy in range(-width + 1, width):
+                img[np.clip((ys + dy).astype(int), 0, size - 1),
+                    np.clip((xs + dx).astype(int), 0, size - 1)] = color
+
+    def disc(center, radius, color):
+        cx, cy = to_px(center)
+        yy, xx = np.mgrid[0:size, 0:size]
+        img[(xx - cx) ** 2 + (yy - cy) ** 2 <= (radius * scale) ** 2] = color
+
+    for a, b in zip(pts[:-1], pts[1:]):
+        line(a, b, (150, 150, 150), 2)
+    trace = np.asarray(trace)
+    if len(trace) > 1:
+        xs, ys = to_px(trace[:, :2])
+        img[np.clip(ys.astype(int), 0, size - 1), np.clip(xs.astype(int), 0, size - 1)] = (90, 140, 230)
+    for o in obstacles:
+        if o.present(t):
+            disc(o.position(t), o.radius, (220, 60, 60))
+    x, y, th = trace[-1][:3]
+    disc((x, y), p.robot_radius, (40, 90, 200))
+    line((x, y), (x + p.robot_radius * math.cos(th), y + p.robot_radius * math.sin(th)),
+         (255, 255, 255), 2)
+    return img
+
+
+ENV_ID = "dsact/MobileRobot-v0"
+
+
+def register() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(ENV_ID, entry_point=MobileRobotEnv, max_episode_steps=None)

@@ -1,0 +1,127 @@
+"""Export a trained policy for deployment: the numpy runtime's npz (:mod:`dsact.runtime`) or ONNX.
+
+Both hold the deterministic policy only: the actor's layers (with any fixed extra input, such
+as RAC-SAC's acting beta, folded into the first layer's bias), the activation and the action
+bounds. ``dsact export RUN_DIR_OR_POLICY --format npz|onnx`` and ``dsact deploy bench`` use
+these functions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import serialization
+from .config import ConfigError
+from .policy import Policy
+from .runtime import FORMAT, VERSION, NumpyPolicy
+
+ONNX_OPSET = 17  # Erf (opset 13) gives the exact GELU; onnxruntime 1.17+ runs opset 17
+
+
+def load_source(path: str | Path, which: str = "final") -> Policy:
+    """A :class:`Policy` from a run directory (its ``policy_<which>.msgpack``) or a policy file."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / f"policy_{which}.msgpack"
+    if not path.is_file():
+        raise ConfigError(f"{path} does not exist; give a run directory or a policy_*.msgpack file")
+    return Policy.load(path)
+
+
+def deployable(policy: Policy) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
+    """``(layers, meta)`` of the deterministic policy, extra inputs folded in."""
+    spec = policy.spec
+    if len(spec.obs_shape) != 1:
+        raise ConfigError(f"export takes policies of flat observations; {spec.env_id} has"
+                          f" observations of shape {spec.obs_shape}")
+    layers = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32))
+              for l in jax.device_get(policy.actor)]
+    extra = np.asarray(policy.algo.extra_policy_inputs(), np.float32)
+    if extra.size:  # x_ext @ W + b = obs @ W[:d] + (extra @ W[d:] + b)
+        w, b = layers[0]
+        d = spec.obs_dim
+        layers[0] = (w[:d], (b + extra @ w[d:]).astype(np.float32))
+    cfg = policy.config
+    meta = {"env_id": spec.env_id, "algo": cfg.run.algo, "activation": cfg.algo.activation,
+            "obs_dim": spec.obs_dim, "act_low": list(spec.act_low), "act_high": list(spec.act_high),
+            "iteration": policy.meta.get("iteration"), "env_steps": policy.meta.get("env_steps")}
+    return layers, meta
+
+
+def export_npz(policy: Policy, path: str | Path) -> Path:
+    """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
+    layers, meta = deployable(policy)
+    meta = {**meta, "format": FORMAT, "version": VERSION, "n_layers": len(layers)}
+    import json
+    arrays = {"meta_json": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
+    for i, (w, b) in enumerate(layers):
+        arrays[f"layer_{i}_w"], arrays[f"layer_{i}_b"] = w, b
+    path = Path(path)
+    with serialization.atomic_file(path) as f:
+        np.savez(f, **arrays)
+    NumpyPolicy.load(path)  # refuse to leave a file the runtime cannot read
+    return path
+
+
+def export_onnx(policy: Policy, path: str | Path) -> Path:
+    """Write an ONNX model: input ``obs`` (n, obs_dim) float32, output ``action`` (n, act_dim)."""
+    try:
+        import onnx
+        from onnx import TensorProto, helper, numpy_helper
+    except ImportError:
+        raise ConfigError("ONNX export needs the onnx package: pip install 'dsact[export]'") from None
+    layers, meta = deployable(policy)
+    act_dim = len(meta["act_low"])
+    low, high = np.asarray(meta["act_low"], np.float32), np.asarray(meta["act_high"], np.float32)
+    inits, nodes = [], []
+
+    def const(name, value):
+        inits.append(numpy_helper.from_array(np.asarray(value), name))
+        return name
+
+    def node(op, inputs, name, **attrs):
+        nodes.append(helper.make_node(op, inputs, [name], name=name, **attrs))
+        return name
+
+    x = "obs"
+    activation = meta["activation"]
+    for i, (w, b) in enumerate(layers):
+        x = node("Add", [node("MatMul", [x, const(f"w{i}", w)], f"matmul{i}"), const(f"b{i}", b)],
+                 f"linear{i}")
+        if i == len(layers) - 1:
+            break
+        if activation == "gelu":  # 0.5 x (1 + erf(x / sqrt 2)), the exact GELU
+            e = node("Erf", [node("Mul", [x, const(f"inv_sqrt2_{i}", np.float32(1 / np.sqrt(2)))],
+                                  f"scaled{i}")], f"erf{i}")
+            one_plus = node("Add", [e, const(f"one{i}", np.float32(1.0))], f"one_plus{i}")
+            x = node("Mul", [node("Mul", [x, const(f"half{i}", np.float32(0.5))], f"halfx{i}"),
+                             one_plus], f"gelu{i}")
+        elif activation == "relu":
+            x = node("Relu", [x], f"relu{i}")
+        elif activation == "tanh":
+            x = node("Tanh", [x], f"tanh{i}")
+        elif activation == "elu":
+            x = node("Elu", [x], f"elu{i}", alpha=1.0)
+        else:
+            raise ConfigError(f"no ONNX export for activation {activation!r}")
+    mean = node("Slice", [x, const("starts", np.array([0], np.int64)),
+                          const("ends", np.array([act_dim], np.int64)),
+                          const("axes", np.array([1], np.int64))], "mean")
+    squashed = node("Mul", [node("Tanh", [mean], "tanh_mean"), const("half_range", (high - low) / 2)],
+                    "scaled_action")
+    nodes.append(helper.make_node("Add", [squashed, const("center", (high + low) / 2)], ["action"],
+                                  name="action"))
+    graph = helper.make_graph(
+        nodes, f"dsact_{meta['algo']}_{meta['env_id']}",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["n", meta["obs_dim"]])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
+                              producer_name="dsact")
+    model.ir_version = 8  # readable by onnxruntime 1.17 and later
+    onnx.checker.check_model(model)
+    path = Path(path)
+    serialization.atomic_write_bytes(path, model.SerializeToString())
+    return path

@@ -1,0 +1,94 @@
+"""A numpy-only policy runtime for deployment: no JAX, no dsact internals, one file to copy.
+
+``dsact export POLICY --format npz`` writes a policy as plain arrays (``layer_<i>_w``,
+``layer_<i>_b``) and a JSON header (``meta_json``: activation, action bounds, observation size,
+where it came from); :class:`NumpyPolicy` loads it and returns the deterministic action
+
+    a = center + half_range * tanh(mlp(obs)[:act_dim])
+
+which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
+PPO and TRPO; the deterministic policy for TD3 and DDPG). Inputs an algorithm appends to the
+observation with a fixed value (RAC-SAC's beta) are folded into the first layer's bias at
+export, so the runtime sees the observation only. This module imports numpy and the standard
+library, nothing else (tested with JAX hidden), so it runs on a robot's small CPU.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "dsact-policy-npz"
+VERSION = 1
+
+# Abramowitz & Stegun 7.1.26: |erf error| <= 1.5e-7, enough for actions equal to the JAX
+# policy's (exact erf) to 1e-5; vectorised numpy, unlike math.erf.
+_P, _A = 0.3275911, (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
+
+
+def erf(x: np.ndarray) -> np.ndarray:
+    sign = np.sign(x)
+    a = np.abs(x)
+    t = 1.0 / (1.0 + _P * a)
+    poly = t * (_A[0] + t * (_A[1] + t * (_A[2] + t * (_A[3] + t * _A[4]))))
+    return sign * (1.0 - poly * np.exp(-a * a))
+
+
+def gelu(x: np.ndarray) -> np.ndarray:
+    """Exact (erf) GELU, as the training networks use."""
+    return 0.5 * x * (1.0 + erf(x * (1.0 / math.sqrt(2.0))))
+
+
+ACTIVATIONS = {
+    "gelu": gelu,
+    "relu": lambda x: np.maximum(x, 0.0),
+    "tanh": np.tanh,
+    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
+}
+
+
+class NumpyPolicy:
+    """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict):
+        self.layers = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
+                       for w, b in layers]
+        self.meta = meta
+        self.act = ACTIVATIONS[meta["activation"]]
+        low = np.asarray(meta["act_low"], np.float32)
+        high = np.asarray(meta["act_high"], np.float32)
+        self.center, self.half = (high + low) / 2, (high - low) / 2
+        self.obs_dim, self.act_dim = int(meta["obs_dim"]), len(low)
+        if self.layers[0][0].shape[0] != self.obs_dim:
+            raise ValueError(f"the first layer takes {self.layers[0][0].shape[0]} inputs; the"
+                             f" header says obs_dim {self.obs_dim}")
+
+    @classmethod
+    def load(cls, path: str | Path) -> "NumpyPolicy":
+        with np.load(path, allow_pickle=False) as data:
+            if "meta_json" not in data:
+                raise ValueError(f"{path}: not a dsact npz policy (no meta_json)")
+            meta = json.loads(bytes(data["meta_json"]).decode())
+            if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+                raise ValueError(f"{path}: format {meta.get('format')!r} version"
+                                 f" {meta.get('version')!r}; this runtime reads {FORMAT} {VERSION}")
+            layers = [(data[f"layer_{i}_w"], data[f"layer_{i}_b"]) for i in range(meta["n_layers"])]
+        return cls(layers, meta)
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, np.float32)
+        single = x.ndim == 1
+        if x.shape[-1] != self.obs_dim or x.ndim not in (1, 2):
+            raise ValueError(f"observation has shape {x.shape}; this policy expects"
+                             f" ({self.obs_dim},) or (n, {self.obs_dim})")
+        if single:
+            x = x[None]
+        for w, b in self.layers[:-1]:
+            x = self.act(x @ w + b)
+        w, b = self.layers[-1]
+        out = x @ w + b
+        a = self.center + self.half * np.tanh(out[:, :self.act_dim])
+        return a[0] if single else a

@@ -1,0 +1,115 @@
+"""Export for deployment (issue 14, part 5): the numpy runtime and ONNX act as the JAX policy."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from dsact import registry
+from dsact.cli import main
+from dsact.config import build_config
+from dsact.envs import EnvSpec
+from dsact.export import export_npz, export_onnx
+from dsact.policy import Policy
+from dsact.runtime import NumpyPolicy, erf
+
+OBS, ACT = 5, 3
+LOW, HIGH = (-1.0, 0.0, -2.0), (1.0, 3.0, 0.5)  # asymmetric bounds
+
+
+def _policy(algo, **kw):
+    cfg = build_config(algo=algo, hidden_sizes=(64, 64), **kw)
+    spec = EnvSpec("dsact-test/Export-v0", (OBS,), "float32", LOW, HIGH)
+    learner = registry.make_algorithm(algo, cfg.algo, OBS, np.array(LOW), np.array(HIGH))
+    actor = learner.init(jax.random.PRNGKey(7)).actor
+    return Policy(learner, actor, spec, {"config": cfg.to_dict(), "env": spec.to_dict()})
+
+
+def _obs(n=200):
+    return (3.0 * np.random.default_rng(1).normal(size=(n, OBS))).astype(np.float32)
+
+
+def test_the_numpy_erf_is_accurate():
+    from scipy.special import erf as exact
+    x = np.linspace(-8, 8, 20001)
+    assert np.max(np.abs(erf(x) - exact(x))) < 2e-7
+
+
+CASES = [("dsac-t", {}), ("sac", {}), ("rac-sac", {"rac_act_beta": 0.7}), ("td3", {}),
+         ("ppo", {}), ("trpo", {}), ("dsac-t", {"activation": "relu"}),
+         ("dsac-t", {"activation": "tanh"}), ("td3", {"activation": "elu"})]
+
+
+@pytest.mark.parametrize("algo,kw", CASES, ids=[f"{a}{k}" for a, k in CASES])
+def test_numpy_runtime_and_onnx_act_as_the_jax_policy(tmp_path, algo, kw):
+    policy = _policy(algo, **kw)
+    obs = _obs()
+    want = policy(obs)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(runtime(obs[0]), want[0], atol=1e-5, rtol=0)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    got = session.run(None, {"obs": obs})[0]
+    np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
+    assert np.all(got >= np.array(LOW) - 1e-6) and np.all(got <= np.array(HIGH) + 1e-6)
+
+
+def test_rac_beta_is_folded_into_the_first_layer(tmp_path):
+    a, b = _policy("rac-sac", rac_act_beta=0.0), _policy("rac-sac", rac_act_beta=1.0)
+    obs = _obs(20)
+    ra = NumpyPolicy.load(export_npz(a, tmp_path / "a.npz"))
+    rb = NumpyPolicy.load(export_npz(b, tmp_path / "b.npz"))
+    assert ra.layers[0][0].shape == (OBS, 64)  # the runtime takes the observation only
+    assert not np.allclose(ra(obs), rb(obs))  # and beta still matters
+    np.testing.assert_allclose(rb(obs), b(obs), atol=1e-5)
+
+
+def test_the_runtime_runs_without_jax(tmp_path):
+    path = export_npz(_policy("dsac-t"), tmp_path / "p.npz")
+    obs = _obs(4)
+    np.save(tmp_path / "obs.npy", obs)
+    code = ("import sys; sys.modules['jax'] = None; sys.modules['jaxlib'] = None\n"
+            "import numpy as np\n"
+            "from dsact.runtime import NumpyPolicy\n"
+            f"p = NumpyPolicy.load({str(path)!r})\n"
+            f"np.save({str(tmp_path / 'out.npy')!r}, p(np.load({str(tmp_path / 'obs.npy')!r})))\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('jax', 'dsact.'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "['dsact.runtime', 'jax', 'jaxlib']"  # the two None stubs only
+    np.testing.assert_allclose(np.load(tmp_path / "out.npy"), _policy("dsac-t")(obs), atol=1e-5)
+
+
+def test_the_runtime_refuses_other_files(tmp_path):
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not a dsact npz policy"):
+        NumpyPolicy.load(tmp_path / "x.npz")
+    runtime = NumpyPolicy.load(export_npz(_policy("td3"), tmp_path / "p.npz"))
+    with pytest.raises(ValueError, match=r"expects \(5,\)"):
+        runtime(np.zeros(4))
+
+
+def test_export_and_deploy_bench_from_the_command_line(tmp_path, tiny_hparams, capsys):
+    from dsact import DSACT
+    m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", **tiny_hparams)
+    m.learn(iterations=10)
+    m.close()
+    assert main(["export", str(tmp_path / "run")]) == 0
+    runtime = NumpyPolicy.load(tmp_path / "run" / "policy_final.npz")
+    obs = _obs(10)[:, :2]
+    np.testing.assert_allclose(runtime(obs), m.predict(obs)[0], atol=1e-5)
+    assert main(["export", str(tmp_path / "run"), "--which", "best", "--format", "npz",
+                 "--out", str(tmp_path / "best.npz")]) == 0 and (tmp_path / "best.npz").is_file()
+    capsys.readouterr()
+    assert main(["deploy", "bench", str(tmp_path / "run"), "--calls", "1000", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert 0 < res["numpy_median_ms"] <= res["numpy_p99_ms"] <= res["numpy_max_ms"]
+    if "onnx_p99_ms" in res:
+        assert 0 < res["onnx_median_ms"] <= res["onnx_p99_ms"]
+    assert main(["export", str(tmp_path / "nowhere")]) == 2
+    assert "does not exist" in capsys.readouterr().err

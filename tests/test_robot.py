@@ -1,0 +1,185 @@
+"""The mobile-robot application (issue 14): kinematics, path geometry, collisions, reward,
+the classical anchor and `dsact robot eval`."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dsact.cli import main
+from dsact.envs.robot import (OBS_NAMES, OBSTACLE_OBS, MobileRobotEnv, Obstacle, PolylinePath,
+                              RobotParams, make_path, unicycle_step, wrap)
+
+P = RobotParams()
+
+
+def test_constant_speed_and_turn_rate_trace_a_circle_of_radius_v_over_w():
+    state = np.array([0.0, 0.0, 0.0, 0.3, 0.5])
+    pts = []
+    for _ in range(int(2 * math.pi / 0.5 / P.dt)):  # one revolution
+        state = unicycle_step(state, np.zeros(2), P)
+        pts.append(state[:2])
+    pts = np.array(pts)
+    center = np.array([0.0, 0.3 / 0.5])  # turning left from the origin, heading +x
+    radii = np.hypot(*(pts - center).T)
+    assert np.allclose(radii, 0.6, rtol=0.02), (radii.min(), radii.max())
+    assert state[3] == 0.3 and state[4] == 0.5  # zero accelerations keep v and w
+
+
+def test_acceleration_and_speed_limits_hold_and_heading_wraps():
+    state = np.array([0.0, 0.0, 3.1, 0.0, 0.0])
+    prev = state
+    for _ in range(200):
+        state = unicycle_step(state, np.array([5.0, 50.0]), P)  # far beyond the bounds
+        assert state[3] - prev[3] <= P.a_max * P.dt + 1e-12
+        assert state[4] - prev[4] <= P.alpha_max * P.dt + 1e-12
+        assert 0.0 <= state[3] <= P.v_max and abs(state[4]) <= P.w_max
+        assert -math.pi <= state[2] < math.pi
+        prev = state
+    assert state[3] == P.v_max and state[4] == P.w_max
+    for _ in range(200):
+        state = unicycle_step(state, np.array([-5.0, 0.0]), P)
+    assert state[3] == P.v_min  # no reversing
+    assert float(wrap(3 * math.pi)) == pytest.approx(-math.pi)
+
+
+def test_lateral_error_on_a_straight_and_a_bent_path_by_hand():
+    straight = PolylinePath([[0, 0], [10, 0]])
+    assert straight.project((3.0, 0.5)) == pytest.approx((3.0, 0.5, 0.0))
+    assert straight.project((4.0, -0.2)) == pytest.approx((4.0, -0.2, 0.0))  # right: negative
+    bent = PolylinePath([[0, 0], [2, 0], [2, 2]])  # a left turn at (2, 0)
+    s, lat, heading = bent.project((1.5, 1.0))  # 0.5 from the second leg, on its left
+    assert (s, lat, heading) == pytest.approx((3.0, 0.5, math.pi / 2))
+    s, lat, _ = bent.project((1.0, -0.3))
+    assert (s, lat) == pytest.approx((1.0, -0.3))
+    xy, h = bent.point_at(3.0)
+    assert np.allclose(xy, [2.0, 1.0]) and h == pytest.approx(math.pi / 2)
+    assert bent.length == pytest.approx(4.0)
+
+
+def test_projection_on_the_curved_path_is_the_nearest_point():
+    path = make_path("curved")
+    rng = np.random.default_rng(0)
+    dense = np.array([path.point_at(s)[0] for s in np.linspace(0, path.length, 20001)])
+    for xy in rng.uniform([0.5, -1.0], [5.5, 1.0], (50, 2)):
+        s, lat, _ = path.project(xy)
+        nearest = np.min(np.hypot(*(dense - xy).T))
+        assert abs(abs(lat) - nearest) < 1e-3
+        assert np.hypot(*(path.point_at(s)[0] - xy)) == pytest.approx(abs(lat), abs=1e-6)
+    with pytest.raises(ValueError, match="at least 2 points"):
+        PolylinePath([[0, 0]])
+    with pytest.raises(ValueError, match="unknown path"):
+        make_path("zigzag")
+
+
+def _env_at(x=1.0, y=0.0, heading=0.0, v=P.v_ref, w=0.0, obstacle=None):
+    env = MobileRobotEnv(n_obstacles=0)
+    env.reset(seed=0)
+    env.state = np.array([x, y, heading, v, w])
+    env.obstacles = [] if obstacle is None else [obstacle]
+    return env
+
+
+def test_collision_at_the_exact_contact_distance_and_not_before():
+    contact = P.robot_radius + P.obstacle_radius
+    for extra, hit in ((1e-4, False), (-1e-4, True)):
+        # the robot moves v_ref * dt along x in the step; put the obstacle relative to where it ends
+        end_x = 1.0 + P.v_ref * P.dt
+        obstacle = Obstacle(np.array([end_x + contact + extra, 0.0]), np.zeros(2), 0.0, P.obstacle_radius)
+        env = _env_at(obstacle=obstacle)
+        _, reward, terminated, _, info = env.step(np.zeros(2))
+        assert info["collision"] is hit and terminated is hit
+        assert (reward <= -100.0) is hit
+
+
+def test_reward_terms_have_their_signs_and_values():
+    w = MobileRobotEnv().weights
+    env = _env_at()
+    assert env.step(np.zeros(2))[1] == pytest.approx(0.0, abs=1e-12)  # on the path, at v_ref
+    env = _env_at(y=0.5)
+    assert env.step(np.zeros(2))[1] == pytest.approx(-w.lateral * 0.25)
+    env = _env_at(v=0.0)
+    r = env.step(np.zeros(2))[1]
+    assert r == pytest.approx(-w.speed * P.v_ref**2)
+    env = _env_at()
+    r = env.step(np.array([0.0, P.alpha_max]))[1]  # full angular acceleration
+    expected_heading = P.alpha_max * P.dt * P.dt  # the heading error it causes in one step
+    assert r == pytest.approx(-w.alpha - w.heading * expected_heading**2, rel=1e-6)
+    env = _env_at(y=P.corridor + 0.1)
+    _, r, terminated, _, info = env.step(np.zeros(2))
+    assert terminated and info["left_corridor"] and r < -w.corridor_penalty
+
+
+def test_reaching_the_end_of_the_path_is_success_and_the_time_limit_truncates():
+    env = _env_at(x=5.99)
+    _, _, terminated, truncated, info = env.step(np.zeros(2))
+    assert terminated and not truncated and info["success"]
+    env = MobileRobotEnv(n_obstacles=0, time_limit=0.1)
+    env.reset(seed=0)
+    for _ in range(4):
+        assert env.step(np.zeros(2))[3] is False
+    assert env.step(np.zeros(2))[3] is True  # 5 steps of 0.02 s
+
+
+def test_observation_layout_and_obstacle_spawning():
+    env = MobileRobotEnv(n_obstacles=2, n_observed=2)
+    assert env.observation_space.shape == (len(OBS_NAMES) + 2 * len(OBSTACLE_OBS),)
+    for seed in range(30):
+        obs, _ = env.reset(seed=seed)
+        assert obs.dtype == np.float32 and np.all(np.isfinite(obs))
+        for o in env.obstacles:
+            robot_then, _ = env.path.point_at(P.v_ref * o.t_appear)
+            assert np.hypot(*(o.start - robot_then)) - 2 * 0.325 >= 1.5 - 1e-9
+    env = _env_at(obstacle=Obstacle(np.array([3.0, 1.0]), np.array([0.0, -0.2]), 0.0, 0.3))
+    obs = env.step(np.zeros(2))[0]
+    k = len(OBS_NAMES)
+    dx, dy, dvx, dvy, rel_heading, gap, present = obs[k:k + len(OBSTACLE_OBS)]
+    assert present == 1.0 and dx == pytest.approx(3.0 - 1.0 - P.v_ref * P.dt, abs=1e-5)
+    assert dy == pytest.approx(1.0 - 0.2 * P.dt, abs=1e-5)
+    assert (dvx, dvy) == pytest.approx((-P.v_ref, -0.2), abs=1e-5)
+    assert rel_heading == pytest.approx(-math.pi / 2, abs=1e-5)
+    assert gap == pytest.approx(math.hypot(dx, dy) - 0.65, abs=1e-5)
+    assert obs[OBS_NAMES.index("v")] == pytest.approx(P.v_ref)
+    later = Obstacle(np.array([3.0, 1.0]), np.zeros(2), 5.0, 0.3)  # not there yet
+    env = _env_at(obstacle=later)
+    assert env.step(np.zeros(2))[0][k + len(OBSTACLE_OBS) - 1] == 0.0
+
+
+def test_render_draws_path_robot_and_obstacles():
+    env = MobileRobotEnv(render_mode="rgb_array")
+    env.reset(seed=1)
+    env.t = max(env.t, env.obstacles[0].t_appear)
+    img = env.render()
+    assert img.shape == (400, 400, 3) and img.dtype == np.uint8
+    red = (img[..., 0] > 200) & (img[..., 1] < 100)
+    blue = (img[..., 2] > 180) & (img[..., 0] < 100)
+    assert red.sum() > 50 and blue.sum() > 50
+
+
+def test_the_env_is_registered_and_imports_without_jax():
+    code = ("import sys; sys.modules['jax'] = None\n"
+            "from dsact.envs import make_env\n"
+            "env = make_env('dsact/MobileRobot-v0'); obs, _ = env.reset(seed=0)\n"
+            "print(obs.shape, env.action_space.shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(13,) (2,)"
+
+
+def test_the_classical_controller_and_robot_eval(tmp_path, capsys):
+    from dsact.experiments.robot import PurePursuit, evaluate
+    res = evaluate(PurePursuit(), 20)
+    assert res["success_rate"] >= 0.7, res  # measured: 0.88 on 50 scenarios
+    still = evaluate(lambda obs, env: np.zeros(2), 3)  # standing still never completes
+    assert still["success_rate"] == 0.0 and still["timeout_rate"] == 1.0
+    assert main(["robot", "eval", "--controller", "classical", "--scenarios", "3", "--json",
+                 "--out", str(tmp_path / "r.json")]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert {"success_rate", "collision_rate", "mean_lateral_error_m", "max_lateral_error_m",
+            "mean_free_speed_error_m_s", "mean_time_to_complete_s"} <= set(printed)
+    assert json.loads((tmp_path / "r.json").read_text()) == printed
+    assert main(["robot", "eval", "--scenarios", "3"]) == 2  # dsac needs a policy
+    assert "needs a POLICY" in capsys.readouterr().err
