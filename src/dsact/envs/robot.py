@@ -61,13 +61,19 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class RewardWeights:
-    lateral: float = 1.0
+    """Weights of the per-step costs and the terminal penalties. The penalties must outweigh
+    what a detour costs: ending an episode also ends its (negative) per-step rewards, and with
+    gamma 0.99 an avoidance manoeuvre of 0.9 m for 5 s costs about 0.5 * 0.81 * 100 = 40 in
+    discounted lateral cost, against 500 * 0.99^100 = 183 for a collision 2 s ahead (with a
+    penalty of 100 the first training run here preferred to collide: session 5)."""
+
+    lateral: float = 0.5
     heading: float = 0.1
     speed: float = 5.0
     acc: float = 0.02
     alpha: float = 0.02
-    collision_penalty: float = 100.0
-    corridor_penalty: float = 100.0
+    collision_penalty: float = 500.0
+    corridor_penalty: float = 500.0
 
 
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
