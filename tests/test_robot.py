@@ -183,3 +183,44 @@ def test_the_classical_controller_and_robot_eval(tmp_path, capsys):
     assert json.loads((tmp_path / "r.json").read_text()) == printed
     assert main(["robot", "eval", "--scenarios", "3"]) == 2  # dsac needs a policy
     assert "needs a POLICY" in capsys.readouterr().err
+
+
+def test_the_papers_figures_of_one_drive(tmp_path):
+    from PIL import Image
+
+    from dsact.experiments.robot import PurePursuit, drive_figures
+    res = drive_figures(PurePursuit(), tmp_path, seed=10_003, title="classical")
+    assert res["outcome"] == "success"
+    for key in ("trajectory", "states", "keyframes", "gif"):
+        assert (tmp_path / res[key].split("/")[-1]).stat().st_size > 5000, key
+    gif = Image.open(res["gif"])
+    assert gif.n_frames == int(res["time_s"] / 0.2) + 1  # a frame every 0.2 s of the drive
+
+
+def _robot_policy_file(tmp_path):
+    import jax
+
+    from dsact import registry
+    from dsact.config import build_config
+    from dsact.envs import EnvSpec
+    from dsact.policy import Policy
+
+    env = MobileRobotEnv()
+    cfg = build_config(env_id="dsact/MobileRobot-v0", hidden_sizes=(32, 32))
+    spec = EnvSpec("dsact/MobileRobot-v0", (13,), "float32", tuple(env.action_space.low.tolist()),
+                   tuple(env.action_space.high.tolist()))
+    algo = registry.make_algorithm("dsac-t", cfg.algo, 13, env.action_space.low, env.action_space.high)
+    policy = Policy(algo, algo.init(jax.random.PRNGKey(0)).actor, spec,
+                    {"config": cfg.to_dict(), "env": spec.to_dict()})
+    return policy.save(tmp_path / "robot_policy.msgpack")
+
+
+def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
+    from dsact.deploy import run_realtime
+    res = run_realtime(_robot_policy_file(tmp_path), hz=50.0, seconds=0.5)
+    assert res["cycles"] == 25 and 0 <= res["missed_deadlines"] <= 25
+    assert 0 < res["action_median_ms"] <= res["action_p99_ms"] <= res["action_max_ms"]
+    assert res["period_ms"] == 20.0 and res["max_period_ms"] >= 19.0  # it sleeps to each deadline
+    assert main(["deploy", "run", str(tmp_path / "robot_policy.msgpack"), "--seconds", "0.2",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["cycles"] == 10

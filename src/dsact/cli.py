@@ -162,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     re_.add_argument("--path", default="straight", help="straight, curved or a JSON file of points")
     re_.add_argument("--out", type=Path, default=None, help="also write the results here (JSON)")
     re_.add_argument("--json", action="store_true")
+    rf = rsub.add_parser("figures", help="the paper's figures of one drive: trajectory, state"
+                         " curves, key frames, GIF")
+    rf.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY")
+    rf.add_argument("--controller", choices=("dsac", "classical"), default="dsac")
+    rf.add_argument("--seed", type=int, default=10_000, help="the scenario (as in robot eval)")
+    rf.add_argument("--path", default="straight")
+    rf.add_argument("--out", type=Path, default=Path("robot_figures"))
 
     d = sub.add_parser("deploy", help="deployment runtimes")
     dsub = d.add_subparsers(dest="deploy", parser_class=_Parser, required=True)
@@ -170,6 +177,13 @@ def build_parser() -> argparse.ArgumentParser:
     db.add_argument("--which", choices=("final", "best"), default="final")
     db.add_argument("--calls", type=int, default=10_000)
     db.add_argument("--json", action="store_true")
+    dr = dsub.add_parser("run", help="drive the robot env in real time with the numpy runtime")
+    dr.add_argument("source", type=Path, metavar="POLICY", help="run directory, policy file or .npz")
+    dr.add_argument("--hz", type=float, default=50.0)
+    dr.add_argument("--seconds", type=float, default=None, help="stop early (default: one drive)")
+    dr.add_argument("--seed", type=int, default=10_000)
+    dr.add_argument("--path", default="straight")
+    dr.add_argument("--json", action="store_true")
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", parser_class=_Parser, required=True)
@@ -399,8 +413,18 @@ def _export(args) -> int:
 def _deploy(args) -> int:
     import json
 
-    from .deploy import bench_deploy, format_result
+    from .deploy import bench_deploy, format_result, run_realtime
 
+    if args.deploy == "run":
+        if not args.hz > 0 or (args.seconds is not None and not args.seconds > 0):
+            raise ConfigError("--hz and --seconds must be positive")
+        res = run_realtime(args.source, args.hz, args.seconds, args.seed, args.path)
+        print(json.dumps(res) if args.json else (
+            f"{res['cycles']} cycles at {args.hz:g} Hz: {res['missed_deadlines']} missed deadlines;"
+            f" action latency median {res['action_median_ms']} ms, p99 {res['action_p99_ms']} ms;"
+            f" cycle jitter {res['jitter_ms']} ms (longest period {res['max_period_ms']} ms);"
+            f" drive: {res['outcome']} after {res['drive_s']} s"), flush=True)
+        return 0
     if args.calls < 1000:
         raise ConfigError(f"--calls must be at least 1000 for a p99; got {args.calls}")
     res = bench_deploy(args.source, args.calls, args.which)
@@ -412,24 +436,20 @@ def _robot(args) -> int:
     import json
 
     from .config import check_seed
-    from .experiments.robot import PurePursuit, evaluate
+    from .experiments.robot import evaluate
 
+    if args.robot == "figures":
+        from .experiments.robot import drive_figures
+        check_seed(args.seed, "--seed")
+        controller, source = _robot_controller(args)
+        res = drive_figures(controller, args.out, args.seed, title=args.controller, path=args.path)
+        print(f"{source}, scenario {args.seed}: {res['outcome']} at {res['time_s']:.1f} s; wrote"
+              f" {res['trajectory']}, {res['states']}, {res['keyframes']}, {res['gif']}", flush=True)
+        return 0
     if args.scenarios < 1:
         raise ConfigError(f"--scenarios must be a positive integer; got {args.scenarios}")
     check_seed(args.first_seed, "--first-seed")
-    if args.controller == "classical":
-        controller, source = PurePursuit(), "classical (pure pursuit + reactive avoidance)"
-    else:
-        if args.policy is None:
-            raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
-                              " policy_*.msgpack or an exported .npz)")
-        if args.policy.suffix == ".npz":
-            from .runtime import NumpyPolicy
-            act = NumpyPolicy.load(args.policy)
-        else:
-            from .export import load_source
-            act = load_source(args.policy)
-        controller, source = (lambda obs, env: act(obs)), str(args.policy)
+    controller, source = _robot_controller(args)
     res = {"controller": args.controller, "policy": source, "path": args.path,
            **evaluate(controller, args.scenarios, args.first_seed, path=args.path)}
     if args.out is not None:
@@ -444,6 +464,24 @@ def _robot(args) -> int:
               f" speed error on free stretches {res['mean_free_speed_error_m_s']:.3f} m/s; time"
               f" to complete {res['mean_time_to_complete_s']:.1f} s", flush=True)
     return 0
+
+
+def _robot_controller(args):
+    """``(controller(obs, env) -> action, description)`` for --controller dsac|classical."""
+    from .experiments.robot import PurePursuit
+
+    if args.controller == "classical":
+        return PurePursuit(), "classical (pure pursuit + reactive avoidance)"
+    if args.policy is None:
+        raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
+                          " policy_*.msgpack or an exported .npz)")
+    if args.policy.suffix == ".npz":
+        from .runtime import NumpyPolicy
+        act = NumpyPolicy.load(args.policy)
+    else:
+        from .export import load_source
+        act = load_source(args.policy)
+    return (lambda obs, env: act(obs)), str(args.policy)
 
 
 def _bench(args) -> int:

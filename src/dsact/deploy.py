@@ -76,3 +76,50 @@ def format_result(res: dict) -> str:
     else:
         line += f"; ONNX: {res['onnx']}"
     return line + " (50 Hz budget: 20 ms)"
+
+
+def run_realtime(source: str | Path, hz: float = 50.0, seconds: float | None = None,
+                 seed: int = 10_000, path: str = "straight", which: str = "final") -> dict:
+    """Drive ``dsact/MobileRobot-v0`` in real time with the numpy runtime, as the robot's
+    controller would: every 1/hz s read the observation, compute the action, step the plant
+    (the simulator stands in for the robot), sleep to the next deadline. Reports the action
+    latency, missed deadlines (a cycle's work ending after its deadline), the jitter of the
+    cycle starts and the drive's outcome. ``seconds``: stop early (default: one episode)."""
+    from .envs.robot import MobileRobotEnv
+
+    src = Path(source)
+    with tempfile.TemporaryDirectory() as d:
+        runtime = (NumpyPolicy.load(src) if src.suffix == ".npz" else
+                   NumpyPolicy.load(export_npz(load_source(src, which), Path(d) / "p.npz")))
+    env = MobileRobotEnv(path=path)
+    if runtime.obs_dim != env.observation_space.shape[0]:
+        from .config import ConfigError
+        raise ConfigError(f"{source} takes {runtime.obs_dim} observations; dsact/MobileRobot-v0"
+                          f" gives {env.observation_space.shape[0]}: is it a robot policy?")
+    obs, _ = env.reset(seed=seed)
+    period = 1.0 / hz
+    latency, starts, missed, info, done = [], [], 0, {}, False
+    deadline = time.perf_counter()
+    while not done:
+        start = time.perf_counter()
+        starts.append(start)
+        deadline += period
+        action = runtime(obs)
+        latency.append(time.perf_counter() - start)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc or (seconds is not None and env.t >= seconds - 1e-9)
+        now = time.perf_counter()
+        if now > deadline:
+            missed += 1
+            deadline = now  # start the next cycle at once, from here
+        else:
+            time.sleep(deadline - now)
+    ms = np.asarray(latency) * 1e3
+    intervals = np.diff(starts) * 1e3 if len(starts) > 1 else np.zeros(1)
+    outcome = ("success" if info.get("success") else "collision" if info.get("collision") else
+               "left the corridor" if info.get("left_corridor") else "stopped")
+    return {"policy": str(source), "hz": hz, "cycles": len(latency), "missed_deadlines": missed,
+            **_summary("action", ms), "period_ms": round(period * 1e3, 3),
+            "jitter_ms": round(float(np.std(intervals)), 4),
+            "max_period_ms": round(float(np.max(intervals)), 4), "outcome": outcome,
+            "drive_s": round(env.t, 2)}

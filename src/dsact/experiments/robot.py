@@ -132,3 +132,97 @@ def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **e
 def policy_controller(act: Callable) -> Callable:
     """A controller from a policy ``act(obs) -> action`` (a dsact Policy or NumpyPolicy)."""
     return lambda obs, env: act(obs)
+
+
+# --- the paper's figures -------------------------------------------------------------------------
+
+KEY_TIMES = (0.0, 4.0, 8.0, 12.0, 16.0)  # s: the paper's key frames
+
+
+def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str = "",
+                  gif_every: float = 0.2, **env_kwargs) -> dict:
+    """One seeded drive drawn as the paper draws it; returns the written paths:
+    ``trajectory.png`` (robot and obstacle positions every 0.5 s, so point density shows
+    speed), ``states.png`` (v, w, lateral and heading error, both actions against time),
+    ``keyframes.png`` (t = 0, 4, 8, 12, 16 s) and ``drive.gif``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    from PIL import Image
+
+    from ..envs.robot import render_frame
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    r = run_scenario(controller, seed, **env_kwargs)
+    env = MobileRobotEnv(**env_kwargs)
+    dt = env.p.dt
+    trace, actions, path, obstacles = r["trace"], r["actions"], r["path"], r["obstacles"]
+    times = np.arange(len(trace)) * dt
+    outcome = "success" if r["success"] else ("collision" if r["collision"] else "no success")
+    name = f"{title + ': ' if title else ''}seed {seed}, {outcome} at {r['time_s']:.1f} s"
+    paths = {}
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(*path.points.T, color="0.6", lw=2, label="reference path")
+    every = max(1, int(round(0.5 / dt)))
+    sc = ax.scatter(*trace[::every, :2].T, c=times[::every], cmap="Blues", s=14, label="robot (every 0.5 s)")
+    for o in obstacles:
+        ts = [t for t in times[::every] if o.present(t)]
+        if ts:
+            pos = np.array([o.position(t) for t in ts])
+            ax.scatter(*pos.T, c=ts, cmap="Reds", s=14, marker="s", label="obstacle (every 0.5 s)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(name)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.colorbar(sc, ax=ax, label="time (s)")
+    fig.tight_layout()
+    paths["trajectory"] = out / "trajectory.png"
+    fig.savefig(paths["trajectory"], dpi=120)
+    plt.close(fig)
+
+    proj = [path.project(s[:2]) for s in trace]
+    lat = np.array([p[1] for p in proj])
+    head = np.array([float(wrap(s[2] - p[2])) for s, p in zip(trace, proj)])
+    rows = [("v (m/s)", trace[:, 3], env.p.v_ref), ("w (rad/s)", trace[:, 4], None),
+            ("lateral error (m)", lat, 0.0), ("heading error (rad)", head, 0.0),
+            ("acceleration (m/s^2)", np.r_[actions[:, 0], np.nan] if len(actions) else lat * np.nan, None),
+            ("angular acceleration (rad/s^2)", np.r_[actions[:, 1], np.nan] if len(actions) else lat * np.nan, None)]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 10), sharex=True)
+    for ax, (label, values, ref) in zip(axes, rows):
+        ax.plot(times, values, lw=1.2)
+        if ref is not None:
+            ax.axhline(ref, color="0.6", ls="--", lw=1)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(name)
+    axes[-1].set_xlabel("time (s)")
+    fig.tight_layout()
+    paths["states"] = out / "states.png"
+    fig.savefig(paths["states"], dpi=120)
+    plt.close(fig)
+
+    def frame(t):
+        k = min(int(round(t / dt)), len(trace) - 1)
+        return render_frame(path, trace[:k + 1], obstacles, k * dt, env.p, size=300)
+
+    frames = [frame(t) for t in KEY_TIMES]
+    fig, axes = plt.subplots(1, len(frames), figsize=(3 * len(frames), 3.2))
+    for ax, img, t in zip(axes, frames, KEY_TIMES):
+        ax.imshow(img)
+        ax.set_title(f"t = {t:g} s" + (" (ended)" if t > r["time_s"] else ""))
+        ax.axis("off")
+    fig.tight_layout()
+    paths["keyframes"] = out / "keyframes.png"
+    fig.savefig(paths["keyframes"], dpi=100)
+    plt.close(fig)
+
+    gif = [Image.fromarray(frame(t)) for t in np.arange(0.0, r["time_s"] + 1e-9, gif_every)]
+    paths["gif"] = out / "drive.gif"
+    gif[0].save(paths["gif"], save_all=True, append_images=gif[1:], duration=int(gif_every * 1000),
+                loop=0)
+    return {k: str(v) for k, v in paths.items()} | {"outcome": outcome, "time_s": r["time_s"]}
