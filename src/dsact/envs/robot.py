@@ -61,19 +61,22 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the per-step costs and the terminal penalties. The penalties must outweigh
-    what a detour costs: ending an episode also ends its (negative) per-step rewards, and with
-    gamma 0.99 an avoidance manoeuvre of 0.9 m for 5 s costs about 0.5 * 0.81 * 100 = 40 in
-    discounted lateral cost, against 500 * 0.99^100 = 183 for a collision 2 s ahead (with a
-    penalty of 100 the first training run here preferred to collide: session 5)."""
+    """Weights of the per-step costs and the terminal penalties, set by two training runs here
+    (session 5, seed 1, paper protocol). With lateral 1.0, speed 5 and penalties 100, DSAC-T
+    collided in every evaluation at 35,000 iterations: ending the episode also ends its
+    (negative) per-step rewards, and a 0.9 m detour costs more than a distant collision. With
+    lateral 0.5, speed 5 and penalties 500 it learned to crawl (0.13 m/s) so that obstacles timed
+    for a 0.28 m/s robot pass ahead of it: 80% timeouts at 60,000 iterations. These weights
+    make a detour cheap (0.3 * 0.9^2 per step), crawling dear (20 (v - 0.28)^2) and a collision
+    dearer than either."""
 
-    lateral: float = 0.5
+    lateral: float = 0.3
     heading: float = 0.1
-    speed: float = 5.0
+    speed: float = 20.0
     acc: float = 0.02
     alpha: float = 0.02
-    collision_penalty: float = 500.0
-    corridor_penalty: float = 500.0
+    collision_penalty: float = 300.0
+    corridor_penalty: float = 300.0
 
 
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
