@@ -1,0 +1,153 @@
+"""How close the whole trainer comes to what its parts allow (issue 15, item 1).
+
+    python benchmarks/pipeline.py --env Humanoid-v4 [--protocol paper|sample-efficient]
+                                  [--algo dsac-t] [--seconds 20] [--json]
+
+Measures in one run, one after the other:
+
+* ``learner_it_s``: the update alone at the env's shapes, called as the trainer calls it
+  (donated state, phase from the host; ``updates_per_iteration`` updates per iteration);
+* ``sampler_it_s``: the sampling side alone: ``samples_per_iteration`` env steps with the numpy
+  host policy (as the trainer acts), into the replay buffer;
+* ``trainer_it_s``: the trainer's own loop after its warm-up (no evaluation, no checkpoint);
+
+and, from the CPU time each part used (``time.process_time``, all threads), the **packing
+bound** = cores / (core-seconds per iteration of the update + of sampling): the rate if the two
+shared the cores perfectly, and ``fraction_of_bound`` = trainer / bound. With ``--json``, one
+JSON line with those keys (and env steps/s for each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dsact import registry  # noqa: E402
+from dsact.algos import Batch  # noqa: E402
+from dsact.config import build_config  # noqa: E402
+from dsact.envs import env_spec, make_env  # noqa: E402
+from dsact.replay import ReplayBuffer  # noqa: E402
+from dsact.sampling import VectorSampler  # noqa: E402
+from dsact.train import make_trainer  # noqa: E402
+
+
+def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, float]:
+    """(calls per wall second, CPU seconds per call) of ``fn`` over about ``seconds``, after
+    ``warm`` calls (each position of the policy-delay cycle compiles its own program)."""
+    for _ in range(warm):
+        fn()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(unit):
+            fn()
+        n += unit
+    jax.effects_barrier()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return n / wall, cpu / n
+
+
+def measure(env_id: str, protocol: str, algo: str, seconds: float) -> dict:
+    cfg = build_config(env_id=env_id, algo=algo, protocol=protocol)
+    rc = cfg.run
+    probe = make_env(env_id)
+    spec = env_spec(env_id, probe.observation_space, probe.action_space)
+    probe.close()
+    learner = registry.make_algorithm(algo, cfg.algo, spec.obs_dim, spec.act_low, spec.act_high)
+    rng = np.random.default_rng(0)
+    k, b = rc.updates_per_iteration, rc.batch_size
+
+    def batch(shape=()):
+        return Batch(*(np.asarray(x, np.float32) for x in (
+            rng.normal(size=shape + (b, spec.obs_dim)), rng.uniform(-1, 1, shape + (b, spec.act_dim)),
+            rng.normal(size=shape + (b,)), rng.normal(size=shape + (b, spec.obs_dim)),
+            rng.uniform(size=shape + (b,)) < 0.01)))
+
+    one, many = batch(), batch((k,))
+    state = {"s": learner.init(jax.random.PRNGKey(0)), "n": 0}
+
+    def update():
+        if k == 1:
+            state["s"], m = learner.step(state["s"], one, donate=True, phase=state["n"])
+        else:
+            state["s"], m = learner.multi_step(state["s"], many, donate=True)
+        state["n"] += k
+        jax.block_until_ready(state["s"])
+
+    learner_it_s, update_cpu = _timed(update, seconds)
+
+    sampler = VectorSampler([lambda: make_env(env_id) for _ in range(rc.num_envs)], 0, env_id,
+                            obs_shape=spec.obs_shape)
+    buffer = ReplayBuffer(200_000, {
+        "obs": (spec.obs_shape, np.float32), "action": ((spec.act_dim,), np.float32),
+        "reward": ((), np.float32), "next_obs": (spec.obs_shape, np.float32),
+        "terminated": ((), np.float32)})
+    params = jax.device_get(state["s"].actor)
+    act_rng = np.random.default_rng(1)
+    policy = lambda obs: learner.host_act(params, np.asarray(obs, np.float32), act_rng)  # noqa: E731
+    steps = rc.samples_per_iteration // rc.num_envs
+    sampler_it_s, sample_cpu = _timed(lambda: buffer.add(sampler.collect(steps, policy)), seconds)
+    sampler.close()
+
+    with tempfile.TemporaryDirectory() as d:
+        tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
+                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
+                            progress=False, tensorboard=False, buffer_size=200_000)
+        trainer = make_trainer(tcfg, Path(d) / "run")
+        marks = {}
+
+        def callback(info):
+            i = info["iteration"]
+            if i == 20:
+                marks["t0"] = time.perf_counter()
+            if i > 20 and time.perf_counter() - marks["t0"] >= seconds:
+                marks.update(n=i - 20, t1=time.perf_counter())
+                return False
+        trainer.run(10**9, callback)
+        trainer.close()
+    trainer_it_s = marks["n"] / (marks["t1"] - marks["t0"])
+
+    cores = len(os.sched_getaffinity(0))
+    bound = cores / (update_cpu + sample_cpu)
+    spi = rc.samples_per_iteration
+    return {"env_id": env_id, "protocol": protocol, "algo": algo, "cores": cores,
+            "learner_it_s": round(learner_it_s, 2), "sampler_it_s": round(sampler_it_s, 2),
+            "trainer_it_s": round(trainer_it_s, 2),
+            "update_core_ms": round(update_cpu * 1e3, 3), "sampling_core_ms": round(sample_cpu * 1e3, 3),
+            "packing_bound_it_s": round(bound, 2),
+            "fraction_of_bound": round(trainer_it_s / bound, 3),
+            "trainer_env_steps_s": round(trainer_it_s * spi, 1),
+            "bound_env_steps_s": round(bound * spi, 1),
+            "machine": platform.processor() or platform.machine(), "jax": jax.__version__}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="Humanoid-v4")
+    p.add_argument("--protocol", default="paper", choices=("paper", "sample-efficient"))
+    p.add_argument("--algo", default="dsac-t")
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    res = measure(args.env, args.protocol, args.algo, args.seconds)
+    if args.json:
+        print(json.dumps(res), flush=True)
+    else:
+        print(f"{res['algo']} on {res['env_id']} ({res['protocol']}, {res['cores']} cores):"
+              f" learner {res['learner_it_s']} it/s ({res['update_core_ms']} core-ms/it), sampler"
+              f" {res['sampler_it_s']} it/s ({res['sampling_core_ms']} core-ms/it), trainer"
+              f" {res['trainer_it_s']} it/s; packing bound {res['packing_bound_it_s']} it/s;"
+              f" fraction {res['fraction_of_bound']}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
