@@ -111,6 +111,15 @@ def test_reward_terms_have_their_signs_and_values():
     env = _env_at(y=P.corridor + 0.1)
     _, r, terminated, _, info = env.step(np.zeros(2))
     assert terminated and info["left_corridor"] and r < -w.corridor_penalty
+    end_x = 1.0 + P.v_ref * P.dt  # where the robot is after the step
+    gap = w.safe_gap / 2
+    near = Obstacle(np.array([end_x + P.robot_radius + P.obstacle_radius + gap, 0.0]), np.zeros(2),
+                    0.0, P.obstacle_radius)
+    env = _env_at(obstacle=near)
+    r = env.step(np.zeros(2))[1]
+    assert r == pytest.approx(-w.proximity * 0.25, rel=1e-6)  # (1 - gap / safe_gap)^2 = 1/4
+    far = Obstacle(np.array([end_x + 0.65 + w.safe_gap + 0.01, 0.0]), np.zeros(2), 0.0, 0.3)
+    assert _env_at(obstacle=far).step(np.zeros(2))[1] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_reaching_the_end_of_the_path_is_success_and_the_time_limit_truncates():

@@ -11,7 +11,7 @@ for the nearest obstacle(s) its position and velocity in the robot's frame, its 
 relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet).
 
 Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v - v_ref)^2 + w_acc (a/a_max)^2
-+ w_alpha (alpha/alpha_max)^2); a collision (circle overlap) or leaving the corridor around the
++ w_alpha (alpha/alpha_max)^2 + w_prox (1 - gap/safe_gap)_+^2); a collision (circle overlap) or leaving the corridor around the
 path ends the episode with ``-collision_penalty`` / ``-corridor_penalty``; reaching the end of
 the path ends it with ``info["success"] = True``; the time limit truncates.
 
@@ -68,7 +68,9 @@ class RewardWeights:
     lateral 0.5, speed 5 and penalties 500 it learned to crawl (0.13 m/s) so that obstacles timed
     for a 0.28 m/s robot pass ahead of it: 80% timeouts at 60,000 iterations. These weights
     make a detour cheap (0.3 * 0.9^2 per step), crawling dear (20 (v - 0.28)^2) and a collision
-    dearer than either."""
+    dearer than either; with them it tracked the path well but still collided every time at
+    50,000 iterations, so a proximity cost warns before contact: proximity * (1 - gap /
+    safe_gap)^2 while the gap between the circles is below safe_gap."""
 
     lateral: float = 0.3
     heading: float = 0.1
@@ -77,6 +79,8 @@ class RewardWeights:
     alpha: float = 0.02
     collision_penalty: float = 300.0
     corridor_penalty: float = 300.0
+    proximity: float = 2.0
+    safe_gap: float = 0.5
 
 
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
@@ -245,9 +249,12 @@ class MobileRobotEnv(gym.Env):
         s, lat, path_heading = self.path.project(self.state[:2])
         head = float(wrap(self.state[2] - path_heading))
         v = self.state[3]
+        gap = self.min_gap()
+        near = max(0.0, 1.0 - gap / wts.safe_gap) if wts.safe_gap > 0 else 0.0
         reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v - p.v_ref) ** 2
-                   + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2)
-        collided = self.min_gap() < 0.0
+                   + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
+                   + wts.proximity * near**2)
+        collided = gap < 0.0
         left = abs(lat) > p.corridor
         done_path = s >= self.path.length - 0.05
         if collided:
