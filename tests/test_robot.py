@@ -233,3 +233,18 @@ def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
     assert main(["deploy", "run", str(tmp_path / "robot_policy.msgpack"), "--seconds", "0.2",
                  "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["cycles"] == 10
+
+
+def test_the_shipped_policy_keeps_its_measured_success_rate():
+    """policies/MobileRobot-v0_dsac-t.msgpack (session 5: DSAC-T, seed 1, paper protocol,
+    best evaluation at 90,000 iterations) succeeded in 7 of the first 20 scenarios (0.35) and
+    0.38 of 100; the test allows two scenarios of drift across machines."""
+    from pathlib import Path
+
+    from dsact.experiments.robot import evaluate
+    from dsact.policy import Policy
+
+    policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v0_dsac-t.msgpack")
+    assert policy.spec.env_id == "dsact/MobileRobot-v0"
+    res = evaluate(lambda obs, env: policy(obs), 20)
+    assert res["success_rate"] >= 0.25 and res["collision_rate"] <= 0.25, res
