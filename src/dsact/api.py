@@ -20,7 +20,7 @@ import numpy as np
 from . import rundir, serialization
 from .config import Config, ConfigError, build_config
 from .envs import EnvError, EnvSpec, env_spec, make_env
-from .policy import Policy, check_obs, load_policy
+from .policy import Policy, load_policy
 from .serialization import FileFormatError
 from .train import Callback, Trainer, make_algorithm, make_trainer
 
@@ -165,7 +165,7 @@ class DSACT:
         if self._trainer is None and self._state is None:
             raise RuntimeError("nothing to save: call learn() first")
         path = _check_file_target(path)
-        state = self._trainer.state if self._trainer is not None else self._state
+        state = self._current_state()
         if self._trainer is not None:
             counters = {"iteration": self._trainer.iteration, "env_steps": self._trainer.env_steps}
         else:

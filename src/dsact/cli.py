@@ -468,7 +468,7 @@ def _robot(args) -> int:
 
 def _robot_controller(args):
     """``(controller(obs, env) -> action, description)`` for --controller dsac|classical."""
-    from .experiments.robot import PurePursuit
+    from .experiments.robot import PurePursuit, policy_controller
 
     if args.controller == "classical":
         return PurePursuit(), "classical (pure pursuit + reactive avoidance)"
@@ -481,7 +481,7 @@ def _robot_controller(args):
     else:
         from .export import load_source
         act = load_source(args.policy)
-    return (lambda obs, env: act(obs)), str(args.policy)
+    return policy_controller(act), str(args.policy)
 
 
 def _bench(args) -> int:

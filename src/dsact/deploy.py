@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import ConfigError
 from .export import export_npz, export_onnx, load_source
 from .runtime import NumpyPolicy
 
@@ -93,7 +94,6 @@ def run_realtime(source: str | Path, hz: float = 50.0, seconds: float | None = N
                    NumpyPolicy.load(export_npz(load_source(src, which), Path(d) / "p.npz")))
     env = MobileRobotEnv(path=path)
     if runtime.obs_dim != env.observation_space.shape[0]:
-        from .config import ConfigError
         raise ConfigError(f"{source} takes {runtime.obs_dim} observations; dsact/MobileRobot-v0"
                           f" gives {env.observation_space.shape[0]}: is it a robot policy?")
     obs, _ = env.reset(seed=seed)

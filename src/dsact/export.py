@@ -8,6 +8,7 @@ these functions.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import jax
@@ -55,7 +56,6 @@ def export_npz(policy: Policy, path: str | Path) -> Path:
     """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
     layers, meta = deployable(policy)
     meta = {**meta, "format": FORMAT, "version": VERSION, "n_layers": len(layers)}
-    import json
     arrays = {"meta_json": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
     for i, (w, b) in enumerate(layers):
         arrays[f"layer_{i}_w"], arrays[f"layer_{i}_b"] = w, b

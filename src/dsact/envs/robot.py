@@ -266,7 +266,7 @@ class MobileRobotEnv(gym.Env):
         info = self._info(s=s, lat=lat)
         info.update(collision=collided, left_corridor=left and not collided,
                     success=done_path and not collided and not left)
-        return self._obs(), float(reward), terminated, truncated, info
+        return self._obs((s, lat, path_heading)), float(reward), terminated, truncated, info
 
     # --- observation ----------------------------------------------------------------------------
     def min_gap(self) -> float:
@@ -275,10 +275,11 @@ class MobileRobotEnv(gym.Env):
                 for o in self.obstacles if o.present(self.t)]
         return min(gaps, default=math.inf)
 
-    def _obs(self) -> np.ndarray:
+    def _obs(self, projection: tuple[float, float, float] | None = None) -> np.ndarray:
+        """The observation; ``projection``: the state's ``path.project``, if already known."""
         p = self.p
         x, y, th, v, w = self.state
-        s, lat, path_heading = self.path.project((x, y))
+        s, lat, path_heading = projection or self.path.project((x, y))
         _, ahead = self.path.point_at(s + p.lookahead)
         out = [lat, float(wrap(th - path_heading)), float(wrap(ahead - th)),
                s / self.path.length, v, w]
