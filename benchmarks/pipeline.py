@@ -2,6 +2,9 @@
 
     python benchmarks/pipeline.py --env Humanoid-v4 [--protocol paper|sample-efficient]
                                   [--algo dsac-t] [--seconds 20] [--json]
+                                  [--env-backend gymnasium|envpool] [--batch-size B]
+
+(``--env CarRacing``: pixels, the frame-once buffer and the task's 8 samples per iteration.)
 
 Measures in one run, one after the other:
 
@@ -36,7 +39,7 @@ from dsact import registry  # noqa: E402
 from dsact.algos import Batch  # noqa: E402
 from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
-from dsact.replay import ReplayBuffer  # noqa: E402
+from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 from dsact.sampling import VectorSampler  # noqa: E402
 from dsact.train import make_trainer  # noqa: E402
 
@@ -56,21 +59,30 @@ def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, flo
     return n / wall, cpu / n
 
 
-def measure(env_id: str, protocol: str, algo: str, seconds: float) -> dict:
-    cfg = build_config(env_id=env_id, algo=algo, protocol=protocol)
+def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str = "gymnasium",
+            batch_size: int | None = None) -> dict:
+    extra = {} if batch_size is None else {"batch_size": batch_size}
+    cfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend, **extra)
     rc = cfg.run
-    probe = make_env(env_id)
+    env_id = rc.env_id  # a task name (CarRacing) resolved
+    probe = make_env(env_id, backend)
     spec = env_spec(env_id, probe.observation_space, probe.action_space)
     probe.close()
-    learner = registry.make_algorithm(algo, cfg.algo, spec.obs_dim, spec.act_low, spec.act_high)
+    image = len(spec.obs_shape) == 3
+    learner = registry.make_algorithm(algo, cfg.algo, spec.obs_shape if image else spec.obs_dim,
+                                      spec.act_low, spec.act_high)
     rng = np.random.default_rng(0)
     k, b = rc.updates_per_iteration, rc.batch_size
 
+    def observations(shape):
+        if image:
+            return rng.integers(0, 256, shape + (b, *spec.obs_shape), dtype=np.uint8)
+        return rng.normal(size=shape + (b, spec.obs_dim)).astype(np.float32)
+
     def batch(shape=()):
-        return Batch(*(np.asarray(x, np.float32) for x in (
-            rng.normal(size=shape + (b, spec.obs_dim)), rng.uniform(-1, 1, shape + (b, spec.act_dim)),
-            rng.normal(size=shape + (b,)), rng.normal(size=shape + (b, spec.obs_dim)),
-            rng.uniform(size=shape + (b,)) < 0.01)))
+        return Batch(observations(shape), *(np.asarray(x, np.float32) for x in (
+            rng.uniform(-1, 1, shape + (b, spec.act_dim)), rng.normal(size=shape + (b,)))),
+            observations(shape), np.asarray(rng.uniform(size=shape + (b,)) < 0.01, np.float32))
 
     one, many = batch(), batch((k,))
     state = {"s": learner.init(jax.random.PRNGKey(0)), "n": 0}
@@ -85,12 +97,14 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float) -> dict:
 
     learner_it_s, update_cpu = _timed(update, seconds)
 
-    sampler = VectorSampler([lambda: make_env(env_id) for _ in range(rc.num_envs)], 0, env_id,
-                            obs_shape=spec.obs_shape)
-    buffer = ReplayBuffer(200_000, {
-        "obs": (spec.obs_shape, np.float32), "action": ((spec.act_dim,), np.float32),
-        "reward": ((), np.float32), "next_obs": (spec.obs_shape, np.float32),
-        "terminated": ((), np.float32)})
+    sampler = VectorSampler([lambda: make_env(env_id, backend) for _ in range(rc.num_envs)], 0,
+                            env_id, obs_shape=spec.obs_shape)
+    obs_dtype = np.uint8 if image else np.float32
+    fields = {"obs": (spec.obs_shape, obs_dtype), "action": ((spec.act_dim,), np.float32),
+              "reward": ((), np.float32), "next_obs": (spec.obs_shape, obs_dtype),
+              "terminated": ((), np.float32)}
+    buffer = (FrameReplayBuffer(200_000, fields, stride=rc.num_envs) if image
+              else ReplayBuffer(200_000, fields))
     params = jax.device_get(state["s"].actor)
     act_rng = np.random.default_rng(1)
     policy = lambda obs: learner.host_act(params, np.asarray(obs, np.float32), act_rng)  # noqa: E731
@@ -101,7 +115,8 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float) -> dict:
     with tempfile.TemporaryDirectory() as d:
         tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
                             iterations=10**9, eval_every=10**9, checkpoint_every=0,
-                            progress=False, tensorboard=False, buffer_size=200_000)
+                            progress=False, tensorboard=False, buffer_size=200_000,
+                            env_backend=backend, **extra)
         trainer = make_trainer(tcfg, Path(d) / "run")
         marks = {}
 
@@ -120,6 +135,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float) -> dict:
     bound = cores / (update_cpu + sample_cpu)
     spi = rc.samples_per_iteration
     return {"env_id": env_id, "protocol": protocol, "algo": algo, "cores": cores,
+            "env_backend": backend, "batch_size": b,
             "learner_it_s": round(learner_it_s, 2), "sampler_it_s": round(sampler_it_s, 2),
             "trainer_it_s": round(trainer_it_s, 2),
             "update_core_ms": round(update_cpu * 1e3, 3), "sampling_core_ms": round(sample_cpu * 1e3, 3),
@@ -136,13 +152,17 @@ def main() -> None:
     p.add_argument("--protocol", default="paper", choices=("paper", "sample-efficient"))
     p.add_argument("--algo", default="dsac-t")
     p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--env-backend", default="gymnasium", choices=("gymnasium", "envpool"))
+    p.add_argument("--batch-size", type=int, default=None, help="default: the protocol's")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    res = measure(args.env, args.protocol, args.algo, args.seconds)
+    res = measure(args.env, args.protocol, args.algo, args.seconds, args.env_backend,
+                  args.batch_size)
     if args.json:
         print(json.dumps(res), flush=True)
     else:
-        print(f"{res['algo']} on {res['env_id']} ({res['protocol']}, {res['cores']} cores):"
+        print(f"{res['algo']} on {res['env_id']} ({res['protocol']}, {res['env_backend']},"
+              f" batch {res['batch_size']}, {res['cores']} cores):"
               f" learner {res['learner_it_s']} it/s ({res['update_core_ms']} core-ms/it), sampler"
               f" {res['sampler_it_s']} it/s ({res['sampling_core_ms']} core-ms/it), trainer"
               f" {res['trainer_it_s']} it/s; packing bound {res['packing_bound_it_s']} it/s;"

@@ -43,6 +43,32 @@ gym.register("dsact-test/PointTerminating-v0", entry_point=PointEnv,
              kwargs={"terminate_at": 5})
 
 
+class PixelPointEnv(PointEnv):
+    """PointEnv seen as a 96x96x3 uint8 image (the smallest the paper's encoder takes): a
+    bright column at the point's position, a row whose brightness is the time. Its
+    observation at each step is a pure function of (x, t), so tests can check next frames."""
+
+    def __init__(self, terminate_at: int | None = None):
+        super().__init__(terminate_at)
+        self.observation_space = gym.spaces.Box(0, 255, (96, 96, 3), np.uint8)
+
+    @staticmethod
+    def render_state(x: float, t: int) -> np.ndarray:
+        img = np.zeros((96, 96, 3), np.uint8)
+        col = int(np.clip((x + 2.0) / 4.0 * 95, 0, 95))
+        img[:, max(col - 2, 0):col + 3, 0] = 255
+        img[0:4, :, 1] = np.uint8(min(t, 40) * 6)
+        return img
+
+    def _obs(self):
+        return self.render_state(self.x, self.t)
+
+
+gym.register("dsact-test/PixelPoint-v0", entry_point=PixelPointEnv)
+gym.register("dsact-test/PixelPointTerminating-v0", entry_point=PixelPointEnv,
+             kwargs={"terminate_at": 5})
+
+
 class UnboundedEnv(PointEnv):
     def __init__(self):
         super().__init__()

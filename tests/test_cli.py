@@ -33,7 +33,9 @@ def _run(*args, timeout=240):
     (["bench", "actor", "--obs-dim", "3", "--act-dim", "2", "--env", "Nope-v0"], "Nope-v0"),
     (["suite", "run", "nonsense"], "unknown experiment"),
     (["suite", "run", "benchmark", "--tasks", "Pong"], "unknown task"),
-    (["suite", "run", "benchmark", "--tasks", "CarRacing", "--dry-run"], "image pipeline"),
+    (["train", "--env-backend", "nope"], "env_backend must be gymnasium or envpool"),
+    (["train", "--env", "dsact-test/PixelPoint-v0", "--algo", "ppo"], "flat observations"),
+    (["train", "--encoder", "shared"], "apply to image observations"),
     (["suite", "report", "/nonexistent/sweep"], "not a directory"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, needle, capsys, tmp_path):

@@ -159,7 +159,11 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
                          hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}))
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
+    defaults = type(cfg.algo)()
     for name, value in dataclasses.asdict(cfg.algo).items():
+        if name in ("encoder", "conv_channels"):  # added after session 4: their defaults
+            assert value == getattr(defaults, name)
+            continue
         assert old["algo"][name] == (list(value) if isinstance(value, tuple) else value)
     again = Config.from_dict(json.loads(cfg.to_json()))
     assert again == cfg and json.loads(cfg.to_json())["config_version"] == 2

@@ -113,3 +113,26 @@ def test_export_and_deploy_bench_from_the_command_line(tmp_path, tiny_hparams, c
         assert 0 < res["onnx_median_ms"] <= res["onnx_p99_ms"]
     assert main(["export", str(tmp_path / "nowhere")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo,kw", [("dsac-t", {}), ("td3", {}), ("sac", {"encoder": "shared"})])
+def test_image_policies_export_with_their_conv_encoder(tmp_path, algo, kw):
+    """CarRacing-shaped policies: the npz carries the encoder, ONNX runs it as Conv nodes."""
+    shape = (96, 96, 3)
+    cfg = build_config(algo=algo, hidden_sizes=(32,), **kw)
+    spec = EnvSpec("dsact-test/PixelExport-v0", shape, "uint8", (-1.0, -1.0), (1.0, 1.0))
+    learner = registry.make_algorithm(algo, cfg.algo, shape, -np.ones(2), np.ones(2))
+    actor = learner.init(jax.random.PRNGKey(3)).actor
+    policy = Policy(learner, actor, spec, {"config": cfg.to_dict(), "env": spec.to_dict()})
+    obs = np.random.default_rng(2).integers(0, 256, (6, *shape)).astype(np.float32)
+    want = policy(obs)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
+    assert runtime.obs_shape == shape and len(runtime.conv) == 6
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(runtime(obs[0]), want[0], atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match=r"expects \(96, 96, 3\) or \(n, 96, 96, 3\)"):
+        runtime(obs[0, :10])
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5, rtol=0)

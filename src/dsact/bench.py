@@ -21,15 +21,28 @@ import numpy as np
 from . import registry
 from .algos import Batch
 from .config import AlgoConfig, ConfigError, build_config
+from .networks import CONV_KERNELS, CONV_STRIDES, conv_output_shape, embedding_size
 
 
 def _mlp_fwd(batch: int, sizes: list[int]) -> int:
     return sum(2 * batch * a * b for a, b in zip(sizes[:-1], sizes[1:]))
 
 
-def flops_per_iteration(cfg: AlgoConfig, obs_dim: int, act_dim: int, batch: int,
+def _conv_fwd(batch: int, obs_shape, channels) -> tuple[int, int]:
+    """(all layers, first layer) forward FLOPs of the conv encoder on ``batch`` images."""
+    total, first, c_in = 0, 0, obs_shape[-1]
+    for i in range(len(CONV_KERNELS)):
+        h, w, c = conv_output_shape(obs_shape, channels[: i + 1], CONV_KERNELS[: i + 1],
+                                    CONV_STRIDES[: i + 1])
+        f = 2 * batch * h * w * c * CONV_KERNELS[i] ** 2 * c_in
+        total, first, c_in = total + f, (f if i == 0 else first), c
+    return total, first
+
+
+def flops_per_iteration(cfg: AlgoConfig, obs_dim, act_dim: int, batch: int,
                         algo: str = "dsac-t") -> dict:
-    """Dense-layer FLOPs (2 per multiply-add) of one off-policy iteration, from layer shapes.
+    """Dense and conv-layer FLOPs (2 per multiply-add) of one off-policy iteration, from
+    layer shapes. ``obs_dim``: a flat size, or an image shape (H, W, C) for the conv encoder.
 
     Critic step: (target) policy forward on s'; n target critics and n critics forward;
     critics' backward (weight gradients for every layer, input gradients for every layer but
@@ -39,7 +52,19 @@ def flops_per_iteration(cfg: AlgoConfig, obs_dim: int, act_dim: int, batch: int,
     (not the first layer's input). Elementwise work, Adam and Polyak updates are not counted.
     DSAC critics have two outputs (mean, sigma), SAC/TD3 critics one; RAC-SAC's networks take
     beta as one more input.
+
+    Images: every network forward adds its encoder's forward; a backward that trains an
+    encoder adds the encoder's weight gradients and its input gradients (but the first
+    layer's), and the MLP's first layer then needs input gradients too. The critics'
+    gradient trains their encoders; the actor's trains its own (``encoder`` separate) or
+    none (shared: critic 1's encoder, stop-gradient).
     """
+    image = np.ndim(obs_dim) != 0
+    conv_f = conv_first = 0
+    if image:
+        conv_f, conv_first = _conv_fwd(batch, tuple(obs_dim), tuple(cfg.conv_channels))
+        obs_dim = embedding_size(tuple(obs_dim), tuple(cfg.conv_channels))
+    conv_b = 2 * conv_f - conv_first  # weight gradients + input gradients but the first layer's
     family = registry.get(algo).family
     hidden = list(cfg.hidden_sizes)
     extra = 0
@@ -57,24 +82,46 @@ def flops_per_iteration(cfg: AlgoConfig, obs_dim: int, act_dim: int, batch: int,
     actor = [obs_dim + extra, *hidden, actor_out]
     c_f, a_f = _mlp_fwd(batch, critic), _mlp_fwd(batch, actor)
     c_first, a_first = 2 * batch * critic[0] * critic[1], 2 * batch * actor[0] * actor[1]
-    critic_step = a_f + n * c_f + n * c_f + n * c_f + n * (c_f - c_first)
-    actor_step = a_f + m * c_f + m * c_f + a_f + (a_f - a_first)
+    if image:  # encoders on every forward; gradients into the trained encoders
+        trains_actor_encoder = cfg.encoder == "separate"
+        critic_step = ((a_f + conv_f) + n * (c_f + conv_f) + n * (c_f + conv_f)
+                       + n * (c_f + c_f + conv_b))
+        actor_step = ((a_f + conv_f) + m * (c_f + conv_f) + m * c_f + a_f
+                      + ((a_f + conv_b) if trains_actor_encoder else (a_f - a_first)))
+    else:
+        critic_step = a_f + n * c_f + n * c_f + n * c_f + n * (c_f - c_first)
+        actor_step = a_f + m * c_f + m * c_f + a_f + (a_f - a_first)
     return {"critic_step": critic_step, "actor_step": actor_step,
             "per_iteration": critic_step + actor_step / cfg.policy_delay}
 
 
-def matmul_peak_gflops(size: int = 2048, seconds: float = 1.5) -> float:
-    """Best observed fp32 GFLOP/s of a jitted size x size matmul (the roofline's ceiling)."""
-    a = jax.random.normal(jax.random.PRNGKey(0), (size, size), jnp.float32)
-    b = jax.random.normal(jax.random.PRNGKey(1), (size, size), jnp.float32)
-    f = jax.jit(lambda x, y: x @ y)
-    f(a, b).block_until_ready()
-    best, t_end = 0.0, time.perf_counter() + seconds
-    while time.perf_counter() < t_end:
-        t = time.perf_counter()
-        f(a, b).block_until_ready()
-        best = max(best, 2 * size**3 / (time.perf_counter() - t) / 1e9)
-    return best
+#: (m, k, n) of the products the matmul peak is taken over: large square ones, and the
+#: 256-row shapes of a minibatch through wide layers (numpy's BLAS was fastest on one of
+#: those on a 2-core Xeon, 210 GFLOP/s against JAX's 149-168 on 2048^3).
+PEAK_SHAPES = ((2048, 2048, 2048), (1024, 1024, 1024), (256, 1024, 1024), (256, 2048, 2048))
+
+
+def matmul_peak_gflops(seconds: float = 1.5, detail: bool = False):
+    """The best fp32 matmul GFLOP/s this machine shows now (the roofline's ceiling): the
+    maximum over :data:`PEAK_SHAPES`, each timed with JAX (jitted) and with numpy's BLAS,
+    whoever is faster. ``detail``: also return ``{"jax mxkxn": gflops, ...}``."""
+    per = seconds / (2 * len(PEAK_SHAPES))
+    found: dict[str, float] = {}
+    for m, k, n in PEAK_SHAPES:
+        a = np.random.default_rng(0).standard_normal((m, k), np.float32)
+        b = np.random.default_rng(1).standard_normal((k, n), np.float32)
+        ja, jb = jnp.asarray(a), jnp.asarray(b)
+        f = jax.jit(lambda x, y: x @ y)
+        for name, run in (("jax", lambda: f(ja, jb).block_until_ready()), ("numpy", lambda: a @ b)):
+            run()
+            best, t_end = 0.0, time.perf_counter() + per
+            while time.perf_counter() < t_end:
+                t = time.perf_counter()
+                run()
+                best = max(best, 2 * m * k * n / (time.perf_counter() - t) / 1e9)
+            found[f"{name} {m}x{k}x{n}"] = round(best, 1)
+    peak = max(found.values())
+    return (peak, found) if detail else peak
 
 
 def _time_steps(learner, state, batch, cycle: int, seconds: float) -> tuple[float, object]:
@@ -103,21 +150,31 @@ def _time_steps(learner, state, batch, cycle: int, seconds: float) -> tuple[floa
     return (done - start) / (time.perf_counter() - t0), state
 
 
-def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str = "dsac-t",
+def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsac-t",
                   batch_size: int = 256, **overrides) -> dict:
-    """Run the learner benchmark; returns the JSON-able result dictionary."""
-    if obs_dim < 1 or act_dim < 1:
-        raise ValueError("obs_dim and act_dim must be positive")
+    """Run the learner benchmark; returns the JSON-able result dictionary. ``obs_dim``: a
+    flat size, or an image shape (H, W, C) (uint8 pixels through the conv encoder)."""
+    shape = (int(obs_dim),) if np.ndim(obs_dim) == 0 else tuple(int(x) for x in obs_dim)
+    if min(shape) < 1 or act_dim < 1:
+        raise ValueError("obs_dim (or the obs shape) and act_dim must be positive")
     if registry.get(algo).on_policy:
         raise ConfigError(f"the learner benchmark times off-policy updates; {algo!r} is on-policy")
     cfg = build_config(algo=algo, batch_size=batch_size, **overrides)
     acfg = cfg.algo
     rng = np.random.default_rng(0)
+    image = len(shape) == 3
+    obs_dim = shape if image else shape[0]
+
+    def observations():
+        if image:  # uint8 pixels, as the replay buffer holds them
+            return jnp.asarray(rng.integers(0, 256, (batch_size, *shape), dtype=np.uint8))
+        return jnp.asarray(rng.normal(size=(batch_size, *shape)), jnp.float32)
+
     batch = Batch(
-        obs=jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        obs=observations(),
         action=jnp.asarray(rng.uniform(-1, 1, (batch_size, act_dim)), jnp.float32),
         reward=jnp.asarray(rng.normal(size=batch_size), jnp.float32),
-        next_obs=jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        next_obs=observations(),
         terminated=jnp.asarray(rng.uniform(size=batch_size) < 0.01, jnp.float32))
     low, high = -np.ones(act_dim), np.ones(act_dim)
     learner = registry.make_algorithm(algo, acfg, obs_dim, low, high)
@@ -126,12 +183,14 @@ def bench_learner(obs_dim: int, act_dim: int, seconds: float = 10.0, algo: str =
     full = registry.make_algorithm(algo, dataclasses.replace(acfg, policy_delay=1), obs_dim,
                                    low, high)
     ups, _ = _time_steps(full, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
-    peak = matmul_peak_gflops(seconds=max(0.5, seconds * 0.15))
+    peak, peaks = matmul_peak_gflops(seconds=max(1.0, seconds * 0.15), detail=True)
     flops = flops_per_iteration(acfg, obs_dim, act_dim, batch_size, algo)
     return {
-        "algo": algo, "obs_dim": obs_dim, "act_dim": act_dim, "batch_size": batch_size,
+        "algo": algo, "obs_dim": int(np.prod(shape)), "obs_shape": list(shape),
+        "act_dim": act_dim, "batch_size": batch_size,
         "iterations_per_s": round(its, 2), "updates_per_s": round(ups, 2),
-        "matmul_gflops": round(peak, 1), "flops_per_iteration": int(flops["per_iteration"]),
+        "matmul_gflops": round(peak, 1), "matmul_peaks": peaks,
+        "flops_per_iteration": int(flops["per_iteration"]),
         "roofline_fraction": round(its * flops["per_iteration"] / (peak * 1e9), 3),
         "backend": jax.default_backend(), "jax": jax.__version__, "machine": platform.machine(),
     }
@@ -220,7 +279,8 @@ def format_result(res: dict, as_json: bool) -> str:
             line += (f"; {res['env_id']} steps {res['env_steps_per_s']}/s"
                      f" (actions/env steps {res['act_vs_env']})")
         return line
-    return (f"{res['algo']} learner, obs {res['obs_dim']} x act {res['act_dim']}, batch"
+    obs = "x".join(map(str, res["obs_shape"]))
+    return (f"{res['algo']} learner, obs {obs} x act {res['act_dim']}, batch"
             f" {res['batch_size']}: {res['iterations_per_s']} iterations/s,"
             f" {res['updates_per_s']} full updates/s; {res['flops_per_iteration'] / 1e9:.3f}"
             f" GFLOP/iteration; matmul peak {res['matmul_gflops']} GFLOP/s;"

@@ -188,7 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", parser_class=_Parser, required=True)
     bl = bsub.add_parser("learner", help="update throughput against the matmul roofline")
-    bl.add_argument("--obs-dim", type=int, required=True)
+    obs = bl.add_mutually_exclusive_group(required=True)
+    obs.add_argument("--obs-dim", type=int, help="flat observation size")
+    obs.add_argument("--obs-shape", type=int, nargs=3, metavar=("H", "W", "C"),
+                     help="image observations (uint8 pixels through the conv encoder)")
     bl.add_argument("--act-dim", type=int, required=True)
     bl.add_argument("--seconds", type=float, default=10.0)
     bl.add_argument("--algo", default="dsac-t", choices=registry.names())
@@ -496,9 +499,11 @@ def _bench(args) -> int:
         res = bench_actor(args.obs_dim, args.act_dim, args.seconds, args.algo, args.env)
         print(format_result(res, args.json), flush=True)
         return 0
-    if args.obs_dim < 1 or args.act_dim < 1 or args.batch_size < 1 or args.seconds <= 0:
-        raise ConfigError("--obs-dim, --act-dim, --batch-size and --seconds must be positive")
-    res = bench_learner(args.obs_dim, args.act_dim, args.seconds, args.algo, args.batch_size)
+    obs = tuple(args.obs_shape) if args.obs_shape else args.obs_dim
+    if min(obs if args.obs_shape else (obs,)) < 1 or args.act_dim < 1 or args.batch_size < 1 or args.seconds <= 0:
+        raise ConfigError("--obs-dim (or --obs-shape), --act-dim, --batch-size and --seconds"
+                          " must be positive")
+    res = bench_learner(obs, args.act_dim, args.seconds, args.algo, args.batch_size)
     print(format_result(res, args.json), flush=True)
     return 0
 

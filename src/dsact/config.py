@@ -59,6 +59,9 @@ class RunConfig:
 
     env_id: str = "Pendulum-v1"
     """gymnasium env id (alias --env)"""
+    env_backend: str = "gymnasium"
+    """who simulates the env: gymnasium, or EnvPool's C++ envs (pip install 'dsact[envpool]';
+    faster, e.g. CarRacing about 5x; not the same episodes for a seed)"""
     algo: str = "dsac-t"
     """algorithm (see the list above)"""
     protocol: str = "paper"
@@ -119,6 +122,8 @@ class RunConfig:
             raise ConfigError(
                 f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
             )
+        if self.env_backend not in ("gymnasium", "envpool"):
+            raise ConfigError(f"env_backend must be gymnasium or envpool; got {self.env_backend!r}")
         for name in ("iterations", "samples_per_iteration", "updates_per_iteration", "num_envs",
                      "buffer_size", "batch_size", "eval_every", "eval_episodes", "rollout_steps"):
             if getattr(self, name) < 1:
@@ -203,6 +208,10 @@ class AlgoConfig:
         return {}
 
 
+#: The conv encoder's default channels (image observations).
+CONV_CHANNELS = (8, 16, 32, 64, 128, 256)
+
+
 @dataclass
 class _ActorLearningRate:
     actor_lr: float = 1e-4
@@ -217,6 +226,12 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """critic updates per actor (and temperature and target) update"""
     twin_critics: bool = True
     """two critics; targets and the actor use the smaller value"""
+    encoder: str = "separate"
+    """image observations: 'separate' conv encoders per network (the authors' code) or
+    'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""
+    conv_channels: tuple[int, ...] = (8, 16, 32, 64, 128, 256)
+    """image observations: channels of the six conv layers (kernels 4,3,3,3,3,3, strides
+    2,2,2,2,1,1); the last is the embedding size when the image is 96x96"""
 
 
 @dataclass
@@ -398,8 +413,17 @@ def _one_of(choices):
     return check
 
 
+def _conv_channels(obj, name: str) -> None:
+    value = getattr(obj, name)
+    if len(value) != 6 or any(c < 1 for c in value):
+        raise ConfigError(f"{name} must be six positive integers (one per conv layer); got"
+                          f" {list(value)}")
+
+
 #: Range checks by field name, applied to whichever of these fields a config has.
 _RULES = {
+    "encoder": _one_of(("separate", "shared")),
+    "conv_channels": _conv_channels,
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),
     "gae_lambda": _in_range(0.0, 1.0, lo_open=False, hi_open=False),
@@ -462,8 +486,7 @@ class Config:
             raise ConfigError(f"this config is {spec.name}'s; the algorithm cannot be changed"
                               f" to {settings['algo']!r} (build a new config instead)")
         _check_settings_apply(spec, settings)
-        if "hidden_sizes" in settings:
-            settings["hidden_sizes"] = tuple(settings["hidden_sizes"])
+        settings = _tuples(settings)
         run_names = _field_names(RunConfig)
         run = dataclasses.replace(self.run, **{k: v for k, v in settings.items() if k in run_names})
         algo = dataclasses.replace(self.algo, **{k: v for k, v in settings.items()
@@ -482,7 +505,10 @@ def build_config(**settings: Any) -> Config:
     setting the algorithm does not read is a :class:`ConfigError` naming both.
     """
     from . import registry
+    from .envs.tasks import TASKS
 
+    if settings.get("env_id") in TASKS:  # a task's name (CarRacing) stands for its env id
+        settings = {**settings, "env_id": TASKS[settings["env_id"]].env_id}
     algo_name = settings.get("algo", RunConfig.algo)
     spec = registry.get(algo_name)
     _check_settings_apply(spec, settings)
@@ -499,8 +525,7 @@ def build_config(**settings: Any) -> Config:
     task = task_overrides(settings.get("env_id", RunConfig.env_id))
     resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
     resolved.update(settings)
-    if "hidden_sizes" in resolved:
-        resolved["hidden_sizes"] = tuple(resolved["hidden_sizes"])
+    resolved = _tuples(resolved)
     run = RunConfig(**{k: v for k, v in resolved.items() if k in run_names})
     algo = spec.config(**{k: v for k, v in resolved.items() if k in algo_names})
     config = Config(run=run.validate(), algo=algo.validate())
@@ -602,10 +627,19 @@ def _from_mapping(cls, data: Any, where: str):
     if unknown:
         raise ConfigError(f"unknown key(s) in config section {where!r} for {cls.__name__}:"
                           f" {', '.join(unknown)}")
-    values = dict(data)
-    if "hidden_sizes" in values and isinstance(values["hidden_sizes"], list):
-        values["hidden_sizes"] = tuple(values["hidden_sizes"])
-    return cls(**values)
+    return cls(**_tuples(data))
+
+
+_TUPLE_FIELDS = ("hidden_sizes", "conv_channels")
+
+
+def _tuples(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` with the tuple fields given as lists (JSON, argparse) made tuples."""
+    out = dict(values)
+    for name in _TUPLE_FIELDS:
+        if isinstance(out.get(name), list):
+            out[name] = tuple(out[name])
+    return out
 
 
 _TYPES = {"bool": (bool,), "int": (int,), "float": (int, float), "str": (str,)}

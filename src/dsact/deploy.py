@@ -40,7 +40,11 @@ def _summary(prefix: str, ms: np.ndarray) -> dict:
 
 def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
     policy = load_source(source, which)
-    obs = np.random.default_rng(0).normal(size=(256, policy.spec.obs_dim)).astype(np.float32)
+    rng = np.random.default_rng(0)
+    if len(policy.spec.obs_shape) == 3:  # pixels
+        obs = rng.integers(0, 256, (256, *policy.spec.obs_shape)).astype(np.float32)
+    else:
+        obs = rng.normal(size=(256, policy.spec.obs_dim)).astype(np.float32)
     res = {"policy": str(source), "env_id": policy.spec.env_id, "algo": policy.config.run.algo,
            "obs_dim": policy.spec.obs_dim, "act_dim": policy.spec.act_dim, "calls": calls,
            "machine": platform.processor() or platform.machine()}

@@ -32,33 +32,46 @@ def load_source(path: str | Path, which: str = "final") -> Policy:
     return Policy.load(path)
 
 
-def deployable(policy: Policy) -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
-    """``(layers, meta)`` of the deterministic policy, extra inputs folded in."""
+Pair = tuple[np.ndarray, np.ndarray]
+
+
+def deployable(policy: Policy) -> tuple[list[Pair], dict, list[Pair]]:
+    """``(layers, meta, conv)`` of the deterministic policy, extra inputs folded in; ``conv``:
+    the encoder's (HWIO weights, bias) of an image policy, else empty."""
+    from .networks import CONV_STRIDES
+
     spec = policy.spec
-    if len(spec.obs_shape) != 1:
-        raise ConfigError(f"export takes policies of flat observations; {spec.env_id} has"
-                          f" observations of shape {spec.obs_shape}")
-    layers = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32))
-              for l in jax.device_get(policy.actor)]
+    actor = jax.device_get(policy.actor)
+    conv: list[Pair] = []
+    if isinstance(actor, dict):  # image policy: {"conv", "mlp"}
+        conv = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32))
+                for l in actor["conv"]]
+        actor = actor["mlp"]
+    layers = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32)) for l in actor]
     extra = np.asarray(policy.algo.extra_policy_inputs(), np.float32)
     if extra.size:  # x_ext @ W + b = obs @ W[:d] + (extra @ W[d:] + b)
         w, b = layers[0]
-        d = spec.obs_dim
+        d = layers[0][0].shape[0] - extra.size
         layers[0] = (w[:d], (b + extra @ w[d:]).astype(np.float32))
     cfg = policy.config
     meta = {"env_id": spec.env_id, "algo": cfg.run.algo, "activation": cfg.algo.activation,
             "obs_dim": spec.obs_dim, "act_low": list(spec.act_low), "act_high": list(spec.act_high),
             "iteration": policy.meta.get("iteration"), "env_steps": policy.meta.get("env_steps")}
-    return layers, meta
+    if conv:
+        meta.update(obs_shape=list(spec.obs_shape), conv_strides=list(CONV_STRIDES))
+    return layers, meta, conv
 
 
 def export_npz(policy: Policy, path: str | Path) -> Path:
     """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
-    layers, meta = deployable(policy)
-    meta = {**meta, "format": FORMAT, "version": VERSION, "n_layers": len(layers)}
+    layers, meta, conv = deployable(policy)
+    meta = {**meta, "format": FORMAT, "version": VERSION if conv else 1,
+            "n_layers": len(layers), **({"n_conv": len(conv)} if conv else {})}
     arrays = {"meta_json": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
     for i, (w, b) in enumerate(layers):
         arrays[f"layer_{i}_w"], arrays[f"layer_{i}_b"] = w, b
+    for i, (w, b) in enumerate(conv):
+        arrays[f"conv_{i}_w"], arrays[f"conv_{i}_b"] = w, b
     path = Path(path)
     with serialization.atomic_file(path) as f:
         np.savez(f, **arrays)
@@ -67,13 +80,14 @@ def export_npz(policy: Policy, path: str | Path) -> Path:
 
 
 def export_onnx(policy: Policy, path: str | Path) -> Path:
-    """Write an ONNX model: input ``obs`` (n, obs_dim) float32, output ``action`` (n, act_dim)."""
+    """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
+    pixels 0-255 as float32 -- output ``action`` (n, act_dim)."""
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
     except ImportError:
         raise ConfigError("ONNX export needs the onnx package: pip install 'dsact[export]'") from None
-    layers, meta = deployable(policy)
+    layers, meta, conv = deployable(policy)
     act_dim = len(meta["act_low"])
     low, high = np.asarray(meta["act_low"], np.float32), np.asarray(meta["act_high"], np.float32)
     inits, nodes = [], []
@@ -87,6 +101,15 @@ def export_onnx(policy: Policy, path: str | Path) -> Path:
         return name
 
     x = "obs"
+    if conv:  # NHWC pixels -> NCHW for ONNX's Conv, scaled; back to NHWC before flattening
+        x = node("Mul", [node("Transpose", [x], "to_nchw", perm=[0, 3, 1, 2]),
+                         const("pixel_scale", np.float32(1.0 / 255.0))], "pixels")
+        for i, ((w, b), s) in enumerate(zip(conv, meta["conv_strides"])):
+            x = node("Relu", [node("Conv", [x, const(f"conv_w{i}", w.transpose(3, 2, 0, 1).copy()),
+                                            const(f"conv_b{i}", b)], f"conv{i}",
+                                   strides=[s, s])], f"conv_relu{i}")
+        x = node("Flatten", [node("Transpose", [x], "to_nhwc", perm=[0, 2, 3, 1])], "features",
+                 axis=1)
     activation = meta["activation"]
     for i, (w, b) in enumerate(layers):
         x = node("Add", [node("MatMul", [x, const(f"w{i}", w)], f"matmul{i}"), const(f"b{i}", b)],
@@ -116,7 +139,8 @@ def export_onnx(policy: Policy, path: str | Path) -> Path:
                                   name="action"))
     graph = helper.make_graph(
         nodes, f"dsact_{meta['algo']}_{meta['env_id']}",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["n", meta["obs_dim"]])],
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT,
+                                       ["n", *meta.get("obs_shape", [meta["obs_dim"]])])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])], inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="dsact")

@@ -7,6 +7,11 @@ stacking the twin critics a ``tree_map(jnp.stack)``, and serialise as named arra
 * Policy: ``obs -> (mean, log_std)`` of a Gaussian on the pre-tanh action u, log_std clamped.
   The action is ``a = center + half_range * tanh(u)``; its log-density includes the tanh and
   the rescaling Jacobians, so it is a true density over the action box.
+
+Image observations (uint8, height x width x channels) go through a conv encoder first: a
+network is then ``{"conv": [...], "mlp": [...]}`` and :func:`embed` turns the pixels into the
+flat features the MLP reads (see :func:`conv_encoder`). Flat-observation networks stay plain
+lists, so their parameters and checkpoints are unchanged.
 """
 
 from __future__ import annotations
@@ -44,8 +49,10 @@ _NP_ACTIVATIONS: dict[str, Callable] = {
 
 
 def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.ndarray:
-    """The same MLP in numpy, for acting on the host while the device runs an update."""
+    """The same MLP in numpy, for acting on the host while the device runs an update
+    (through the numpy conv encoder for image networks)."""
     act = _NP_ACTIVATIONS[activation]
+    x, params = embed_numpy(params, x)
     for layer in params[:-1]:
         x = act(x @ layer["w"] + layer["b"])
     return x @ params[-1]["w"] + params[-1]["b"]
@@ -73,26 +80,135 @@ def mlp(params: Params, x: jax.Array, activation: str = "gelu") -> jax.Array:
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
+# --- the conv encoder for image observations ------------------------------------------------
+
+#: The paper's encoder (spec section 6): kernels and strides of its six conv layers.
+CONV_KERNELS = (4, 3, 3, 3, 3, 3)
+CONV_STRIDES = (2, 2, 2, 2, 1, 1)
+PIXEL_SCALE = 1.0 / 255.0  # uint8 pixels -> [0, 1], inside the network
+
+
+def conv_output_shape(obs_shape, channels, kernels=CONV_KERNELS, strides=CONV_STRIDES):
+    """(height, width, channels) after the encoder's 'valid' convolutions; raises ValueError
+    when the image is too small for them."""
+    h, w, _ = obs_shape
+    for k, s in zip(kernels, strides):
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise ValueError(f"images of shape {tuple(obs_shape)} are too small for the conv"
+                             f" encoder (kernels {list(kernels)}, strides {list(strides)})")
+    return h, w, channels[-1]
+
+
+def embedding_size(obs_shape, channels) -> int:
+    return int(np.prod(conv_output_shape(obs_shape, channels)))
+
+
+def init_conv(key: jax.Array, in_channels: int, channels: Sequence[int],
+              kernels: Sequence[int] = CONV_KERNELS) -> Params:
+    """Conv layers ``{"w": (k, k, in, out) HWIO, "b": (out,)}``, initialised as torch's
+    Conv2d (U(-1/sqrt(fan_in), 1/sqrt(fan_in)), fan_in = k * k * in)."""
+    if len(channels) != len(kernels):
+        raise ValueError(f"the encoder has {len(kernels)} conv layers; got {len(channels)}"
+                         f" channel counts {list(channels)}")
+    layers, n_in = [], in_channels
+    for k, (n_out, ksize) in zip(jax.random.split(key, len(kernels)), zip(channels, kernels)):
+        kw, kb = jax.random.split(k)
+        bound = 1.0 / math.sqrt(ksize * ksize * n_in)
+        layers.append({
+            "w": jax.random.uniform(kw, (ksize, ksize, n_in, n_out), jnp.float32, -bound, bound),
+            "b": jax.random.uniform(kb, (n_out,), jnp.float32, -bound, bound),
+        })
+        n_in = n_out
+    return layers
+
+
+def conv_encoder(layers: Params, obs: jax.Array, strides=CONV_STRIDES,
+                 trained: bool = False) -> jax.Array:
+    """Pixels (..., H, W, C), uint8 values (any dtype) -> features (..., embedding): each conv
+    ('valid' padding) followed by ReLU, as the authors' CNN, then flattened; NHWC.
+
+    Two formulations of the same function, chosen by measurement on XLA:CPU
+    (``benchmarks/conv_layout.py``, batch 256): ``lax.conv`` for forward-only uses (targets,
+    acting, the critics inside the actor's loss), and, where the encoder is ``trained``
+    (differentiated), im2col -- k*k strided slices and one matmul a layer -- whose backward
+    is matmuls too: 0.75x lax.conv's forward + backward time, though 1.8x its forward alone.
+    NCHW was no faster than NHWC (0.99x) and needs transposes."""
+    lead = obs.shape[:-3]
+    x = obs.reshape((-1, *obs.shape[-3:])).astype(jnp.float32) * PIXEL_SCALE
+    for layer, s in zip(layers, strides):
+        w = layer["w"]
+        if trained:
+            x = _patches(x, w.shape[0], s) @ w.reshape(-1, w.shape[-1])
+        else:
+            x = jax.lax.conv_general_dilated(x, w, (s, s), "VALID",
+                                             dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        x = jax.nn.relu(x + layer["b"])
+    return x.reshape((*lead, -1))
+
+
+def _patches(x: jax.Array, k: int, s: int) -> jax.Array:
+    """(n, h, w, c) -> (n, oh, ow, k*k*c) 'valid' patches, in the HWIO order of the weights."""
+    _, h, w, _ = x.shape
+    oh, ow = (h - k) // s + 1, (w - k) // s + 1
+    return jnp.concatenate([x[:, i:i + s * (oh - 1) + 1:s, j:j + s * (ow - 1) + 1:s, :]
+                            for i in range(k) for j in range(k)], axis=-1)
+
+
+def embed(params, obs: jax.Array, train_encoder: bool = False):
+    """``(features, mlp_layers)`` of a network: the conv features of image observations, or
+    the flat observation itself. ``train_encoder``: the caller differentiates the encoder (the
+    formulation with the faster backward, see :func:`conv_encoder`; same values)."""
+    if isinstance(params, dict):
+        return conv_encoder(params["conv"], obs, trained=train_encoder), params["mlp"]
+    return obs, params
+
+
+def conv_encoder_numpy(layers, obs: np.ndarray, strides=CONV_STRIDES) -> np.ndarray:
+    """:func:`conv_encoder` in numpy (im2col + one matmul per layer), for host acting."""
+    x = np.asarray(obs, np.float32).reshape((-1, *np.shape(obs)[-3:])) * np.float32(PIXEL_SCALE)
+    for layer, s in zip(layers, strides):
+        w = np.asarray(layer["w"], np.float32)
+        k = w.shape[0]
+        win = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::s, ::s]
+        # win: (n, h, w, c_in, k, k) -> (n, h, w, k, k, c_in) to match HWIO
+        cols = np.ascontiguousarray(win.transpose(0, 1, 2, 4, 5, 3))
+        n, h, ww = cols.shape[:3]
+        x = cols.reshape(n * h * ww, -1) @ w.reshape(-1, w.shape[-1]) + layer["b"]
+        x = np.maximum(x, 0.0).reshape(n, h, ww, -1)
+    return x.reshape((*np.shape(obs)[:-3], -1))
+
+
+def embed_numpy(params, obs: np.ndarray):
+    if isinstance(params, dict):
+        return conv_encoder_numpy(params["conv"], obs), params["mlp"]
+    return obs, params
+
+
 # --- value distribution ----------------------------------------------------------------------
 
-def critic_apply(params: Params, obs: jax.Array, act: jax.Array, activation: str = "gelu"):
-    """Z(s, a) = N(Q, sigma^2): returns ``(Q, sigma)``, each of shape ``obs.shape[:-1]``."""
-    out = mlp(params, jnp.concatenate([obs, act], axis=-1), activation)
+def critic_apply(params: Params, obs: jax.Array, act: jax.Array, activation: str = "gelu",
+                 train_encoder: bool = False):
+    """Z(s, a) = N(Q, sigma^2): returns ``(Q, sigma)``, each of shape ``act.shape[:-1]``."""
+    x, layers = embed(params, obs, train_encoder)
+    out = mlp(layers, jnp.concatenate([x, act], axis=-1), activation)
     return out[..., 0], jax.nn.softplus(out[..., 1])
 
 
-def critics_apply(critics, obs, act, activation: str = "gelu"):
+def critics_apply(critics, obs, act, activation: str = "gelu", train_encoder: bool = False):
     """All critics (a tuple of parameter trees, see ``algos.base.init_critics``):
     ``(Q, sigma)`` of shape (n, B)."""
-    outs = [critic_apply(p, obs, act, activation) for p in critics]
+    outs = [critic_apply(p, obs, act, activation, train_encoder) for p in critics]
     return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
 
 # --- tanh-Gaussian policy --------------------------------------------------------------------
 
-def policy_apply(params: Params, obs, activation: str, log_std_min: float, log_std_max: float):
+def policy_apply(params: Params, obs, activation: str, log_std_min: float, log_std_max: float,
+                 train_encoder: bool = False):
     """``(mean, log_std)`` of the pre-tanh Gaussian; log_std clamped to [min, max]."""
-    out = mlp(params, obs, activation)
+    x, layers = embed(params, obs, train_encoder)
+    out = mlp(layers, x, activation)
     mean, log_std = jnp.split(out, 2, axis=-1)
     return mean, jnp.clip(log_std, log_std_min, log_std_max)
 
@@ -116,10 +232,11 @@ def squash(u, center, half_range):
     return center + half_range * jnp.tanh(u)
 
 
-def sample_action(params, obs, key, bounds, activation, log_std_min, log_std_max):
+def sample_action(params, obs, key, bounds, activation, log_std_min, log_std_max,
+                  train_encoder: bool = False):
     """Reparameterised sample: returns ``(action, log_prob)``; gradients flow through both."""
     center, half_range = bounds
-    mean, log_std = policy_apply(params, obs, activation, log_std_min, log_std_max)
+    mean, log_std = policy_apply(params, obs, activation, log_std_min, log_std_max, train_encoder)
     u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
     return squash(u, center, half_range), tanh_gaussian_log_prob(u, mean, log_std, half_range)
 
@@ -133,21 +250,21 @@ def deterministic_action(params, obs, bounds, activation, log_std_min, log_std_m
 
 # --- plain Q-functions and deterministic policies (baselines) ------------------------------
 
-def ensemble_apply(critics, x: jax.Array, activation: str = "gelu") -> jax.Array:
-    """Every MLP of an ensemble on the same input: (n, B, out). ``critics``: a tuple of
-    parameter trees (run one after another) or, for large ensembles, one tree stacked on a
-    leading axis (run as ``vmap``); see ``algos.base.init_critics``."""
+def q_values(critics, obs, act, activation: str = "gelu", train_encoder: bool = False) -> jax.Array:
+    """Q(s, a) of each critic: (n, B). ``critics``: a tuple of parameter trees (run one
+    after another) or, for large ensembles, one tree stacked on a leading axis (run as
+    ``vmap``); see ``algos.base.init_critics``."""
+    def one(p):
+        x, layers = embed(p, obs, train_encoder)
+        return mlp(layers, jnp.concatenate([x, act], axis=-1), activation)[..., 0]
     if isinstance(critics, tuple):
-        return jnp.stack([mlp(p, x, activation) for p in critics])
-    return jax.vmap(lambda p: mlp(p, x, activation))(critics)
+        return jnp.stack([one(p) for p in critics])
+    return jax.vmap(one)(critics)
 
 
-def q_values(critics, obs, act, activation: str = "gelu") -> jax.Array:
-    """Q(s, a) of each critic: (n, B)."""
-    return ensemble_apply(critics, jnp.concatenate([obs, act], axis=-1), activation)[..., 0]
-
-
-def deterministic_policy(params: Params, obs, bounds, activation: str) -> jax.Array:
+def deterministic_policy(params: Params, obs, bounds, activation: str,
+                         train_encoder: bool = False) -> jax.Array:
     """TD3/DDPG's policy: a = center + half_range * tanh(mlp(s))."""
     center, half_range = bounds
-    return squash(mlp(params, obs, activation), center, half_range)
+    x, layers = embed(params, obs, train_encoder)
+    return squash(mlp(layers, x, activation), center, half_range)

@@ -40,6 +40,8 @@ class AlgoSpec:
     """the trainer class that runs it, ``"module:Class"``"""
     summary: str = ""
     """one line for ``--help``"""
+    images: bool = True
+    """takes image observations (through the conv encoder)"""
 
     @property
     def family(self) -> str:
@@ -74,7 +76,7 @@ ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
     AlgoSpec("sac", "dsact.algos.sac:SAC", SACConfig, dict(twin_critics=True),
              summary="SAC: twin Q, automatic temperature"),
     AlgoSpec("rac-sac", "dsact.algos.sac:SAC", SACConfig, dict(ensemble_size=10),
-             summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std"),
+             summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std", images=False),
     AlgoSpec("td3", "dsact.algos.td3:TD3", TD3Config,
              dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
              summary="TD3: clipped double Q, target smoothing, delayed actor"),
@@ -82,9 +84,10 @@ ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
              dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
              summary="DDPG: one critic, deterministic policy"),
     AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", PPOConfig, _ON_POLICY_BATCH, on_policy=True,
-             trainer=ON_POLICY_TRAINER, summary="PPO: clipped surrogate, GAE"),
+             trainer=ON_POLICY_TRAINER, summary="PPO: clipped surrogate, GAE", images=False),
     AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", TRPOConfig, _ON_POLICY_BATCH, on_policy=True,
-             trainer=ON_POLICY_TRAINER, summary="TRPO: natural gradient, KL line search, GAE"),
+             trainer=ON_POLICY_TRAINER, summary="TRPO: natural gradient, KL line search, GAE",
+             images=False),
 ]}
 
 

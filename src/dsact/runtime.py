@@ -6,7 +6,9 @@ where it came from); :class:`NumpyPolicy` loads it and returns the deterministic
 
     a = center + half_range * tanh(mlp(obs)[:act_dim])
 
-which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
+(for image policies, ``obs`` -- (H, W, C) pixels, 0-255 -- goes through the conv encoder
+first: ``conv_<i>_w`` (HWIO) / ``conv_<i>_b``, 'valid' padding, strides in the header, ReLU,
+pixels scaled by 1/255), which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
 PPO and TRPO; the deterministic policy for TD3 and DDPG). Inputs an algorithm appends to the
 observation with a fixed value (RAC-SAC's beta) are folded into the first layer's bias at
 export, so the runtime sees the observation only. This module imports numpy and the standard
@@ -22,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "dsact-policy-npz"
-VERSION = 1
+VERSION = 2  # 2: optional conv encoder (image policies); version 1 files read unchanged
+READS = (1, 2)
 
 # Abramowitz & Stegun 7.1.26: |erf error| <= 1.5e-7, enough for actions equal to the JAX
 # policy's (exact erf) to 1e-5; vectorised numpy, unlike math.erf.
@@ -53,16 +56,23 @@ ACTIVATIONS = {
 class NumpyPolicy:
     """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
 
-    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict):
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict,
+                 conv: list[tuple[np.ndarray, np.ndarray]] | None = None):
         self.layers = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
                        for w, b in layers]
+        self.conv = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
+                     for w, b in (conv or [])]
+        self.strides = [int(s) for s in meta.get("conv_strides", [])]
+        self.obs_shape = tuple(meta.get("obs_shape", [meta["obs_dim"]]))
+        if len(self.strides) != len(self.conv):
+            raise ValueError(f"{len(self.conv)} conv layers but {len(self.strides)} strides")
         self.meta = meta
         self.act = ACTIVATIONS[meta["activation"]]
         low = np.asarray(meta["act_low"], np.float32)
         high = np.asarray(meta["act_high"], np.float32)
         self.center, self.half = (high + low) / 2, (high - low) / 2
         self.obs_dim, self.act_dim = int(meta["obs_dim"]), len(low)
-        if self.layers[0][0].shape[0] != self.obs_dim:
+        if not self.conv and self.layers[0][0].shape[0] != self.obs_dim:
             raise ValueError(f"the first layer takes {self.layers[0][0].shape[0]} inputs; the"
                              f" header says obs_dim {self.obs_dim}")
 
@@ -72,20 +82,38 @@ class NumpyPolicy:
             if "meta_json" not in data:
                 raise ValueError(f"{path}: not a dsact npz policy (no meta_json)")
             meta = json.loads(bytes(data["meta_json"]).decode())
-            if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+            if meta.get("format") != FORMAT or meta.get("version") not in READS:
                 raise ValueError(f"{path}: format {meta.get('format')!r} version"
-                                 f" {meta.get('version')!r}; this runtime reads {FORMAT} {VERSION}")
+                                 f" {meta.get('version')!r}; this runtime reads {FORMAT}"
+                                 f" {', '.join(map(str, READS))}")
             layers = [(data[f"layer_{i}_w"], data[f"layer_{i}_b"]) for i in range(meta["n_layers"])]
-        return cls(layers, meta)
+            conv = [(data[f"conv_{i}_w"], data[f"conv_{i}_b"]) for i in range(meta.get("n_conv", 0))]
+        return cls(layers, meta, conv)
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        """Pixels (n, H, W, C) -> conv features (n, embedding): im2col and one matmul a layer."""
+        x = x * np.float32(1.0 / 255.0)
+        for (w, b), s in zip(self.conv, self.strides):
+            k = w.shape[0]
+            win = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::s, ::s]
+            cols = np.ascontiguousarray(win.transpose(0, 1, 2, 4, 5, 3))  # (n, h, w, k, k, c)
+            n, h, ww = cols.shape[:3]
+            x = np.maximum(cols.reshape(n * h * ww, -1) @ w.reshape(-1, w.shape[-1]) + b, 0.0)
+            x = x.reshape(n, h, ww, -1)
+        return x.reshape(len(x), -1)
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, np.float32)
-        single = x.ndim == 1
-        if x.shape[-1] != self.obs_dim or x.ndim not in (1, 2):
+        rank = len(self.obs_shape)
+        single = x.ndim == rank
+        if x.shape[x.ndim - rank:] != self.obs_shape or x.ndim not in (rank, rank + 1):
+            want = ", ".join(map(str, self.obs_shape))
             raise ValueError(f"observation has shape {x.shape}; this policy expects"
-                             f" ({self.obs_dim},) or (n, {self.obs_dim})")
+                             f" ({want}{',' if rank == 1 else ''}) or (n, {want})")
         if single:
             x = x[None]
+        if self.conv:
+            x = self.encode(x)
         for w, b in self.layers[:-1]:
             x = self.act(x @ w + b)
         w, b = self.layers[-1]

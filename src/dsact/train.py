@@ -32,7 +32,7 @@ from .config import Config, ConfigError
 from .envs import EnvSpec, env_spec, make_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
-from .replay import ReplayBuffer
+from .replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from .sampling import NonFiniteActionError, VectorSampler
 
 
@@ -57,7 +57,8 @@ Callback = Callable[[dict[str, Any]], Any]
 
 def make_algorithm(cfg: Config, spec: EnvSpec):
     """The algorithm named by ``cfg.run.algo`` for an env of this spec."""
-    return registry.make_algorithm(cfg.run.algo, cfg.algo, spec.obs_dim, spec.act_low,
+    obs = spec.obs_shape if len(spec.obs_shape) > 1 else spec.obs_dim  # images: the shape
+    return registry.make_algorithm(cfg.run.algo, cfg.algo, obs, spec.act_low,
                                    spec.act_high)
 
 
@@ -126,13 +127,10 @@ class Trainer:
             if env is not None:
                 raise ConfigError("bias_every needs an env id, not an env instance")
             self.bias_estimator = BiasEstimator(
-                [lambda: make_env(rc.env_id) for _ in range(rc.bias_episodes)], rc.bias_episodes,
+                [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(rc.bias_episodes)],
+                rc.bias_episodes,
                 rc.seed + 2_000_003, rc.env_id, rc.reward_scale, config.algo.gamma)
-        obs_dtype = np.dtype(self.spec.obs_dtype)
-        self.buffer = ReplayBuffer(rc.buffer_size, {
-            "obs": (self.spec.obs_shape, obs_dtype), "action": ((self.spec.act_dim,), np.float32),
-            "reward": ((), np.float32), "next_obs": (self.spec.obs_shape, obs_dtype),
-            "terminated": ((), np.float32)})
+        self.buffer = self._make_buffer()
         self.rng = np.random.default_rng(rc.seed)  # warm-up actions and minibatch indices
         self.act_rng = np.random.default_rng([rc.seed, 1])  # host-side exploration noise
         key = jax.random.PRNGKey(rc.seed)
@@ -156,6 +154,33 @@ class Trainer:
         self.resumed_from: Path | None = None
         self._logger: RunLogger | None = None
         self._eval_limit_told = False
+
+    def _make_buffer(self):
+        """The replay buffer: frames stored once for images (:class:`FrameReplayBuffer`).
+        Its full size is stated, and a buffer that would not fit in memory is refused now
+        rather than after hours of training."""
+        rc, spec = self.config.run, self.spec
+        obs_dtype = np.dtype(spec.obs_dtype)
+        image = len(spec.obs_shape) == 3
+        fields = {
+            "obs": (spec.obs_shape, obs_dtype), "action": ((spec.act_dim,), np.float32),
+            "reward": ((), np.float32), "next_obs": (spec.obs_shape, obs_dtype),
+            "terminated": ((), np.float32)}
+        need = replay_memory_bytes(rc.buffer_size, spec.obs_shape, obs_dtype, spec.act_dim, image)
+        have = available_memory_bytes()
+        if have is not None and need > 0.9 * have:
+            raise ConfigError(
+                f"a full replay buffer of {rc.buffer_size:,} transitions needs"
+                f" {need / 2**30:.1f} GiB; this machine has {have / 2**30:.1f} GiB available:"
+                f" lower --buffer-size (at most about {int(0.9 * have / need * rc.buffer_size):,})")
+        if image or need > 2**30:
+            _say(f"dsact: the replay buffer will hold up to {need / 2**30:.2f} GiB"
+                 f" ({rc.buffer_size:,} transitions"
+                 + (", each frame stored once)" if image else ")")
+                 + (f"; {have / 2**30:.1f} GiB available" if have is not None else ""))
+        if image:
+            return FrameReplayBuffer(rc.buffer_size, fields, stride=rc.num_envs)
+        return ReplayBuffer(rc.buffer_size, fields)
 
     # --- acting -----------------------------------------------------------------------------
     def _policy(self, actor_params):
@@ -566,9 +591,12 @@ class Trainer:
 def _env_factories(rc, env, eval_env):
     """Factories for the training envs and the evaluation envs."""
     if env is None:
-        make_env(rc.env_id).close()  # fail early, with a clear message, on an unknown id
-        return ([lambda: make_env(rc.env_id) for _ in range(rc.num_envs)],
-                [lambda: make_env(rc.env_id) for _ in range(rc.eval_episodes)])
+        b = rc.env_backend
+        make_env(rc.env_id, b).close()  # fail early, with a clear message, on an unknown id
+        return ([lambda: make_env(rc.env_id, b) for _ in range(rc.num_envs)],
+                [lambda: make_env(rc.env_id, b) for _ in range(rc.eval_episodes)])
+    if rc.env_backend != "gymnasium":
+        raise ConfigError("env_backend applies to env ids; an env instance is used as it is")
     if rc.num_envs != 1:
         raise ConfigError("num_envs > 1 needs an env id, not an env instance")
     if eval_env is not None:  # the user's eval env plays the K episodes in turn
@@ -577,6 +605,18 @@ def _env_factories(rc, env, eval_env):
         raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
                           " pass eval_env=... as well")
     return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable from /proc/meminfo (Linux); None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
 
 
 def _stop_requested(callback: Callback | None, info: dict) -> bool:

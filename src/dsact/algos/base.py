@@ -18,7 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ..config import AlgoConfig
+from .. import networks as nets
+from ..config import CONV_CHANNELS, AlgoConfig, ConfigError
+
+
+def observation_shape(obs_dim) -> tuple[int, ...]:
+    """A flat size (int) or an image shape (H, W, C) as a shape tuple."""
+    shape = (int(obs_dim),) if np.ndim(obs_dim) == 0 else tuple(int(x) for x in obs_dim)
+    if len(shape) not in (1, 3) or min(shape) < 1:
+        raise ConfigError(f"observations must be flat vectors or (height, width, channels)"
+                          f" images; got shape {shape}")
+    return shape
 
 
 class Batch(NamedTuple):
@@ -46,13 +56,12 @@ def action_bounds(act_low, act_high):
     return low.shape[0], ((high + low) / 2.0, (high - low) / 2.0)
 
 
-def init_critics(key, sizes: list[int], n: int) -> Any:
-    """``n`` MLPs of layer ``sizes``: a tuple of separate parameter trees for twin (or single)
+def init_critics(key, make, n: int) -> Any:
+    """``n`` networks ``make(key)``: a tuple of separate parameter trees for twin (or single)
     critics, whose matmuls XLA's CPU backend runs fastest one by one, and whose gradients then
     need no slicing of a stacked array (measured 8% on the DSAC-T update at the Humanoid
     shape); one tree stacked on a leading axis for larger ensembles (RAC-SAC), run as vmap."""
-    from .. import networks as nets
-    trees = [nets.init_mlp(k, sizes) for k in jax.random.split(key, n)]
+    trees = [make(k) for k in jax.random.split(key, n)]
     if n <= 2:
         return tuple(trees)
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
@@ -66,10 +75,13 @@ class OffPolicyAlgorithm:
     #: guard skips them (it judges the state and the quantities the update uses).
     diagnostic_metrics: tuple[str, ...] = ()
 
-    def __init__(self, cfg: AlgoConfig, obs_dim: int, act_low, act_high):
+    def __init__(self, cfg: AlgoConfig, obs_dim: int | tuple[int, ...], act_low, act_high):
         self.cfg = cfg
-        self.obs_dim = int(obs_dim)
+        self.obs_shape = observation_shape(obs_dim)
+        self.obs_dim = int(np.prod(self.obs_shape))
+        self.image = len(self.obs_shape) == 3
         self.act_dim, self.bounds = action_bounds(act_low, act_high)  # (center, half_range)
+        self.shared_encoder = self._encoder_setting()
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
@@ -79,6 +91,58 @@ class OffPolicyAlgorithm:
         self._single = (jax.jit(single), jax.jit(single, donate_argnums=0))
         self._one = np.int32(1)
         self._phased: dict[tuple[bool, int], Any] = {}
+
+    # --- networks on flat or image observations -------------------------------------------
+    def _encoder_setting(self) -> bool:
+        """Whether the actor shares critic 1's encoder; refuses encoder settings on flat
+        observations, where there is no encoder to set."""
+        cfg = self.cfg
+        if not self.image:
+            if cfg.encoder != "separate" or tuple(cfg.conv_channels) != CONV_CHANNELS:
+                raise ConfigError(
+                    f"encoder / conv_channels apply to image observations; this env's"
+                    f" observations are flat ({self.obs_dim} values): leave them at their defaults")
+            return False
+        nets.conv_output_shape(self.obs_shape, cfg.conv_channels)  # too small: ValueError
+        return cfg.encoder == "shared"
+
+    def init_net(self, key, out_size: int, extra_inputs: int = 0):
+        """A network from the observation (plus ``extra_inputs`` more features, e.g. the
+        action) to ``out_size`` outputs: the MLP of ``hidden_sizes``, after the conv encoder
+        on image observations (then ``{"conv", "mlp"}``, see :func:`networks.embed`)."""
+        hidden = list(self.cfg.hidden_sizes)
+        if not self.image:
+            return nets.init_mlp(key, [self.obs_dim + extra_inputs, *hidden, out_size])
+        k_conv, k_mlp = jax.random.split(key)
+        channels = tuple(self.cfg.conv_channels)
+        feats = nets.embedding_size(self.obs_shape, channels)
+        return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels),
+                "mlp": nets.init_mlp(k_mlp, [feats + extra_inputs, *hidden, out_size])}
+
+    def actor_in_loss(self, actor):
+        """The actor as its loss sees it: with a shared encoder, the encoder is critic 1's
+        and the actor's gradient does not train it (stop-gradient), as in pixel SAC."""
+        if not self.shared_encoder:
+            return actor
+        return {"conv": jax.lax.stop_gradient(actor["conv"]), "mlp": actor["mlp"]}
+
+    def share_encoder(self, state):
+        """With a shared encoder: the actor (and its target) take critic 1's encoder, so the
+        policy acts with the features the critic's gradient trained. No-op otherwise."""
+        if not self.shared_encoder:
+            return state
+        critic = state.critic
+        conv = jax.tree_util.tree_map(jnp.copy, (  # copies: no aliased (donated) buffers
+            critic[0] if isinstance(critic, tuple)
+            else jax.tree_util.tree_map(lambda x: x[0], critic))["conv"])
+        new = {"actor": {**state.actor, "conv": conv}}
+        if hasattr(state, "actor_target"):
+            target = state.critic_target
+            t_conv = jax.tree_util.tree_map(jnp.copy, (
+                target[0] if isinstance(target, tuple)
+                else jax.tree_util.tree_map(lambda x: x[0], target))["conv"])
+            new["actor_target"] = {**state.actor_target, "conv": t_conv}
+        return state._replace(**new)
 
     # --- to be written by each algorithm ----------------------------------------------------
     def init(self, key: jax.Array):
@@ -161,7 +225,6 @@ class OffPolicyAlgorithm:
         The trainer acts this way so that env stepping runs while the device computes the
         update: on XLA's CPU backend a jitted act call would queue behind the in-flight update.
         Default: the tanh-Gaussian policy of DSAC and SAC."""
-        from .. import networks as nets
         c = self.cfg
         out = nets.mlp_numpy(actor_params, obs, c.activation)
         mean, log_std = np.split(out, 2, axis=-1)

@@ -80,11 +80,11 @@ class DSAC(OffPolicyAlgorithm):
     def init(self, key: jax.Array) -> TrainState:
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
-        hidden = list(cfg.hidden_sizes)
-        actor = nets.init_mlp(k_actor, [self.obs_dim, *hidden, 2 * self.act_dim])
-        critic = init_critics(k_critic, [self.obs_dim + self.act_dim, *hidden, 2], self.n_critics)
+        actor = self.init_net(k_actor, 2 * self.act_dim)
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 2, self.act_dim),
+                              self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
-        return TrainState(
+        state = TrainState(
             actor=actor, critic=critic,
             actor_target=jax.tree_util.tree_map(jnp.copy, actor),
             critic_target=jax.tree_util.tree_map(jnp.copy, critic),
@@ -94,6 +94,7 @@ class DSAC(OffPolicyAlgorithm):
             sigma_sq_mean=jnp.zeros((self.n_critics,), jnp.float32),
             step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key,
         )
+        return self.share_encoder(state)
 
     # --- acting ----------------------------------------------------------------------------
     def act(self, actor_params, obs, key, deterministic: bool):
@@ -186,7 +187,8 @@ class DSAC(OffPolicyAlgorithm):
         y_q, y_z = self.targets(state, batch, k_target)
 
         def critic_loss(critic):
-            q, sigma = nets.critics_apply(critic, batch.obs, batch.action, cfg.activation)
+            q, sigma = nets.critics_apply(critic, batch.obs, batch.action, cfg.activation,
+                                          train_encoder=True)
             m, m2 = self.update_sigma_averages(state, jax.lax.stop_gradient(sigma))
             b, weight = self.bound_and_weight(m, m2)
             return self.critic_surrogate(q, sigma, y_q, y_z, b, weight), (q, sigma, m, m2, b, weight)
@@ -227,7 +229,7 @@ class DSAC(OffPolicyAlgorithm):
             metrics[f"sigma_min_{i + 1}"] = jnp.min(sigma[i])
             metrics[f"b_{i + 1}"] = b[i]
             metrics[f"omega_{i + 1}"] = weight[i]
-        return state._replace(step=state.step + 1), metrics
+        return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
     def _actor_update(self, state: TrainState, critic, obs, key):
         """The actor's step (eq. (11), against ``critic``) and alpha's step (eq. (12), through
@@ -236,7 +238,9 @@ class DSAC(OffPolicyAlgorithm):
         alpha = jnp.exp(state.log_alpha)
 
         def actor_loss(actor):
-            act, logp = nets.sample_action(actor, obs, key, **self._policy_kw())
+            act, logp = nets.sample_action(self.actor_in_loss(actor), obs, key,
+                                           **self._policy_kw(),
+                                           train_encoder=not self.shared_encoder)
             q, _ = nets.critics_apply(critic, obs, act, cfg.activation)
             q_min = jnp.min(q, axis=0)  # the twin minimum
             return jnp.mean(alpha * logp - q_min), logp

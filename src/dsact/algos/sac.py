@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import SACConfig
+from ..config import ConfigError, SACConfig
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -56,6 +56,9 @@ class SAC(OffPolicyAlgorithm):
         self.rac = cfg.ensemble_size > 0
         self.n_critics = cfg.ensemble_size if self.rac else (2 if cfg.twin_critics else 1)
         self.extra = 1 if self.rac else 0  # the beta input
+        if self.rac and self.image:
+            raise ConfigError("RAC-SAC appends its beta to the observation, so it takes flat"
+                              " observations only; for images use sac, dsac-t, td3 or ddpg")
         self.target_entropy = (
             -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy))
         self.actor_tx, self.critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
@@ -64,16 +67,15 @@ class SAC(OffPolicyAlgorithm):
     def init(self, key: jax.Array) -> SACState:
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
-        hidden = list(cfg.hidden_sizes)
-        actor = nets.init_mlp(k_actor, [self.obs_dim + self.extra, *hidden, 2 * self.act_dim])
-        critic = init_critics(k_critic, [self.obs_dim + self.extra + self.act_dim, *hidden, 1],
+        actor = self.init_net(k_actor, 2 * self.act_dim, self.extra)
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.extra + self.act_dim),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
-        return SACState(
+        return self.share_encoder(SACState(
             actor=actor, critic=critic, critic_target=jax.tree_util.tree_map(jnp.copy, critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
             log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
-            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key)
+            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key))
 
     # --- RAC's beta input and the aggregation of the critics --------------------------------
     def with_beta(self, obs, beta):
@@ -134,7 +136,7 @@ class SAC(OffPolicyAlgorithm):
         obs = self.with_beta(batch.obs, beta)
 
         def critic_loss(critic):
-            q = nets.q_values(critic, obs, batch.action, cfg.activation)
+            q = nets.q_values(critic, obs, batch.action, cfg.activation, train_encoder=True)
             return jnp.sum(0.5 * jnp.mean((q - y) ** 2, axis=-1)), q
 
         (loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
@@ -146,14 +148,16 @@ class SAC(OffPolicyAlgorithm):
             state, obs, beta, k_actor)
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}
-        return state._replace(step=state.step + 1), metrics
+        return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
     def _actor_update(self, state: SACState, obs, beta, key):
         cfg = self.cfg
         alpha = jnp.exp(state.log_alpha)
 
         def actor_loss(actor):
-            act, logp = nets.sample_action(actor, obs, key, **self._policy_kw())
+            act, logp = nets.sample_action(self.actor_in_loss(actor), obs, key,
+                                           **self._policy_kw(),
+                                           train_encoder=not self.shared_encoder)
             q = nets.q_values(state.critic, obs, act, cfg.activation)
             return jnp.mean(alpha * logp - self.aggregate(q, beta)), logp
 

@@ -50,16 +50,15 @@ class TD3(OffPolicyAlgorithm):
         self.low, self.high = center - half, center + half
 
     def init(self, key: jax.Array) -> TD3State:
-        cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
-        hidden = list(cfg.hidden_sizes)
-        actor = nets.init_mlp(k_actor, [self.obs_dim, *hidden, self.act_dim])
-        critic = init_critics(k_critic, [self.obs_dim + self.act_dim, *hidden, 1], self.n_critics)
+        actor = self.init_net(k_actor, self.act_dim)
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.act_dim),
+                              self.n_critics)
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)
-        return TD3State(actor=actor, critic=critic, actor_target=copy(actor),
-                        critic_target=copy(critic), actor_opt=self.actor_tx.init(actor),
-                        critic_opt=self.critic_tx.init(critic), step=jnp.zeros((), jnp.int32),
-                        actor_steps=jnp.zeros((), jnp.int32), key=key)
+        return self.share_encoder(TD3State(
+            actor=actor, critic=critic, actor_target=copy(actor), critic_target=copy(critic),
+            actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
+            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key))
 
     def act(self, actor_params, obs, key, deterministic: bool):
         a = nets.deterministic_policy(actor_params, obs, self.bounds, self.cfg.activation)
@@ -102,7 +101,8 @@ class TD3(OffPolicyAlgorithm):
         y = self.td_target(state, batch, k_target)
 
         def critic_loss(critic):
-            q = nets.q_values(critic, batch.obs, batch.action, cfg.activation)
+            q = nets.q_values(critic, batch.obs, batch.action, cfg.activation,
+                              train_encoder=True)
             return jnp.sum(0.5 * jnp.mean((q - y) ** 2, axis=-1)), q
 
         (loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
@@ -114,14 +114,15 @@ class TD3(OffPolicyAlgorithm):
             lambda s, o: (s, self.skipped(("actor_loss",))), state, batch.obs)
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}
-        return state._replace(step=state.step + 1), metrics
+        return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
     def _actor_update(self, state: TD3State, obs):
         cfg = self.cfg
         first = state.critic[:1]  # TD3: Q_1 only
 
         def actor_loss(actor):
-            a = nets.deterministic_policy(actor, obs, self.bounds, cfg.activation)
+            a = nets.deterministic_policy(self.actor_in_loss(actor), obs, self.bounds,
+                                          cfg.activation, train_encoder=not self.shared_encoder)
             return -jnp.mean(nets.q_values(first, obs, a, cfg.activation))
 
         loss, grads = jax.value_and_grad(actor_loss)(state.actor)

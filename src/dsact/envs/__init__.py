@@ -1,7 +1,7 @@
 """Environment construction and the checks that keep bad envs out of a run.
 
-dsact accepts gymnasium envs with a flat (or image) Box observation space and a *finite*
-Box action space. Everything else is refused before training starts, with a message that
+dsact accepts gymnasium envs with a flat Box observation space or a (height, width, channels)
+uint8 image one, and a *finite* Box action space. Everything else is refused before training starts, with a message that
 names the env and the problem.
 """
 
@@ -46,10 +46,21 @@ class EnvSpec:
                    tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]))
 
 
-def make_env(env_id: str, **kwargs) -> gym.Env:
-    """``gym.make`` with errors turned into one clear :class:`EnvError`."""
+BACKENDS = ("gymnasium", "envpool")
+
+
+def make_env(env_id: str, backend: str = "gymnasium", **kwargs) -> gym.Env:
+    """``gym.make`` (or, with ``backend="envpool"``, EnvPool's C++ env of that id, see
+    :mod:`dsact.envs.envpool_env`) with errors turned into one clear :class:`EnvError`."""
     from .tasks import register_tasks
     register_tasks()
+    if backend == "envpool":
+        if kwargs:
+            raise EnvError(f"the envpool backend takes no env arguments; got {sorted(kwargs)}")
+        from .envpool_env import EnvPoolEnv
+        return EnvPoolEnv(env_id)
+    if backend != "gymnasium":
+        raise EnvError(f"unknown env backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     try:
         return gym.make(env_id, **kwargs)
     except gym.error.Error as exc:
@@ -99,10 +110,16 @@ def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
     dtype = np.dtype(observation_space.dtype)
     if not (np.issubdtype(dtype, np.floating) or dtype == np.uint8):
         raise EnvError(f"env {env_id!r} has {dtype} observations; dsact supports float and uint8")
-    if len(observation_space.shape) != 1:
+    shape = tuple(observation_space.shape)
+    if len(shape) == 3 and dtype != np.uint8:
         raise EnvError(
-            f"env {env_id!r} has observations of shape {observation_space.shape}; the MLP networks"
-            " need flat vectors (wrap it with gymnasium.wrappers.FlattenObservation)"
+            f"env {env_id!r} has {dtype} images of shape {shape}; the conv encoder takes uint8"
+            " pixels (0-255, height x width x channels): convert the observations to uint8")
+    if len(shape) not in (1, 3):
+        raise EnvError(
+            f"env {env_id!r} has observations of shape {shape}; dsact takes flat vectors or"
+            " (height, width, channels) uint8 images (wrap others with"
+            " gymnasium.wrappers.FlattenObservation)"
         )
     return EnvSpec(env_id, tuple(observation_space.shape), dtype.name,
                    tuple(float(x) for x in low), tuple(float(x) for x in high))

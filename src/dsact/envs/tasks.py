@@ -29,9 +29,15 @@ class PaperCarRacingActions(gym.ActionWrapper):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
     def action(self, action):
-        a = np.clip(np.asarray(action, np.float32), -1.0, 1.0)
-        steer, gb = float(a[0]), float(a[1])
-        return np.array([steer, max(gb, 0.0), max(-gb, 0.0)], np.float32)
+        return car_racing_actions(action)
+
+
+def car_racing_actions(action) -> np.ndarray:
+    """[steer, gas-brake] in [-1, 1]^2 -> CarRacing's [steer, gas, brake]: steer passes
+    through, gas = max(gb, 0), brake = max(-gb, 0) (clipped to the box first)."""
+    a = np.clip(np.asarray(action, np.float32), -1.0, 1.0)
+    steer, gb = float(a[0]), float(a[1])
+    return np.array([steer, max(gb, 0.0), max(-gb, 0.0)], np.float32)
 
 
 class ScaleReward(gym.RewardWrapper):
@@ -124,9 +130,12 @@ TASKS: dict[str, Task] = {t.name: t for t in [
     Task("BipedalWalker", "BipedalWalker-v3", (24,), 4, "24", {}, None, 330, 327, 3, -3.80),
     Task("BipedalWalkerHardcore", "BipedalWalkerHardcore-v3", (24,), 4, "24", {}, None,
          77, -14, 31, -30.36),
-    Task("CarRacing", "dsact/CarRacing-2action-v3", (96, 96, 3), 2, "96x96x3", {}, None,
+    Task("CarRacing", "dsact/CarRacing-2action-v3", (96, 96, 3), 2, "96x96x3",
+         {"buffer_size": 200_000, "samples_per_iteration": 8, "iterations": 500_000}, None,
          903, -12, 7, -117.07,
-         note="[steer, gas-brake] mapped to gymnasium's 3 actions; needs the image pipeline"),
+         note="[steer, gas-brake] mapped to gymnasium's 3 actions; pixels through the conv"
+              " encoder; the official script's 200k buffer, 8 samples per iteration, 500k"
+              " iterations"),
     Task("MobileRobot", "dsact/MobileRobot-v0", (13,), 2, "path and obstacle relative states",
          {}, None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
 ]}

@@ -43,7 +43,8 @@ class Experiment:
     settings: dict = field(default_factory=dict)  # extra `dsact train` settings
 
 
-# The paper's tables: CarRacing needs the image pipeline; MobileRobot is its application.
+# The paper's tables: CarRacing (pixels, 500k iterations) runs when named with --tasks;
+# MobileRobot is its application.
 _ALL_TASKS = tuple(t for t in TASKS if t not in ("CarRacing", "MobileRobot"))
 _BENCH_ALGOS = ("dsac-t", "dsacv1", "sac", "td3", "ddpg", "ppo", "trpo")
 
@@ -91,20 +92,22 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
     for a in algos:
         registry.get(a)  # a clear error for an unknown name
     seeds = [int(s) for s in (seeds or PAPER_SEEDS)]
-    iterations = int(iterations or PAPER_ITERATIONS)
-    if iterations < 1:
+    if iterations is not None and int(iterations) < 1:
         raise ConfigError(f"--iterations must be positive; got {iterations}")
-    if eval_every is None:  # ~50 points per curve, at most the code's 2,500
-        eval_every = max(1, min(2500, iterations // 50))
+    given_iterations, given_eval_every = iterations, eval_every
     runs = []
     for task in tasks:
         t = TASKS[task]
-        if task == "CarRacing":
-            raise ConfigError("CarRacing needs the image pipeline (a conv encoder), which is not"
-                              " built yet; leave it out of --tasks")
+        # the paper's budget, or the task's own (CarRacing: the official 500k)
+        iterations = int(given_iterations or t.settings.get("iterations", PAPER_ITERATIONS))
+        eval_every = given_eval_every
+        if eval_every is None:  # ~50 points per curve, at most the code's 2,500
+            eval_every = max(1, min(2500, iterations // 50))
         for algo in algos:
             if exp.settings.get("bias") and registry.get(algo).on_policy:
                 continue
+            if len(t.obs_shape) == 3 and not registry.get(algo).images:
+                continue  # PPO, TRPO, RAC-SAC take flat observations (as in the paper's table)
             for scale in exp.reward_scales:
                 for seed in seeds:
                     name = f"{task}__{algo}__s{seed}" + (f"__rs{scale:g}" if len(exp.reward_scales) > 1 else "")

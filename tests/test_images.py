@@ -1,0 +1,382 @@
+"""Image observations: the conv encoder, the frame-once replay buffer, CarRacing's actions,
+EnvPool's backend, and the whole pixel training path on a small rendered task."""
+
+import csv
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dsact import networks as nets
+from dsact import registry
+from dsact.algos.base import Batch
+from dsact.bench import flops_per_iteration
+from dsact.checkpoint import list_checkpoints
+from dsact.config import ConfigError, build_config
+from dsact.envs import EnvError, env_spec, make_env
+from dsact.envs.tasks import PaperCarRacingActions, car_racing_actions
+from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
+from dsact.sampling import VectorSampler
+from dsact.train import Trainer
+
+from conftest import PixelPointEnv
+
+PAPER_CHANNELS = (8, 16, 32, 64, 128, 256)
+TINY_CHANNELS = (2, 2, 4, 4, 4, 8)
+IMG = (96, 96, 3)
+
+
+def _pixels(n, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (n, *IMG), dtype=np.uint8)
+
+
+# --- the encoder -------------------------------------------------------------------------------
+
+def test_encoder_takes_96x96x3_to_a_256_embedding_whose_field_is_the_whole_image():
+    conv = nets.init_conv(jax.random.PRNGKey(0), 3, PAPER_CHANNELS)
+    assert [l["w"].shape for l in conv] == [(4, 4, 3, 8), (3, 3, 8, 16), (3, 3, 16, 32),
+                                           (3, 3, 32, 64), (3, 3, 64, 128), (3, 3, 128, 256)]
+    assert nets.conv_output_shape(IMG, PAPER_CHANNELS) == (1, 1, 256)
+    out = nets.conv_encoder(conv, jnp.asarray(_pixels(5)))
+    assert out.shape == (5, 256) and out.dtype == jnp.float32
+    # receptive field: 1 + sum (k - 1) * (product of the strides before) = 96
+    rf, jump = 1, 1
+    for k, s in zip(nets.CONV_KERNELS, nets.CONV_STRIDES):
+        rf, jump = rf + (k - 1) * jump, jump * s
+    assert rf == 96
+    # every corner pixel reaches the embedding
+    x = jnp.asarray(_pixels(1, seed=3), jnp.float32)
+    g = jax.grad(lambda x: jnp.sum(nets.conv_encoder(conv, x)))(x)[0]
+    for r, c in ((0, 0), (0, 95), (95, 0), (95, 95)):
+        assert float(jnp.max(jnp.abs(g[r, c]))) > 0.0, (r, c)
+    with pytest.raises(ValueError, match="too small"):
+        nets.conv_output_shape((95, 96, 3), PAPER_CHANNELS)
+
+
+def test_uint8_pixels_are_scaled_inside_and_numpy_host_encoder_agrees():
+    conv = nets.init_conv(jax.random.PRNGKey(1), 3, PAPER_CHANNELS)
+    px = _pixels(3, seed=1)
+    from_uint8 = np.asarray(nets.conv_encoder(conv, jnp.asarray(px)))
+    from_float = np.asarray(nets.conv_encoder(conv, jnp.asarray(px, jnp.float32)))
+    np.testing.assert_array_equal(from_uint8, from_float)
+    # the first layer sees pixels / 255: one layer by hand
+    w, b = np.asarray(conv[0]["w"]), np.asarray(conv[0]["b"])
+    patch = px[0, 2:6, 4:8, :].astype(np.float32) / 255.0  # output (1, 2): rows 2..5, cols 4..7
+    by_hand = np.maximum(np.einsum("hwc,hwco->o", patch, w) + b, 0.0)
+    first = jax.nn.relu(jax.lax.conv_general_dilated(
+        jnp.asarray(px, jnp.float32) / 255.0, conv[0]["w"], (2, 2), "VALID",
+        dimension_numbers=("NHWC", "HWIO", "NHWC")) + conv[0]["b"])
+    np.testing.assert_allclose(np.asarray(first)[0, 1, 2], by_hand, rtol=1e-5, atol=1e-6)
+    host = nets.conv_encoder_numpy(jax.device_get(conv), px)
+    np.testing.assert_allclose(host, from_uint8, rtol=1e-4, atol=1e-5)
+
+
+def test_the_two_encoder_formulations_agree_in_value_and_gradient():
+    conv = nets.init_conv(jax.random.PRNGKey(4), 3, PAPER_CHANNELS)
+    px = jnp.asarray(_pixels(4, seed=4))
+    a = nets.conv_encoder(conv, px, trained=False)
+    b = nets.conv_encoder(conv, px, trained=True)
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+    ga = jax.grad(lambda c: jnp.sum(nets.conv_encoder(c, px, trained=False) ** 2))(conv)
+    gb = jax.grad(lambda c: jnp.sum(nets.conv_encoder(c, px, trained=True) ** 2))(conv)
+    for x, y in zip(jax.tree_util.tree_leaves(gb), jax.tree_util.tree_leaves(ga)):
+        np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-4 * float(jnp.max(jnp.abs(y))))
+
+
+def _image_algo(name="dsac-t", **settings):
+    # the paper's channels: with 2-4 channels a layer is often dead (ReLU) at initialisation
+    cfg = build_config(algo=name, hidden_sizes=(16,), **settings).algo
+    return registry.make_algorithm(name, cfg, IMG, -np.ones(2), np.ones(2))
+
+
+def _image_batch(n=8):
+    r = np.random.default_rng(0)
+    return Batch(jnp.asarray(_pixels(n)), jnp.asarray(r.uniform(-1, 1, (n, 2)), jnp.float32),
+                 jnp.asarray(r.normal(size=n), jnp.float32), jnp.asarray(_pixels(n, 1)),
+                 jnp.zeros(n, jnp.float32))
+
+
+def test_the_critic_gradient_trains_the_critic_encoders_and_only_those():
+    algo = _image_algo()
+    state = algo.init(jax.random.PRNGKey(0))
+    assert set(state.actor) == {"conv", "mlp"} and all(set(c) == {"conv", "mlp"} for c in state.critic)
+    batch = _image_batch()
+    y_q, y_z = algo.targets(state, batch, jax.random.PRNGKey(2))
+
+    def loss(critic):
+        q, sigma = nets.critics_apply(critic, batch.obs, batch.action)
+        b = jnp.full((2,), 3.0)
+        return algo.critic_surrogate(q, sigma, y_q, y_z, b, jnp.ones(2))
+
+    grads = jax.grad(loss)(state.critic)
+    for i in range(2):
+        for layer in grads[i]["conv"]:
+            assert float(jnp.sum(jnp.abs(layer["w"]))) > 0.0
+    new, _ = algo.step(state, batch, phase=1)  # critic step only: the actor is untouched
+    for a, b in zip(jax.tree_util.tree_leaves(new.actor), jax.tree_util.tree_leaves(state.actor)):
+        np.testing.assert_array_equal(a, b)
+    changed = [not np.array_equal(a, b) for a, b in zip(
+        jax.tree_util.tree_leaves(new.critic[0]["conv"]),
+        jax.tree_util.tree_leaves(state.critic[0]["conv"]))]
+    assert all(changed)
+
+
+@pytest.mark.parametrize("name", ["dsac-t", "sac", "td3"])
+def test_shared_encoder_is_critic_ones_and_the_actor_gradient_does_not_train_it(name):
+    algo = _image_algo(name, encoder="shared")
+    state = algo.init(jax.random.PRNGKey(0))
+    batch = _image_batch()
+    for phase in (0, 1, 0):
+        state, _ = algo.step(state, batch, phase=phase)
+        for a, c in zip(jax.tree_util.tree_leaves(state.actor["conv"]),
+                        jax.tree_util.tree_leaves(state.critic[0]["conv"])):
+            np.testing.assert_array_equal(a, c)
+    # the actor's loss gives its (shared) encoder no gradient, its MLP one
+    obs = batch.obs
+
+    def actor_loss(actor):
+        a = algo.act(algo.actor_in_loss(actor), obs, jax.random.PRNGKey(0), True)
+        return jnp.sum(a ** 2)
+
+    g = jax.grad(actor_loss)(state.actor)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree_util.tree_leaves(g["conv"]))
+    assert any(float(jnp.max(jnp.abs(x))) > 0.0 for x in jax.tree_util.tree_leaves(g["mlp"]))
+
+
+def test_what_takes_images_and_what_refuses_them():
+    box = gym.spaces.Box(-1, 1, (2,), np.float32)
+    spec = env_spec("x", gym.spaces.Box(0, 255, IMG, np.uint8), box)
+    assert spec.obs_shape == IMG
+    with pytest.raises(EnvError, match="uint8"):
+        env_spec("x", gym.spaces.Box(0, 1, IMG, np.float32), box)
+    with pytest.raises(EnvError, match="flat vectors or"):
+        env_spec("x", gym.spaces.Box(0, 1, (4, 4), np.float32), box)
+    for name in ("ppo", "trpo", "rac-sac"):
+        cfg = build_config(algo=name).algo
+        with pytest.raises(ConfigError, match="flat observations"):
+            registry.make_algorithm(name, cfg, IMG, -np.ones(2), np.ones(2))
+        assert not registry.get(name).images
+    with pytest.raises(ConfigError, match="apply to image observations"):
+        registry.make_algorithm("dsac-t", build_config(encoder="shared").algo, 3,
+                                -np.ones(2), np.ones(2))
+    with pytest.raises(ConfigError, match="six positive"):
+        build_config(conv_channels=(8, 16))
+
+
+def test_conv_flops_are_counted_from_the_layer_shapes():
+    # by hand: 2 * output elements * kernel area * input channels, per layer, one image
+    per_image = 2 * (47 * 47 * 8 * 16 * 3 + 23 * 23 * 16 * 9 * 8 + 11 * 11 * 32 * 9 * 16
+                     + 5 * 5 * 64 * 9 * 32 + 3 * 3 * 128 * 9 * 64 + 1 * 1 * 256 * 9 * 128)
+    first = 2 * 47 * 47 * 8 * 16 * 3
+    cfg = build_config().algo
+    flat = flops_per_iteration(cfg, 256, 2, 1)  # the same MLPs on a 256-d input
+    img = flops_per_iteration(cfg, IMG, 2, 1)
+    conv_b = 2 * per_image - first
+    # critic step: 3 target/online forwards of 2 critics + the target actor's encoder, and
+    # the critics' encoder backward; the MLP's first layer needs input gradients (2 critics)
+    a_first, c_first = 2 * 256 * 256, 2 * 258 * 256
+    assert img["critic_step"] - flat["critic_step"] == 5 * per_image + 2 * conv_b + 2 * c_first
+    assert img["actor_step"] - flat["actor_step"] == 3 * per_image + conv_b + a_first
+    shared = flops_per_iteration(build_config(encoder="shared").algo, IMG, 2, 1)
+    assert shared["actor_step"] == flat["actor_step"] + 3 * per_image
+
+
+# --- the frame-once buffer ---------------------------------------------------------------------
+
+def _fill_both(env_id, num_envs, capacity, chunks, restart_at=None):
+    sampler = VectorSampler([lambda: gym.make(env_id) for _ in range(num_envs)], 3, env_id,
+                            obs_shape=IMG)
+    spec = {"obs": (IMG, np.uint8), "action": ((1,), np.float32), "reward": ((), np.float32),
+            "next_obs": (IMG, np.uint8), "terminated": ((), np.float32)}
+    plain, frames = ReplayBuffer(capacity, spec, initial_capacity=16), \
+        FrameReplayBuffer(capacity, spec, stride=num_envs, initial_capacity=16)
+    rng = np.random.default_rng(0)
+    for i, steps in enumerate(chunks):
+        if i == restart_at:
+            sampler.restart(99)  # episodes cut without an episode end
+        data = sampler.collect(steps, lambda o: rng.uniform(-1, 1, (len(o), 1)))
+        plain.add(data)
+        frames.add(data)
+    return plain, frames
+
+
+@pytest.mark.parametrize("env_id,num_envs", [("dsact-test/PixelPointTerminating-v0", 1),
+                                             ("dsact-test/PixelPoint-v0", 2),
+                                             ("dsact-test/PixelPointTerminating-v0", 3)])
+def test_next_frames_are_what_the_env_returned_across_ends_restarts_and_wrap_around(env_id, num_envs):
+    # capacity 97 is no multiple of the stride; 230 steps per env wrap the ring twice
+    plain, frames = _fill_both(env_id, num_envs, 97 * num_envs - 1, [7, 1, 30, 13, 40, 59, 80],
+                               restart_at=3)
+    assert frames.size == plain.size and frames.pos == plain.pos
+    idx = np.arange(frames.size)
+    np.testing.assert_array_equal(frames._next_frames(idx), plain._data["next_obs"][idx])
+    a = frames.sample(np.random.default_rng(5), 64)
+    b = plain.sample(np.random.default_rng(5), 64)
+    for k in b:
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_each_frame_is_stored_about_once():
+    plain, frames = _fill_both("dsact-test/PixelPoint-v0", 1, 400, [100] * 5)
+    # 40-step episodes: one pooled final frame per episode, plus the newest step's
+    assert frames.pool_frames <= 400 // 40 + 2
+    assert frames.nbytes < 0.56 * plain.nbytes
+    full = replay_memory_bytes(200_000, IMG, np.uint8, 2, frame_once=True)
+    assert 5.5e9 < full < 5.6e9  # the paper's CarRacing buffer: about 5.5 GB, not 11
+    assert replay_memory_bytes(200_000, IMG, np.uint8, 2, frame_once=False) > 2 * full - 1e7
+
+
+def test_frame_buffer_checkpoint_round_trip():
+    _, frames = _fill_both("dsact-test/PixelPointTerminating-v0", 2, 150, [30, 50, 20])
+    state = frames.state_dict()
+    again = FrameReplayBuffer(150, frames.spec, stride=2)
+    again.load_state_dict({k: np.array(v) for k, v in state.items()})
+    a, b = frames.sample(np.random.default_rng(1), 100), again.sample(np.random.default_rng(1), 100)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    # and both keep going identically
+    more = _fill_both("dsact-test/PixelPointTerminating-v0", 2, 150, [9])[1]
+    batch = {k: v[: more.size] for k, v in more._ring._data.items()}
+    batch["next_obs"] = more._next_frames(np.arange(more.size))
+    frames.add(batch)
+    again.add(batch)
+    idx = np.arange(frames.size)
+    np.testing.assert_array_equal(frames._next_frames(idx), again._next_frames(idx))
+    with pytest.raises(ValueError, match="envs"):
+        FrameReplayBuffer(150, frames.spec, stride=3).load_state_dict(state)
+
+
+# --- CarRacing's two actions -------------------------------------------------------------------
+
+def test_car_racing_two_actions_reach_gymnasiums_three():
+    cases = {(0.3, 0.5): (0.3, 0.5, 0.0), (-1.0, -0.7): (-1.0, 0.0, 0.7), (0.0, 0.0): (0, 0, 0),
+             (2.0, 3.0): (1.0, 1.0, 0.0), (-0.2, -5.0): (-0.2, 0.0, 1.0)}
+    for two, three in cases.items():
+        np.testing.assert_allclose(car_racing_actions(np.array(two)), three, rtol=1e-6)
+    env = make_env("dsact/CarRacing-2action-v3")
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    assert env.observation_space.shape == IMG and env.observation_space.dtype == np.uint8
+    inner = env.unwrapped
+    seen = []
+    real = inner.step
+    inner.step = lambda a: (seen.append(np.array(a)), real(a))[1]
+    env.reset(seed=0)
+    env.step(np.array([0.25, -0.5], np.float32))
+    np.testing.assert_allclose(seen[-1], [0.25, 0.0, 0.5])
+    assert isinstance(env.env, PaperCarRacingActions) or any(
+        isinstance(w, PaperCarRacingActions) for w in _wrappers(env))
+    env.close()
+
+
+def _wrappers(env):
+    while hasattr(env, "env"):
+        yield env
+        env = env.env
+
+
+# --- EnvPool -----------------------------------------------------------------------------------
+
+def _need_envpool():
+    pytest.importorskip("envpool", reason="pip install 'dsact[envpool]'")
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "Hopper-v4", "HalfCheetah-v4", "Humanoid-v4",
+                                    "dsact/Ant-v4-contact", "BipedalWalker-v3",
+                                    "dsact/CarRacing-2action-v3"])
+def test_envpool_backend_has_gymnasiums_spaces_and_limits(env_id):
+    _need_envpool()
+    g, e = make_env(env_id), make_env(env_id, "envpool")
+    assert e.observation_space == g.observation_space
+    assert e.action_space == g.action_space
+    assert e.spec.max_episode_steps == g.spec.max_episode_steps
+    obs, _ = e.reset(seed=1)
+    assert obs.shape == g.observation_space.shape and obs.dtype == g.observation_space.dtype
+    again, _ = make_env(env_id, "envpool").reset(seed=1)
+    np.testing.assert_array_equal(obs, again)  # a seed fixes the episode
+    g.close()
+    e.close()
+
+
+@pytest.mark.parametrize("backend", ["gymnasium", "envpool"])
+def test_time_limit_is_a_truncation_and_a_fall_a_termination(backend):
+    if backend == "envpool":
+        _need_envpool()
+    env = make_env("Pendulum-v1", backend)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(1, np.float32))[2:4] for _ in range(200)]
+    assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
+    env = make_env("Hopper-v4", backend)  # falls under full-torque actions within 1000 steps
+    env.reset(seed=0)
+    for t in range(1000):
+        _, _, terminated, truncated, _ = env.step(np.ones(3, np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and t < 999
+
+
+def test_envpool_backend_trains_and_refuses_cleanly(tmp_path, tiny_hparams):
+    _need_envpool()
+    cfg = build_config(env_id="Pendulum-v1", env_backend="envpool", iterations=20, seed=1,
+                       **tiny_hparams)
+    t = Trainer(cfg, tmp_path / "run")
+    t.run(20)
+    assert t.history[-1]["iteration"] == 20 and np.isfinite(t.history[-1]["eval_return_mean"])
+    t.close()
+    with pytest.raises(EnvError, match="EnvPool has no task"):
+        make_env("dsact-test/Point-v0", "envpool")
+
+
+# --- the whole path ----------------------------------------------------------------------------
+
+PIXEL_HP = dict(env_id="dsact-test/PixelPointTerminating-v0", hidden_sizes=(16,),
+                conv_channels=TINY_CHANNELS, batch_size=16, warmup=64, eval_every=10,
+                eval_episodes=2, checkpoint_every=10, buffer_size=300, progress=False,
+                tensorboard=False, seed=2)
+
+
+def _rows(path):
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")}
+                for r in csv.DictReader(f)]
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "td3"])
+def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, capsys):
+    straight = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "a")
+    straight.run(30)
+    straight.close()
+    assert "each frame stored once" in capsys.readouterr().err
+    stopped = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "b")
+    stopped.run(30, callback=lambda info: info["iteration"] < 15)
+    stopped.close()
+    assert [p.name for p in list_checkpoints(tmp_path / "b")] == ["ckpt_000000010.msgpack"]
+    resumed = Trainer.resume(tmp_path / "b")
+    assert isinstance(resumed.buffer, FrameReplayBuffer)
+    resumed.run(30)
+    resumed.close()
+    assert _rows(tmp_path / "b" / "progress.csv") == _rows(tmp_path / "a" / "progress.csv")
+
+
+def test_a_buffer_that_does_not_fit_is_refused_before_training(tmp_path, monkeypatch):
+    from dsact import train
+    monkeypatch.setattr(train, "available_memory_bytes", lambda: 2**30)
+    cfg = build_config(iterations=10, **{**PIXEL_HP, "buffer_size": 200_000})
+    with pytest.raises(ConfigError, match=r"needs 5\.\d GiB.*lower --buffer-size"):
+        Trainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists() or not list((tmp_path / "run").iterdir())
+
+
+def test_car_racing_task_defaults_are_the_official_scripts():
+    cfg = build_config(env_id="CarRacing")
+    assert cfg.run.env_id == "dsact/CarRacing-2action-v3"
+    assert (cfg.run.buffer_size, cfg.run.samples_per_iteration, cfg.run.iterations) == \
+        (200_000, 8, 500_000)
+    assert cfg.algo.encoder == "separate" and cfg.algo.conv_channels == PAPER_CHANNELS
+
+
+def test_pixel_point_env_renders_its_state():
+    env = PixelPointEnv()
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, PixelPointEnv.render_state(env.x, 0))
