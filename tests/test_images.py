@@ -17,6 +17,7 @@ from dsact.checkpoint import list_checkpoints
 from dsact.config import ConfigError, build_config
 from dsact.envs import EnvError, env_spec, make_env
 from dsact.envs.tasks import PaperCarRacingActions, car_racing_actions
+from dsact.policy import load_policy
 from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from dsact.sampling import VectorSampler
 from dsact.train import Trainer
@@ -355,8 +356,13 @@ def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, cap
     resumed = Trainer.resume(tmp_path / "b")
     assert isinstance(resumed.buffer, FrameReplayBuffer)
     resumed.run(30)
+    obs = np.stack([PixelPointEnv.render_state(x, 3) for x in (-1.0, 0.0, 1.5)])
+    want = resumed.predict(obs)
     resumed.close()
     assert _rows(tmp_path / "b" / "progress.csv") == _rows(tmp_path / "a" / "progress.csv")
+    policy, meta = load_policy(tmp_path / "b" / "policy_final.msgpack")
+    assert meta["env"]["obs_shape"] == list(IMG)
+    np.testing.assert_allclose(policy(obs), want, atol=1e-6)
 
 
 def test_a_buffer_that_does_not_fit_is_refused_before_training(tmp_path, monkeypatch):

@@ -17,6 +17,8 @@ generators), and some tasks differ in detail (where: README, section EnvPool).
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 
@@ -57,7 +59,9 @@ def _gymnasium_spaces(env_id: str, pool, two_actions: bool):
         probe = make_env(env_id)
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
-        pool_obs, pool_act = pool.observation_space, pool.action_space
+        with warnings.catch_warnings():  # EnvPool's float64 bounds; gymnasium's are kept
+            warnings.filterwarnings("ignore", message=".*precision lowered.*")
+            pool_obs, pool_act = pool.observation_space, pool.action_space
         if pool_obs.shape != obs_space.shape or pool_obs.dtype != obs_space.dtype:
             raise EnvError(f"EnvPool's {env_id!r} observes {pool_obs.shape} {pool_obs.dtype};"
                            f" gymnasium's {obs_space.shape} {obs_space.dtype}: use"
