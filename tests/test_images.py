@@ -162,6 +162,8 @@ def test_what_takes_images_and_what_refuses_them():
     with pytest.raises(ConfigError, match="apply to image observations"):
         registry.make_algorithm("dsac-t", build_config(encoder="shared").algo, 3,
                                 -np.ones(2), np.ones(2))
+    with pytest.raises(ConfigError, match="too small.*at least 96x96"):
+        registry.make_algorithm("dsac-t", build_config().algo, (64, 64, 3), -np.ones(2), np.ones(2))
     with pytest.raises(ConfigError, match="six positive"):
         build_config(conv_channels=(8, 16))
 

@@ -103,7 +103,10 @@ class OffPolicyAlgorithm:
                     f"encoder / conv_channels apply to image observations; this env's"
                     f" observations are flat ({self.obs_dim} values): leave them at their defaults")
             return False
-        nets.conv_output_shape(self.obs_shape, cfg.conv_channels)  # too small: ValueError
+        try:
+            nets.conv_output_shape(self.obs_shape, cfg.conv_channels)
+        except ValueError as exc:  # an image smaller than the encoder's 96-pixel field
+            raise ConfigError(f"{exc}; the paper's encoder takes images of at least 96x96")
         return cfg.encoder == "shared"
 
     def init_net(self, key, out_size: int, extra_inputs: int = 0):
