@@ -20,6 +20,7 @@ import numpy as np
 
 from . import registry
 from .algos import Batch
+from .algos.base import observation_shape
 from .config import AlgoConfig, ConfigError, build_config
 from .networks import CONV_KERNELS, CONV_STRIDES, conv_output_shape, embedding_size
 
@@ -154,8 +155,8 @@ def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsa
                   batch_size: int = 256, **overrides) -> dict:
     """Run the learner benchmark; returns the JSON-able result dictionary. ``obs_dim``: a
     flat size, or an image shape (H, W, C) (uint8 pixels through the conv encoder)."""
-    shape = (int(obs_dim),) if np.ndim(obs_dim) == 0 else tuple(int(x) for x in obs_dim)
-    if min(shape) < 1 or act_dim < 1:
+    shape = observation_shape(obs_dim)
+    if act_dim < 1:
         raise ValueError("obs_dim (or the obs shape) and act_dim must be positive")
     if registry.get(algo).on_policy:
         raise ConfigError(f"the learner benchmark times off-policy updates; {algo!r} is on-policy")

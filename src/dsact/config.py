@@ -53,6 +53,10 @@ CONFIG_VERSION = 2
 
 # --- the run --------------------------------------------------------------------------------
 
+#: Who can simulate the env (``--env-backend``; see dsact.envs.make_env).
+ENV_BACKENDS = ("gymnasium", "envpool")
+
+
 @dataclass
 class RunConfig:
     """The training protocol around the algorithm."""
@@ -61,7 +65,7 @@ class RunConfig:
     """gymnasium env id (alias --env)"""
     env_backend: str = "gymnasium"
     """who simulates the env: gymnasium, or EnvPool's C++ envs (pip install 'dsact[envpool]';
-    faster, e.g. CarRacing about 5x; not the same episodes for a seed)"""
+    CarRacing 6.6x faster, one MuJoCo env slower; not the same episodes for a seed)"""
     algo: str = "dsac-t"
     """algorithm (see the list above)"""
     protocol: str = "paper"
@@ -122,8 +126,9 @@ class RunConfig:
             raise ConfigError(
                 f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
             )
-        if self.env_backend not in ("gymnasium", "envpool"):
-            raise ConfigError(f"env_backend must be gymnasium or envpool; got {self.env_backend!r}")
+        if self.env_backend not in ENV_BACKENDS:
+            raise ConfigError(f"env_backend must be {' or '.join(ENV_BACKENDS)}; got"
+                              f" {self.env_backend!r}")
         for name in ("iterations", "samples_per_iteration", "updates_per_iteration", "num_envs",
                      "buffer_size", "batch_size", "eval_every", "eval_episodes", "rollout_steps"):
             if getattr(self, name) < 1:
@@ -229,7 +234,7 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     encoder: str = "separate"
     """image observations: 'separate' conv encoders per network (the authors' code) or
     'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""
-    conv_channels: tuple[int, ...] = (8, 16, 32, 64, 128, 256)
+    conv_channels: tuple[int, ...] = CONV_CHANNELS
     """image observations: channels of the six conv layers (kernels 4,3,3,3,3,3, strides
     2,2,2,2,1,1); the last is the embedding size when the image is 96x96"""
 

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .runtime import conv_features
+
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
 _ACTIVATIONS: dict[str, Callable] = {
@@ -132,8 +134,9 @@ def conv_encoder(layers: Params, obs: jax.Array, strides=CONV_STRIDES,
     (``benchmarks/conv_layout.py``, batch 256): ``lax.conv`` for forward-only uses (targets,
     acting, the critics inside the actor's loss), and, where the encoder is ``trained``
     (differentiated), im2col -- k*k strided slices and one matmul a layer -- whose backward
-    is matmuls too: 0.75x lax.conv's forward + backward time, though 1.8x its forward alone.
-    NCHW was no faster than NHWC (0.99x) and needs transposes."""
+    is matmuls too: 0.67x lax.conv's forward + backward time, though 1.83x its forward alone
+    (the whole DSAC-T update: 1.33x faster than lax.conv everywhere). NCHW was no faster than
+    NHWC (1.02x forward, 1.00x forward + backward) and needs transposes."""
     lead = obs.shape[:-3]
     x = obs.reshape((-1, *obs.shape[-3:])).astype(jnp.float32) * PIXEL_SCALE
     for layer, s in zip(layers, strides):
@@ -165,18 +168,10 @@ def embed(params, obs: jax.Array, train_encoder: bool = False):
 
 
 def conv_encoder_numpy(layers, obs: np.ndarray, strides=CONV_STRIDES) -> np.ndarray:
-    """:func:`conv_encoder` in numpy (im2col + one matmul per layer), for host acting."""
-    x = np.asarray(obs, np.float32).reshape((-1, *np.shape(obs)[-3:])) * np.float32(PIXEL_SCALE)
-    for layer, s in zip(layers, strides):
-        w = np.asarray(layer["w"], np.float32)
-        k = w.shape[0]
-        win = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::s, ::s]
-        # win: (n, h, w, c_in, k, k) -> (n, h, w, k, k, c_in) to match HWIO
-        cols = np.ascontiguousarray(win.transpose(0, 1, 2, 4, 5, 3))
-        n, h, ww = cols.shape[:3]
-        x = cols.reshape(n * h * ww, -1) @ w.reshape(-1, w.shape[-1]) + layer["b"]
-        x = np.maximum(x, 0.0).reshape(n, h, ww, -1)
-    return x.reshape((*np.shape(obs)[:-3], -1))
+    """:func:`conv_encoder` in numpy, for host acting: the deployment runtime's encoder."""
+    x = np.reshape(obs, (-1, *np.shape(obs)[-3:]))
+    conv = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32)) for l in layers]
+    return conv_features(x, conv, strides).reshape((*np.shape(obs)[:-3], -1))
 
 
 def embed_numpy(params, obs: np.ndarray):

@@ -53,6 +53,21 @@ ACTIVATIONS = {
 }
 
 
+def conv_features(pixels: np.ndarray, conv, strides) -> np.ndarray:
+    """Pixels (n, H, W, C), values 0-255 -> features (n, embedding) through ``conv``, a list
+    of (HWIO weights, bias): 'valid' convs with ``strides``, ReLU after each, pixels scaled by
+    1/255; im2col and one matmul a layer (also the trainer's numpy host encoder)."""
+    x = np.asarray(pixels, np.float32) * np.float32(1.0 / 255.0)
+    for (w, b), s in zip(conv, strides):
+        k = w.shape[0]
+        win = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::s, ::s]
+        cols = np.ascontiguousarray(win.transpose(0, 1, 2, 4, 5, 3))  # (n, h, w, k, k, c)
+        n, h, ww = cols.shape[:3]
+        x = np.maximum(cols.reshape(n * h * ww, -1) @ w.reshape(-1, w.shape[-1]) + b, 0.0)
+        x = x.reshape(n, h, ww, -1)
+    return x.reshape(len(x), -1)
+
+
 class NumpyPolicy:
     """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
 
@@ -91,16 +106,8 @@ class NumpyPolicy:
         return cls(layers, meta, conv)
 
     def encode(self, x: np.ndarray) -> np.ndarray:
-        """Pixels (n, H, W, C) -> conv features (n, embedding): im2col and one matmul a layer."""
-        x = x * np.float32(1.0 / 255.0)
-        for (w, b), s in zip(self.conv, self.strides):
-            k = w.shape[0]
-            win = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(1, 2))[:, ::s, ::s]
-            cols = np.ascontiguousarray(win.transpose(0, 1, 2, 4, 5, 3))  # (n, h, w, k, k, c)
-            n, h, ww = cols.shape[:3]
-            x = np.maximum(cols.reshape(n * h * ww, -1) @ w.reshape(-1, w.shape[-1]) + b, 0.0)
-            x = x.reshape(n, h, ww, -1)
-        return x.reshape(len(x), -1)
+        """Pixels (n, H, W, C) -> conv features (n, embedding)."""
+        return conv_features(x, self.conv, self.strides)
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, np.float32)

@@ -134,17 +134,12 @@ class OffPolicyAlgorithm:
         policy acts with the features the critic's gradient trained. No-op otherwise."""
         if not self.shared_encoder:
             return state
-        critic = state.critic
-        conv = jax.tree_util.tree_map(jnp.copy, (  # copies: no aliased (donated) buffers
-            critic[0] if isinstance(critic, tuple)
-            else jax.tree_util.tree_map(lambda x: x[0], critic))["conv"])
-        new = {"actor": {**state.actor, "conv": conv}}
+        # critics on images are a tuple (ensembles, stacked, are RAC-SAC's, which refuses
+        # images); copies, so that no two state leaves alias one (donated) buffer
+        copy = lambda critic: jax.tree_util.tree_map(jnp.copy, critic[0]["conv"])  # noqa: E731
+        new = {"actor": {**state.actor, "conv": copy(state.critic)}}
         if hasattr(state, "actor_target"):
-            target = state.critic_target
-            t_conv = jax.tree_util.tree_map(jnp.copy, (
-                target[0] if isinstance(target, tuple)
-                else jax.tree_util.tree_map(lambda x: x[0], target))["conv"])
-            new["actor_target"] = {**state.actor_target, "conv": t_conv}
+            new["actor_target"] = {**state.actor_target, "conv": copy(state.critic_target)}
         return state._replace(**new)
 
     # --- to be written by each algorithm ----------------------------------------------------

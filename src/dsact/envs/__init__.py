@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ENV_BACKENDS, ConfigError
 
 
 class EnvError(ConfigError):
@@ -46,9 +46,6 @@ class EnvSpec:
                    tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]))
 
 
-BACKENDS = ("gymnasium", "envpool")
-
-
 def make_env(env_id: str, backend: str = "gymnasium", **kwargs) -> gym.Env:
     """``gym.make`` (or, with ``backend="envpool"``, EnvPool's C++ env of that id, see
     :mod:`dsact.envs.envpool_env`) with errors turned into one clear :class:`EnvError`."""
@@ -60,7 +57,7 @@ def make_env(env_id: str, backend: str = "gymnasium", **kwargs) -> gym.Env:
         from .envpool_env import EnvPoolEnv
         return EnvPoolEnv(env_id)
     if backend != "gymnasium":
-        raise EnvError(f"unknown env backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        raise EnvError(f"unknown env backend {backend!r}; choose one of {', '.join(ENV_BACKENDS)}")
     try:
         return gym.make(env_id, **kwargs)
     except gym.error.Error as exc:

@@ -1,7 +1,9 @@
 """EnvPool's C++ environments behind gymnasium's single-env interface (``--env-backend envpool``).
 
-EnvPool (``pip install 'dsact[envpool]'``) steps CarRacing about 5x and the MuJoCo tasks
-faster than gymnasium's Python implementations (figures: README, ``benchmarks/env_backends.py``).
+EnvPool (``pip install 'dsact[envpool]'``) steps CarRacing 6.6x faster than gymnasium's Python
+implementation; one EnvPool MuJoCo env is slower than gymnasium's (0.26-0.53x: EnvPool's speed
+comes from many envs on its C++ threads, which one env at a time does not use). Figures: README,
+``benchmarks/env_backends.py``.
 :class:`EnvPoolEnv` is one EnvPool env as a ``gymnasium.Env``, so the samplers, the evaluator
 and the bias estimator take it unchanged:
 
