@@ -11,7 +11,7 @@ RUN ?= runs/pendulum-dsac-t
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool,ray]'
 	touch $@
 
 setup: $(VENV)/.installed

@@ -3,6 +3,7 @@
     python benchmarks/pipeline.py --env Humanoid-v4 [--protocol paper|sample-efficient]
                                   [--algo dsac-t] [--seconds 20] [--json]
                                   [--env-backend gymnasium|envpool] [--batch-size B]
+                                  [--sampler ray --num-samplers N]
 
 (``--env CarRacing``: pixels, the frame-once buffer and the task's 8 samples per iteration.)
 
@@ -14,7 +15,12 @@ Measures in one run, one after the other:
   host policy (as the trainer acts), into the replay buffer;
 * ``trainer_it_s``: the trainer's own loop after its warm-up (no evaluation, no checkpoint);
 
-and, from the CPU time each part used (``time.process_time``, all threads), the **packing
+With ``--sampler ray`` the trainer samples on N Ray actors (``num_envs`` = N, so each steps
+one env), and ``ray_sampler_it_s`` is the sampling side alone through them (parameters put in
+the object store, N calls, transitions back); ``ray_overhead_ms`` = its time per iteration
+minus the local sampler's (same num_envs, measured just before).
+
+And, from the CPU time each part used (``time.process_time``, all threads), the **packing
 bound** = cores / (core-seconds per iteration of the update + of sampling): the rate if the two
 shared the cores perfectly, and ``fraction_of_bound`` = trainer / bound. With ``--json``, one
 JSON line with those keys (and env steps/s for each).
@@ -40,7 +46,7 @@ from dsact.algos import Batch  # noqa: E402
 from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
 from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
-from dsact.sampling import VectorSampler  # noqa: E402
+from dsact.sampling import HostPolicy, VectorSampler  # noqa: E402
 from dsact.train import make_trainer  # noqa: E402
 
 
@@ -60,8 +66,10 @@ def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, flo
 
 
 def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str = "gymnasium",
-            batch_size: int | None = None) -> dict:
+            batch_size: int | None = None, sampler: str = "local", num_samplers: int = 1) -> dict:
     extra = {} if batch_size is None else {"batch_size": batch_size}
+    if sampler == "ray":
+        extra.update(num_envs=num_samplers)
     cfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend, **extra)
     rc = cfg.run
     env_id = rc.env_id  # a task name (CarRacing) resolved
@@ -97,7 +105,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
 
     learner_it_s, update_cpu = _timed(update, seconds)
 
-    sampler = VectorSampler([lambda: make_env(env_id, backend) for _ in range(rc.num_envs)], 0,
+    local = VectorSampler([lambda: make_env(env_id, backend) for _ in range(rc.num_envs)], 0,
                             env_id, obs_shape=spec.obs_shape)
     obs_dtype = np.uint8 if image else np.float32
     fields = {"obs": (spec.obs_shape, obs_dtype), "action": ((spec.act_dim,), np.float32),
@@ -105,18 +113,35 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
               "terminated": ((), np.float32)}
     buffer = (FrameReplayBuffer(200_000, fields, stride=rc.num_envs) if image
               else ReplayBuffer(200_000, fields))
-    params = jax.device_get(state["s"].actor)
-    act_rng = np.random.default_rng(1)
-    policy = lambda obs: learner.host_act(params, np.asarray(obs, np.float32), act_rng)  # noqa: E731
+    policy = HostPolicy(learner.host_act, jax.device_get(state["s"].actor),
+                        np.random.default_rng(1), spec.act_dim)
     steps = rc.samples_per_iteration // rc.num_envs
-    sampler_it_s, sample_cpu = _timed(lambda: buffer.add(sampler.collect(steps, policy)), seconds)
-    sampler.close()
+    sampler_it_s, sample_cpu = _timed(lambda: buffer.add(local.collect(steps, policy)), seconds)
+    local.close()
+    ray_part = {}
+    if sampler == "ray":
+        import ray
+
+        from dsact.ray_sampling import RaySampler
+
+        if not ray.is_initialized():  # one local Ray for both Ray parts
+            ray.init(include_dashboard=False, logging_level="warning")
+        rcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend,
+                            sampler="ray", num_samplers=num_samplers, **extra)
+        remote = RaySampler(rcfg, spec.obs_shape)
+        ray_it_s, _ = _timed(lambda: buffer.add(remote.collect(steps, policy)), seconds)
+        remote.close()
+        ray_part = {"sampler": "ray", "num_samplers": num_samplers,
+                    "ray_sampler_it_s": round(ray_it_s, 2),
+                    "ray_overhead_ms": round(1e3 * (1 / ray_it_s - 1 / sampler_it_s), 3)}
 
     with tempfile.TemporaryDirectory() as d:
         tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
                             iterations=10**9, eval_every=10**9, checkpoint_every=0,
                             progress=False, tensorboard=False, buffer_size=200_000,
-                            env_backend=backend, **extra)
+                            env_backend=backend, **extra,
+                            **({"sampler": "ray", "num_samplers": num_samplers}
+                               if sampler == "ray" else {}))
         trainer = make_trainer(tcfg, Path(d) / "run")
         marks = {}
 
@@ -135,7 +160,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
     bound = cores / (update_cpu + sample_cpu)
     spi = rc.samples_per_iteration
     return {"env_id": env_id, "protocol": protocol, "algo": algo, "cores": cores,
-            "env_backend": backend, "batch_size": b,
+            "env_backend": backend, "batch_size": b, "num_envs": rc.num_envs, **ray_part,
             "learner_it_s": round(learner_it_s, 2), "sampler_it_s": round(sampler_it_s, 2),
             "trainer_it_s": round(trainer_it_s, 2),
             "update_core_ms": round(update_cpu * 1e3, 3), "sampling_core_ms": round(sample_cpu * 1e3, 3),
@@ -154,10 +179,12 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--env-backend", default="gymnasium", choices=("gymnasium", "envpool"))
     p.add_argument("--batch-size", type=int, default=None, help="default: the protocol's")
+    p.add_argument("--sampler", default="local", choices=("local", "ray"))
+    p.add_argument("--num-samplers", type=int, default=1, help="Ray samplers (--sampler ray)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     res = measure(args.env, args.protocol, args.algo, args.seconds, args.env_backend,
-                  args.batch_size)
+                  args.batch_size, args.sampler, args.num_samplers)
     if args.json:
         print(json.dumps(res), flush=True)
     else:
@@ -166,7 +193,10 @@ def main() -> None:
               f" learner {res['learner_it_s']} it/s ({res['update_core_ms']} core-ms/it), sampler"
               f" {res['sampler_it_s']} it/s ({res['sampling_core_ms']} core-ms/it), trainer"
               f" {res['trainer_it_s']} it/s; packing bound {res['packing_bound_it_s']} it/s;"
-              f" fraction {res['fraction_of_bound']}", flush=True)
+              f" fraction {res['fraction_of_bound']}"
+              + (f"; Ray sampler ({res['num_samplers']}) {res['ray_sampler_it_s']} it/s, overhead"
+                 f" {res['ray_overhead_ms']} ms/it" if "ray_sampler_it_s" in res else ""),
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -55,6 +55,8 @@ CONFIG_VERSION = 2
 
 #: Who can simulate the env (``--env-backend``; see dsact.envs.make_env).
 ENV_BACKENDS = ("gymnasium", "envpool")
+#: Where the training envs step (``--sampler``; see dsact.ray_sampling).
+SAMPLERS = ("local", "ray")
 
 
 @dataclass
@@ -110,6 +112,12 @@ class RunConfig:
     """include the replay buffer in checkpoints (needed for an exact resume)"""
     rollout_steps: int = 2000
     """env steps per batch, all envs together"""
+    sampler: str = "local"
+    """where the training envs step: local (this process) or ray (Ray actors, pip install 'dsact[ray]'; the learner stays here)"""
+    num_samplers: int = 1
+    """Ray sampler actors (--sampler ray), num_envs split evenly over them, one CPU each"""
+    ray_address: str | None = None
+    """Ray cluster of --sampler ray: unset starts a local one (or uses the running one), 'auto' joins this machine's, HOST:PORT a head node"""
     host_acting: bool = True
     """exploration actions by a numpy forward pass on the host, so env stepping overlaps the update (off: the jitted act function, one device call per step)"""
     bias_every: int = 0
@@ -157,6 +165,7 @@ class RunConfig:
                 f"{per_env} ({getattr(self, per_env)}) must be a multiple of num_envs"
                 f" ({self.num_envs}): each env steps {per_env}/num_envs times"
             )
+        self._check_sampler(spec)
         if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
             raise ConfigError(f"reward_scale must be a positive finite number; got {self.reward_scale}")
         if not spec.on_policy and self.batch_size > self.buffer_size:
@@ -166,10 +175,31 @@ class RunConfig:
         return self
 
 
+    def _check_sampler(self, spec) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"sampler must be {' or '.join(SAMPLERS)}; got {self.sampler!r}")
+        if self.sampler == "local":
+            if self.num_samplers != 1 or self.ray_address is not None:
+                raise ConfigError("num_samplers and ray_address are read only with --sampler ray")
+            return
+        if spec.on_policy:
+            raise ConfigError(f"{self.algo} is on-policy; --sampler ray runs the off-policy"
+                              " trainer's sampling only")
+        if self.num_samplers < 1 or self.num_envs % self.num_samplers:
+            raise ConfigError(
+                f"num_envs ({self.num_envs}) must be a positive multiple of num_samplers"
+                f" ({self.num_samplers}): each Ray sampler steps num_envs/num_samplers envs;"
+                f" give --num-envs {max(self.num_samplers, 1)} (samples_per_iteration must stay a"
+                " multiple of it)")
+        if not self.host_acting:
+            raise ConfigError("--sampler ray acts with the numpy policy on each sampler: it needs"
+                              " --host-acting")
+
+
 #: RunConfig fields only the off-policy trainer reads; only the on-policy trainer reads these.
 OFF_POLICY_RUN_FIELDS = ("protocol", "warmup", "samples_per_iteration", "updates_per_iteration",
                          "buffer_size", "checkpoint_buffer", "host_acting", "bias_every",
-                         "bias_episodes")
+                         "bias_episodes", "sampler", "num_samplers", "ray_address")
 ON_POLICY_RUN_FIELDS = ("rollout_steps",)
 
 

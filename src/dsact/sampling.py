@@ -3,12 +3,15 @@
 The protocol every sampler follows (so EnvPool or Ray samplers can replace this one):
 ``collect(steps_per_env, policy) -> dict of arrays`` with fields obs, action, reward,
 next_obs, terminated (leading axis steps_per_env * num_envs), plus ``env_steps`` and
-``pop_episode_returns()`` for logging.
+``pop_episode_returns()`` for logging. The off-policy trainer's policies are
+:class:`HostPolicy` / :class:`UniformPolicy` objects, so that a remote sampler
+(:mod:`dsact.ray_sampling`) can run them elsewhere with the random numbers drawn here.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -18,6 +21,40 @@ from .envs import EnvError, check_finite_obs
 
 class NonFiniteActionError(RuntimeError):
     """The policy produced a NaN/Inf action: the learner diverged (the env is not to blame)."""
+
+
+@dataclass
+class HostPolicy:
+    """The exploration policy of host acting: ``act(params, obs, rng)`` (the algorithm's
+    ``host_act``, which draws its noise with one ``rng.standard_normal((n, act_dim),
+    float32)`` per call) on numpy ``params``."""
+
+    act: Callable[[Any, np.ndarray, Any], np.ndarray]
+    params: Any
+    rng: np.random.Generator
+    act_dim: int
+
+    def __call__(self, obs):
+        return self.act(self.params, np.asarray(obs, np.float32), self.rng)
+
+    def draw_noise(self, n: int) -> np.ndarray:
+        """The noise one call on ``n`` observations would draw (a remote sampler's share)."""
+        return self.rng.standard_normal((n, self.act_dim), np.float32)
+
+
+@dataclass
+class UniformPolicy:
+    """The warm-up's uniform-random actions in [low, high]."""
+
+    low: np.ndarray
+    high: np.ndarray
+    rng: np.random.Generator
+
+    def __call__(self, obs):
+        return self.draw(len(obs))
+
+    def draw(self, n: int) -> np.ndarray:
+        return self.rng.uniform(self.low, self.high, size=(n, len(self.low))).astype(np.float32)
 
 
 class SingleEnv:

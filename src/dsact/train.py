@@ -33,7 +33,7 @@ from .envs import EnvSpec, env_spec, make_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
 from .replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
-from .sampling import NonFiniteActionError, VectorSampler
+from .sampling import HostPolicy, NonFiniteActionError, UniformPolicy, VectorSampler
 
 
 class TrainingDivergedError(RuntimeError):
@@ -119,8 +119,15 @@ class Trainer:
         if not probe_is_user_env:
             probe.close()
         self.algo = make_algorithm(config, self.spec)
-        self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
-                                     obs_shape=self.spec.obs_shape)
+        if rc.sampler == "ray":
+            if env is not None:
+                raise ConfigError("--sampler ray makes its envs from the env id on each Ray"
+                                  " actor; it cannot use an env instance")
+            from .ray_sampling import RaySampler
+            self.sampler = RaySampler(config, self.spec.obs_shape)
+        else:
+            self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
+                                         obs_shape=self.spec.obs_shape)
         self.evaluator = Evaluator(eval_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
                                    max_steps=rc.eval_max_steps or None)
         if rc.bias_every:
@@ -133,6 +140,8 @@ class Trainer:
         self.buffer = self._make_buffer()
         self.rng = np.random.default_rng(rc.seed)  # warm-up actions and minibatch indices
         self.act_rng = np.random.default_rng([rc.seed, 1])  # host-side exploration noise
+        self._random_policy = UniformPolicy(np.array(self.spec.act_low),
+                                            np.array(self.spec.act_high), self.rng)
         key = jax.random.PRNGKey(rc.seed)
         k_init, self.act_key = jax.random.split(key)
         self.state = self.algo.init(k_init)
@@ -190,17 +199,13 @@ class Trainer:
         call would wait for that update on XLA's CPU backend); otherwise the jitted act
         function runs on the device, one call per step."""
         if self._host_acting:
-            params = jax.device_get(actor_params)
-            return lambda obs: self.algo.host_act(params, np.asarray(obs, np.float32), self.act_rng)
+            return HostPolicy(self.algo.host_act, jax.device_get(actor_params), self.act_rng,
+                              self.spec.act_dim)
 
         def policy(obs):
             self.act_calls += 1
             return self._act(actor_params, obs, self.act_key, self.act_calls)
         return policy
-
-    def _random_policy(self, obs):
-        low, high = np.array(self.spec.act_low), np.array(self.spec.act_high)
-        return self.rng.uniform(low, high, size=(len(obs), len(low))).astype(np.float32)
 
     def predict(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self._act_det(self.state.actor, obs, self.act_key, 0))

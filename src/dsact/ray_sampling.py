@@ -1,0 +1,224 @@
+"""Sampling on Ray actors (``--sampler ray --num-samplers N``; ``pip install 'dsact[ray]'``).
+
+Each of the N actors (:class:`SamplerWorker`) owns ``num_envs / N`` envs (either backend) in
+a :class:`~dsact.sampling.VectorSampler`; the learner stays in the driver. Per iteration the
+driver puts the actor's parameters (numpy arrays) in Ray's object store once, asks every
+sampler for its share of the steps and waits for all of them (``ray.wait``), while the update
+it dispatched just before runs on the driver's device: the policy lags the learner by one
+update, as with the local sampler.
+
+**Exact mode.** The driver draws every random number the samplers use -- the warm-up's
+uniform actions and the exploration noise of ``host_act`` -- from the trainer's own
+generators, in the local sampler's order, and sends each sampler its rows. Env i of the run
+(sampler i // m, its env i % m) is seeded ``seed + i`` as in the local sampler, and the
+transitions come back in the local, step-major order. So a Ray run produces the transitions
+of a local run with the same ``num_envs``: exactly the same when every sampler's action batch
+has the local one's shape (one sampler; BLAS may round a 1-row product differently from a
+2-row one), and the same in distribution otherwise.
+
+**A sampler that dies** (node lost, process killed) is replaced by a new actor with the same
+share; its envs start new episodes from a fresh seed (the only departure from the exact
+mode), the steps it owed are collected again and the run goes on. Three deaths in a row of
+the same sampler stop the run with :class:`SamplerFailedError`.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+from .config import Config, ConfigError
+from .sampling import HostPolicy, UniformPolicy
+
+#: replacements in a row of one sampler before the run stops
+MAX_CONSECUTIVE_RESTARTS = 3
+_RESTART_SEED_STRIDE = 104_729  # a prime: a replaced sampler's envs get seeds no env had
+
+
+class SamplerFailedError(RuntimeError):
+    """A Ray sampler died again and again (its env crashes, or its nodes are gone)."""
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--sampler ray needs Ray: pip install 'dsact[ray]'") from None
+    return ray
+
+
+class SamplerWorker:
+    """The Ray actor's class: a VectorSampler over envs ``seed + first_env + j`` and the
+    algorithm's numpy ``host_act``. Plain Python; :class:`RaySampler` wraps it."""
+
+    def __init__(self, config: dict, first_env: int, num_envs: int, seed: int):
+        from .envs import make_env
+        from .sampling import VectorSampler
+        from .train import make_algorithm
+
+        cfg = Config.from_dict(config)
+        rc = cfg.run
+        probe = make_env(rc.env_id, rc.env_backend)
+        from .envs import env_spec
+        spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
+        probe.close()
+        self.algo = make_algorithm(cfg, spec)
+        self.first_env = first_env
+        self.sampler = VectorSampler(
+            [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(num_envs)],
+            seed + first_env, rc.env_id, rc.reward_scale, obs_shape=spec.obs_shape)
+
+    def collect(self, steps_per_env: int, params: Any, tape: np.ndarray):
+        """``tape`` (steps, envs, act_dim): the uniform actions (``params`` None) or the
+        exploration noise of each step. Returns (transitions, finished episode returns)."""
+        rows = iter(tape)
+        if params is None:
+            policy = lambda obs: next(rows)  # noqa: E731
+        else:
+            noise = _NoiseTape(rows)
+            policy = lambda obs: self.algo.host_act(params, np.asarray(obs, np.float32), noise)  # noqa: E731
+        out = self.sampler.collect(steps_per_env, policy)
+        return out, self.sampler.pop_episode_returns()
+
+    def restart(self, seed: int) -> None:
+        self.sampler.restart(seed + self.first_env)
+
+    def pid(self) -> int:
+        import os
+        return os.getpid()
+
+
+class _NoiseTape:
+    """Stands in for the generator ``host_act`` draws its noise from (one
+    ``standard_normal((n, act_dim), float32)`` per call, see OffPolicyLearner.host_act): it
+    hands out the rows the driver drew."""
+
+    def __init__(self, rows):
+        self._rows = rows
+
+    def standard_normal(self, shape, dtype=np.float64):
+        row = next(self._rows)
+        if row.shape != tuple(shape):
+            raise RuntimeError(f"host_act asked for noise of shape {tuple(shape)}; the driver"
+                               f" drew {row.shape}")
+        return row.astype(dtype, copy=False)
+
+
+class RaySampler:
+    """The sampler protocol of :class:`~dsact.sampling.VectorSampler` (``collect``,
+    ``restart``, ``env_steps``, ``pop_episode_returns``, ``state_dict``, ``close``) over N
+    Ray actors. Starts a local Ray unless one is running or ``ray_address`` names one."""
+
+    def __init__(self, config: Config, obs_shape: tuple[int, ...]):
+        ray = self.ray = _ray()
+        rc = config.run
+        self.env_id, self.obs_shape = rc.env_id, tuple(obs_shape)
+        self.num_envs, self.n = rc.num_envs, rc.num_samplers
+        self.per_sampler = self.num_envs // self.n
+        self._owns_ray = not ray.is_initialized()
+        if self._owns_ray:
+            ray.init(address=rc.ray_address or None, include_dashboard=False,
+                     logging_level="warning")
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if cpus < self.n:
+            self.close()
+            raise ConfigError(f"{self.n} samplers need {self.n} CPUs in the Ray cluster; it has"
+                              f" {cpus:g}: lower --num-samplers or add nodes (ray start --address)")
+        self._config = config.to_dict()
+        self._seed = rc.seed
+        self._actor_class = ray.remote(num_cpus=1)(SamplerWorker)
+        self.restarts = [0] * self.n
+        self.workers = [self._start(i, rc.seed) for i in range(self.n)]
+        ray.get([w.pid.remote() for w in self.workers])  # built (or their error raised) now
+        self.env_steps = 0
+        self._finished: list[float] = []
+
+    def _start(self, i: int, seed: int):
+        return self._actor_class.remote(self._config, i * self.per_sampler, self.per_sampler, seed)
+
+    def _replace(self, i: int, exc: BaseException) -> None:
+        self.restarts[i] += 1
+        self._consecutive[i] += 1
+        if self._consecutive[i] > MAX_CONSECUTIVE_RESTARTS:
+            raise SamplerFailedError(
+                f"Ray sampler {i} died {self._consecutive[i]} times in a row (last: {exc});"
+                " the run stops here: its checkpoints are kept, resume with dsact train --resume")
+        try:
+            self.ray.kill(self.workers[i])
+        except Exception:  # already gone
+            pass
+        print(f"dsact: Ray sampler {i} died ({type(exc).__name__}); starting a new one"
+              f" (replacement {self.restarts[i]})", file=sys.stderr, flush=True)
+        self.workers[i] = self._start(i, self._seed + _RESTART_SEED_STRIDE * sum(self.restarts))
+
+    def collect(self, steps_per_env: int, policy) -> dict:
+        """Step every sampler's envs ``steps_per_env`` times with ``policy`` (a
+        :class:`HostPolicy` or the warm-up's :class:`UniformPolicy`, whose random numbers are
+        drawn here); the transitions in the local sampler's step-major order."""
+        if isinstance(policy, UniformPolicy):
+            tape, params = np.stack([policy.draw(self.num_envs) for _ in range(steps_per_env)]), None
+        elif isinstance(policy, HostPolicy):
+            tape = np.stack([policy.draw_noise(self.num_envs) for _ in range(steps_per_env)])
+            params = self.ray.put(policy.params)
+        else:
+            raise ConfigError("the Ray sampler runs host policies only: train with --host-acting")
+        m = self.per_sampler
+        shares = [tape[:, i * m:(i + 1) * m] for i in range(self.n)]
+        results = self._gather(lambda i: self.workers[i].collect.remote(
+            steps_per_env, params, shares[i]))
+        parts = []
+        for out, finished in results:
+            self._finished.extend(finished)
+            parts.append(out)
+        self.env_steps += steps_per_env * self.num_envs
+        # sampler-major -> step-major: row t * num_envs + i is env i's step t
+        return {k: np.concatenate(
+            [p[k].reshape(steps_per_env, m, *p[k].shape[1:]) for p in parts], axis=1
+        ).reshape(steps_per_env * self.num_envs, *parts[0][k].shape[1:]) for k in parts[0]}
+
+    def _gather(self, call):
+        """``call(i)`` on every sampler, waiting with ``ray.wait``; a sampler that died is
+        replaced and called again."""
+        ray = self.ray
+        self._consecutive = [0] * self.n
+        pending = {call(i): i for i in range(self.n)}
+        results: list = [None] * self.n
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ready[0])
+            try:
+                results[i] = ray.get(ready[0])
+            except ray.exceptions.RayActorError as exc:
+                self._replace(i, exc)
+                pending[call(i)] = i
+            except ray.exceptions.RayTaskError as exc:
+                raise exc.as_instanceof_cause() from None  # the env's or policy's own error
+        return results
+
+    def restart(self, seed: int) -> None:
+        """Reset every env from ``seed + i`` (env i of the run), as the local sampler does."""
+        self._seed = seed
+        self._gather(lambda i: self.workers[i].restart.remote(seed))
+
+    def state_dict(self) -> dict:
+        return {"env_steps": self.env_steps, "finished_returns": list(self._finished)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.env_steps = int(state["env_steps"])
+        self._finished = [float(x) for x in state["finished_returns"]]
+
+    def pop_episode_returns(self) -> list[float]:
+        done, self._finished = self._finished, []
+        return done
+
+    def close(self) -> None:
+        for w in getattr(self, "workers", []):
+            try:
+                self.ray.kill(w)
+            except Exception:
+                pass
+        self.workers = []
+        if self._owns_ray and self.ray.is_initialized():
+            self.ray.shutdown()

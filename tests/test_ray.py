@@ -1,0 +1,132 @@
+"""Ray samplers (``--sampler ray``): the same transitions as the local sampler, a killed
+sampler replaced, errors from the samplers raised in the driver, checkpoints and resume.
+
+Marked ``ray`` (a local Ray with 2 CPUs starts once for the module, ~10 s): ``pytest -m "not
+ray"`` leaves them out. The config checks at the end need no Ray."""
+
+import csv
+
+import jax
+import numpy as np
+import pytest
+
+from dsact.checkpoint import list_checkpoints
+from dsact.config import ConfigError, build_config
+from dsact.train import Trainer, TrainingDivergedError
+
+HP = dict(env_id="Pendulum-v1", seed=3, hidden_sizes=[32, 32], batch_size=32, warmup=200,
+          eval_every=10, eval_episodes=2, checkpoint_every=0, progress=False, tensorboard=False)
+
+
+def _rows(path):
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    yield ray
+    ray.shutdown()
+
+
+def _train(run, iterations=30, callback=None, **kw):
+    t = Trainer(build_config(iterations=iterations, **{**HP, **kw}), run)
+    try:
+        t.run(iterations, callback=callback)
+    finally:
+        t.close()
+    return t, _rows(run / "progress.csv")
+
+
+@pytest.mark.ray
+def test_one_ray_sampler_reproduces_the_local_run_and_two_run_alike(tmp_path, local_ray):
+    _, local = _train(tmp_path / "local", num_envs=2)
+    _, one = _train(tmp_path / "one", num_envs=2, sampler="ray", num_samplers=1)
+    assert len(local) == 3 and one == local  # every logged figure, to the last digit
+    t, two = _train(tmp_path / "two", num_envs=2, sampler="ray", num_samplers=2)
+    assert [r["env_steps"] for r in two] == [r["env_steps"] for r in local]
+    assert list(two[0]) == list(local[0])  # the same progress columns
+    # Each sampler acts on one row instead of two: BLAS may round differently, nothing more.
+    np.testing.assert_allclose([float(r["eval_return_mean"]) for r in two],
+                               [float(r["eval_return_mean"]) for r in local], rtol=1e-3)
+    assert t.sampler.restarts == [0, 0]
+
+
+@pytest.mark.ray
+def test_a_killed_sampler_is_replaced_and_the_run_goes_on(tmp_path, local_ray, capsys):
+    pids = []
+
+    def kill_one(info):
+        if info["iteration"] == 12:
+            worker = trainer.sampler.workers[1]
+            pids.append(local_ray.get(worker.pid.remote()))
+            local_ray.kill(worker, no_restart=True)
+
+    trainer = Trainer(build_config(iterations=30, **{**HP, "num_envs": 2, "sampler": "ray",
+                                                     "num_samplers": 2}), tmp_path / "run")
+    try:
+        trainer.run(30, callback=kill_one)
+        assert trainer.sampler.restarts == [0, 1]
+        new_pid = local_ray.get(trainer.sampler.workers[1].pid.remote())
+    finally:
+        trainer.close()
+    assert pids and new_pid != pids[0]
+    rows = _rows(tmp_path / "run" / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == [10, 20, 30]
+    assert int(rows[-1]["env_steps"]) == 200 + 30 * 20  # the lost steps were collected again
+    assert "Ray sampler 1 died" in capsys.readouterr().err
+
+
+@pytest.mark.ray
+def test_a_sampler_error_reaches_the_driver_as_itself(tmp_path, local_ray):
+    """NaN parameters make the samplers' actions non-finite; the trainer reports divergence."""
+    def poison(info):
+        if info["iteration"] == 5:
+            trainer.state = trainer.state._replace(actor=jax.tree_util.tree_map(
+                lambda x: x * np.nan, trainer.state.actor))
+
+    trainer = Trainer(build_config(iterations=30, **{**HP, "sampler": "ray"}), tmp_path / "run")
+    try:
+        with pytest.raises(TrainingDivergedError, match="actions became non-finite"):
+            trainer.run(30, callback=poison)
+    finally:
+        trainer.close()
+
+
+@pytest.mark.ray
+def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
+    kw = dict(sampler="ray", num_envs=2, num_samplers=2, checkpoint_every=10)
+    _, straight = _train(tmp_path / "straight", **kw)
+    run = tmp_path / "run"
+    _train(run, callback=lambda info: info["iteration"] < 15, **kw)
+    assert [p.name for p in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
+    resumed = Trainer.resume(run)
+    try:
+        assert resumed.config.run.sampler == "ray" and resumed.iteration == 10
+        resumed.run(30)
+    finally:
+        resumed.close()
+    assert _rows(run / "progress.csv") == straight
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(sampler="ray", num_envs=1, num_samplers=2), "must be a positive multiple of num_samplers"),
+    (dict(sampler="ray", host_acting=False), "needs --host-acting"),
+    (dict(num_samplers=2), "read only with --sampler ray"),
+    (dict(ray_address="auto"), "read only with --sampler ray"),
+    (dict(sampler="dask"), "sampler must be local or ray"),
+])
+def test_sampler_settings_that_cannot_work_are_refused(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        build_config(**{**HP, **kw})
+
+
+def test_the_ray_sampler_refuses_an_env_instance(tmp_path):
+    import gymnasium as gym
+
+    with pytest.raises(ConfigError, match="cannot use an env instance"):
+        Trainer(build_config(**{**HP, "sampler": "ray"}), tmp_path / "run",
+                env=gym.make("Pendulum-v1"))
+    assert not (tmp_path / "run").exists()
