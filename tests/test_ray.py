@@ -130,3 +130,13 @@ def test_the_ray_sampler_refuses_an_env_instance(tmp_path):
         Trainer(build_config(**{**HP, "sampler": "ray"}), tmp_path / "run",
                 env=gym.make("Pendulum-v1"))
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.ray
+def test_an_env_the_samplers_cannot_make_is_a_clear_error(tmp_path, local_ray):
+    """dsact-test/Point-v0 is registered by conftest in this process only, as a user's script
+    would register its env: the samplers cannot make it."""
+    with pytest.raises(ConfigError, match=r"could not start \(.*cannot make env .*my_module:MyEnv-v0"):
+        Trainer(build_config(**{**HP, "env_id": "dsact-test/Point-v0", "sampler": "ray"}),
+                tmp_path / "run")
+    assert not (tmp_path / "run").exists()

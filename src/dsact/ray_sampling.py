@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .config import Config, ConfigError
-from .sampling import HostPolicy, UniformPolicy
+from .sampling import EpisodeCounters, HostPolicy, UniformPolicy
 
 #: replacements in a row of one sampler before the run stops
 MAX_CONSECUTIVE_RESTARTS = 3
@@ -54,14 +54,13 @@ class SamplerWorker:
     algorithm's numpy ``host_act``. Plain Python; :class:`RaySampler` wraps it."""
 
     def __init__(self, config: dict, first_env: int, num_envs: int, seed: int):
-        from .envs import make_env
+        from .envs import env_spec, make_env
         from .sampling import VectorSampler
         from .train import make_algorithm
 
         cfg = Config.from_dict(config)
         rc = cfg.run
         probe = make_env(rc.env_id, rc.env_backend)
-        from .envs import env_spec
         spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
         probe.close()
         self.algo = make_algorithm(cfg, spec)
@@ -106,7 +105,7 @@ class _NoiseTape:
         return row.astype(dtype, copy=False)
 
 
-class RaySampler:
+class RaySampler(EpisodeCounters):
     """The sampler protocol of :class:`~dsact.sampling.VectorSampler` (``collect``,
     ``restart``, ``env_steps``, ``pop_episode_returns``, ``state_dict``, ``close``) over N
     Ray actors. Starts a local Ray unless one is running or ``ray_address`` names one."""
@@ -131,7 +130,14 @@ class RaySampler:
         self._actor_class = ray.remote(num_cpus=1)(SamplerWorker)
         self.restarts = [0] * self.n
         self.workers = [self._start(i, rc.seed) for i in range(self.n)]
-        ray.get([w.pid.remote() for w in self.workers])  # built (or their error raised) now
+        try:
+            ray.get([w.pid.remote() for w in self.workers])  # built (or their error raised) now
+        except ray.exceptions.RayActorError as exc:
+            self.close()
+            cause = [ln for ln in str(exc).strip(" )\n").splitlines() if ln.strip()][-1]
+            raise ConfigError(
+                f"the Ray samplers could not start ({cause.strip()}). An env registered only in this"
+                " script is unknown to Ray's processes: name it as 'my_module:MyEnv-v0'") from None
         self.env_steps = 0
         self._finished: list[float] = []
 
@@ -201,17 +207,6 @@ class RaySampler:
         """Reset every env from ``seed + i`` (env i of the run), as the local sampler does."""
         self._seed = seed
         self._gather(lambda i: self.workers[i].restart.remote(seed))
-
-    def state_dict(self) -> dict:
-        return {"env_steps": self.env_steps, "finished_returns": list(self._finished)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.env_steps = int(state["env_steps"])
-        self._finished = [float(x) for x in state["finished_returns"]]
-
-    def pop_episode_returns(self) -> list[float]:
-        done, self._finished = self._finished, []
-        return done
 
     def close(self) -> None:
         for w in getattr(self, "workers", []):

@@ -87,7 +87,29 @@ class SingleEnv:
         self.env.close()
 
 
-class VectorSampler:
+class EpisodeCounters:
+    """What every sampler counts for the log and the checkpoint: env steps done and the
+    returns of training episodes finished but not yet logged."""
+
+    env_steps: int = 0
+    _finished: list[float]
+
+    def state_dict(self) -> dict:
+        """The counters a checkpoint keeps (JSON-able): env steps done and the returns of
+        episodes finished but not yet logged."""
+        return {"env_steps": self.env_steps, "finished_returns": list(self._finished)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.env_steps = int(state["env_steps"])
+        self._finished = [float(x) for x in state["finished_returns"]]
+
+    def pop_episode_returns(self) -> list[float]:
+        """Unscaled returns of the training episodes finished since the last call."""
+        done, self._finished = self._finished, []
+        return done
+
+
+class VectorSampler(EpisodeCounters):
     """N gymnasium envs in a ``SyncVectorEnv`` with same-step autoreset (one env: a
     :class:`SingleEnv`, unless ``vector_env`` is set).
 
@@ -178,20 +200,6 @@ class VectorSampler:
     def env(self):
         """The gymnasium env stepped (one env), or the vector env of several."""
         return self.envs.env if isinstance(self.envs, SingleEnv) else self.envs
-
-    def state_dict(self) -> dict:
-        """The counters a checkpoint keeps (JSON-able): env steps done and the returns of
-        episodes finished but not yet logged."""
-        return {"env_steps": self.env_steps, "finished_returns": list(self._finished)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.env_steps = int(state["env_steps"])
-        self._finished = [float(x) for x in state["finished_returns"]]
-
-    def pop_episode_returns(self) -> list[float]:
-        """Unscaled returns of the training episodes finished since the last call."""
-        done, self._finished = self._finished, []
-        return done
 
     def close(self) -> None:
         self.envs.close()
