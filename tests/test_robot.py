@@ -6,6 +6,8 @@ import math
 import subprocess
 import sys
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -75,8 +77,8 @@ def test_projection_on_the_curved_path_is_the_nearest_point():
         make_path("zigzag")
 
 
-def _env_at(x=1.0, y=0.0, heading=0.0, v=P.v_ref, w=0.0, obstacle=None):
-    env = MobileRobotEnv(n_obstacles=0)
+def _env_at(x=1.0, y=0.0, heading=0.0, v=P.v_ref, w=0.0, obstacle=None, weights=None):
+    env = MobileRobotEnv(n_obstacles=0, **({} if weights is None else {"weights": weights}))
     env.reset(seed=0)
     env.state = np.array([x, y, heading, v, w])
     env.obstacles = [] if obstacle is None else [obstacle]
@@ -115,11 +117,43 @@ def test_reward_terms_have_their_signs_and_values():
     gap = w.safe_gap / 2
     near = Obstacle(np.array([end_x + P.robot_radius + P.obstacle_radius + gap, 0.0]), np.zeros(2),
                     0.0, P.obstacle_radius)
-    env = _env_at(obstacle=near)
-    r = env.step(np.zeros(2))[1]
+    # the obstacle moves away at the robot's speed: the gap stays as it is now
+    near = Obstacle(near.start - [P.v_ref * P.dt, 0.0], np.array([P.v_ref, 0.0]), 0.0,
+                    P.obstacle_radius)  # where it is after the step: as above
+    r = _env_at(obstacle=near).step(np.zeros(2))[1]
     assert r == pytest.approx(-w.proximity * 0.25, rel=1e-6)  # (1 - gap / safe_gap)^2 = 1/4
     far = Obstacle(np.array([end_x + 0.65 + w.safe_gap + 0.01, 0.0]), np.zeros(2), 0.0, 0.3)
-    assert _env_at(obstacle=far).step(np.zeros(2))[1] == pytest.approx(0.0, abs=1e-12)
+    assert _env_at(obstacle=far, weights=replace(w, horizon=0.0)).step(np.zeros(2))[1] == \
+        pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_proximity_cost_looks_ahead_along_both_velocities():
+    w = MobileRobotEnv().weights
+    assert w.horizon > 2.0
+    end_x = 1.0 + P.v_ref * P.dt
+    radii = P.robot_radius + P.obstacle_radius
+    # 0.8 m ahead, still: a collision 2.9 s away at v_ref costs the full proximity weight now
+    ahead = Obstacle(np.array([end_x + radii + 0.8, 0.0]), np.zeros(2), 0.0, P.obstacle_radius)
+    assert _env_at(obstacle=ahead).step(np.zeros(2))[1] == pytest.approx(-w.proximity, rel=1e-6)
+    # ... and nothing when the gap is still above safe_gap at the end of the look-ahead
+    short = replace(w, horizon=1.0)
+    assert _env_at(obstacle=ahead, weights=short).step(np.zeros(2))[1] == \
+        pytest.approx(0.0, abs=1e-12)
+    # crossing 1 m ahead, timed to pass 0.25 m clear of the robot's circle at closest approach
+    t_cross = 1.0 / P.v_ref
+    miss = Obstacle(np.array([end_x + 1.0, -(radii + 0.25) - 0.2 * t_cross]),
+                    np.array([0.0, 0.2]), 0.0, P.obstacle_radius)
+    env = _env_at(obstacle=miss)
+    gap = env.predicted_gap(w.horizon)
+    r = env.step(np.zeros(2))[1]
+    # one step later, what the env computed: the closest approach by hand for the same state
+    x, y = env.state[:2]
+    d0 = miss.position(env.t) - np.array([x, y])
+    dv = miss.velocity - np.array([P.v_ref, 0.0])
+    t_star = np.clip(-(d0 @ dv) / (dv @ dv), 0.0, w.horizon)
+    by_hand = np.hypot(*(d0 + dv * t_star)) - radii
+    assert 0.0 < by_hand < w.safe_gap and gap == pytest.approx(by_hand, abs=0.01)
+    assert r == pytest.approx(-w.proximity * (1 - by_hand / w.safe_gap) ** 2, rel=1e-6)
 
 
 def test_reaching_the_end_of_the_path_is_success_and_the_time_limit_truncates():
@@ -236,9 +270,10 @@ def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
 
 
 def test_the_shipped_policy_keeps_its_measured_success_rate():
-    """policies/MobileRobot-v0_dsac-t.msgpack (session 5: DSAC-T, seed 1, paper protocol,
-    best evaluation at 90,000 iterations) succeeded in 7 of the first 20 scenarios (0.35) and
-    0.38 of 100; the test allows two scenarios of drift across machines."""
+    """policies/MobileRobot-v0_dsac-t.msgpack (session 7: DSAC-T, seed 1, paper protocol,
+    the checkpoint at 200,000 iterations) succeeded in all of the first 20 scenarios with no
+    collision, and in 0.95 of 100 (the anchor: 0.86); the test allows three scenarios of drift
+    across machines."""
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
@@ -247,4 +282,4 @@ def test_the_shipped_policy_keeps_its_measured_success_rate():
     policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v0_dsac-t.msgpack")
     assert policy.spec.env_id == "dsact/MobileRobot-v0"
     res = evaluate(lambda obs, env: policy(obs), 20)
-    assert res["success_rate"] >= 0.25 and res["collision_rate"] <= 0.25, res
+    assert res["success_rate"] >= 0.85 and res["collision_rate"] <= 0.05, res

@@ -10,8 +10,10 @@ heading error, heading error of the path 1 m ahead, progress as a fraction), its
 for the nearest obstacle(s) its position and velocity in the robot's frame, its heading
 relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet).
 
-Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v - v_ref)^2 + w_acc (a/a_max)^2
-+ w_alpha (alpha/alpha_max)^2 + w_prox (1 - gap/safe_gap)_+^2); a collision (circle overlap) or leaving the corridor around the
+Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v cos e_head - v_ref)^2 + w_acc (a/a_max)^2
++ w_alpha (alpha/alpha_max)^2 + w_prox clip(1 - gap_pred/safe_gap, 0, 1)^2), where gap_pred is the
+smallest gap between the circles within ``horizon`` seconds if robot and obstacles kept their
+velocities (the current gap when they move apart); a collision (circle overlap) or leaving the corridor around the
 path ends the episode with ``-collision_penalty`` / ``-corridor_penalty``; reaching the end of
 the path ends it with ``info["success"] = True``; the time limit truncates.
 
@@ -70,7 +72,19 @@ class RewardWeights:
     make a detour cheap (0.3 * 0.9^2 per step), crawling dear (20 (v - 0.28)^2) and a collision
     dearer than either; with them it tracked the path well but still collided every time at
     50,000 iterations, so a proximity cost warns before contact: proximity * (1 - gap /
-    safe_gap)^2 while the gap between the circles is below safe_gap."""
+    safe_gap)^2 while the gap between the circles is below safe_gap. That policy (session 5,
+    0.38 success) yielded by driving a loop at full speed, which the speed error on |v| did not
+    charge for, and timed out in 38% of drives; since session 7 the speed error is on the speed
+    along the path, v cos(heading error), so a loop costs more than standing still and a detour
+    at an angle asks for more speed (as in the paper's drive, up to about 0.5 m/s). The
+    proximity cost also looks ahead: it uses the closest approach predicted within
+    ``horizon`` s, so a collision course costs from the moment it is set, and each small turn
+    or change of speed that widens the predicted miss pays at once: the policy's action is an
+    acceleration, three integrations from its lateral position, and white exploration noise
+    alone rarely finds a detour. Measured (seed 1, paper protocol): the along-path speed alone
+    still collided in every drive at 40,000 iterations, with gamma 0.995 too (90% at 50,000);
+    with the look-ahead the checkpoint at 200,000 iterations succeeded in 0.95 of 100 drives
+    with no collision (the shipped policy; README, "The robot application")."""
 
     lateral: float = 0.3
     heading: float = 0.1
@@ -81,6 +95,8 @@ class RewardWeights:
     corridor_penalty: float = 300.0
     proximity: float = 2.0
     safe_gap: float = 0.5
+    horizon: float = 3.0
+    """seconds of the proximity cost's look-ahead (0: the current gap only)"""
 
 
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
@@ -248,10 +264,11 @@ class MobileRobotEnv(gym.Env):
         self.trace.append(self.state.copy())
         s, lat, path_heading = self.path.project(self.state[:2])
         head = float(wrap(self.state[2] - path_heading))
-        v = self.state[3]
+        v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress
         gap = self.min_gap()
-        near = max(0.0, 1.0 - gap / wts.safe_gap) if wts.safe_gap > 0 else 0.0
-        reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v - p.v_ref) ** 2
+        ahead = self.predicted_gap(wts.horizon)
+        near = min(1.0, max(0.0, 1.0 - ahead / wts.safe_gap)) if wts.safe_gap > 0 else 0.0
+        reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
         collided = gap < 0.0
@@ -274,6 +291,21 @@ class MobileRobotEnv(gym.Env):
         gaps = [float(np.hypot(*(o.position(self.t) - self.state[:2]))) - o.radius - self.p.robot_radius
                 for o in self.obstacles if o.present(self.t)]
         return min(gaps, default=math.inf)
+
+    def predicted_gap(self, horizon: float) -> float:
+        """Smallest gap between the robot's and a present obstacle's circles within
+        ``horizon`` s if both kept their current velocities (inf if none is present)."""
+        x, y, th, v, _ = self.state
+        own = v * np.array([math.cos(th), math.sin(th)])
+        best = math.inf
+        for o in self.obstacles:
+            if not o.present(self.t):
+                continue
+            d0 = o.position(self.t) - np.array([x, y])
+            dv = o.velocity - own
+            t_star = float(np.clip(-(d0 @ dv) / max(float(dv @ dv), 1e-12), 0.0, horizon))
+            best = min(best, float(np.hypot(*(d0 + dv * t_star))) - o.radius - self.p.robot_radius)
+        return best
 
     def _obs(self, projection: tuple[float, float, float] | None = None) -> np.ndarray:
         """The observation; ``projection``: the state's ``path.project``, if already known."""

@@ -137,7 +137,9 @@ TASKS: dict[str, Task] = {t.name: t for t in [
               " encoder; the official script's 200k buffer, 8 samples per iteration, 500k"
               " iterations"),
     Task("MobileRobot", "dsact/MobileRobot-v0", (13,), 2, "path and obstacle relative states",
-         {}, None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
+         # the env truncates at its own time limit (32 s = 1,607 steps on the 6 m path), which
+         # its registration does not declare; without this, evaluation would cut at 1,000
+         {"eval_max_steps": 2_000}, None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
 ]}
 
 
