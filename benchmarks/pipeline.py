@@ -128,7 +128,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
             ray.init(include_dashboard=False, logging_level="warning")
         rcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend,
                             sampler="ray", num_samplers=num_samplers, **extra)
-        remote = RaySampler(rcfg, spec.obs_shape)
+        remote = RaySampler(rcfg)
         ray_it_s, _ = _timed(lambda: buffer.add(remote.collect(steps, policy)), seconds)
         remote.close()
         ray_part = {"sampler": "ray", "num_samplers": num_samplers,

@@ -52,6 +52,7 @@ def test_one_ray_sampler_reproduces_the_local_run_and_two_run_alike(tmp_path, lo
     np.testing.assert_allclose([float(r["eval_return_mean"]) for r in two],
                                [float(r["eval_return_mean"]) for r in local], rtol=1e-3)
     assert t.sampler.restarts == [0, 0]
+    assert t.sampler.env is None  # DSACT.get_env(): the envs live in the Ray actors
 
 
 @pytest.mark.ray

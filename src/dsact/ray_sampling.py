@@ -110,10 +110,12 @@ class RaySampler(EpisodeCounters):
     ``restart``, ``env_steps``, ``pop_episode_returns``, ``state_dict``, ``close``) over N
     Ray actors. Starts a local Ray unless one is running or ``ray_address`` names one."""
 
-    def __init__(self, config: Config, obs_shape: tuple[int, ...]):
+    #: the envs live in the Ray actors: there is no env object here (``DSACT.get_env()``: None)
+    env = None
+
+    def __init__(self, config: Config):
         ray = self.ray = _ray()
         rc = config.run
-        self.env_id, self.obs_shape = rc.env_id, tuple(obs_shape)
         self.num_envs, self.n = rc.num_envs, rc.num_samplers
         self.per_sampler = self.num_envs // self.n
         self._owns_ray = not ray.is_initialized()
