@@ -174,7 +174,6 @@ class RunConfig:
             )
         return self
 
-
     def _check_sampler(self, spec) -> None:
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler must be {' or '.join(SAMPLERS)}; got {self.sampler!r}")
