@@ -68,7 +68,8 @@ def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, flo
 def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str = "gymnasium",
             batch_size: int | None = None, sampler: str = "local", num_samplers: int = 1) -> dict:
     extra = {} if batch_size is None else {"batch_size": batch_size}
-    if sampler == "ray":
+    ray_kw = {"sampler": "ray", "num_samplers": num_samplers} if sampler == "ray" else {}
+    if ray_kw:
         extra.update(num_envs=num_samplers)
     cfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend, **extra)
     rc = cfg.run
@@ -119,7 +120,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
     sampler_it_s, sample_cpu = _timed(lambda: buffer.add(local.collect(steps, policy)), seconds)
     local.close()
     ray_part = {}
-    if sampler == "ray":
+    if ray_kw:
         import ray
 
         from dsact.ray_sampling import RaySampler
@@ -127,8 +128,8 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
         if not ray.is_initialized():  # one local Ray for both Ray parts
             ray.init(include_dashboard=False, logging_level="warning")
         rcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, env_backend=backend,
-                            sampler="ray", num_samplers=num_samplers, **extra)
-        remote = RaySampler(rcfg)
+                            **extra, **ray_kw)
+        remote = RaySampler(rcfg, spec)
         ray_it_s, _ = _timed(lambda: buffer.add(remote.collect(steps, policy)), seconds)
         remote.close()
         ray_part = {"sampler": "ray", "num_samplers": num_samplers,
@@ -139,9 +140,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
         tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
                             iterations=10**9, eval_every=10**9, checkpoint_every=0,
                             progress=False, tensorboard=False, buffer_size=200_000,
-                            env_backend=backend, **extra,
-                            **({"sampler": "ray", "num_samplers": num_samplers}
-                               if sampler == "ray" else {}))
+                            env_backend=backend, **extra, **ray_kw)
         trainer = make_trainer(tcfg, Path(d) / "run")
         marks = {}
 

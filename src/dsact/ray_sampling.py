@@ -53,16 +53,13 @@ class SamplerWorker:
     """The Ray actor's class: a VectorSampler over envs ``seed + first_env + j`` and the
     algorithm's numpy ``host_act``. Plain Python; :class:`RaySampler` wraps it."""
 
-    def __init__(self, config: dict, first_env: int, num_envs: int, seed: int):
-        from .envs import env_spec, make_env
+    def __init__(self, config: dict, spec: dict, first_env: int, num_envs: int, seed: int):
+        from .envs import EnvSpec, make_env
         from .sampling import VectorSampler
         from .train import make_algorithm
 
-        cfg = Config.from_dict(config)
+        cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
-        probe = make_env(rc.env_id, rc.env_backend)
-        spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
-        probe.close()
         self.algo = make_algorithm(cfg, spec)
         self.first_env = first_env
         self.sampler = VectorSampler(
@@ -113,7 +110,8 @@ class RaySampler(EpisodeCounters):
     #: the envs live in the Ray actors: there is no env object here (``DSACT.get_env()``: None)
     env = None
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, spec):
+        """``spec``: the driver's EnvSpec of the env (the samplers build the same algorithm)."""
         ray = self.ray = _ray()
         rc = config.run
         self.num_envs, self.n = rc.num_envs, rc.num_samplers
@@ -127,7 +125,7 @@ class RaySampler(EpisodeCounters):
             self.close()
             raise ConfigError(f"{self.n} samplers need {self.n} CPUs in the Ray cluster; it has"
                               f" {cpus:g}: lower --num-samplers or add nodes (ray start --address)")
-        self._config = config.to_dict()
+        self._config, self._spec = config.to_dict(), spec.to_dict()
         self._seed = rc.seed
         self._actor_class = ray.remote(num_cpus=1)(SamplerWorker)
         self.restarts = [0] * self.n
@@ -144,7 +142,8 @@ class RaySampler(EpisodeCounters):
         self._finished: list[float] = []
 
     def _start(self, i: int, seed: int):
-        return self._actor_class.remote(self._config, i * self.per_sampler, self.per_sampler, seed)
+        return self._actor_class.remote(self._config, self._spec, i * self.per_sampler,
+                                        self.per_sampler, seed)
 
     def _replace(self, i: int, exc: BaseException) -> None:
         self.restarts[i] += 1

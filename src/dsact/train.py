@@ -124,7 +124,7 @@ class Trainer:
                 raise ConfigError("--sampler ray makes its envs from the env id on each Ray"
                                   " actor; it cannot use an env instance")
             from .ray_sampling import RaySampler
-            self.sampler = RaySampler(config)
+            self.sampler = RaySampler(config, self.spec)
         else:
             self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
                                          obs_shape=self.spec.obs_shape)

@@ -288,13 +288,12 @@ class MobileRobotEnv(gym.Env):
     # --- observation ----------------------------------------------------------------------------
     def min_gap(self) -> float:
         """Smallest distance between the robot's and a present obstacle's circles (inf if none)."""
-        gaps = [float(np.hypot(*(o.position(self.t) - self.state[:2]))) - o.radius - self.p.robot_radius
-                for o in self.obstacles if o.present(self.t)]
-        return min(gaps, default=math.inf)
+        return self.predicted_gap(0.0)
 
     def predicted_gap(self, horizon: float) -> float:
         """Smallest gap between the robot's and a present obstacle's circles within
-        ``horizon`` s if both kept their current velocities (inf if none is present)."""
+        ``horizon`` s if both kept their current velocities (inf if none is present); with
+        ``horizon`` 0, the gap now."""
         x, y, th, v, _ = self.state
         own = v * np.array([math.cos(th), math.sin(th)])
         best = math.inf
