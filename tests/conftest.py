@@ -3,9 +3,21 @@ import os
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import csv
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
+
+
+def progress_rows(path) -> list[dict]:
+    """progress.csv of a run directory (or the file itself) as dicts, without the timing
+    columns (wall_s, eval_s): what two runs that should agree must write alike."""
+    path = Path(path)
+    with open(path / "progress.csv" if path.is_dir() else path) as f:
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")}
+                for r in csv.DictReader(f)]
 
 
 class PointEnv(gym.Env):

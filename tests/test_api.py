@@ -1,7 +1,5 @@
 """The Python API's Stable-Baselines3 surface and the trainer's own state (issue 12)."""
 
-import csv
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +7,8 @@ import pytest
 from dsact import DSACT, Policy, load_policy
 from dsact.config import ConfigError, build_config
 from dsact.train import make_trainer
+
+from conftest import progress_rows
 
 
 def _model(tmp_path, tiny_hparams, **kw):
@@ -95,11 +95,6 @@ def test_load_takes_run_settings_but_refuses_what_the_algorithm_does_not_read(tm
 
 # --- the trainer owns its state -------------------------------------------------------------
 
-def _rows(run_dir):
-    with open(run_dir / "progress.csv") as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")} for r in csv.DictReader(f)]
-
-
 @pytest.mark.parametrize("algo", ["dsac-t", "ppo"])
 def test_state_dict_round_trip_continues_exactly(tmp_path, tiny_hparams, algo):
     hp = dict(tiny_hparams, eval_every=5)
@@ -121,8 +116,8 @@ def test_state_dict_round_trip_continues_exactly(tmp_path, tiny_hparams, algo):
     b.run(20)
     a.close()
     b.close()
-    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
-    assert len(_rows(tmp_path / "a")) == 4
+    assert progress_rows(tmp_path / "a") == progress_rows(tmp_path / "b")
+    assert len(progress_rows(tmp_path / "a")) == 4
 
 
 def test_updates_per_iteration_above_one_in_the_trainer(tmp_path, tiny_hparams):
@@ -139,7 +134,7 @@ def test_updates_per_iteration_above_one_in_the_trainer(tmp_path, tiny_hparams):
     # 10 iterations x 3 updates; the actor every second update (policy delay 2)
     assert (int(t.state.step), int(t.state.actor_steps)) == (30, 15)
     assert all(np.isfinite(r["actor_loss"]) and np.isfinite(r["critic_loss"]) for r in t.history)
-    assert _rows(tmp_path / "a") == _rows(run("b").run_dir)  # deterministic
+    assert progress_rows(tmp_path / "a") == progress_rows(run("b").run_dir)  # deterministic
     first = make_trainer(build_config(env_id="dsact-test/Point-v0", iterations=5, seed=2,
                                       updates_per_iteration=3, checkpoint_every=5,
                                       **{**tiny_hparams, "eval_every": 5}), tmp_path / "c")
@@ -148,7 +143,7 @@ def test_updates_per_iteration_above_one_in_the_trainer(tmp_path, tiny_hparams):
     resumed = type(first).resume(tmp_path / "c", 10)
     resumed.run(10)
     resumed.close()
-    assert _rows(tmp_path / "a") == _rows(tmp_path / "c")  # exact resume with k = 3
+    assert progress_rows(tmp_path / "a") == progress_rows(tmp_path / "c")  # exact resume with k = 3
 
 
 def test_device_acting_in_the_trainer(tmp_path, tiny_hparams):
@@ -162,6 +157,6 @@ def test_device_acting_in_the_trainer(tmp_path, tiny_hparams):
 
     dev, dev2, host = run("dev", False), run("dev2", False), run("host", True)
     assert dev.act_calls == 10 * 20 and host.act_calls == 0  # one jitted call per env step
-    assert _rows(tmp_path / "dev") == _rows(tmp_path / "dev2")  # deterministic
+    assert progress_rows(tmp_path / "dev") == progress_rows(tmp_path / "dev2")  # deterministic
     assert dev.env_steps == host.env_steps == 200 + 10 * 20
-    assert _rows(tmp_path / "dev") != _rows(tmp_path / "host")  # different noise, as documented
+    assert progress_rows(tmp_path / "dev") != progress_rows(tmp_path / "host")  # different noise, as documented

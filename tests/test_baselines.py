@@ -18,6 +18,8 @@ from dsact.api import load_policy
 from dsact.config import build_config
 from dsact.train import Trainer, make_trainer
 
+from conftest import progress_rows
+
 OBS, ACT, B = 4, 2, 16
 LOW, HIGH = np.array([-1.0, 0.0]), np.array([1.0, 3.0])  # asymmetric bounds
 
@@ -263,9 +265,7 @@ def test_on_policy_resume_equals_straight_through(tmp_path, tiny_hparams):
     resumed = Trainer.resume(tmp_path / "b", 20)
     resumed.run(20)
     resumed.close()
-    read = lambda p: [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")}
-                      for r in csv.DictReader(open(p / "progress.csv"))]
-    assert read(tmp_path / "a") == read(tmp_path / "b")
+    assert progress_rows(tmp_path / "a") == progress_rows(tmp_path / "b")
 
 
 class _ZeroNoise:

@@ -1,6 +1,5 @@
 """Checkpoints: exact resume, crash in the middle of a write, unsafe or damaged files."""
 
-import csv
 import os
 import pickle
 import subprocess
@@ -15,13 +14,10 @@ from dsact.config import build_config
 from dsact.serialization import FileFormatError, load_arrays
 from dsact.train import Trainer
 
+from conftest import progress_rows
+
 HP = dict(env_id="Pendulum-v1", seed=5, hidden_sizes=[32, 32], batch_size=32, warmup=200,
           eval_every=10, eval_episodes=2, checkpoint_every=10, progress=False, tensorboard=False)
-
-
-def _rows(path):
-    with open(path) as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")} for r in csv.DictReader(f)]
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +26,7 @@ def straight(tmp_path_factory):
     t = Trainer(build_config(iterations=30, **HP), run)
     t.run(30)
     t.close()
-    return _rows(run / "progress.csv")
+    return progress_rows(run / "progress.csv")
 
 
 def test_stop_and_resume_equals_straight_through(tmp_path, straight):
@@ -43,7 +39,7 @@ def test_stop_and_resume_equals_straight_through(tmp_path, straight):
     assert resumed.iteration == 10
     resumed.run(30)
     resumed.close()
-    rows = _rows(run / "progress.csv")
+    rows = progress_rows(run / "progress.csv")
     assert len(rows) == 3 and rows == straight
     assert len(list_checkpoints(run)) == 2  # keep_checkpoints=2: 20 and 30
 
@@ -66,7 +62,7 @@ def test_kill_during_checkpoint_write_then_resume(tmp_path, straight):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "iteration 10" in p.stdout
-    assert _rows(run / "progress.csv") == straight
+    assert progress_rows(run / "progress.csv") == straight
 
 
 def test_damaged_and_foreign_files_give_clear_errors(tmp_path):

@@ -1,8 +1,6 @@
 """Image observations: the conv encoder, the frame-once replay buffer, CarRacing's actions,
 EnvPool's backend, and the whole pixel training path on a small rendered task."""
 
-import csv
-
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -22,7 +20,7 @@ from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from dsact.sampling import VectorSampler
 from dsact.train import Trainer
 
-from conftest import PixelPointEnv
+from conftest import PixelPointEnv, progress_rows
 
 PAPER_CHANNELS = (8, 16, 32, 64, 128, 256)
 TINY_CHANNELS = (2, 2, 4, 4, 4, 8)
@@ -339,12 +337,6 @@ PIXEL_HP = dict(env_id="dsact-test/PixelPointTerminating-v0", hidden_sizes=(16,)
                 tensorboard=False, seed=2)
 
 
-def _rows(path):
-    with open(path) as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")}
-                for r in csv.DictReader(f)]
-
-
 @pytest.mark.parametrize("algo", ["dsac-t", "td3"])
 def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, capsys):
     straight = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "a")
@@ -361,7 +353,7 @@ def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, cap
     obs = np.stack([PixelPointEnv.render_state(x, 3) for x in (-1.0, 0.0, 1.5)])
     want = resumed.predict(obs)
     resumed.close()
-    assert _rows(tmp_path / "b" / "progress.csv") == _rows(tmp_path / "a" / "progress.csv")
+    assert progress_rows(tmp_path / "b" / "progress.csv") == progress_rows(tmp_path / "a" / "progress.csv")
     policy, meta = load_policy(tmp_path / "b" / "policy_final.msgpack")
     assert meta["env"]["obs_shape"] == list(IMG)
     np.testing.assert_allclose(policy(obs), want, atol=1e-6)

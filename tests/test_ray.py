@@ -4,8 +4,6 @@ sampler replaced, errors from the samplers raised in the driver, checkpoints and
 Marked ``ray`` (a local Ray with 2 CPUs starts once for the module, ~10 s): ``pytest -m "not
 ray"`` leaves them out. The config checks at the end need no Ray."""
 
-import csv
-
 import jax
 import numpy as np
 import pytest
@@ -14,13 +12,10 @@ from dsact.checkpoint import list_checkpoints
 from dsact.config import ConfigError, build_config
 from dsact.train import Trainer, TrainingDivergedError
 
+from conftest import progress_rows
+
 HP = dict(env_id="Pendulum-v1", seed=3, hidden_sizes=[32, 32], batch_size=32, warmup=200,
           eval_every=10, eval_episodes=2, checkpoint_every=0, progress=False, tensorboard=False)
-
-
-def _rows(path):
-    with open(path) as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")} for r in csv.DictReader(f)]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +32,7 @@ def _train(run, iterations=30, callback=None, **kw):
         t.run(iterations, callback=callback)
     finally:
         t.close()
-    return t, _rows(run / "progress.csv")
+    return t, progress_rows(run / "progress.csv")
 
 
 @pytest.mark.ray
@@ -74,7 +69,7 @@ def test_a_killed_sampler_is_replaced_and_the_run_goes_on(tmp_path, local_ray, c
     finally:
         trainer.close()
     assert pids and new_pid != pids[0]
-    rows = _rows(tmp_path / "run" / "progress.csv")
+    rows = progress_rows(tmp_path / "run" / "progress.csv")
     assert [int(r["iteration"]) for r in rows] == [10, 20, 30]
     assert int(rows[-1]["env_steps"]) == 200 + 30 * 20  # the lost steps were collected again
     assert "Ray sampler 1 died" in capsys.readouterr().err
@@ -109,7 +104,7 @@ def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
         resumed.run(30)
     finally:
         resumed.close()
-    assert _rows(run / "progress.csv") == straight
+    assert progress_rows(run / "progress.csv") == straight
 
 
 @pytest.mark.parametrize("kw, match", [

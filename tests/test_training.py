@@ -1,13 +1,13 @@
 """End to end: sampler semantics, determinism, save/load, a learning smoke test."""
 
-import csv
-
 import gymnasium as gym
 import numpy as np
 import pytest
 
 from dsact import DSACT, load_policy
 from dsact.sampling import VectorSampler
+
+from conftest import progress_rows
 
 
 def test_truncated_transition_keeps_final_obs_and_bootstraps():
@@ -55,24 +55,19 @@ def test_reward_scale_applies_to_storage_not_to_logged_returns():
     assert s2.pop_episode_returns()[0] == pytest.approx(float(a["reward"].sum()), rel=1e-5)
 
 
-def _read(path):
-    with open(path) as f:
-        return [{k: v for k, v in r.items() if k not in ("wall_s", "eval_s")} for r in csv.DictReader(f)]
-
-
 def test_same_seed_gives_identical_progress(tmp_path, tiny_hparams):
     rows = []
     for i in range(2):
         m = DSACT("Pendulum-v1", seed=3, run_dir=tmp_path / f"r{i}", **tiny_hparams)
         m.learn(iterations=30)
         m.close()
-        rows.append(_read(tmp_path / f"r{i}" / "progress.csv"))
+        rows.append(progress_rows(tmp_path / f"r{i}" / "progress.csv"))
     assert len(rows[0]) == 3
     assert rows[0] == rows[1]
     other = DSACT("Pendulum-v1", seed=4, run_dir=tmp_path / "r2", **tiny_hparams)
     other.learn(iterations=30)
     other.close()
-    assert _read(tmp_path / "r2" / "progress.csv") != rows[0]
+    assert progress_rows(tmp_path / "r2" / "progress.csv") != rows[0]
 
 
 def test_run_directory_contents(tmp_path, tiny_hparams):
