@@ -1,19 +1,23 @@
-"""dsact DSAC-T (both protocol presets) against Stable-Baselines3 SAC with its defaults.
+"""dsact DSAC-T (each protocol preset) against Stable-Baselines3 SAC with its defaults, over seeds.
 
     pip install -e '.[bench]'          # stable-baselines3 (and torch): benchmarks only
-    python benchmarks/vs_sb3.py --env Pendulum-v1 --minutes 5 --eval-every-steps 2000
-    python benchmarks/vs_sb3.py --env HalfCheetah-v5 --minutes 15 --eval-every-steps 10000
+    python benchmarks/vs_sb3.py --env Pendulum-v1 --minutes 3 --eval-every-steps 1000 \
+        --seeds 1 2 3 --target -200 --runs dsact-sample-efficient sb3-sac
 
-Runs one process at a time (never side by side, so each has the whole machine), in this
-order: dsact ``paper`` preset, dsact ``sample-efficient`` preset, SB3 SAC. Each run trains
-until its *training* wall clock (evaluation time excluded, for all three alike) exceeds the
-budget. Every ``--eval-every-steps`` environment steps each is evaluated the same way: 10
-deterministic episodes on the same start states (dsact's Evaluator, seeds seed+1000003+k).
+Runs one process at a time (never side by side, so each has the whole machine), seed by seed.
+Each run trains until its *training* wall clock (evaluation time excluded, for all alike)
+exceeds the budget. Every ``--eval-every-steps`` environment steps, from the first, each run is
+evaluated the same way: 10 deterministic episodes from the start states of evaluation index
+``env_steps`` (dsact's Evaluator, seed + 1000003). A dsact run collects its uniform-random
+warm-up first; the evaluation points inside the warm-up are played by the initial policy
+(which is the policy at those env steps: nothing is learned before the warm-up ends) and are
+given the warm-up's wall time pro rata. The random policy's return on the same start states
+(the first five evaluations) is stored too, as the baseline of the area under the curve.
 
-Writes ``OUT/vs_sb3_<env>.csv`` (one row per evaluation: run, env_steps, train_wall_s,
-eval_return_mean, eval_return_std) and ``OUT/vs_sb3_<env>.png`` (return against env steps
-and against training seconds), and prints, for each run, the best evaluation return reached
-by equal env steps and by equal wall time, and its ratio to SB3's.
+Writes ``OUT/vs_sb3_<env>.csv`` (one row per evaluation: run, seed, env_steps,
+train_wall_s, eval_return_mean, eval_return_std; after every run, so an interrupted benchmark
+keeps what it measured), ``.png`` (mean over seeds with the min-max band, against env steps and
+against training seconds) and ``.md`` (the table of :func:`summarise`).
 """
 
 from __future__ import annotations
@@ -21,14 +25,22 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-RUNS = ("dsact-paper", "dsact-sample-efficient", "sb3-sac")
+import numpy as np
+
+from dsact.config import PROTOCOL_PRESETS
+
+SB3 = "sb3-sac"
+RANDOM = "random-policy"
+RUNS = tuple(f"dsact-{p}" for p in PROTOCOL_PRESETS) + (SB3,)
 EVAL_EPISODES = 10
+FIELDS = ("run", "seed", "env_steps", "train_wall_s", "eval_return_mean", "eval_return_std")
 
 
 def _evaluator(env_id: str, seed: int):
@@ -36,6 +48,11 @@ def _evaluator(env_id: str, seed: int):
     from dsact.evaluate import Evaluator
     return Evaluator([lambda: make_env(env_id) for _ in range(EVAL_EPISODES)], EVAL_EPISODES,
                      seed + 1_000_003, env_id)
+
+
+def _row(env_steps: int, wall: float, returns) -> dict:
+    return {"env_steps": int(env_steps), "train_wall_s": round(wall, 2),
+            "eval_return_mean": float(np.mean(returns)), "eval_return_std": float(np.std(returns))}
 
 
 def _parse_sets(pairs: list[str]) -> dict:
@@ -55,25 +72,36 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
     from dsact.config import build_config
     from dsact.train import Trainer
 
-    spi = 20 if protocol == "paper" else 1
+    spi = PROTOCOL_PRESETS[protocol]["samples_per_iteration"]
     if every % spi:
-        raise SystemExit(f"--eval-every-steps must be a multiple of {spi}")
+        raise SystemExit(f"--eval-every-steps must be a multiple of {spi} for dsact-{protocol}")
+    # The trainer's own evaluation is off (eval_every beyond any budget): this script evaluates
+    # every run itself, on the same start states at the same env steps.
     cfg = build_config(env_id=env_id, protocol=protocol, seed=seed, iterations=10**9,
-                       eval_every=every // spi, eval_episodes=EVAL_EPISODES, progress=False,
-                       tensorboard=False, checkpoint_every=0, **(overrides or {}))
-    trainer = Trainer(cfg, out / f"run-{protocol}", mode="overwrite")  # a rerun replaces it
+                       eval_every=10**9, progress=False, tensorboard=False, checkpoint_every=0,
+                       **(overrides or {}))
+    trainer = Trainer(cfg, out / f"run-{protocol}-s{seed}", mode="overwrite")  # reruns replace
+    evaluator, rows, eval_s = _evaluator(env_id, seed), [], 0.0
+
+    def evaluate(env_steps: int, train_wall: float) -> None:
+        nonlocal eval_s
+        t = time.perf_counter()
+        rows.append(_row(env_steps, train_wall, evaluator.run(trainer.predict, index=env_steps)))
+        eval_s += time.perf_counter() - t
+        print(f"  dsact-{protocol} s{seed}: {env_steps} steps, {train_wall:.0f} s,"
+              f" return {rows[-1]['eval_return_mean']:.1f}", flush=True)
+
     start = time.perf_counter()
-    rows = []
+    trainer.warmup()
+    warm_s, warm_steps = time.perf_counter() - start, trainer.env_steps
+    for k in range(every, warm_steps + 1, every):  # the initial policy acts until the first update
+        evaluate(k, warm_s * k / warm_steps)
 
     def callback(info):
-        if "eval_return_mean" in info:
-            rows.append({"env_steps": info["env_steps"],
-                         "train_wall_s": round(info["wall_s"] - info["eval_s"], 2),
-                         "eval_return_mean": info["eval_return_mean"],
-                         "eval_return_std": info["eval_return_std"]})
-            print(f"  {protocol}: {info['env_steps']} steps, {rows[-1]['train_wall_s']:.0f} s,"
-                  f" return {info['eval_return_mean']:.1f}", flush=True)
-        return time.perf_counter() - start - trainer.eval_s < budget_s
+        wall = time.perf_counter() - start - eval_s
+        if info["env_steps"] % every == 0:
+            evaluate(info["env_steps"], wall)
+        return wall < budget_s
 
     trainer.run(10**9, callback)
     trainer.close()
@@ -96,90 +124,233 @@ def run_sb3(env_id: str, seed: int, budget_s: float, every: int):
         def _on_step(self):
             if self.num_timesteps % every == 0:
                 t = time.perf_counter()
-                train_wall = t - self.start - self.eval_s
-                returns = evaluator.run(lambda obs: model.predict(obs, deterministic=True)[0])
+                returns = evaluator.run(lambda obs: model.predict(obs, deterministic=True)[0],
+                                        index=self.num_timesteps)
+                rows.append(_row(self.num_timesteps, t - self.start - self.eval_s, returns))
                 self.eval_s += time.perf_counter() - t
-                rows.append({"env_steps": self.num_timesteps, "train_wall_s": round(train_wall, 2),
-                             "eval_return_mean": float(returns.mean()),
-                             "eval_return_std": float(returns.std())})
-                print(f"  sb3-sac: {self.num_timesteps} steps, {rows[-1]['train_wall_s']:.0f} s,"
-                      f" return {returns.mean():.1f}", flush=True)
+                print(f"  {SB3} s{seed}: {self.num_timesteps} steps,"
+                      f" {rows[-1]['train_wall_s']:.0f} s, return {returns.mean():.1f}", flush=True)
             return time.perf_counter() - self.start - self.eval_s < budget_s
 
     model.learn(total_timesteps=10**9, callback=Budget())
     return rows
 
 
+def random_policy_rows(env_id: str, seed: int, every: int) -> list[dict]:
+    """The uniform-random policy on the start states of the first five evaluations."""
+    from dsact.envs import make_env
+    space = make_env(env_id).action_space
+    rng, evaluator = np.random.default_rng(seed), _evaluator(env_id, seed)
+    act = lambda obs: rng.uniform(space.low, space.high, (len(obs), *space.shape))  # noqa: E731
+    returns = np.concatenate([evaluator.run(act, index=k * every) for k in range(1, 6)])
+    return [{"run": RANDOM, "seed": seed, **_row(0, 0.0, returns)}]
+
+
 def _one(args) -> None:
     """Child process: one run, rows as JSON on the last line of stdout."""
-    out = Path(args.out)
-    if args.one == "sb3-sac":
-        rows = run_sb3(args.env, args.seed, args.minutes * 60, args.eval_every_steps)
+    budget = args.minutes * 60
+    if args.one == SB3:
+        rows = run_sb3(args.env, args.seed, budget, args.eval_every_steps)
     else:
-        protocol = args.one.removeprefix("dsact-")
-        rows = run_dsact(args.env, protocol, args.seed, args.minutes * 60,
-                         args.eval_every_steps, out / f"vs_sb3_{args.env}", _parse_sets(args.set))
+        rows = run_dsact(args.env, args.one.removeprefix("dsact-"), args.seed, budget,
+                         args.eval_every_steps, Path(args.out) / f"vs_sb3_{args.env}",
+                         _parse_sets(args.set))
     print("ROWS " + json.dumps(rows), flush=True)
 
 
-def _best_by(rows, key, limit):
-    vals = [r["eval_return_mean"] for r in rows if r[key] <= limit]
-    return max(vals) if vals else float("nan")
+# --- the summary -------------------------------------------------------------------------------
+
+def by_run(rows: list[dict]) -> dict[str, dict[int, list[dict]]]:
+    """rows -> {run: {seed: rows in env-step order}}, runs in the order of RUNS."""
+    out: dict[str, dict[int, list[dict]]] = {}
+    order = {name: i for i, name in enumerate((RANDOM,) + RUNS)}
+    for r in sorted(rows, key=lambda r: order.get(r["run"], len(order))):
+        out.setdefault(r["run"], {}).setdefault(int(r["seed"]), []).append(r)
+    for seeds in out.values():
+        for s in seeds.values():
+            s.sort(key=lambda r: r["env_steps"])
+    return out
 
 
-def _first_reaching(rows, target):
-    for r in rows:
-        if r["eval_return_mean"] >= target:
-            return r
-    return None
+def first_reaching(rows: list[dict], target: float) -> dict | None:
+    return next((r for r in rows if r["eval_return_mean"] >= target), None)
 
 
-def summarise(all_rows: dict[str, list[dict]], target: float | None) -> list[str]:
-    """Best return by equal env steps and by equal wall time (the smallest budget any run
-    reached), and the env steps and seconds each needed to reach ``target``, with SB3's
-    over dsact's as the speed-up (> 1: dsact is faster)."""
-    steps = min(max(r["env_steps"] for r in rows) for rows in all_rows.values())
-    wall = min(max(r["train_wall_s"] for r in rows) for rows in all_rows.values())
-    ref = _first_reaching(all_rows.get("sb3-sac", []), target) if target is not None else None
+def at_wall(rows: list[dict], t: float) -> float | None:
+    """The return of the newest evaluation done by training second ``t`` (None before any)."""
+    done = [r["eval_return_mean"] for r in rows if r["train_wall_s"] <= t]
+    return done[-1] if done else None
+
+
+def area_above(rows: list[dict], base: float, upto: int) -> float:
+    """Area between the curve and ``base`` against env steps, up to ``upto`` (trapezoids
+    from the first evaluation; every run is evaluated at the same env steps)."""
+    pts = [(r["env_steps"], r["eval_return_mean"] - base) for r in rows if r["env_steps"] <= upto]
+    return float(sum((x1 - x0) * (y0 + y1) / 2 for (x0, y0), (x1, y1) in zip(pts, pts[1:])))
+
+
+def _spread(values: list[float], fmt: str = "{:.2f}") -> str:
+    """mean [min, max] over seeds (one value: itself)."""
+    if not values:
+        return "--"
+    mean = fmt.format(float(np.mean(values)))
+    if len(values) == 1:
+        return mean
+    return f"{mean} [{fmt.format(min(values))}, {fmt.format(max(values))}]"
+
+
+def common_limits(runs: dict[str, dict[int, list[dict]]]) -> tuple[int, float, float]:
+    """The env steps every run and seed reached, and the training-seconds window all cover."""
+    curves = [rows for name, seeds in runs.items() if name != RANDOM for rows in seeds.values()]
+    steps = min(rows[-1]["env_steps"] for rows in curves)
+    t0 = max(rows[0]["train_wall_s"] for rows in curves)
+    t1 = min(rows[-1]["train_wall_s"] for rows in curves)
+    return steps, t0, t1
+
+
+def ahead_counts(runs, name: str, upto: int, t0: float, t1: float, n_wall: int = 40):
+    """Evaluation points where ``name``'s mean over seeds is at or above SB3's: (ahead, total,
+    worst gap) at each common env-step point, and at ``n_wall`` times in [t0, t1]."""
+    mine, ref = runs[name], runs[SB3]
+    seeds = sorted(set(mine) & set(ref))
+
+    def count(get, points):
+        gaps = []
+        for p in points:
+            a = [get(mine[s], p) for s in seeds]
+            b = [get(ref[s], p) for s in seeds]
+            if None not in a and None not in b:
+                gaps.append(float(np.mean(a) - np.mean(b)))
+        return sum(g >= 0 for g in gaps), len(gaps), min(gaps) if gaps else math.nan
+
+    def at_step(rows, k):
+        return next((r["eval_return_mean"] for r in rows if r["env_steps"] == k), None)
+
+    steps = sorted({r["env_steps"] for s in seeds for r in ref[s] if r["env_steps"] <= upto})
+    return (count(at_step, steps),
+            count(at_wall, np.linspace(t0, t1, n_wall) if t1 > t0 else []))
+
+
+def summarise(rows: list[dict], target: float | None) -> list[str]:
+    """One line per run, each figure the mean over seeds with [min, max]: the return at the
+    env steps all runs reached and at the training seconds all reached, env steps and seconds
+    to ``target``; against SB3 on the same seed: its env steps and seconds to ``target`` over
+    the run's (> 1: the run is faster), the area above the random policy against env steps
+    over SB3's (> 1: ahead), and at how many evaluation points the run's mean is at or above
+    SB3's, at equal env steps and at equal training seconds (with the worst gap)."""
+    runs = by_run(rows)
+    base = {s: r[0]["eval_return_mean"] for s, r in runs.pop(RANDOM, {}).items()}
+    if not runs:
+        return ["no runs"]
+    upto, t0, t1 = common_limits(runs)
     tgt = "--" if target is None else f"{target:g}"
-    lines = [f"| run | env steps done | best return by {steps} env steps | best return by"
-             f" {wall:.0f} s | env steps to {tgt} | seconds to {tgt} | speed-up vs SB3"
-             " (steps, seconds) |", "|---|---|---|---|---|---|---|"]
-    for name, rows in all_rows.items():
-        bs, bw = _best_by(rows, "env_steps", steps), _best_by(rows, "train_wall_s", wall)
-        hit = _first_reaching(rows, target) if target is not None else None
-        to_s = "not reached" if hit is None else f"{hit['env_steps']}"
-        to_w = "not reached" if hit is None else f"{hit['train_wall_s']:.0f}"
-        speed = "--"
-        if hit is not None and ref is not None and name != "sb3-sac":
-            speed = (f"{ref['env_steps'] / hit['env_steps']:.2f}x,"
-                     f" {ref['train_wall_s'] / max(hit['train_wall_s'], 1e-9):.2f}x")
-        lines.append(f"| {name} | {rows[-1]['env_steps']} | {bs:.1f} | {bw:.1f} | {to_s} |"
-                     f" {to_w} | {speed} |")
+    lines = [f"| run | seeds | env steps done | return at {upto} env steps | return at {t1:.0f} s"
+             f" | env steps to {tgt} | seconds to {tgt} | SB3's env steps to {tgt} / run's"
+             f" | SB3's seconds to {tgt} / run's | area above random vs SB3"
+             f" | at or above SB3 (env steps) | at or above SB3 (seconds) |",
+             "|" + "---|" * 12]
+    ref = runs.get(SB3, {})
+    for name, seeds in runs.items():
+        ordered = [seeds[s] for s in sorted(seeds)]
+        done = _spread([r[-1]["env_steps"] for r in ordered], "{:.0f}")
+        at_s = _spread([next(x["eval_return_mean"] for x in r if x["env_steps"] == upto)
+                        for r in ordered if any(x["env_steps"] == upto for x in r)], "{:.1f}")
+        at_t = _spread([v for v in (at_wall(r, t1) for r in ordered) if v is not None], "{:.1f}")
+        hits = {s: first_reaching(seeds[s], target) for s in seeds} if target is not None else {}
+        reached = {s: h for s, h in hits.items() if h is not None}
+        note = "" if len(reached) == len(seeds) else f" ({len(reached)}/{len(seeds)} reached)"
+        to_s = (_spread([h["env_steps"] for h in reached.values()], "{:.0f}") + note
+                if target is not None else "--")
+        to_t = (_spread([h["train_wall_s"] for h in reached.values()], "{:.0f}") + note
+                if target is not None else "--")
+        ratio_s = ratio_t = area = ahead_s = ahead_t = "--"
+        if name != SB3 and ref:
+            paired = [s for s in seeds if s in ref]
+            if target is not None:
+                both = [(first_reaching(ref[s], target), reached[s]) for s in paired
+                        if s in reached and first_reaching(ref[s], target) is not None]
+                ratio_s = _spread([a["env_steps"] / b["env_steps"] for a, b in both])
+                ratio_t = _spread([a["train_wall_s"] / max(b["train_wall_s"], 1e-9)
+                                   for a, b in both])
+            if all(s in base for s in paired):
+                area = _spread([area_above(seeds[s], base[s], upto)
+                                / area_above(ref[s], base[s], upto) for s in paired])
+            (a1, n1, g1), (a2, n2, g2) = ahead_counts(runs, name, upto, t0, t1)
+            ahead_s = f"{a1}/{n1} (worst {g1:+.1f})" if n1 else "--"
+            ahead_t = f"{a2}/{n2} (worst {g2:+.1f})" if n2 else "--"
+        lines.append(f"| {name} | {len(seeds)} | {done} | {at_s} | {at_t} | {to_s} | {to_t} |"
+                     f" {ratio_s} | {ratio_t} | {area} | {ahead_s} | {ahead_t} |")
+    if base:
+        lines.append("")
+        lines.append(f"Random policy (same start states): {_spread(list(base.values()), '{:.1f}')}.")
     return lines
 
 
-def plot(all_rows, env_id: str, path: Path, minutes: float) -> None:
+def plot(rows: list[dict], env_id: str, path: Path, minutes: float, target: float | None) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for name, rows in all_rows.items():
-        for ax, key in zip(axes, ("env_steps", "train_wall_s")):
-            ax.plot([r[key] for r in rows], [r["eval_return_mean"] for r in rows], label=name)
+    runs = by_run(rows)
+    base = [r[0]["eval_return_mean"] for r in runs.pop(RANDOM, {}).values()]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for name, seeds in runs.items():
+        curves = list(seeds.values())
+        steps = sorted(set.intersection(*({r["env_steps"] for r in c} for c in curves)))
+        ys = np.array([[next(r["eval_return_mean"] for r in c if r["env_steps"] == k)
+                        for k in steps] for c in curves])
+        line, = axes[0].plot(steps, ys.mean(0), label=f"{name} ({len(curves)} seeds)")
+        axes[0].fill_between(steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+        t0 = max(c[0]["train_wall_s"] for c in curves)
+        ts = np.linspace(t0, min(c[-1]["train_wall_s"] for c in curves), 200)
+        ws = np.array([[at_wall(c, t) for t in ts] for c in curves], dtype=float)
+        axes[1].plot(ts, ws.mean(0), color=line.get_color())
+        axes[1].fill_between(ts, ws.min(0), ws.max(0), color=line.get_color(), alpha=0.2)
+    for ax in axes:
+        if base:
+            ax.axhline(float(np.mean(base)), color="grey", ls="--", lw=1, label="random policy")
+        if target is not None:
+            ax.axhline(target, color="grey", ls=":", lw=1, label=f"target {target:g}")
+        ax.set_ylabel("evaluation return (10 episodes)")
+        ax.grid(alpha=0.3)
     axes[0].set_xlabel("environment steps (log scale)")
     axes[0].set_xscale("log")
     axes[1].set_xlabel("training wall-clock seconds (evaluation excluded)")
-    for ax in axes:
-        ax.set_ylabel("evaluation return (10 episodes)")
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.suptitle(f"{env_id}: dsact DSAC-T vs SB3 SAC, {minutes:g} min each, one process at a"
-                 " time, 2-core CPU")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{env_id}: dsact DSAC-T vs SB3 SAC, {minutes:g} min per run, one process at a"
+                 " time, 2-core CPU (mean over seeds, band: min to max)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The CSV's rows; files written before ``seed`` existed were single-seed runs of seed 1."""
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{"run": r["run"], "seed": int(r.get("seed") or 1),
+                 "env_steps": int(r["env_steps"]), "train_wall_s": float(r["train_wall_s"]),
+                 "eval_return_mean": float(r["eval_return_mean"]),
+                 "eval_return_std": float(r["eval_return_std"])} for r in csv.DictReader(f)]
+
+
+def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
+                  target: float | None) -> str:
+    order = {name: i for i, name in enumerate((RANDOM,) + RUNS)}
+    rows = sorted(rows, key=lambda r: (order.get(r["run"], len(order)), r["run"], r["seed"],
+                                       r["env_steps"]))
+    tmp = stem.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS)
+        w.writeheader()
+        w.writerows({k: r[k] for k in FIELDS} for r in rows)
+    os.replace(tmp, f"{stem}.csv")
+    text = "\n".join(summarise(rows, target))
+    Path(f"{stem}.md").write_text(text + "\n")
+    if any(r["run"] != RANDOM for r in rows):
+        plot(rows, env_id, Path(f"{stem}.png"), minutes, target)
+    return text
 
 
 def main() -> None:
@@ -187,7 +358,7 @@ def main() -> None:
     p.add_argument("--env", default="Pendulum-v1")
     p.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
     p.add_argument("--eval-every-steps", type=int, default=2000)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--out", default="docs/benchmarks")
     p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     p.add_argument("--target", type=float, default=None,
@@ -196,15 +367,16 @@ def main() -> None:
                    help="re-read OUT/vs_sb3_<env>.csv and rewrite the table and figure")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="dsact config overrides for the dsact runs (e.g. warmup=1000)")
-    p.add_argument("--merge", action="store_true",
-                   help="keep the rows of runs not in --runs from the existing CSV")
+    p.add_argument("--fresh", action="store_true",
+                   help="start a new CSV (default: keep the rows of the runs and seeds not rerun)")
     p.add_argument("--one", choices=RUNS, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)  # the child's
     args = p.parse_args()
     if args.minutes <= 0 or args.eval_every_steps < 20:
         p.error("--minutes must be positive and --eval-every-steps at least 20")
     if args.one:
         return _one(args)
-    if "sb3-sac" in args.runs:
+    if SB3 in args.runs and not args.summarise_only:
         try:
             import stable_baselines3  # noqa: F401
         except ImportError:
@@ -212,23 +384,16 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"vs_sb3_{args.env}"
-    all_rows = {}
-    if args.summarise_only or args.merge:
-        with open(f"{stem}.csv", newline="") as f:
-            for r in csv.DictReader(f):
-                all_rows.setdefault(r["run"], []).append(
-                    {"env_steps": int(r["env_steps"]), "train_wall_s": float(r["train_wall_s"]),
-                     "eval_return_mean": float(r["eval_return_mean"]),
-                     "eval_return_std": float(r["eval_return_std"])})
-        if args.summarise_only:
-            args.runs = []
-        for name in args.runs:
-            all_rows.pop(name, None)
-    for name in args.runs:
-        print(f"{name} on {args.env}, {args.minutes:g} min", flush=True)
+    rows = [] if args.fresh else read_rows(Path(f"{stem}.csv"))
+    todo = [] if args.summarise_only else [(s, n) for s in args.seeds for n in args.runs]
+    for seed in sorted({s for s, _ in todo}):
+        if not any(r["run"] == RANDOM and r["seed"] == seed for r in rows):
+            rows += random_policy_rows(args.env, seed, args.eval_every_steps)
+    for seed, name in todo:
+        print(f"{name} seed {seed} on {args.env}, {args.minutes:g} min", flush=True)
         cmd = [sys.executable, __file__, "--one", name, "--env", args.env, "--minutes",
                str(args.minutes), "--eval-every-steps", str(args.eval_every_steps),
-               "--seed", str(args.seed), "--out", str(out), "--set", *args.set]
+               "--seed", str(seed), "--out", str(out), "--set", *args.set]
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "MPLBACKEND": "Agg"})
         lines = proc.stdout.splitlines()
@@ -236,21 +401,12 @@ def main() -> None:
             if not line.startswith("ROWS "):
                 print(line)
         if proc.returncode != 0 or not lines or not lines[-1].startswith("ROWS "):
-            raise SystemExit(f"{name} failed (exit {proc.returncode})")
-        all_rows[name] = json.loads(lines[-1][5:])
-    all_rows = {k: all_rows[k] for k in RUNS if k in all_rows}
-    with open(f"{stem}.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, ["run", "env_steps", "train_wall_s", "eval_return_mean",
-                               "eval_return_std"])
-        w.writeheader()
-        for name, rows in all_rows.items():
-            for r in rows:
-                w.writerow({"run": name, **r})
-    plot(all_rows, args.env, Path(f"{stem}.png"), args.minutes)
-    summary = summarise(all_rows, args.target)
-    text = "\n".join(summary)
-    Path(f"{stem}.md").write_text(text + "\n")
-    print(text)
+            raise SystemExit(f"{name} seed {seed} failed (exit {proc.returncode}); the rows"
+                             f" measured before it are in {stem}.csv")
+        rows = [r for r in rows if (r["run"], r["seed"]) != (name, seed)]
+        rows += [{"run": name, "seed": seed, **r} for r in json.loads(lines[-1][5:])]
+        write_outputs(rows, stem, args.env, args.minutes, args.target)
+    print(write_outputs(rows, stem, args.env, args.minutes, args.target))
     print(f"wrote {stem}.csv, {stem}.png, {stem}.md")
 
 

@@ -37,10 +37,20 @@ def test_paper_defaults_and_per_task_gamma():
 
 
 def test_protocol_presets():
-    se = build_config(protocol="sample-efficient").run
-    assert (se.samples_per_iteration, se.updates_per_iteration, se.warmup) == (1, 1, 5000)
-    p = build_config(protocol="paper").run
-    assert (p.samples_per_iteration, p.updates_per_iteration, p.warmup) == (20, 1, 10_000)
+    se = build_config(protocol="sample-efficient")
+    assert (se.run.samples_per_iteration, se.run.updates_per_iteration, se.run.warmup) == (1, 1, 1000)
+    assert (se.algo.critic_lr, se.algo.actor_lr, se.algo.alpha_lr, se.algo.policy_delay) == (
+        3e-4, 3e-4, 3e-4, 1)
+    # the rest of DSAC-T is the paper's: the three refinements and their constants
+    assert dataclasses.replace(se.algo, critic_lr=1e-4, actor_lr=1e-4, policy_delay=2) == \
+        build_config().algo
+    p = build_config(protocol="paper")
+    assert (p.run.samples_per_iteration, p.run.updates_per_iteration, p.run.warmup) == (20, 1, 10_000)
+    assert (p.algo.critic_lr, p.algo.actor_lr, p.algo.policy_delay) == (1e-4, 1e-4, 2)
+    # the algorithm's own preset wins (TD3's delayed actor); explicit settings win over both
+    assert build_config(algo="td3", protocol="sample-efficient").algo.policy_delay == 2
+    assert build_config(algo="sac", protocol="sample-efficient").algo.policy_delay == 1
+    assert build_config(protocol="sample-efficient", warmup=5000, critic_lr=1e-3).algo.critic_lr == 1e-3
 
 
 @pytest.mark.parametrize("kw,msg", [

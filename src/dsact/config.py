@@ -34,13 +34,18 @@ class ConfigError(ValueError):
     """A configuration value that cannot be used; the message says what to do instead."""
 
 
-#: Training protocols of the off-policy algorithms. ``paper`` is the authors' protocol: 20
-#: environment steps and one update per iteration after 10,000 uniform-random samples.
-#: ``sample-efficient`` is the usual SAC protocol (update-to-data ratio 1) with a 5,000-sample
-#: warm-up, as CleanRL and most MuJoCo SAC set-ups use.
+#: Training protocols of the off-policy algorithms: values they set on the run and on the
+#: algorithm's config (where it has the field). ``paper`` is the authors' protocol: 20
+#: environment steps and one update per iteration after 10,000 uniform-random samples, the
+#: paper's learning rates and policy delay. ``sample-efficient`` learns from few env steps: one
+#: update per env step after a 1,000-step warm-up, learning rates 3e-4, the actor and
+#: temperature updated with every critic update; one setting for every task, chosen by
+#: measurement (docs/benchmarks/README.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
+#: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000),
-    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=5_000),
+    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=1_000,
+                             critic_lr=3e-4, actor_lr=3e-4, policy_delay=1),
 }
 
 CRITIC_LOSSES = ("paper", "official", "official-2025")
@@ -71,7 +76,7 @@ class RunConfig:
     algo: str = "dsac-t"
     """algorithm (see the list above)"""
     protocol: str = "paper"
-    """off-policy sampling preset: paper (20 env steps and 1 update per iteration, warm-up 10000) or sample-efficient (1 and 1, warm-up 5000)"""
+    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates) or sample-efficient (1 and 1, warm-up 1000, learning rates 3e-4, policy delay 1)"""
     seed: int = 0
     """random seed, 0 to 2**32 - 1 (networks, exploration, minibatches, env resets)"""
     iterations: int = 1_500_000

@@ -1,0 +1,101 @@
+"""benchmarks/vs_sb3.py: the multi-seed summary's figures, and a real (tiny) run that writes
+the CSV, the figure and the table. SB3 itself is not needed: its rows here are synthetic."""
+
+import csv
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "vs_sb3.py"
+
+
+@pytest.fixture(scope="module")
+def vs():
+    spec = importlib.util.spec_from_file_location("vs_sb3", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _curve(run, seed, returns, walls, every=100):
+    return [{"run": run, "seed": seed, "env_steps": every * (i + 1), "train_wall_s": w,
+             "eval_return_mean": r, "eval_return_std": 0.0}
+            for i, (r, w) in enumerate(zip(returns, walls))]
+
+
+def _rows(vs):
+    rows = []
+    for seed in (1, 2):
+        rows.append({"run": vs.RANDOM, "seed": seed, "env_steps": 0, "train_wall_s": 0.0,
+                     "eval_return_mean": -100.0, "eval_return_std": 0.0})
+        rows += _curve(vs.SB3, seed, [-50, 0, 50], [1, 2, 3])
+        rows += _curve("dsact-sample-efficient", seed, [0, 50, 100 + 10 * seed], [2, 4, 6])
+    return rows
+
+
+def test_area_threshold_and_ahead_counts(vs):
+    runs = vs.by_run(_rows(vs))
+    sb3 = runs[vs.SB3][1]
+    assert vs.area_above(sb3, -100.0, 300) == 100 * 150 / 2 + 100 * 250 / 2
+    assert vs.first_reaching(sb3, 0.0)["env_steps"] == 200
+    assert vs.at_wall(sb3, 0.5) is None and vs.at_wall(sb3, 2.5) == 0
+    assert vs.common_limits(runs) == (300, 2, 3)
+    (a1, n1, g1), (a2, n2, g2) = vs.ahead_counts(runs, "dsact-sample-efficient", 300, 2, 3)
+    assert (a1, n1, g1) == (3, 3, 50.0)
+    # on [2 s, 3 s] both sit at 0 until SB3's third evaluation (50) lands at 3 s
+    assert (a2, n2, g2) == (39, 40, -50.0)
+    assert vs._spread([1.0, 3.0]) == "2.00 [1.00, 3.00]" and vs._spread([]) == "--"
+
+
+def test_summary_table(vs):
+    lines = vs.summarise(_rows(vs), target=0.0)
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    row = dict(zip(head, (c.strip() for c in lines[2].strip("|").split("|"))))
+    assert row["run"] == "dsact-sample-efficient" and row["seeds"] == "2"
+    assert row["return at 300 env steps"] == "115.0 [110.0, 120.0]"
+    assert row["env steps to 0"] == "100 [100, 100]"
+    assert row["SB3's env steps to 0 / run's"] == "2.00 [2.00, 2.00]"
+    assert row["SB3's seconds to 0 / run's"] == "1.00 [1.00, 1.00]"
+    # areas above -100 up to 300 steps: dsact 12500 + (150 + 210|220) * 50, SB3 20000
+    assert row["area above random vs SB3"] == "1.54 [1.52, 1.55]"
+    assert row["at or above SB3 (env steps)"] == "3/3 (worst +50.0)"
+    sb3 = dict(zip(head, (c.strip() for c in lines[3].strip("|").split("|"))))
+    assert sb3["run"] == vs.SB3 and sb3["area above random vs SB3"] == "--"
+    assert lines[-1] == "Random policy (same start states): -100.0 [-100.0, -100.0]."
+
+
+def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
+    path = tmp_path / "old.csv"
+    path.write_text("run,env_steps,train_wall_s,eval_return_mean,eval_return_std\n"
+                    "sb3-sac,2000,10.5,-900.0,12.0\n")
+    assert vs.read_rows(path) == [{"run": "sb3-sac", "seed": 1, "env_steps": 2000,
+                                   "train_wall_s": 10.5, "eval_return_mean": -900.0,
+                                   "eval_return_std": 12.0}]
+
+
+def test_a_real_run_writes_csv_figure_and_table(tmp_path):
+    cmd = [sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--minutes", "0.3",
+           "--eval-every-steps", "100", "--seeds", "1", "--runs", "dsact-sample-efficient",
+           "--out", str(tmp_path), "--set", "warmup=300", "batch_size=64", "hidden_sizes=[32,32]"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
+    stem = tmp_path / "vs_sb3_Pendulum-v1"
+    with open(f"{stem}.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["run"] for r in rows[:1]] == ["random-policy"]
+    mine = [r for r in rows if r["run"] == "dsact-sample-efficient"]
+    steps = [int(r["env_steps"]) for r in mine]
+    # the warm-up's evaluation points (the initial policy), then every 100 steps after it
+    assert steps[:4] == [100, 200, 300, 400] and steps == list(range(100, 100 * len(steps) + 1, 100))
+    walls = [float(r["train_wall_s"]) for r in mine]
+    assert walls == sorted(walls) and walls[-1] >= 0.3 * 60 * 0.9
+    assert Path(f"{stem}.png").stat().st_size > 10_000
+    table = Path(f"{stem}.md").read_text()
+    assert table.startswith("| run | seeds |") and "| dsact-sample-efficient | 1 |" in table
+    # --summarise-only rebuilds the same table from the CSV
+    subprocess.run([sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--summarise-only",
+                    "--out", str(tmp_path)], check=True, capture_output=True, timeout=300)
+    assert Path(f"{stem}.md").read_text() == table
