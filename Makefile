@@ -17,8 +17,8 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 setup: $(VENV)/.installed
 
 train: setup
-	$(VENV)/bin/dsact train --env Pendulum-v1 --seed 1 --iterations 8000 --eval-every 200 \
-		--out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
+	$(VENV)/bin/dsact train --env Pendulum-v1 --protocol sample-efficient --seed 1 \
+		--iterations 10000 --eval-every 500 --out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
 
 test: setup
 	$(PY) -m pytest

@@ -67,8 +67,8 @@ def _parse_sets(pairs: list[str]) -> dict:
     return out
 
 
-def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int, out: Path,
-              overrides: dict | None = None):
+def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int,
+              run_dir: Path, overrides: dict | None = None):
     from dsact.config import build_config
     from dsact.train import Trainer
 
@@ -80,7 +80,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
     cfg = build_config(env_id=env_id, protocol=protocol, seed=seed, iterations=10**9,
                        eval_every=10**9, progress=False, tensorboard=False, checkpoint_every=0,
                        **(overrides or {}))
-    trainer = Trainer(cfg, out / f"run-{protocol}-s{seed}", mode="overwrite")  # reruns replace
+    trainer = Trainer(cfg, run_dir, mode="overwrite")  # a rerun replaces it
     evaluator, rows, eval_s = _evaluator(env_id, seed), [], 0.0
 
     def evaluate(env_steps: int, train_wall: float) -> None:
@@ -152,8 +152,9 @@ def _one(args) -> None:
     if args.one == SB3:
         rows = run_sb3(args.env, args.seed, budget, args.eval_every_steps)
     else:
-        rows = run_dsact(args.env, args.one.removeprefix("dsact-"), args.seed, budget,
-                         args.eval_every_steps, Path(args.out) / f"vs_sb3_{args.env}",
+        protocol = args.one.removeprefix("dsact-")
+        rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps,
+                         Path(args.runs_dir) / f"vs_sb3_{args.env}" / f"{protocol}-s{args.seed}",
                          _parse_sets(args.set))
     print("ROWS " + json.dumps(rows), flush=True)
 
@@ -176,10 +177,15 @@ def first_reaching(rows: list[dict], target: float) -> dict | None:
     return next((r for r in rows if r["eval_return_mean"] >= target), None)
 
 
-def at_wall(rows: list[dict], t: float) -> float | None:
-    """The return of the newest evaluation done by training second ``t`` (None before any)."""
-    done = [r["eval_return_mean"] for r in rows if r["train_wall_s"] <= t]
+def row_at_wall(rows: list[dict], t: float) -> dict | None:
+    """The newest evaluation done by training second ``t`` (None before any)."""
+    done = [r for r in rows if r["train_wall_s"] <= t]
     return done[-1] if done else None
+
+
+def at_wall(rows: list[dict], t: float) -> float | None:
+    row = row_at_wall(rows, t)
+    return None if row is None else row["eval_return_mean"]
 
 
 def area_above(rows: list[dict], base: float, upto: int) -> float:
@@ -208,27 +214,38 @@ def common_limits(runs: dict[str, dict[int, list[dict]]]) -> tuple[int, float, f
     return steps, t0, t1
 
 
+def _standard_error(rows: list[dict]) -> float:
+    """Standard error of a mean over seeds of evaluation means, from the episodes' spread."""
+    return math.sqrt(np.mean([r["eval_return_std"] ** 2 for r in rows]) / EVAL_EPISODES
+                     / len(rows))
+
+
 def ahead_counts(runs, name: str, upto: int, t0: float, t1: float, n_wall: int = 40):
-    """Evaluation points where ``name``'s mean over seeds is at or above SB3's: (ahead, total,
-    worst gap) at each common env-step point, and at ``n_wall`` times in [t0, t1]."""
+    """Evaluation points where ``name``'s mean over seeds is at or above SB3's, at each common
+    env-step point and at ``n_wall`` times in [t0, t1]: each (ahead, total, worst gap,
+    behind by more than twice the standard error of the difference, the evaluation episodes'
+    own noise)."""
     mine, ref = runs[name], runs[SB3]
     seeds = sorted(set(mine) & set(ref))
 
     def count(get, points):
-        gaps = []
+        gaps, clearly = [], 0
         for p in points:
             a = [get(mine[s], p) for s in seeds]
             b = [get(ref[s], p) for s in seeds]
-            if None not in a and None not in b:
-                gaps.append(float(np.mean(a) - np.mean(b)))
-        return sum(g >= 0 for g in gaps), len(gaps), min(gaps) if gaps else math.nan
+            if None in a or None in b:
+                continue
+            gaps.append(float(np.mean([r["eval_return_mean"] for r in a])
+                              - np.mean([r["eval_return_mean"] for r in b])))
+            clearly += gaps[-1] < -2 * math.hypot(_standard_error(a), _standard_error(b))
+        return sum(g >= 0 for g in gaps), len(gaps), min(gaps) if gaps else math.nan, clearly
 
     def at_step(rows, k):
-        return next((r["eval_return_mean"] for r in rows if r["env_steps"] == k), None)
+        return next((r for r in rows if r["env_steps"] == k), None)
 
     steps = sorted({r["env_steps"] for s in seeds for r in ref[s] if r["env_steps"] <= upto})
     return (count(at_step, steps),
-            count(at_wall, np.linspace(t0, t1, n_wall) if t1 > t0 else []))
+            count(row_at_wall, np.linspace(t0, t1, n_wall) if t1 > t0 else []))
 
 
 def summarise(rows: list[dict], target: float | None) -> list[str]:
@@ -237,7 +254,9 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
     to ``target``; against SB3 on the same seed: its env steps and seconds to ``target`` over
     the run's (> 1: the run is faster), the area above the random policy against env steps
     over SB3's (> 1: ahead), and at how many evaluation points the run's mean is at or above
-    SB3's, at equal env steps and at equal training seconds (with the worst gap)."""
+    SB3's, at equal env steps and at equal training seconds (with the worst gap, and how many
+    points are behind by more than twice the standard error the evaluation episodes' spread
+    gives the difference: "beyond noise")."""
     runs = by_run(rows)
     base = {s: r[0]["eval_return_mean"] for s, r in runs.pop(RANDOM, {}).items()}
     if not runs:
@@ -275,9 +294,9 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
             if all(s in base for s in paired):
                 area = _spread([area_above(seeds[s], base[s], upto)
                                 / area_above(ref[s], base[s], upto) for s in paired])
-            (a1, n1, g1), (a2, n2, g2) = ahead_counts(runs, name, upto, t0, t1)
-            ahead_s = f"{a1}/{n1} (worst {g1:+.1f})" if n1 else "--"
-            ahead_t = f"{a2}/{n2} (worst {g2:+.1f})" if n2 else "--"
+            (a1, n1, g1, c1), (a2, n2, g2, c2) = ahead_counts(runs, name, upto, t0, t1)
+            ahead_s = f"{a1}/{n1} (worst {g1:+.1f}; {c1} beyond noise)" if n1 else "--"
+            ahead_t = f"{a2}/{n2} (worst {g2:+.1f}; {c2} beyond noise)" if n2 else "--"
         lines.append(f"| {name} | {len(seeds)} | {done} | {at_s} | {at_t} | {to_s} | {to_t} |"
                      f" {ratio_s} | {ratio_t} | {area} | {ahead_s} | {ahead_t} |")
     if base:
@@ -359,7 +378,9 @@ def main() -> None:
     p.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
     p.add_argument("--eval-every-steps", type=int, default=2000)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--out", default="docs/benchmarks")
+    p.add_argument("--out", default="docs/benchmarks", help="where the CSV, PNG and table go")
+    p.add_argument("--runs-dir", default="runs",
+                   help="where the dsact runs' directories go (RUNS_DIR/vs_sb3_<env>/<preset>-s<seed>)")
     p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     p.add_argument("--target", type=float, default=None,
                    help="a return to report env steps / seconds to (e.g. -200 for Pendulum)")
@@ -393,7 +414,8 @@ def main() -> None:
         print(f"{name} seed {seed} on {args.env}, {args.minutes:g} min", flush=True)
         cmd = [sys.executable, __file__, "--one", name, "--env", args.env, "--minutes",
                str(args.minutes), "--eval-every-steps", str(args.eval_every_steps),
-               "--seed", str(seed), "--out", str(out), "--set", *args.set]
+               "--seed", str(seed), "--out", str(out), "--runs-dir", args.runs_dir,
+               "--set", *args.set]
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True,
                               env={**os.environ, "MPLBACKEND": "Agg"})
         lines = proc.stdout.splitlines()

@@ -171,3 +171,24 @@ def test_phase_given_step_matches_the_conditional_step():
     for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     assert np.isnan(float(m2["actor_loss"])) and np.isnan(float(m1["actor_loss"]))  # t=3: off
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac"])
+@pytest.mark.parametrize("scale, follows, init, expected", [
+    (1.0, True, 0.0, 0.0),                   # scale 1: nothing changes
+    (0.01, True, 0.0, np.log(0.01)),         # alpha starts at 0.01: the scale-1 balance
+    (10.0, True, 1.0, 1.0 + np.log(10.0)),   # relative to the user's init_log_alpha
+    (0.01, False, 0.0, 0.0),                 # off: the authors' fixed start
+])
+def test_initial_alpha_follows_the_reward_scale(algo, scale, follows, init, expected):
+    from dsact.envs import env_spec
+    from dsact.train import make_algorithm
+    import gymnasium as gym
+
+    cfg = build_config(algo=algo, env_id="Pendulum-v1", reward_scale=scale, init_log_alpha=init,
+                       alpha_follows_reward_scale=follows)
+    env = gym.make("Pendulum-v1")
+    state = make_algorithm(cfg, env_spec("Pendulum-v1", env.observation_space,
+                                         env.action_space)).init(jax.random.PRNGKey(0))
+    assert float(state.log_alpha) == pytest.approx(expected, abs=1e-6)
+    assert cfg.algo.init_log_alpha == init  # the config keeps what the user gave

@@ -38,7 +38,7 @@ def test_paper_defaults_and_per_task_gamma():
 
 def test_protocol_presets():
     se = build_config(protocol="sample-efficient")
-    assert (se.run.samples_per_iteration, se.run.updates_per_iteration, se.run.warmup) == (1, 1, 1000)
+    assert (se.run.samples_per_iteration, se.run.updates_per_iteration, se.run.warmup) == (1, 1, 256)
     assert (se.algo.critic_lr, se.algo.actor_lr, se.algo.alpha_lr, se.algo.policy_delay) == (
         3e-4, 3e-4, 3e-4, 1)
     # the rest of DSAC-T is the paper's: the three refinements and their constants
@@ -166,13 +166,19 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     old = json.loads((DATA / f"config_{algo}.json").read_text())
     assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
     cfg = Config.from_dict(old)
+    # a file from before the switch describes a run whose alpha started at 1 at any scale
+    before = ({"alpha_follows_reward_scale": False}
+              if hasattr(cfg.algo, "alpha_follows_reward_scale") else {})
     fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
-                         hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}))
+                         hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}), **before)
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
     defaults = type(cfg.algo)()
     for name, value in dataclasses.asdict(cfg.algo).items():
         if name in ("encoder", "conv_channels"):  # added after session 4: their defaults
             assert value == getattr(defaults, name)
+            continue
+        if name == "alpha_follows_reward_scale":
+            assert value is False and defaults.alpha_follows_reward_scale is True
             continue
         assert old["algo"][name] == (list(value) if isinstance(value, tuple) else value)
     again = Config.from_dict(json.loads(cfg.to_json()))

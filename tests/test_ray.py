@@ -1,5 +1,6 @@
 """Ray samplers (``--sampler ray``): the same transitions as the local sampler, a killed
 sampler replaced, errors from the samplers raised in the driver, checkpoints and resume.
+The Ray evaluator (``--evaluator ray``): the local run's rows, a killed evaluator replaced.
 
 Marked ``ray`` (a local Ray with 2 CPUs starts once for the module, ~10 s): ``pytest -m "not
 ray"`` leaves them out. The config checks at the end need no Ray."""
@@ -111,21 +112,65 @@ def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
     (dict(sampler="ray", num_envs=1, num_samplers=2), "must be a positive multiple of num_samplers"),
     (dict(sampler="ray", host_acting=False), "needs --host-acting"),
     (dict(num_samplers=2), "read only with --sampler ray"),
-    (dict(ray_address="auto"), "read only with --sampler ray"),
+    (dict(ray_address="auto"), "read only with --sampler ray or --evaluator ray"),
     (dict(sampler="dask"), "sampler must be local or ray"),
+    (dict(evaluator="dask"), "evaluator must be local or ray"),
+    (dict(algo="ppo", evaluator="ray"), "evaluator"),
 ])
 def test_sampler_settings_that_cannot_work_are_refused(kw, match):
     with pytest.raises(ConfigError, match=match):
         build_config(**{**HP, **kw})
 
 
-def test_the_ray_sampler_refuses_an_env_instance(tmp_path):
+@pytest.mark.parametrize("where", ["sampler", "evaluator"])
+def test_the_ray_sampler_and_evaluator_refuse_an_env_instance(tmp_path, where):
     import gymnasium as gym
 
     with pytest.raises(ConfigError, match="cannot use an env instance"):
-        Trainer(build_config(**{**HP, "sampler": "ray"}), tmp_path / "run",
+        Trainer(build_config(**{**HP, where: "ray"}), tmp_path / "run",
                 env=gym.make("Pendulum-v1"))
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.ray
+def test_the_ray_evaluator_logs_the_local_runs_rows(tmp_path, local_ray):
+    """Training does not wait for the evaluation, and nothing else changes: every figure of
+    every row but the times (progress_rows leaves them out) is the local run's; policy_best
+    is the best row's policy."""
+    from dsact.policy import Policy
+
+    seen = []
+    _, local = _train(tmp_path / "local", iterations=40)
+    t, remote = _train(tmp_path / "remote", iterations=40, evaluator="ray",
+                       callback=lambda info: seen.append(info.get("eval_iteration")))
+    assert len(local) == 4 and remote == local
+    assert t.evaluator.restarts == 0 and len(t.evaluator) == 0
+    assert set(seen) - {None} <= {10, 20, 30, 40}  # rows reach the callback as they come back
+    best = max(local, key=lambda r: float(r["eval_return_mean"]))
+    meta = Policy.load(tmp_path / "remote" / "policy_best.msgpack").meta
+    assert meta["iteration"] == int(best["iteration"]) and meta["env_steps"] == int(best["env_steps"])
+    a = Policy.load(tmp_path / "remote" / "policy_best.msgpack")
+    b = Policy.load(tmp_path / "local" / "policy_best.msgpack")
+    obs = np.zeros((1, 3), np.float32)
+    np.testing.assert_array_equal(a(obs), b(obs))
+
+
+@pytest.mark.ray
+def test_a_killed_evaluator_is_replaced_and_its_evaluations_sent_again(tmp_path, local_ray, capsys):
+    def kill_it(info):
+        if info["iteration"] == 15:
+            local_ray.kill(trainer.evaluator.worker, no_restart=True)
+
+    _, local = _train(tmp_path / "local")
+    trainer = Trainer(build_config(iterations=30, **{**HP, "evaluator": "ray"}), tmp_path / "run")
+    try:
+        trainer.run(30, callback=kill_it)
+        assert trainer.evaluator.restarts == 1
+    finally:
+        trainer.close()
+    rows = progress_rows(tmp_path / "run" / "progress.csv")
+    assert rows == local
+    assert "the Ray evaluator died" in capsys.readouterr().err
 
 
 @pytest.mark.ray

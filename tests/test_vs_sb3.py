@@ -21,9 +21,9 @@ def vs():
     return module
 
 
-def _curve(run, seed, returns, walls, every=100):
+def _curve(run, seed, returns, walls, every=100, std=0.0):
     return [{"run": run, "seed": seed, "env_steps": every * (i + 1), "train_wall_s": w,
-             "eval_return_mean": r, "eval_return_std": 0.0}
+             "eval_return_mean": r, "eval_return_std": std}
             for i, (r, w) in enumerate(zip(returns, walls))]
 
 
@@ -44,10 +44,15 @@ def test_area_threshold_and_ahead_counts(vs):
     assert vs.first_reaching(sb3, 0.0)["env_steps"] == 200
     assert vs.at_wall(sb3, 0.5) is None and vs.at_wall(sb3, 2.5) == 0
     assert vs.common_limits(runs) == (300, 2, 3)
-    (a1, n1, g1), (a2, n2, g2) = vs.ahead_counts(runs, "dsact-sample-efficient", 300, 2, 3)
-    assert (a1, n1, g1) == (3, 3, 50.0)
-    # on [2 s, 3 s] both sit at 0 until SB3's third evaluation (50) lands at 3 s
-    assert (a2, n2, g2) == (39, 40, -50.0)
+    (a1, n1, g1, c1), (a2, n2, g2, c2) = vs.ahead_counts(runs, "dsact-sample-efficient", 300, 2, 3)
+    assert (a1, n1, g1, c1) == (3, 3, 50.0, 0)
+    # on [2 s, 3 s] both sit at 0 until SB3's third evaluation (50) lands at 3 s: with
+    # noiseless evaluations that gap is beyond noise
+    assert (a2, n2, g2, c2) == (39, 40, -50.0, 1)
+    # episodes spread by 200: the standard error of each mean over 2 seeds is
+    # 200 / sqrt(10 * 2) = 44.7, of the difference 63.2, so -50 is within 2 s.e.
+    noisy = vs.by_run([dict(r, eval_return_std=200.0) for r in _rows(vs)])
+    assert vs.ahead_counts(noisy, "dsact-sample-efficient", 300, 2, 3)[1][3] == 0
     assert vs._spread([1.0, 3.0]) == "2.00 [1.00, 3.00]" and vs._spread([]) == "--"
 
 
@@ -62,7 +67,7 @@ def test_summary_table(vs):
     assert row["SB3's seconds to 0 / run's"] == "1.00 [1.00, 1.00]"
     # areas above -100 up to 300 steps: dsact 12500 + (150 + 210|220) * 50, SB3 20000
     assert row["area above random vs SB3"] == "1.54 [1.52, 1.55]"
-    assert row["at or above SB3 (env steps)"] == "3/3 (worst +50.0)"
+    assert row["at or above SB3 (env steps)"] == "3/3 (worst +50.0; 0 beyond noise)"
     sb3 = dict(zip(head, (c.strip() for c in lines[3].strip("|").split("|"))))
     assert sb3["run"] == vs.SB3 and sb3["area above random vs SB3"] == "--"
     assert lines[-1] == "Random policy (same start states): -100.0 [-100.0, -100.0]."
@@ -80,7 +85,7 @@ def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
 def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     cmd = [sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--minutes", "0.3",
            "--eval-every-steps", "100", "--seeds", "1", "--runs", "dsact-sample-efficient",
-           "--out", str(tmp_path), "--set", "warmup=300", "batch_size=64", "hidden_sizes=[32,32]"]
+           "--out", str(tmp_path), "--runs-dir", str(tmp_path / "runs"), "--set", "warmup=300", "batch_size=64", "hidden_sizes=[32,32]"]
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
     stem = tmp_path / "vs_sb3_Pendulum-v1"
     with open(f"{stem}.csv") as f:
@@ -93,6 +98,7 @@ def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     walls = [float(r["train_wall_s"]) for r in mine]
     assert walls == sorted(walls) and walls[-1] >= 0.3 * 60 * 0.9
     assert Path(f"{stem}.png").stat().st_size > 10_000
+    assert (tmp_path / "runs" / "vs_sb3_Pendulum-v1" / "sample-efficient-s1" / "config.json").exists()
     table = Path(f"{stem}.md").read_text()
     assert table.startswith("| run | seeds |") and "| dsact-sample-efficient | 1 |" in table
     # --summarise-only rebuilds the same table from the CSV

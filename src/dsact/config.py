@@ -38,13 +38,13 @@ class ConfigError(ValueError):
 #: algorithm's config (where it has the field). ``paper`` is the authors' protocol: 20
 #: environment steps and one update per iteration after 10,000 uniform-random samples, the
 #: paper's learning rates and policy delay. ``sample-efficient`` learns from few env steps: one
-#: update per env step after a 1,000-step warm-up, learning rates 3e-4, the actor and
+#: update per env step after a warm-up of one minibatch (256), learning rates 3e-4, the actor and
 #: temperature updated with every critic update; one setting for every task, chosen by
 #: measurement (docs/benchmarks/README.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
 #: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000),
-    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=1_000,
+    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
                              critic_lr=3e-4, actor_lr=3e-4, policy_delay=1),
 }
 
@@ -62,6 +62,8 @@ CONFIG_VERSION = 2
 ENV_BACKENDS = ("gymnasium", "envpool")
 #: Where the training envs step (``--sampler``; see dsact.ray_sampling).
 SAMPLERS = ("local", "ray")
+#: Where the evaluation episodes run (``--evaluator``; see dsact.ray_sampling.RayEvaluator).
+EVALUATORS = ("local", "ray")
 
 
 @dataclass
@@ -76,7 +78,7 @@ class RunConfig:
     algo: str = "dsac-t"
     """algorithm (see the list above)"""
     protocol: str = "paper"
-    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates) or sample-efficient (1 and 1, warm-up 1000, learning rates 3e-4, policy delay 1)"""
+    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates) or sample-efficient (1 and 1, warm-up 256, learning rates 3e-4, policy delay 1)"""
     seed: int = 0
     """random seed, 0 to 2**32 - 1 (networks, exploration, minibatches, env resets)"""
     iterations: int = 1_500_000
@@ -122,7 +124,9 @@ class RunConfig:
     num_samplers: int = 1
     """Ray sampler actors (--sampler ray), num_envs split evenly over them, one CPU each"""
     ray_address: str | None = None
-    """Ray cluster of --sampler ray: unset starts a local one (or uses the running one), 'auto' joins this machine's, HOST:PORT a head node"""
+    """Ray cluster of --sampler ray / --evaluator ray: unset starts a local one (or uses the running one), 'auto' joins this machine's, HOST:PORT a head node"""
+    evaluator: str = "local"
+    """where the evaluation episodes run: local (this process; training waits for them) or ray (one Ray actor, while training goes on; each evaluation's row is logged when it is back, with the figures of the iteration it evaluated)"""
     host_acting: bool = True
     """exploration actions by a numpy forward pass on the host, so env stepping overlaps the update (off: the jitted act function, one device call per step)"""
     bias_every: int = 0
@@ -182,9 +186,13 @@ class RunConfig:
     def _check_sampler(self, spec) -> None:
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"sampler must be {' or '.join(SAMPLERS)}; got {self.sampler!r}")
+        if self.evaluator not in EVALUATORS:
+            raise ConfigError(f"evaluator must be {' or '.join(EVALUATORS)}; got {self.evaluator!r}")
         if self.sampler == "local":
-            if self.num_samplers != 1 or self.ray_address is not None:
-                raise ConfigError("num_samplers and ray_address are read only with --sampler ray")
+            if self.num_samplers != 1:
+                raise ConfigError("num_samplers is read only with --sampler ray")
+            if self.ray_address is not None and self.evaluator != "ray":
+                raise ConfigError("ray_address is read only with --sampler ray or --evaluator ray")
             return
         if spec.on_policy:
             raise ConfigError(f"{self.algo} is on-policy; --sampler ray runs the off-policy"
@@ -203,7 +211,7 @@ class RunConfig:
 #: RunConfig fields only the off-policy trainer reads; only the on-policy trainer reads these.
 OFF_POLICY_RUN_FIELDS = ("protocol", "warmup", "samples_per_iteration", "updates_per_iteration",
                          "buffer_size", "checkpoint_buffer", "host_acting", "bias_every",
-                         "bias_episodes", "sampler", "num_samplers", "ray_address")
+                         "bias_episodes", "sampler", "num_samplers", "ray_address", "evaluator")
 ON_POLICY_RUN_FIELDS = ("rollout_steps",)
 
 
@@ -287,6 +295,8 @@ class _Temperature:
     """learning rate of log(alpha), the entropy temperature; Adam (0.9, 0.999)"""
     init_log_alpha: float = 0.0
     """initial log(alpha): 0 is alpha = 1, as SB3 and CleanRL start; the authors' code uses 1.0"""
+    alpha_follows_reward_scale: bool = True
+    """start alpha at reward_scale * exp(init_log_alpha), so the entropy bonus weighs against the rewards as at scale 1 (the temperature's own update does not depend on the scale); nothing changes at reward_scale 1; off: a fixed initial alpha, as the authors' code"""
     target_entropy: float | None = None
     """entropy the temperature steers the policy to (default: -dim(A))"""
 
@@ -512,6 +522,10 @@ class Config:
             known = all_algo_fields()
             section = {k: v for k, v in section.items()
                        if k in _field_names(algo_cls) or k not in known}
+        if (isinstance(section, Mapping) and "alpha_follows_reward_scale" in _field_names(algo_cls)
+                and "alpha_follows_reward_scale" not in section):
+            # written before the switch (session 9): those runs started alpha at 1 at any scale
+            section = {**section, "alpha_follows_reward_scale": False}
         algo = _from_mapping(algo_cls, section, "algo")
         return cls(run=run.validate(), algo=algo.validate())
 

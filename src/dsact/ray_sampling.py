@@ -1,4 +1,5 @@
-"""Sampling on Ray actors (``--sampler ray --num-samplers N``; ``pip install 'dsact[ray]'``).
+"""Sampling and evaluation on Ray actors (``--sampler ray --num-samplers N``, ``--evaluator
+ray``; ``pip install 'dsact[ray]'``).
 
 Each of the N actors (:class:`SamplerWorker`) owns ``num_envs / N`` envs (either backend) in
 a :class:`~dsact.sampling.VectorSampler`; the learner stays in the driver. Per iteration the
@@ -20,6 +21,14 @@ has the local one's shape (one sampler; BLAS may round a 1-row product different
 share; its envs start new episodes from a fresh seed (the only departure from the exact
 mode), the steps it owed are collected again and the run goes on. Three deaths in a row of
 the same sampler stop the run with :class:`SamplerFailedError`.
+
+**Evaluation on a Ray actor** (:class:`RayEvaluator`). At an evaluation the driver sends the
+actor's parameters to one :class:`EvalWorker` and goes on training; the worker plays the
+evaluation episodes with the same jitted deterministic policy, envs and start states as the
+local evaluator, so the returns are the local run's. The row is logged when they are back (at
+the latest before the next checkpoint and at the end of the run), with the training figures
+and ``wall_s`` of the iteration evaluated, and ``policy_best`` is that iteration's policy. A
+worker that dies is replaced and the evaluations it had are sent again.
 """
 
 from __future__ import annotations
@@ -38,15 +47,44 @@ _RESTART_SEED_STRIDE = 104_729  # a prime: a replaced sampler's envs get seeds n
 
 
 class SamplerFailedError(RuntimeError):
-    """A Ray sampler died again and again (its env crashes, or its nodes are gone)."""
+    """A Ray sampler (or the Ray evaluator) died again and again (its env crashes, or its
+    nodes are gone)."""
 
 
 def _ray():
     try:
         import ray
     except ImportError:
-        raise ConfigError("--sampler ray needs Ray: pip install 'dsact[ray]'") from None
+        raise ConfigError("--sampler ray and --evaluator ray need Ray: pip install 'dsact[ray]'") from None
     return ray
+
+
+def _connect(ray, address: str | None) -> bool:
+    """Start (or join) Ray unless this process is connected already; True if it started it."""
+    if ray.is_initialized():
+        return False
+    ray.init(address=address or None, include_dashboard=False, logging_level="warning")
+    return True
+
+
+def _check_cpus(ray, need: int, what: str, close) -> None:
+    cpus = ray.cluster_resources().get("CPU", 0)
+    if cpus < need:
+        close()
+        raise ConfigError(f"{what} need {need} CPUs in the Ray cluster; it has {cpus:g}: lower"
+                          " --num-samplers, use --evaluator local, or add nodes (ray start --address)")
+
+
+def _started(ray, refs, close) -> None:
+    """Wait until the actors are built; an env only this script knows gets a clear error."""
+    try:
+        ray.get(refs)
+    except ray.exceptions.RayActorError as exc:
+        close()
+        cause = [ln for ln in str(exc).strip(" )\n").splitlines() if ln.strip()][-1]
+        raise ConfigError(
+            f"the Ray actors could not start ({cause.strip()}). An env registered only in this"
+            " script is unknown to Ray's processes: name it as 'my_module:MyEnv-v0'") from None
 
 
 class SamplerWorker:
@@ -116,28 +154,16 @@ class RaySampler(EpisodeCounters):
         rc = config.run
         self.num_envs, self.n = rc.num_envs, rc.num_samplers
         self.per_sampler = self.num_envs // self.n
-        self._owns_ray = not ray.is_initialized()
-        if self._owns_ray:
-            ray.init(address=rc.ray_address or None, include_dashboard=False,
-                     logging_level="warning")
-        cpus = ray.cluster_resources().get("CPU", 0)
-        if cpus < self.n:
-            self.close()
-            raise ConfigError(f"{self.n} samplers need {self.n} CPUs in the Ray cluster; it has"
-                              f" {cpus:g}: lower --num-samplers or add nodes (ray start --address)")
+        self._owns_ray = _connect(ray, rc.ray_address)
+        evaluators = int(rc.evaluator == "ray")
+        _check_cpus(ray, self.n + evaluators,
+                    f"{self.n} samplers" + (" and the evaluator" if evaluators else ""), self.close)
         self._config, self._spec = config.to_dict(), spec.to_dict()
         self._seed = rc.seed
         self._actor_class = ray.remote(num_cpus=1)(SamplerWorker)
         self.restarts = [0] * self.n
         self.workers = [self._start(i, rc.seed) for i in range(self.n)]
-        try:
-            ray.get([w.pid.remote() for w in self.workers])  # built (or their error raised) now
-        except ray.exceptions.RayActorError as exc:
-            self.close()
-            cause = [ln for ln in str(exc).strip(" )\n").splitlines() if ln.strip()][-1]
-            raise ConfigError(
-                f"the Ray samplers could not start ({cause.strip()}). An env registered only in this"
-                " script is unknown to Ray's processes: name it as 'my_module:MyEnv-v0'") from None
+        _started(ray, [w.pid.remote() for w in self.workers], self.close)
         self.env_steps = 0
         self._finished: list[float] = []
 
@@ -216,5 +242,109 @@ class RaySampler(EpisodeCounters):
             except Exception:
                 pass
         self.workers = []
+        if self._owns_ray and self.ray.is_initialized():
+            self.ray.shutdown()
+
+
+class EvalWorker:
+    """The Ray evaluator's actor class: the run's evaluator (same envs, start states and step
+    limit) and the algorithm's jitted deterministic policy. Plain Python; see RayEvaluator."""
+
+    def __init__(self, config: dict, spec: dict):
+        import jax
+
+        from .envs import EnvSpec, make_env
+        from .train import make_algorithm, make_evaluator
+
+        cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
+        rc = cfg.run
+        self.algo = make_algorithm(cfg, spec)
+        self.act = self.algo.make_act_fn(deterministic=True)
+        self.key = jax.random.split(jax.random.PRNGKey(rc.seed))[1]  # the driver's act_key
+        self.evaluator = make_evaluator(
+            rc, [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(rc.eval_episodes)])
+
+    def run(self, actor_params: Any, index: int):
+        """Returns (returns, episodes cut at the step limit, the step limit)."""
+        import jax
+
+        params = jax.device_put(actor_params)
+        returns = self.evaluator.run(lambda obs: self.act(params, obs, self.key, 0), index=index)
+        return returns, self.evaluator.cut_episodes, self.evaluator.max_steps
+
+    def pid(self) -> int:
+        import os
+        return os.getpid()
+
+
+class RayEvaluator:
+    """Evaluations on one Ray actor (``--evaluator ray``), queued in order: :meth:`submit`
+    sends one and returns at once; :meth:`finished` hands back those done, oldest first (all
+    of them with ``wait``). Each comes back as ``(payload, returns, cut_episodes, max_steps)``
+    with the ``payload`` given to :meth:`submit`."""
+
+    def __init__(self, config: Config, spec):
+        ray = self.ray = _ray()
+        rc = config.run
+        self._owns_ray = _connect(ray, rc.ray_address)
+        if rc.sampler != "ray":  # a Ray sampler counted the evaluator's CPU with its own
+            _check_cpus(ray, 1, "the evaluator", self.close)
+        self._args = (config.to_dict(), spec.to_dict())
+        self._actor_class = ray.remote(num_cpus=1)(EvalWorker)
+        self.worker = self._actor_class.remote(*self._args)
+        _started(ray, [self.worker.pid.remote()], self.close)
+        self.restarts = 0
+        self._queue: list[list] = []  # [ref, params, index, payload], oldest first
+
+    def submit(self, actor_params: Any, index: int, payload: Any) -> None:
+        params = self.ray.put(actor_params)
+        self._queue.append([self.worker.run.remote(params, index), params, index, payload])
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def finished(self, wait: bool = False) -> list[tuple]:
+        ray, out, deaths = self.ray, [], 0
+        while self._queue:
+            ref, _, _, payload = self._queue[0]
+            if not wait and not ray.wait([ref], timeout=0)[0]:
+                break
+            try:
+                returns, cut, limit = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:
+                deaths += 1
+                self._replace(exc, deaths)
+                continue
+            except ray.exceptions.RayTaskError as exc:
+                raise exc.as_instanceof_cause() from None  # the env's or policy's own error
+            self._queue.pop(0)
+            deaths = 0
+            out.append((payload, returns, cut, limit))
+        return out
+
+    def _replace(self, exc: BaseException, deaths: int) -> None:
+        """A new worker; every queued evaluation is sent to it again."""
+        if deaths > MAX_CONSECUTIVE_RESTARTS:
+            raise SamplerFailedError(
+                f"the Ray evaluator died {deaths} times in a row (last: {exc}); the run stops"
+                " here: its checkpoints are kept, resume with dsact train --resume")
+        self.restarts += 1
+        try:
+            self.ray.kill(self.worker)
+        except Exception:  # already gone
+            pass
+        print(f"dsact: the Ray evaluator died ({type(exc).__name__}); starting a new one"
+              f" (replacement {self.restarts})", file=sys.stderr, flush=True)
+        self.worker = self._actor_class.remote(*self._args)
+        for entry in self._queue:
+            entry[0] = self.worker.run.remote(entry[1], entry[2])
+
+    def close(self) -> None:
+        worker, self.worker, self._queue = getattr(self, "worker", None), None, []
+        if worker is not None:
+            try:
+                self.ray.kill(worker)
+            except Exception:
+                pass
         if self._owns_ray and self.ray.is_initialized():
             self.ray.shutdown()

@@ -58,8 +58,20 @@ Callback = Callable[[dict[str, Any]], Any]
 def make_algorithm(cfg: Config, spec: EnvSpec):
     """The algorithm named by ``cfg.run.algo`` for an env of this spec."""
     obs = spec.obs_shape if len(spec.obs_shape) > 1 else spec.obs_dim  # images: the shape
-    return registry.make_algorithm(cfg.run.algo, cfg.algo, obs, spec.act_low,
+    return registry.make_algorithm(cfg.run.algo, effective_algo_config(cfg), obs, spec.act_low,
                                    spec.act_high)
+
+
+def effective_algo_config(cfg: Config):
+    """``cfg.algo`` as the update uses it: with ``alpha_follows_reward_scale`` the initial
+    log(alpha) is ``init_log_alpha + log(reward_scale)``. Rewards scaled by c scale Q by c, so
+    an entropy bonus that starts at alpha = 1 outweighs rewards of scale 0.01 for thousands
+    of updates (docs/benchmarks: Pendulum-v1 does not learn in 8,000 iterations); alpha's
+    own loss does not depend on c, so starting it at c keeps the scale-1 balance."""
+    algo = cfg.algo
+    if getattr(algo, "alpha_follows_reward_scale", False) and cfg.run.reward_scale != 1.0:
+        algo = replace(algo, init_log_alpha=algo.init_log_alpha + math.log(cfg.run.reward_scale))
+    return algo
 
 
 def make_trainer(config: Config, run_dir: Path, env: gym.Env | None = None,
@@ -128,8 +140,14 @@ class Trainer:
         else:
             self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
                                          obs_shape=self.spec.obs_shape)
-        self.evaluator = Evaluator(eval_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
-                                   max_steps=rc.eval_max_steps or None)
+        if rc.evaluator == "ray":
+            if env is not None or eval_env is not None:
+                raise ConfigError("--evaluator ray makes its envs from the env id on a Ray actor;"
+                                  " it cannot use an env instance")
+            from .ray_sampling import RayEvaluator
+            self.evaluator = RayEvaluator(config, self.spec)
+        else:
+            self.evaluator = make_evaluator(rc, eval_fns)
         if rc.bias_every:
             if env is not None:
                 raise ConfigError("bias_every needs an env id, not an env instance")
@@ -253,6 +271,7 @@ class Trainer:
         try:
             self._loop(iterations, callback, bar, t0)
             self.wall_s = time.perf_counter() - t0
+            self._log_remote_evaluations(wait=True)
         finally:
             bar.close()
             self._restore_signals()
@@ -338,8 +357,14 @@ class Trainer:
         if self.iteration % self.config.run.eval_every == 0 or self.iteration == iterations:
             self.wall_s = time.perf_counter() - t0
             row = self._evaluate_and_log()
-            info.update(row)
-            bar.set_postfix(eval_return=f"{row['eval_return_mean']:.1f}")
+            if row is not None:
+                info.update(row)
+                bar.set_postfix(eval_return=f"{row['eval_return_mean']:.1f}")
+        rows = self._log_remote_evaluations()
+        if rows:  # an earlier iteration's evaluation, back from the Ray evaluator
+            info.update({k: v for k, v in rows[-1].items() if k not in info},
+                        eval_iteration=rows[-1]["iteration"])
+            bar.set_postfix(eval_return=f"{rows[-1]['eval_return_mean']:.1f}")
         return info
 
     def _open_logger(self) -> None:
@@ -415,39 +440,65 @@ class Trainer:
             self._diverged(f"non-finite {', '.join(bad) or 'parameters'}")
         return metrics
 
-    def _evaluate_and_log(self) -> dict[str, float]:
+    def _evaluate_and_log(self) -> dict[str, float] | None:
+        """Evaluate the current policy and log its row. With ``--evaluator ray`` the episodes
+        run on the Ray actor while training goes on; the row is logged by
+        :meth:`_log_remote_evaluations` when they are back. Returns the row logged now, if any."""
         metrics = self._check_finite()
         self._pending = []
         actor = self.state.actor
-        t_eval, eval_before = time.perf_counter(), self.eval_s
-        returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0),
-                                     index=self.iteration)
-        self._tell_eval_limit()
+        head = {"iteration": self.iteration, "env_steps": self.env_steps,
+                "wall_s": round(self.wall_s, 3), "eval_s": round(self.eval_s, 3)}
+        t_eval = time.perf_counter()
+        remote = not isinstance(self.evaluator, Evaluator)
+        if remote:
+            actor = jax.device_get(actor)  # the snapshot this evaluation is of
+            payload = {"head": head, "actor": actor}  # its "tail" follows below
+            self.evaluator.submit(actor, self.iteration, payload)
+        else:
+            returns = self.evaluator.run(lambda obs: self._act_det(actor, obs, self.act_key, 0),
+                                         index=self.iteration)
         bias = {}
         if self.bias_estimator is not None and self.iteration % self.config.run.bias_every == 0:
             bias["value_bias"] = self.bias_estimator.run(
                 self._bias_probe, jax.random.fold_in(self.act_key, self.iteration), self.state)
         self.eval_s += time.perf_counter() - t_eval
         train_returns = self.sampler.pop_episode_returns()
-        row = {"iteration": self.iteration, "env_steps": self.env_steps,
-               "wall_s": round(self.wall_s, 3), "eval_s": round(eval_before, 3),
+        tail = {"train_return_mean": float(np.mean(train_returns)) if train_returns else math.nan,
+                **bias, **metrics}
+        if remote:
+            payload["tail"] = tail
+            return None
+        return self._log_evaluation(head, tail, returns, self.evaluator.cut_episodes,
+                                    self.evaluator.max_steps, actor)
+
+    def _log_evaluation(self, head, tail, returns, cut, limit, actor) -> dict[str, float]:
+        self._tell_eval_limit(head["iteration"], cut, limit)
+        row = {**head,
                "eval_return_mean": float(np.mean(returns)), "eval_return_std": float(np.std(returns)),
                "eval_return_min": float(np.min(returns)), "eval_return_max": float(np.max(returns)),
-               "train_return_mean": float(np.mean(train_returns)) if train_returns else math.nan,
-               **bias, **metrics}
+               **tail}
         self.history.append(row)
         self._logger.log(row)
         if row["eval_return_mean"] > self.best_return:
             self.best_return = row["eval_return_mean"]
-            self.save_policy(self.run_dir / "policy_best.msgpack")
+            self.save_policy(self.run_dir / "policy_best.msgpack", actor,
+                             head["iteration"], head["env_steps"])
         return row
 
-    def _tell_eval_limit(self) -> None:
+    def _log_remote_evaluations(self, wait: bool = False) -> list[dict[str, float]]:
+        """Log the rows of the Ray evaluator's finished evaluations, oldest first (with
+        ``wait``: all of them, waiting for those still running)."""
+        if isinstance(self.evaluator, Evaluator) or self.evaluator is None or not len(self.evaluator):
+            return []
+        return [self._log_evaluation(p["head"], p["tail"], returns, cut, limit, p["actor"])
+                for p, returns, cut, limit in self.evaluator.finished(wait)]
+
+    def _tell_eval_limit(self, iteration: int, cut: int, limit: int) -> None:
         """Say (once per run) that evaluation episodes were cut at the step limit."""
-        cut, limit = self.evaluator.cut_episodes, self.evaluator.max_steps
         if cut and not self._eval_limit_told:
             self._eval_limit_told = True
-            _say(f"dsact: note: {cut} evaluation episode(s) at iteration {self.iteration} reached"
+            _say(f"dsact: note: {cut} evaluation episode(s) at iteration {iteration} reached"
                  f" the evaluation step limit ({limit} steps) without ending; the env has no"
                  " time limit of its own. Their returns are those of the first"
                  f" {limit} steps; change the limit with --eval-max-steps.")
@@ -459,6 +510,7 @@ class Trainer:
         default: the run's ``checkpoint_buffer`` -- and the metrics not yet logged) and
         JSON-able metadata (counters, RNG states, the evaluation history). A checkpoint file
         is exactly this (:mod:`dsact.checkpoint`)."""
+        self._log_remote_evaluations(wait=True)  # the history is complete in a checkpoint
         if include_buffer is None:
             include_buffer = self.config.run.checkpoint_buffer
         include_buffer = bool(include_buffer and self.uses_replay)
@@ -567,9 +619,14 @@ class Trainer:
         return {"kind": "policy", "config": self.config.to_dict(), "env": self.spec.to_dict(),
                 "iteration": self.iteration, "env_steps": self.env_steps}
 
-    def save_policy(self, path: Path) -> None:
+    def save_policy(self, path: Path, actor=None, iteration: int | None = None,
+                    env_steps: int | None = None) -> None:
+        """The current policy, or ``actor`` (parameters of ``iteration``, ``env_steps``)."""
         from .policy import Policy
-        Policy(self.algo, self.state.actor, self.spec, self.policy_meta()).save(path)
+        meta = self.policy_meta()
+        if actor is not None:
+            meta.update(iteration=int(iteration), env_steps=int(env_steps))
+        Policy(self.algo, self.state.actor if actor is None else actor, self.spec, meta).save(path)
 
     def plot(self) -> Path | None:
         """Draw learning_curve.png from progress.csv; returns its path."""
@@ -610,6 +667,12 @@ def _env_factories(rc, env, eval_env):
         raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
                           " pass eval_env=... as well")
     return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
+
+
+def make_evaluator(rc, env_fns) -> Evaluator:
+    """The run's evaluator (also built by the Ray evaluator's actor: same start states)."""
+    return Evaluator(env_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
+                     max_steps=rc.eval_max_steps or None)
 
 
 def available_memory_bytes() -> int | None:

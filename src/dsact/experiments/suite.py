@@ -41,6 +41,7 @@ class Experiment:
     algos: tuple[str, ...]
     reward_scales: tuple[float, ...] = (1.0,)
     settings: dict = field(default_factory=dict)  # extra `dsact train` settings
+    train_args: tuple[str, ...] = ()    # `dsact train` flags of every run
 
 
 # The paper's tables: CarRacing (pixels, 500k iterations) runs when named with --tasks;
@@ -57,7 +58,9 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
                " single distribution)", ("Humanoid",), ("dsac-t", "dsac-t-no-evs", "dsac-t-no-twin")),
     Experiment("ablation-reward-scale", "Fig. 5 (variance-based adjustment vs fixed b = 20"
                " across reward scales)", ("HalfCheetah",), ("dsac-t", "dsac-t-no-va"),
-               reward_scales=(0.01, 0.1, 1.0, 10.0)),
+               reward_scales=(0.01, 0.1, 1.0, 10.0),
+               # the paper's setting: alpha starts where it would at scale 1, whatever the scale
+               train_args=("--no-alpha-follows-reward-scale",)),
     Experiment("cost", "seconds per 1000 iterations (Section: computational cost)", ("Humanoid",),
                ("dsac-t", "dsacv1", "sac", "td3", "ddpg"), settings={"cost": True}),
 ]}
@@ -117,7 +120,7 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
                     if exp.settings.get("bias"):  # the bias at every 5th evaluation
                         extra += ["--bias-every", str(5 * eval_every)]
                     runs.append(RunSpec(task, t.env_id, algo, seed, float(scale), iterations, name,
-                                        extra + list(extra_args or [])))
+                                        extra + list(exp.train_args) + list(extra_args or [])))
     return runs
 
 

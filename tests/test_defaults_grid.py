@@ -1,0 +1,63 @@
+"""benchmarks/defaults_grid.py: the score that picks the defaults, and a tiny real grid."""
+
+import csv
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "defaults_grid.py"
+
+
+@pytest.fixture(scope="module")
+def grid():
+    spec = importlib.util.spec_from_file_location("defaults_grid", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rows(grid, value):
+    return [{"task": task, "critic_loss": loss, "init_log_alpha": a, "seed": seed,
+             "final_return": value(task, loss, a, seed), "mean_return": 0.0}
+            for task in ("A", "B") for loss, a in grid.cells() for seed in (1, 2)]
+
+
+def test_score_places_each_cell_between_the_worst_and_the_best(grid):
+    # task A: official-2025/a1 best (10), paper/a0 worst (0); task B: the reverse order
+    order = [c for c in grid.cells()]
+
+    def value(task, loss, a, seed):
+        rank = order.index((loss, a))
+        return float(rank * 2 if task == "A" else (5 - rank)) + (seed - 1.5)
+
+    score = grid.scores(_rows(grid, value))
+    assert score[("official-2025", 1.0)] == pytest.approx((1.0 + 0.0) / 2)
+    assert score[("paper", 0.0)] == pytest.approx((0.0 + 1.0) / 2)
+    # a task some cell lacks runs of is left out of every score
+    rows = [r for r in _rows(grid, value) if not (r["task"] == "B" and r["critic_loss"] == "official")]
+    assert grid.scores(rows)[("official-2025", 1.0)] == pytest.approx(1.0)
+
+
+def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
+    tiny = ("--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2"
+            " --no-tensorboard")
+    cmd = [sys.executable, str(SCRIPT), "--tasks", "InvertedDoublePendulum", "--seeds", "1",
+           "--iterations", "20", "--eval-every", "10", "--jobs", "2", "--out", str(tmp_path),
+           "--train-args", tiny]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=900)
+    with open(tmp_path / "defaults_grid.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted((r["critic_loss"], float(r["init_log_alpha"])) for r in rows) == sorted(grid.cells())
+    for r in rows:  # each cell's run was trained with its own settings
+        cfg = json.loads((tmp_path / grid.cell_name(r["critic_loss"], float(r["init_log_alpha"]))
+                          / "runs" / "InvertedDoublePendulum__dsac-t__s1" / "config.json").read_text())
+        assert (cfg["algo"]["critic_loss"], cfg["algo"]["init_log_alpha"]) == (
+            r["critic_loss"], float(r["init_log_alpha"]))
+    table = (tmp_path / "defaults_grid.md").read_text().splitlines()
+    assert len(table) == 2 + len(grid.cells()) and table[0].startswith("| critic_loss |")
+    assert sum("**" in line for line in table) == 1  # the best cell is marked

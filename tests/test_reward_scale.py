@@ -1,0 +1,50 @@
+"""benchmarks/reward_scale.py: the plan (scale 1 once), and a tiny real study whose runs
+start alpha where their variant says and whose report has every group."""
+
+import csv
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import progress_rows
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "reward_scale.py"
+
+
+@pytest.fixture(scope="module")
+def study():
+    spec = importlib.util.spec_from_file_location("reward_scale", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):
+    tiny = ("--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2"
+            " --no-tensorboard")
+    cmd = [sys.executable, str(SCRIPT), "--env", "InvertedDoublePendulum", "--scales", "0.01",
+           "1", "--seeds", "1", "--iterations", "20", "--eval-every", "10", "--jobs", "2",
+           "--out", str(tmp_path), "--train-args", tiny]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=900)
+    names = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert names == ["dsac-t__alpha-fixed__rs0.01__s1", "dsac-t__alpha-follows__rs0.01__s1",
+                     "dsac-t__alpha-follows__rs1__s1"]  # scale 1 is trained once
+    for name in names:
+        cfg = json.loads((tmp_path / "runs" / name / "config.json").read_text())
+        assert cfg["algo"]["alpha_follows_reward_scale"] == ("follows" in name)
+        # alpha after 10 updates of lr 3e-4 is still within 1% of where it started
+        alpha = float(progress_rows(tmp_path / "runs" / name / "progress.csv")[0]["alpha"])
+        start = cfg["run"]["reward_scale"] if "follows" in name else 1.0
+        assert alpha == pytest.approx(start, rel=0.01)
+    with open(tmp_path / "reward_scale.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and all(math.isfinite(float(r["last5_return"])) for r in rows)
+    table = (tmp_path / "reward_scale.md").read_text().splitlines()
+    assert len(table) == 2 + 4  # scale 1 shown in both variants' rows
+    assert (tmp_path / "reward_scale.png").stat().st_size > 10_000
