@@ -82,7 +82,7 @@ def _groups(rows):
     return dict(sorted(out.items()))
 
 
-def report(rows: list[dict], out: Path, random_return: float | None = None) -> str:
+def report(rows: list[dict], out: Path, random_return: float | None = None, what: str = "") -> str:
     with open(out / "reward_scale.csv", "w", newline="") as f:
         w = csv.DictWriter(f, ["algo", "variant", "reward_scale", "seed", "last5_return",
                                "final_return", "final_alpha"])
@@ -99,11 +99,11 @@ def report(rows: list[dict], out: Path, random_return: float | None = None) -> s
                      f"{_spread((r['final_alpha'] for r in rs), '{:.3g}')} |")
     text = "\n".join(lines) + "\n"
     (out / "reward_scale.md").write_text(text)
-    _plot(groups, out / "reward_scale.png", random_return)
+    _plot(groups, out / "reward_scale.png", random_return, what)
     return text
 
 
-def _plot(groups, path: Path, random_return) -> None:
+def _plot(groups, path: Path, random_return, what: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -123,7 +123,8 @@ def _plot(groups, path: Path, random_return) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("reward scale")
     ax.set_ylabel("mean of the last 5 evaluations (unscaled return)")
-    ax.set_title("reward-scale sensitivity (mean over seeds, band: min to max)", fontsize=10)
+    ax.set_title(f"reward-scale sensitivity{': ' + what if what else ''}\n(mean over seeds,"
+                 " band: min to max)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -150,7 +151,8 @@ def main() -> None:
     out = Path(args.out)
     if not args.report_only:
         run_sweep(plan(args), out, jobs=args.jobs, experiment="reward-scale")
-    print(report(collect(out), out, args.random_return), end="")
+    what = f"{args.env}, {args.iterations} iterations, {args.protocol} protocol"
+    print(report(collect(out), out, args.random_return, what), end="")
     print(f"wrote {out / 'reward_scale.csv'}, {out / 'reward_scale.md'}, {out / 'reward_scale.png'}")
 
 

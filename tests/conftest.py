@@ -11,6 +11,20 @@ import numpy as np
 import pytest
 
 
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def benchmark_script(name: str):
+    """benchmarks/<name>.py as a module (the scripts are not a package), and its path."""
+    import importlib.util
+
+    path = BENCHMARKS / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module, path
+
+
 def progress_rows(path) -> list[dict]:
     """progress.csv of a run directory (or the file itself) as dicts, without the timing
     columns (wall_s, eval_s): what two runs that should agree must write alike."""

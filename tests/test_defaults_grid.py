@@ -1,24 +1,20 @@
 """benchmarks/defaults_grid.py: the score that picks the defaults, and a tiny real grid."""
 
 import csv
-import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "defaults_grid.py"
+from conftest import benchmark_script
+
+MODULE, SCRIPT = benchmark_script("defaults_grid")
 
 
 @pytest.fixture(scope="module")
 def grid():
-    spec = importlib.util.spec_from_file_location("defaults_grid", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return MODULE
 
 
 def _rows(grid, value):

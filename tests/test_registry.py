@@ -14,7 +14,8 @@ from dsact import registry
 from dsact.algos import Batch
 from dsact.algos.onpolicy import Rollout, Samples
 from dsact.algos.protocol import OffPolicyLearner, OnPolicyLearner, members
-from dsact.config import OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, ConfigError, RunConfig, build_config
+from dsact.config import (OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, TRAINER_READ_ALGO_FIELDS,
+                          ConfigError, RunConfig, build_config)
 
 OBS, ACT, B = 3, 2, 8
 
@@ -139,7 +140,9 @@ def test_each_algorithm_reads_exactly_the_settings_it_accepts(name, settings):
     rec = _Recorder(cfg)
     algo = registry.make_algorithm(name, rec.cfg, OBS, -np.ones(ACT), np.ones(ACT))
     (_exercise_on_policy if registry.get(name).on_policy else _exercise_off_policy)(algo)
-    fields = {f.name for f in dataclasses.fields(cfg)}
+    # fields the trainer reads for the algorithm are tested where it reads them
+    # (test_algorithm.py::test_initial_alpha_follows_the_reward_scale)
+    fields = {f.name for f in dataclasses.fields(cfg)} - set(TRAINER_READ_ALGO_FIELDS)
     unread = set(cfg.unread())
     assert rec.seen == fields - unread, (
         f"read but refused: {sorted(rec.seen & unread)}; accepted but never read:"

@@ -2,27 +2,21 @@
 start alpha where their variant says and whose report has every group."""
 
 import csv
-import importlib.util
 import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from conftest import progress_rows
+from conftest import benchmark_script, progress_rows
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "reward_scale.py"
+MODULE, SCRIPT = benchmark_script("reward_scale")
 
 
 @pytest.fixture(scope="module")
 def study():
-    spec = importlib.util.spec_from_file_location("reward_scale", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return MODULE
 
 
 def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):

@@ -2,23 +2,20 @@
 the CSV, the figure and the table. SB3 itself is not needed: its rows here are synthetic."""
 
 import csv
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "vs_sb3.py"
+from conftest import benchmark_script
+
+MODULE, SCRIPT = benchmark_script("vs_sb3")
 
 
 @pytest.fixture(scope="module")
 def vs():
-    spec = importlib.util.spec_from_file_location("vs_sb3", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return MODULE
 
 
 def _curve(run, seed, returns, walls, every=100, std=0.0):

@@ -289,6 +289,11 @@ class _TanhGaussianPolicy:
     """upper clamp of the policy's log standard deviation"""
 
 
+#: Algorithm fields the trainer reads on the algorithm's behalf (dsact.train.effective_algo_config:
+#: the initial temperature needs the run's reward scale, which the algorithm does not see).
+TRAINER_READ_ALGO_FIELDS = ("alpha_follows_reward_scale",)
+
+
 @dataclass
 class _Temperature:
     alpha_lr: float = 3e-4
