@@ -26,7 +26,7 @@ import numpy as np
 from dsact.config import CRITIC_LOSSES
 from dsact.envs.tasks import TASKS
 from dsact.experiments.metrics import average_final_return, load_run
-from dsact.experiments.suite import RunSpec, run_sweep
+from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 INIT_LOG_ALPHAS = (0.0, 1.0)
 
@@ -45,10 +45,10 @@ def cell_runs(args, loss: str, init_log_alpha: float) -> list[RunSpec]:
     runs = []
     for task in args.tasks:
         iterations = args.iterations_for.get(task, args.iterations)
-        every = args.eval_every or max(1, min(2500, iterations // 50))  # as the suite: ~50 points
+        every = args.eval_every or default_eval_every(iterations)
         extra = ["--critic-loss", loss, "--init-log-alpha", repr(init_log_alpha),
                  "--protocol", args.protocol, "--eval-every", str(every),
-                 "--checkpoint-every", str(max(every, (iterations // 10) // every * every)),
+                 "--checkpoint-every", str(checkpoint_every(iterations, every)),
                  *args.train_args.split()]
         env_id = TASKS[task].env_id if task in TASKS else task
         runs += [RunSpec(task, env_id, "dsac-t", seed, 1.0, iterations,

@@ -24,16 +24,16 @@ import numpy as np
 
 from dsact.envs.tasks import TASKS
 from dsact.experiments.metrics import average_final_return, load_run
-from dsact.experiments.suite import RunSpec, run_sweep
+from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 VARIANTS = {"alpha-fixed": ["--no-alpha-follows-reward-scale"], "alpha-follows": []}
 
 
 def plan(args) -> list[RunSpec]:
     env_id = TASKS[args.env].env_id if args.env in TASKS else args.env
-    every = args.eval_every or max(1, min(2500, args.iterations // 50))
+    every = args.eval_every or default_eval_every(args.iterations)
     base = ["--eval-every", str(every), "--protocol", args.protocol,
-            "--checkpoint-every", str(max(every, (args.iterations // 10) // every * every)),
+            "--checkpoint-every", str(checkpoint_every(args.iterations, every)),
             *args.train_args.split()]
     runs = []
     for algo in args.algos:

@@ -84,6 +84,16 @@ class RunSpec:
                 "--run-name", self.name, "--no-progress", *self.extra]
 
 
+def default_eval_every(iterations: int) -> int:
+    """About 50 points per curve, at most the authors' code's 2,500 iterations apart."""
+    return max(1, min(2500, iterations // 50))
+
+
+def checkpoint_every(iterations: int, eval_every: int) -> int:
+    """A checkpoint about every 10% of the run, at an evaluation."""
+    return max(eval_every, (iterations // 10) // eval_every * eval_every)
+
+
 def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | None = None,
          eval_every: int | None = None, extra_args: list[str] | None = None) -> list[RunSpec]:
     """The runs of ``experiment`` (a name in EXPERIMENTS), with optional narrowing."""
@@ -104,8 +114,8 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
         # the paper's budget, or the task's own (CarRacing: the official 500k)
         iterations = int(given_iterations or t.settings.get("iterations", PAPER_ITERATIONS))
         eval_every = given_eval_every
-        if eval_every is None:  # ~50 points per curve, at most the code's 2,500
-            eval_every = max(1, min(2500, iterations // 50))
+        if eval_every is None:
+            eval_every = default_eval_every(iterations)
         for algo in algos:
             if exp.settings.get("bias") and registry.get(algo).on_policy:
                 continue
@@ -114,9 +124,8 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
             for scale in exp.reward_scales:
                 for seed in seeds:
                     name = f"{task}__{algo}__s{seed}" + (f"__rs{scale:g}" if len(exp.reward_scales) > 1 else "")
-                    # a checkpoint about every 10% of the run, at an evaluation
-                    ckpt = max(eval_every, (iterations // 10) // eval_every * eval_every)
-                    extra = ["--eval-every", str(eval_every), "--checkpoint-every", str(ckpt)]
+                    extra = ["--eval-every", str(eval_every),
+                             "--checkpoint-every", str(checkpoint_every(iterations, eval_every))]
                     if exp.settings.get("bias"):  # the bias at every 5th evaluation
                         extra += ["--bias-every", str(5 * eval_every)]
                     runs.append(RunSpec(task, t.env_id, algo, seed, float(scale), iterations, name,
