@@ -3,13 +3,16 @@ random policy's return on the same evaluation episodes.
 
     # train for a budget that fits here, then write the figure and the table
     python benchmarks/carracing.py --train --iterations 16000 --batch-size 64 --out docs/carracing
+    # with a frame skip of 4 and other `dsact train` flags
+    python benchmarks/carracing.py --train --action-repeat 4 --samples-per-iteration 4 \
+        --train-args '--warmup 5000 --init-log-alpha -2.3' --env-backend envpool
     # or only analyse a run that exists
     python benchmarks/carracing.py --run-dir runs/carracing --out docs/carracing
 
 The run's evaluations (``eval_every``, ``eval_episodes``) use the trainer's evaluation seeds;
 the random policy (uniform actions in the 2-action box) is played on exactly those episodes
 (same env backend, same seeds, evaluation by evaluation), so the two curves differ only in
-the policy. Writes ``curve.png``, ``curve.csv`` and ``summary.md`` (with the command and the
+the policy (with ``action_repeat`` > 1 the random policy holds its actions as long). Writes ``curve.png``, ``curve.csv`` and ``summary.md`` (with the command and the
 machine) under ``--out``.
 """
 
@@ -29,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from dsact.config import Config  # noqa: E402
-from dsact.envs import make_env  # noqa: E402
+from dsact.envs import make_run_env  # noqa: E402
 from dsact.evaluate import Evaluator  # noqa: E402
 
 
@@ -42,14 +45,44 @@ def read_progress(run_dir: Path) -> list[dict]:
 def random_returns(cfg: Config, iterations: list[int]) -> dict[int, np.ndarray]:
     """The random policy's returns on evaluation ``index = iteration``'s episodes."""
     rc = cfg.run
-    ev = Evaluator([lambda: make_env(rc.env_id, rc.env_backend) for _ in range(rc.eval_episodes)],
+    ev = Evaluator([lambda: make_run_env(rc) for _ in range(rc.eval_episodes)],
                    rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
                    max_steps=rc.eval_max_steps or None)
     rng = np.random.default_rng(0)
+    space = ev.envs[0].action_space
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
     out = {}
     for it in iterations:
-        out[it] = ev.run(lambda obs: rng.uniform(-1, 1, (len(obs), 2)).astype(np.float32),
+        out[it] = ev.run(lambda obs: rng.uniform(low, high, (len(obs), *low.shape)).astype(np.float32),
                          index=int(it))
+    return out
+
+
+def full_episode_returns(run_dir: Path, cfg: Config, episodes: int) -> dict[str, np.ndarray]:
+    """The run's final and best policies and the random policy on ``episodes`` episodes of
+    the env *without* the early end (the run's action repeat and frame stack kept: the
+    policy reads them), from start states no training evaluation used."""
+    from dataclasses import replace
+
+    from dsact.policy import load_policy
+
+    rc = replace(cfg.run, end_without_reward=0)
+    out = {}
+    for name in ("final", "best", "random"):
+        ev = Evaluator([lambda: make_run_env(rc) for _ in range(episodes)], episodes,
+                       rc.seed + 5_000_011, rc.env_id, max_steps=rc.eval_max_steps or None)
+        if name == "random":
+            rng = np.random.default_rng(1)
+            space = ev.envs[0].action_space
+            act = lambda obs: rng.uniform(space.low, space.high,  # noqa: E731
+                                          (len(obs), *space.shape)).astype(np.float32)
+        else:
+            path = run_dir / f"policy_{name}.msgpack"
+            if not path.exists():
+                continue
+            act, _ = load_policy(path)
+        out[name] = ev.run(act)
+        ev.close()
     return out
 
 
@@ -89,7 +122,13 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=2000)
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--env-backend", default="gymnasium")
+    p.add_argument("--action-repeat", type=int, default=1, help="frames per decision (1: the paper)")
+    p.add_argument("--samples-per-iteration", type=int, default=8, help="decisions per iteration")
+    p.add_argument("--train-args", default="", help="more `dsact train` flags, one quoted string")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--full-episodes", type=int, default=0,
+                   help="also play the final and best policies (and the random one) on this many"
+                        " episodes without the run's early end (end_without_reward)")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "carracing")
     args = p.parse_args(argv)
     run_dir = args.run_dir or ROOT / "runs" / "bench" / f"carracing-b{args.batch_size}"
@@ -99,6 +138,9 @@ def main(argv=None) -> int:
                    "--seed", str(args.seed), "--batch-size", str(args.batch_size),
                    "--iterations", str(args.iterations), "--eval-every", str(args.eval_every),
                    "--eval-episodes", str(args.eval_episodes), "--env-backend", args.env_backend,
+                   "--action-repeat", str(args.action_repeat),
+                   "--samples-per-iteration", str(args.samples_per_iteration),
+                   *args.train_args.split(),
                    "--checkpoint-every", str(max(args.eval_every, args.iterations // 4)),
                    "--out", str(run_dir.parent), "--run-name", run_dir.name, "--no-progress"]
         subprocess.run(command, check=True)
@@ -111,7 +153,11 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rc = cfg.run
     title = (f"DSAC-T on CarRacing (pixels), seed {rc.seed}, batch {rc.batch_size},"
-             f" {rc.samples_per_iteration} samples/iteration, {rc.env_backend}")
+             f" {rc.samples_per_iteration} samples/iteration, {rc.env_backend}"
+             + (f", action repeat {rc.action_repeat}" if rc.action_repeat > 1 else "")
+             + (f",\n{rc.frame_stack} stacked {'gray ' if rc.grayscale else ''}frames,"
+                f" end after {rc.end_without_reward} frames without reward"
+                if rc.end_without_reward else ""))
     plot(rows, rand, args.out / "curve.png", title)
     with open(args.out / "curve.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -130,6 +176,11 @@ def main(argv=None) -> int:
         f"Machine: {platform.processor() or platform.machine()}, {_cores()} cores; JAX CPU.",
         f"Run: `{run_dir}`; seed {rc.seed}; batch {rc.batch_size}; buffer {rc.buffer_size:,};"
         f" {rc.samples_per_iteration} samples/iteration; warm-up {rc.warmup:,};"
+        f" action repeat {rc.action_repeat} (env steps count decisions of that many frames);"
+        f" frame stack {rc.frame_stack}{' (gray)' if rc.grayscale else ''}; episodes end after"
+        f" {rc.end_without_reward or 'no limit of'} frames without a positive reward;"
+        f" initial log alpha {cfg.algo.init_log_alpha:g}; learning rates critic"
+        f" {cfg.algo.critic_lr:g}, actor {cfg.algo.actor_lr:g};"
         f" env backend {rc.env_backend}; evaluation: {rc.eval_episodes} episodes every"
         f" {rc.eval_every:,} iterations.", "",
         "| iteration | env steps | wall (min) | DSAC-T return | random policy, same episodes |",
@@ -145,6 +196,14 @@ def main(argv=None) -> int:
               f" {best['eval_return_mean']:.1f} at iteration {int(best['iteration']):,};"
               f" {last['iteration'] / last['wall_s']:.2f} iterations/s overall"
               " (evaluations included).", ""]
+    if args.full_episodes:
+        full = full_episode_returns(run_dir, cfg, args.full_episodes)
+        lines += [f"Without the early end (whole episodes: {rc.action_repeat} frames per decision"
+                  f" up to the env's time limit), {args.full_episodes} episodes from start states"
+                  " no evaluation above used:", ""]
+        lines += [f"- {name} policy: {r.mean():.1f} +- {r.std():.1f} (min {r.min():.1f},"
+                  f" max {r.max():.1f})" for name, r in full.items()]
+        lines.append("")
     if command:
         lines += ["Command:", "", "```", " ".join(command[2:]).replace(str(ROOT) + "/", ""), "```"]
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")

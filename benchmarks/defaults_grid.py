@@ -25,7 +25,7 @@ import numpy as np
 
 from dsact.config import CRITIC_LOSSES
 from dsact.envs.tasks import TASKS
-from dsact.experiments.metrics import average_final_return, load_run
+from dsact.experiments.metrics import average_final_return, load_run, mean_range
 from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 INIT_LOG_ALPHAS = (0.0, 1.0)
@@ -72,15 +72,6 @@ def collect(out: Path) -> list[dict]:
     return rows
 
 
-def _spread(values) -> str:
-    values = list(values)
-    if not values:
-        return "--"
-    if len(values) == 1:
-        return f"{values[0]:.1f}"
-    return f"{np.mean(values):.1f} [{min(values):.1f}, {max(values):.1f}]"
-
-
 def scores(rows: list[dict]) -> dict[tuple[str, float], float]:
     """Per cell: on each task, (cell mean - worst cell mean) / (best - worst) of the final
     return, averaged over the tasks every cell has runs of."""
@@ -115,7 +106,7 @@ def report(rows: list[dict], out: Path) -> str:
         cols = []
         for t in tasks:
             mine = [r for r in rows if r["task"] == t and (r["critic_loss"], r["init_log_alpha"]) == c]
-            cols += [_spread(r["final_return"] for r in mine), _spread(r["mean_return"] for r in mine)]
+            cols += [mean_range(r["final_return"] for r in mine), mean_range(r["mean_return"] for r in mine)]
         s = f"{score[c]:.2f}" if c in score else "--"
         if c == best:
             s = f"**{s}**"

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from dsact.envs.tasks import TASKS
-from dsact.experiments.metrics import average_final_return, load_run
+from dsact.experiments.metrics import average_final_return, load_run, mean_range
 from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 VARIANTS = {"alpha-fixed": ["--no-alpha-follows-reward-scale"], "alpha-follows": []}
@@ -63,15 +63,6 @@ def collect(out: Path) -> list[dict]:
     return rows
 
 
-def _spread(values, fmt="{:.1f}") -> str:
-    values = [v for v in values if np.isfinite(v)]
-    if not values:
-        return "--"
-    if len(values) == 1:
-        return fmt.format(values[0])
-    return f"{fmt.format(np.mean(values))} [{fmt.format(min(values))}, {fmt.format(max(values))}]"
-
-
 def _groups(rows):
     """(algo, variant, scale) -> rows; scale 1 belongs to both variants."""
     out: dict[tuple, list[dict]] = {}
@@ -94,9 +85,9 @@ def report(rows: list[dict], out: Path, random_return: float | None = None, what
     for (algo, variant, scale), rs in groups.items():
         start = "1" if variant == "alpha-fixed" else "reward scale"
         lines.append(f"| {algo} | {start} | {scale:g} | {len(rs)} | "
-                     f"{_spread(r['last5_return'] for r in rs)} | "
-                     f"{_spread(r['final_return'] for r in rs)} | "
-                     f"{_spread((r['final_alpha'] for r in rs), '{:.3g}')} |")
+                     f"{mean_range(r['last5_return'] for r in rs)} | "
+                     f"{mean_range(r['final_return'] for r in rs)} | "
+                     f"{mean_range((r['final_alpha'] for r in rs), '{:.3g}')} |")
     text = "\n".join(lines) + "\n"
     (out / "reward_scale.md").write_text(text)
     _plot(groups, out / "reward_scale.png", random_return, what)

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from dsact.config import PROTOCOL_PRESETS
+from dsact.experiments.metrics import mean_range
 
 SB3 = "sb3-sac"
 RANDOM = "random-policy"
@@ -195,16 +196,6 @@ def area_above(rows: list[dict], base: float, upto: int) -> float:
     return float(sum((x1 - x0) * (y0 + y1) / 2 for (x0, y0), (x1, y1) in zip(pts, pts[1:])))
 
 
-def _spread(values: list[float], fmt: str = "{:.2f}") -> str:
-    """mean [min, max] over seeds (one value: itself)."""
-    if not values:
-        return "--"
-    mean = fmt.format(float(np.mean(values)))
-    if len(values) == 1:
-        return mean
-    return f"{mean} [{fmt.format(min(values))}, {fmt.format(max(values))}]"
-
-
 def common_limits(runs: dict[str, dict[int, list[dict]]]) -> tuple[int, float, float]:
     """The env steps every run and seed reached, and the training-seconds window all cover."""
     curves = [rows for name, seeds in runs.items() if name != RANDOM for rows in seeds.values()]
@@ -271,16 +262,16 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
     ref = runs.get(SB3, {})
     for name, seeds in runs.items():
         ordered = [seeds[s] for s in sorted(seeds)]
-        done = _spread([r[-1]["env_steps"] for r in ordered], "{:.0f}")
-        at_s = _spread([next(x["eval_return_mean"] for x in r if x["env_steps"] == upto)
+        done = mean_range([r[-1]["env_steps"] for r in ordered], "{:.0f}")
+        at_s = mean_range([next(x["eval_return_mean"] for x in r if x["env_steps"] == upto)
                         for r in ordered if any(x["env_steps"] == upto for x in r)], "{:.1f}")
-        at_t = _spread([v for v in (at_wall(r, t1) for r in ordered) if v is not None], "{:.1f}")
+        at_t = mean_range([v for v in (at_wall(r, t1) for r in ordered) if v is not None], "{:.1f}")
         hits = {s: first_reaching(seeds[s], target) for s in seeds} if target is not None else {}
         reached = {s: h for s, h in hits.items() if h is not None}
         note = "" if len(reached) == len(seeds) else f" ({len(reached)}/{len(seeds)} reached)"
-        to_s = (_spread([h["env_steps"] for h in reached.values()], "{:.0f}") + note
+        to_s = (mean_range([h["env_steps"] for h in reached.values()], "{:.0f}") + note
                 if target is not None else "--")
-        to_t = (_spread([h["train_wall_s"] for h in reached.values()], "{:.0f}") + note
+        to_t = (mean_range([h["train_wall_s"] for h in reached.values()], "{:.0f}") + note
                 if target is not None else "--")
         ratio_s = ratio_t = area = ahead_s = ahead_t = "--"
         if name != SB3 and ref:
@@ -288,12 +279,12 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
             if target is not None:
                 both = [(first_reaching(ref[s], target), reached[s]) for s in paired
                         if s in reached and first_reaching(ref[s], target) is not None]
-                ratio_s = _spread([a["env_steps"] / b["env_steps"] for a, b in both])
-                ratio_t = _spread([a["train_wall_s"] / max(b["train_wall_s"], 1e-9)
-                                   for a, b in both])
+                ratio_s = mean_range([a["env_steps"] / b["env_steps"] for a, b in both], "{:.2f}")
+                ratio_t = mean_range([a["train_wall_s"] / max(b["train_wall_s"], 1e-9)
+                                   for a, b in both], "{:.2f}")
             if all(s in base for s in paired):
-                area = _spread([area_above(seeds[s], base[s], upto)
-                                / area_above(ref[s], base[s], upto) for s in paired])
+                area = mean_range([area_above(seeds[s], base[s], upto)
+                                / area_above(ref[s], base[s], upto) for s in paired], "{:.2f}")
             (a1, n1, g1, c1), (a2, n2, g2, c2) = ahead_counts(runs, name, upto, t0, t1)
             ahead_s = f"{a1}/{n1} (worst {g1:+.1f}; {c1} beyond noise)" if n1 else "--"
             ahead_t = f"{a2}/{n2} (worst {g2:+.1f}; {c2} beyond noise)" if n2 else "--"
@@ -301,7 +292,7 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
                      f" {ratio_s} | {ratio_t} | {area} | {ahead_s} | {ahead_t} |")
     if base:
         lines.append("")
-        lines.append(f"Random policy (same start states): {_spread(list(base.values()), '{:.1f}')}.")
+        lines.append(f"Random policy (same start states): {mean_range(list(base.values()), '{:.1f}')}.")
     return lines
 
 

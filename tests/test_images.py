@@ -1,6 +1,8 @@
 """Image observations: the conv encoder, the frame-once replay buffer, CarRacing's actions,
 EnvPool's backend, and the whole pixel training path on a small rendered task."""
 
+import json
+
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -12,9 +14,12 @@ from dsact import registry
 from dsact.algos.base import Batch
 from dsact.bench import flops_per_iteration
 from dsact.checkpoint import list_checkpoints
+from dsact.cli import main as cli_main
 from dsact.config import ConfigError, build_config
-from dsact.envs import EnvError, env_spec, make_env
+from dsact.envs import (ActionRepeat, EndWithoutReward, EnvError, StackFrames, env_spec,
+                        make_env, make_run_env)
 from dsact.envs.tasks import PaperCarRacingActions, car_racing_actions
+from dsact.evaluate import Evaluator
 from dsact.policy import load_policy
 from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from dsact.sampling import VectorSampler
@@ -275,6 +280,139 @@ def _wrappers(env):
     while hasattr(env, "env"):
         yield env
         env = env.env
+
+
+# --- frame skip ----------------------------------------------------------------------------------
+
+def test_action_repeat_holds_the_action_sums_the_rewards_and_stops_at_the_end():
+    env = ActionRepeat(make_env("Pendulum-v1"), 3)
+    plain = make_env("Pendulum-v1")
+    obs, _ = env.reset(seed=4)
+    obs_plain, _ = plain.reset(seed=4)
+    np.testing.assert_array_equal(obs, obs_plain)
+    decisions, total, total_plain = 0, 0.0, 0.0
+    actions = np.random.default_rng(0).uniform(-2, 2, (200, 1)).astype(np.float32)
+    while True:
+        a = actions[decisions]
+        obs, r, terminated, truncated, _ = env.step(a)
+        frame_rewards = []
+        for _ in range(3):
+            obs_plain, rp, tp, trp, _ = plain.step(a)
+            frame_rewards.append(rp)
+            if tp or trp:
+                break
+        decisions += 1
+        assert r == pytest.approx(sum(frame_rewards), rel=1e-12)
+        np.testing.assert_array_equal(obs, obs_plain)
+        total, total_plain = total + r, total_plain + sum(frame_rewards)
+        if terminated or truncated:
+            break
+    assert (terminated, truncated) == (tp, trp) == (False, True)
+    assert decisions == 67 and total == pytest.approx(total_plain)  # 200 frames: 66 x 3 + 2
+    with pytest.raises(EnvError, match="action_repeat must be a positive integer"):
+        ActionRepeat(make_env("Pendulum-v1"), 0)
+
+
+def test_a_runs_envs_all_repeat_its_actions_and_its_policy_remembers(tmp_path, tiny_hparams, capsys):
+    cfg = build_config(env_id="Pendulum-v1", action_repeat=2, iterations=10, seed=1,
+                       **tiny_hparams)
+    assert isinstance(make_run_env(cfg.run), ActionRepeat)
+    assert not isinstance(make_run_env(build_config(env_id="Pendulum-v1").run), ActionRepeat)
+    t = Trainer(cfg, tmp_path / "run")
+    logged = []
+    pop = t.sampler.pop_episode_returns
+    t.sampler.pop_episode_returns = lambda: (lambda r: (logged.extend(r), r)[1])(pop())
+    t.run(10)
+    assert isinstance(t.sampler.env, ActionRepeat) and t.sampler.env.repeat == 2
+    assert all(isinstance(e, ActionRepeat) for e in t.evaluator.envs)
+    # Pendulum's 200 frames are 100 decisions: the warm-up's 200 steps and the training's
+    # 200 finish 4 episodes (without the repeat: 2)
+    assert t.env_steps == 400 and len(logged) == 4
+    t.close()
+    act, meta = load_policy(tmp_path / "run" / "policy_final.msgpack")
+    assert meta["config"]["run"]["action_repeat"] == 2
+    # dsact eval plays the policy with the run's repeat: the returns of 2-frame decisions
+    assert cli_main(["eval", str(tmp_path / "run"), "--episodes", "2", "--seed", "5", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["returns"]
+    want = Evaluator([lambda: make_env("Pendulum-v1", action_repeat=2) for _ in range(2)], 2, 5,
+                     "Pendulum-v1").run(act)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    with pytest.raises(ConfigError, match="action_repeat must be a positive integer"):
+        build_config(action_repeat=0)
+    with pytest.raises(ConfigError, match="apply to env ids"):
+        Trainer(build_config(action_repeat=2, **tiny_hparams), tmp_path / "inst",
+                env=make_env("Pendulum-v1"))
+
+
+class _ScriptedRewards(gym.Env):
+    """Rewards from a list, one per step; never ends by itself."""
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def __init__(self, rewards):
+        self.rewards, self.t = list(rewards), 0
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(2, np.float32), self.rewards[self.t - 1], False, False, {}
+
+
+def test_an_episode_ends_after_so_many_frames_without_a_positive_reward():
+    # CarRacing's pattern: -0.1 a frame, a tile now and then
+    rewards = [-0.1] * 7 + [3.2] + [-0.1] * 9 + [0.0] * 5
+    env = EndWithoutReward(_ScriptedRewards(rewards), 10)
+    env.reset()
+    ends = [env.step(np.zeros(1, np.float32)) for _ in range(18)]
+    flags = [e[2] for e in ends]
+    # 7 frames, a tile (count restarts), then the 10th frame without reward ends it: step 18
+    assert flags == [False] * 17 + [True] and ends[-1][4]["ended_without_reward"]
+    env.reset()  # the count starts over with the episode
+    assert not any(env.step(np.zeros(1, np.float32))[2] for _ in range(9))
+    # inside an action repeat it counts frames, not decisions
+    env = ActionRepeat(EndWithoutReward(_ScriptedRewards([-0.1] * 20), 10), 4)
+    env.reset()
+    assert [env.step(np.zeros(1, np.float32))[2] for _ in range(3)] == [False, False, True]
+    with pytest.raises(EnvError, match="end_without_reward must be a positive"):
+        EndWithoutReward(_ScriptedRewards([]), 0)
+
+
+def test_frames_are_stacked_oldest_first_and_gray_is_the_luminance():
+    env = StackFrames(PixelPointEnv(), 3, grayscale=True)
+    assert env.observation_space == gym.spaces.Box(0, 255, (96, 96, 3), np.uint8)
+    gray = lambda img: np.rint(img.astype(np.float32) @ np.array([0.299, 0.587, 0.114],
+                                                                 np.float32)).astype(np.uint8)
+    obs, _ = env.reset(seed=0)
+    inner = env.unwrapped
+    first = gray(PixelPointEnv.render_state(inner.x, 0))
+    assert obs.dtype == np.uint8 and all((obs[..., k] == first).all() for k in range(3))
+    assert first.max() == 76  # the red column alone: rint(0.299 * 255)
+    seen = [first] * 3
+    for _ in range(4):
+        obs, *_ = env.step(np.ones(1, np.float32))
+        seen.append(gray(PixelPointEnv.render_state(inner.x, inner.t)))
+        np.testing.assert_array_equal(obs, np.stack(seen[-3:], axis=-1))
+    rgb = StackFrames(PixelPointEnv(), 2)
+    assert rgb.observation_space.shape == (96, 96, 6)
+    obs, _ = rgb.reset(seed=0)
+    np.testing.assert_array_equal(obs[..., :3], obs[..., 3:])
+    with pytest.raises(EnvError, match="uint8 images"):
+        StackFrames(make_env("Pendulum-v1"), 2)
+
+
+def test_pixel_training_on_stacked_gray_frames(tmp_path):
+    cfg = build_config(algo="dsac-t", iterations=12, frame_stack=2, grayscale=True,
+                       action_repeat=2, end_without_reward=3, **{**PIXEL_HP, "checkpoint_every": 0})
+    t = Trainer(cfg, tmp_path / "run")
+    t.run(12)
+    assert t.spec.obs_shape == (96, 96, 2)
+    assert np.isfinite(t.history[-1]["eval_return_mean"])
+    batch = t.buffer.sample(np.random.default_rng(0), 8)
+    assert batch["obs"].shape == (8, 96, 96, 2) and batch["obs"].dtype == np.uint8
+    t.close()
 
 
 # --- EnvPool -----------------------------------------------------------------------------------

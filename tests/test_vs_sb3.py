@@ -50,7 +50,8 @@ def test_area_threshold_and_ahead_counts(vs):
     # 200 / sqrt(10 * 2) = 44.7, of the difference 63.2, so -50 is within 2 s.e.
     noisy = vs.by_run([dict(r, eval_return_std=200.0) for r in _rows(vs)])
     assert vs.ahead_counts(noisy, "dsact-sample-efficient", 300, 2, 3)[1][3] == 0
-    assert vs._spread([1.0, 3.0]) == "2.00 [1.00, 3.00]" and vs._spread([]) == "--"
+    assert vs.mean_range([1.0, 3.0], "{:.2f}") == "2.00 [1.00, 3.00]" and vs.mean_range([]) == "--"
+    assert vs.mean_range([2.0, float("nan")]) == "2.0"  # non-finite values dropped
 
 
 def test_summary_table(vs):

@@ -367,13 +367,19 @@ def _eval(args) -> int:
         raise ConfigError(f"{args.run_dir} is not a run directory")
     act, meta = load_policy(path)
     env_id = meta["env"]["env_id"]
+    # the run's env wrappers (policies saved before they existed: none); the backend may be
+    # absent here, so gymnasium's env plays
+    rc = meta.get("config", {}).get("run", {})
+    wrap = dict(action_repeat=int(rc.get("action_repeat", 1)),
+                end_without_reward=int(rc.get("end_without_reward", 0)),
+                frame_stack=int(rc.get("frame_stack", 1)), grayscale=bool(rc.get("grayscale", False)))
     frames = []
     if args.render_video is not None:
-        env = make_env(env_id, render_mode="rgb_array")
+        env = make_env(env_id, render_mode="rgb_array", **wrap)
         Evaluator([lambda: env], 1, args.seed, env_id).run(
             act, on_frame=lambda t: frames.append(env.render()))
         _write_gif(args.render_video, frames)
-    evaluator = Evaluator([lambda: make_env(env_id) for _ in range(args.episodes)],
+    evaluator = Evaluator([lambda: make_env(env_id, **wrap) for _ in range(args.episodes)],
                           args.episodes, args.seed, env_id)
     returns = evaluator.run(act)
     evaluator.close()

@@ -75,6 +75,14 @@ class RunConfig:
     env_backend: str = "gymnasium"
     """who simulates the env: gymnasium, or EnvPool's C++ envs (pip install 'dsact[envpool]';
     CarRacing 6.6x faster, one MuJoCo env slower; not the same episodes for a seed)"""
+    action_repeat: int = 1
+    """hold each action for this many env frames, their rewards summed (frame skip, usual for pixel tasks: 4 or 8); env steps count decisions; 1: the paper"""
+    end_without_reward: int = 0
+    """end an episode (a termination) after this many env frames in a row without a positive reward, as the authors' CarRacing wrapper does (100); 0: never"""
+    frame_stack: int = 1
+    """image observations: the last K of them stacked on the channel axis (the authors' CarRacing wrapper: 4, gray)"""
+    grayscale: bool = False
+    """image observations: RGB to one luminance channel (before stacking)"""
     algo: str = "dsac-t"
     """algorithm (see the list above)"""
     protocol: str = "paper"
@@ -146,7 +154,9 @@ class RunConfig:
         if self.env_backend not in ENV_BACKENDS:
             raise ConfigError(f"env_backend must be {' or '.join(ENV_BACKENDS)}; got"
                               f" {self.env_backend!r}")
-        for name in ("iterations", "samples_per_iteration", "updates_per_iteration", "num_envs",
+        if self.end_without_reward < 0:
+            raise ConfigError(f"end_without_reward must be >= 0 (0: never); got {self.end_without_reward}")
+        for name in ("action_repeat", "frame_stack", "iterations", "samples_per_iteration", "updates_per_iteration", "num_envs",
                      "buffer_size", "batch_size", "eval_every", "eval_episodes", "rollout_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be a positive integer; got {getattr(self, name)}")

@@ -87,12 +87,20 @@ def _started(ray, refs, close) -> None:
             " script is unknown to Ray's processes: name it as 'my_module:MyEnv-v0'") from None
 
 
-class SamplerWorker:
+class _Worker:
+    """What the driver asks every Ray actor class here: its process id (tests kill it)."""
+
+    def pid(self) -> int:
+        import os
+        return os.getpid()
+
+
+class SamplerWorker(_Worker):
     """The Ray actor's class: a VectorSampler over envs ``seed + first_env + j`` and the
     algorithm's numpy ``host_act``. Plain Python; :class:`RaySampler` wraps it."""
 
     def __init__(self, config: dict, spec: dict, first_env: int, num_envs: int, seed: int):
-        from .envs import EnvSpec, make_env
+        from .envs import EnvSpec, make_run_env
         from .sampling import VectorSampler
         from .train import make_algorithm
 
@@ -101,7 +109,7 @@ class SamplerWorker:
         self.algo = make_algorithm(cfg, spec)
         self.first_env = first_env
         self.sampler = VectorSampler(
-            [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(num_envs)],
+            [lambda: make_run_env(rc) for _ in range(num_envs)],
             seed + first_env, rc.env_id, rc.reward_scale, obs_shape=spec.obs_shape)
 
     def collect(self, steps_per_env: int, params: Any, tape: np.ndarray):
@@ -118,10 +126,6 @@ class SamplerWorker:
 
     def restart(self, seed: int) -> None:
         self.sampler.restart(seed + self.first_env)
-
-    def pid(self) -> int:
-        import os
-        return os.getpid()
 
 
 class _NoiseTape:
@@ -246,14 +250,14 @@ class RaySampler(EpisodeCounters):
             self.ray.shutdown()
 
 
-class EvalWorker:
+class EvalWorker(_Worker):
     """The Ray evaluator's actor class: the run's evaluator (same envs, start states and step
     limit) and the algorithm's jitted deterministic policy. Plain Python; see RayEvaluator."""
 
     def __init__(self, config: dict, spec: dict):
         import jax
 
-        from .envs import EnvSpec, make_env
+        from .envs import EnvSpec, make_run_env
         from .train import make_algorithm, make_evaluator
 
         cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
@@ -262,7 +266,7 @@ class EvalWorker:
         self.act = self.algo.make_act_fn(deterministic=True)
         self.key = jax.random.split(jax.random.PRNGKey(rc.seed))[1]  # the driver's act_key
         self.evaluator = make_evaluator(
-            rc, [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(rc.eval_episodes)])
+            rc, [lambda: make_run_env(rc) for _ in range(rc.eval_episodes)])
 
     def run(self, actor_params: Any, index: int):
         """Returns (returns, episodes cut at the step limit, the step limit)."""
@@ -271,10 +275,6 @@ class EvalWorker:
         params = jax.device_put(actor_params)
         returns = self.evaluator.run(lambda obs: self.act(params, obs, self.key, 0), index=index)
         return returns, self.evaluator.cut_episodes, self.evaluator.max_steps
-
-    def pid(self) -> int:
-        import os
-        return os.getpid()
 
 
 class RayEvaluator:

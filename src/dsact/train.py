@@ -29,7 +29,7 @@ import numpy as np
 from . import registry, rundir, serialization
 from .algos import Batch
 from .config import Config, ConfigError
-from .envs import EnvSpec, env_spec, make_env
+from .envs import EnvSpec, env_spec, make_run_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
 from .replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
@@ -152,7 +152,7 @@ class Trainer:
             if env is not None:
                 raise ConfigError("bias_every needs an env id, not an env instance")
             self.bias_estimator = BiasEstimator(
-                [lambda: make_env(rc.env_id, rc.env_backend) for _ in range(rc.bias_episodes)],
+                [lambda: make_run_env(rc) for _ in range(rc.bias_episodes)],
                 rc.bias_episodes,
                 rc.seed + 2_000_003, rc.env_id, rc.reward_scale, config.algo.gamma)
         self.buffer = self._make_buffer()
@@ -450,7 +450,7 @@ class Trainer:
         head = {"iteration": self.iteration, "env_steps": self.env_steps,
                 "wall_s": round(self.wall_s, 3), "eval_s": round(self.eval_s, 3)}
         t_eval = time.perf_counter()
-        remote = not isinstance(self.evaluator, Evaluator)
+        remote = self._remote_evaluator
         if remote:
             actor = jax.device_get(actor)  # the snapshot this evaluation is of
             payload = {"head": head, "actor": actor}  # its "tail" follows below
@@ -486,10 +486,15 @@ class Trainer:
                              head["iteration"], head["env_steps"])
         return row
 
+    @property
+    def _remote_evaluator(self) -> bool:
+        """Evaluations run on the Ray evaluator (their rows are logged when they are back)."""
+        return self.evaluator is not None and not isinstance(self.evaluator, Evaluator)
+
     def _log_remote_evaluations(self, wait: bool = False) -> list[dict[str, float]]:
         """Log the rows of the Ray evaluator's finished evaluations, oldest first (with
         ``wait``: all of them, waiting for those still running)."""
-        if isinstance(self.evaluator, Evaluator) or self.evaluator is None or not len(self.evaluator):
+        if not self._remote_evaluator or not len(self.evaluator):
             return []
         return [self._log_evaluation(p["head"], p["tail"], returns, cut, limit, p["actor"])
                 for p, returns, cut, limit in self.evaluator.finished(wait)]
@@ -653,12 +658,14 @@ class Trainer:
 def _env_factories(rc, env, eval_env):
     """Factories for the training envs and the evaluation envs."""
     if env is None:
-        b = rc.env_backend
-        make_env(rc.env_id, b).close()  # fail early, with a clear message, on an unknown id
-        return ([lambda: make_env(rc.env_id, b) for _ in range(rc.num_envs)],
-                [lambda: make_env(rc.env_id, b) for _ in range(rc.eval_episodes)])
-    if rc.env_backend != "gymnasium":
-        raise ConfigError("env_backend applies to env ids; an env instance is used as it is")
+        make_run_env(rc).close()  # fail early, with a clear message, on an unknown id
+        return ([lambda: make_run_env(rc) for _ in range(rc.num_envs)],
+                [lambda: make_run_env(rc) for _ in range(rc.eval_episodes)])
+    if (rc.env_backend, rc.action_repeat, rc.end_without_reward, rc.frame_stack,
+            rc.grayscale) != ("gymnasium", 1, 0, 1, False):
+        raise ConfigError("env_backend, action_repeat, end_without_reward, frame_stack and"
+                          " grayscale apply to env ids; an env instance is used as it is (wrap"
+                          " it in dsact.envs.ActionRepeat, EndWithoutReward, StackFrames yourself)")
     if rc.num_envs != 1:
         raise ConfigError("num_envs > 1 needs an env id, not an env instance")
     if eval_env is not None:  # the user's eval env plays the K episodes in turn

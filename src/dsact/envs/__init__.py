@@ -46,9 +46,119 @@ class EnvSpec:
                    tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]))
 
 
-def make_env(env_id: str, backend: str = "gymnasium", **kwargs) -> gym.Env:
+class ActionRepeat(gym.Wrapper):
+    """Each action is held for ``repeat`` env frames; the step returns the last frame and the
+    sum of the frames' rewards, and stops early where the episode ends. The episode's return
+    is the env's own (the sum over all its frames); only the number of decisions shrinks."""
+
+    def __init__(self, env: gym.Env, repeat: int):
+        if int(repeat) != repeat or repeat < 1:
+            raise EnvError(f"action_repeat must be a positive integer; got {repeat}")
+        super().__init__(env)
+        self.repeat = int(repeat)
+
+    def step(self, action):
+        total = 0.0
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, info
+
+
+class EndWithoutReward(gym.Wrapper):
+    """Ends an episode (as a termination) after ``frames`` env frames in a row without a
+    positive reward, as the authors' CarRacing wrapper does (GOPS: the mean of the last 100
+    frame rewards <= -0.1, i.e. 100 frames at -0.1 without a tile); ``info`` then has
+    ``ended_without_reward``. Standing still then costs a short episode, not 1,000 frames."""
+
+    def __init__(self, env: gym.Env, frames: int):
+        if int(frames) != frames or frames < 1:
+            raise EnvError(f"end_without_reward must be a positive number of frames; got {frames}")
+        super().__init__(env)
+        self.frames = int(frames)
+        self._since = 0
+
+    def reset(self, **kwargs):
+        self._since = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._since = 0 if reward > 0 else self._since + 1
+        if self._since >= self.frames and not (terminated or truncated):
+            terminated, info = True, {**info, "ended_without_reward": True}
+        return obs, reward, terminated, truncated, info
+
+
+class StackFrames(gym.Wrapper):
+    """(H, W, C) uint8 images -> the last ``frames`` of them on the channel axis, oldest
+    first, (H, W, frames * C); with ``grayscale``, each as one luminance channel
+    (0.299 R + 0.587 G + 0.114 B) first. After a reset the first image fills the stack."""
+
+    def __init__(self, env: gym.Env, frames: int, grayscale: bool = False):
+        space = env.observation_space
+        if not (isinstance(space, gym.spaces.Box) and len(space.shape) == 3
+                and space.dtype == np.uint8):
+            raise EnvError("frame_stack and grayscale take (height, width, channels) uint8"
+                           f" images; this env's observations are {space}")
+        if int(frames) != frames or frames < 1:
+            raise EnvError(f"frame_stack must be a positive integer; got {frames}")
+        if grayscale and space.shape[2] != 3:
+            raise EnvError(f"grayscale takes RGB images (3 channels); got {space.shape[2]}")
+        super().__init__(env)
+        self.frames, self.grayscale = int(frames), bool(grayscale)
+        h, w, c = space.shape
+        self.observation_space = gym.spaces.Box(0, 255, (h, w, self.frames * (1 if grayscale else c)),
+                                                np.uint8)
+        self._stack: list[np.ndarray] = []
+
+    def _image(self, obs) -> np.ndarray:
+        obs = np.asarray(obs)
+        if self.grayscale:
+            obs = np.rint(obs.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
+            obs = obs.astype(np.uint8)[..., None]
+        return obs
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._stack = [self._image(obs)] * self.frames
+        return np.concatenate(self._stack, axis=-1), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._stack = self._stack[1:] + [self._image(obs)]
+        return np.concatenate(self._stack, axis=-1), reward, terminated, truncated, info
+
+
+def make_run_env(rc) -> gym.Env:
+    """The env a run's settings (:class:`dsact.config.RunConfig`) describe: its id, backend,
+    early end, action repeat and frame stack. Training, evaluation, the bias estimate, Ray
+    actors and ``dsact eval`` all use it."""
+    return make_env(rc.env_id, rc.env_backend, action_repeat=rc.action_repeat,
+                    end_without_reward=rc.end_without_reward, frame_stack=rc.frame_stack,
+                    grayscale=rc.grayscale)
+
+
+def make_env(env_id: str, backend: str = "gymnasium", action_repeat: int = 1,
+             end_without_reward: int = 0, frame_stack: int = 1, grayscale: bool = False,
+             **kwargs) -> gym.Env:
     """``gym.make`` (or, with ``backend="envpool"``, EnvPool's C++ env of that id, see
-    :mod:`dsact.envs.envpool_env`) with errors turned into one clear :class:`EnvError`."""
+    :mod:`dsact.envs.envpool_env`) with errors turned into one clear :class:`EnvError`; then,
+    innermost first, :class:`EndWithoutReward` (counted in frames), :class:`ActionRepeat` and
+    :class:`StackFrames` where their settings ask for them."""
+    env = _make_env(env_id, backend, **kwargs)
+    if end_without_reward:
+        env = EndWithoutReward(env, end_without_reward)
+    if action_repeat != 1:
+        env = ActionRepeat(env, action_repeat)
+    if frame_stack != 1 or grayscale:
+        env = StackFrames(env, frame_stack, grayscale)
+    return env
+
+
+def _make_env(env_id: str, backend: str, **kwargs) -> gym.Env:
     from .tasks import register_tasks
     register_tasks()
     if backend == "envpool":

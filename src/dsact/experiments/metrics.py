@@ -94,6 +94,17 @@ def mean_std(values) -> tuple[float, float, int]:
     return float(v.mean()), float(v.std()), int(v.size)
 
 
+def mean_range(values, fmt: str = "{:.1f}") -> str:
+    """"mean [min, max]" of the finite ``values`` (over seeds, in the benchmarks' tables);
+    one value: itself; none: "--"."""
+    v = [float(x) for x in values if np.isfinite(x)]
+    if not v:
+        return "--"
+    if len(v) == 1:
+        return fmt.format(v[0])
+    return f"{fmt.format(np.mean(v))} [{fmt.format(min(v))}, {fmt.format(max(v))}]"
+
+
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
          9: 2.262, 10: 2.228}
 
