@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from dsact.config import Config  # noqa: E402
 from dsact.envs import make_run_env  # noqa: E402
 from dsact.evaluate import Evaluator  # noqa: E402
+from dsact.sampling import UniformPolicy  # noqa: E402
 
 
 def read_progress(run_dir: Path) -> list[dict]:
@@ -48,14 +49,9 @@ def random_returns(cfg: Config, iterations: list[int]) -> dict[int, np.ndarray]:
     ev = Evaluator([lambda: make_run_env(rc) for _ in range(rc.eval_episodes)],
                    rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
                    max_steps=rc.eval_max_steps or None)
-    rng = np.random.default_rng(0)
     space = ev.envs[0].action_space
-    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
-    out = {}
-    for it in iterations:
-        out[it] = ev.run(lambda obs: rng.uniform(low, high, (len(obs), *low.shape)).astype(np.float32),
-                         index=int(it))
-    return out
+    act = UniformPolicy(space.low, space.high, np.random.default_rng(0))
+    return {it: ev.run(act, index=int(it)) for it in iterations}
 
 
 def full_episode_returns(run_dir: Path, cfg: Config, episodes: int) -> dict[str, np.ndarray]:
@@ -72,10 +68,8 @@ def full_episode_returns(run_dir: Path, cfg: Config, episodes: int) -> dict[str,
         ev = Evaluator([lambda: make_run_env(rc) for _ in range(episodes)], episodes,
                        rc.seed + 5_000_011, rc.env_id, max_steps=rc.eval_max_steps or None)
         if name == "random":
-            rng = np.random.default_rng(1)
             space = ev.envs[0].action_space
-            act = lambda obs: rng.uniform(space.low, space.high,  # noqa: E731
-                                          (len(obs), *space.shape)).astype(np.float32)
+            act = UniformPolicy(space.low, space.high, np.random.default_rng(1))
         else:
             path = run_dir / f"policy_{name}.msgpack"
             if not path.exists():

@@ -351,10 +351,9 @@ def _eval(args) -> int:
     import numpy as np
 
     from .api import load_policy
-    from .envs import make_env
+    from .config import Config, check_seed
+    from .envs import make_run_env
     from .evaluate import Evaluator
-
-    from .config import check_seed
 
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
@@ -367,19 +366,17 @@ def _eval(args) -> int:
         raise ConfigError(f"{args.run_dir} is not a run directory")
     act, meta = load_policy(path)
     env_id = meta["env"]["env_id"]
-    # the run's env wrappers (policies saved before they existed: none); the backend may be
-    # absent here, so gymnasium's env plays
-    rc = meta.get("config", {}).get("run", {})
-    wrap = dict(action_repeat=int(rc.get("action_repeat", 1)),
-                end_without_reward=int(rc.get("end_without_reward", 0)),
-                frame_stack=int(rc.get("frame_stack", 1)), grayscale=bool(rc.get("grayscale", False)))
+    # the run's env wrappers (Config.from_dict: none for policies saved before they existed);
+    # the backend may be absent here, so gymnasium's env plays
+    rc = Config.from_dict(meta["config"]).run if "config" in meta else RunConfig()
+    rc = dataclasses.replace(rc, env_id=env_id, env_backend="gymnasium")
     frames = []
     if args.render_video is not None:
-        env = make_env(env_id, render_mode="rgb_array", **wrap)
+        env = make_run_env(rc, render_mode="rgb_array")
         Evaluator([lambda: env], 1, args.seed, env_id).run(
             act, on_frame=lambda t: frames.append(env.render()))
         _write_gif(args.render_video, frames)
-    evaluator = Evaluator([lambda: make_env(env_id, **wrap) for _ in range(args.episodes)],
+    evaluator = Evaluator([lambda: make_run_env(rc) for _ in range(args.episodes)],
                           args.episodes, args.seed, env_id)
     returns = evaluator.run(act)
     evaluator.close()

@@ -132,13 +132,13 @@ class StackFrames(gym.Wrapper):
         return np.concatenate(self._stack, axis=-1), reward, terminated, truncated, info
 
 
-def make_run_env(rc) -> gym.Env:
+def make_run_env(rc, **kwargs) -> gym.Env:
     """The env a run's settings (:class:`dsact.config.RunConfig`) describe: its id, backend,
-    early end, action repeat and frame stack. Training, evaluation, the bias estimate, Ray
-    actors and ``dsact eval`` all use it."""
+    early end, action repeat and frame stack (``kwargs``: env arguments, e.g. render_mode).
+    Training, evaluation, the bias estimate, Ray actors and ``dsact eval`` all use it."""
     return make_env(rc.env_id, rc.env_backend, action_repeat=rc.action_repeat,
                     end_without_reward=rc.end_without_reward, frame_stack=rc.frame_stack,
-                    grayscale=rc.grayscale)
+                    grayscale=rc.grayscale, **kwargs)
 
 
 def make_env(env_id: str, backend: str = "gymnasium", action_repeat: int = 1,
