@@ -4,10 +4,10 @@
         --seeds 1 2 3 --iterations 20000 --iterations-for Pendulum-v1=8000 --jobs 2 \
         --out runs/defaults-grid
 
-Each cell of {paper, official, official-2025} x {init_log_alpha 0, 1} is one sweep of the
-suite's runner (DSAC-T only, the paper protocol unless ``--protocol``) into
-``OUT/<critic_loss>__a<init_log_alpha>``; sweeps are restartable, so rerunning the command
-finishes what an interrupted one left. The report (``OUT/defaults_grid.csv`` and ``.md``) gives
+Every cell of {paper, official, official-2025} x {init_log_alpha 0, 1} (DSAC-T only, the
+paper protocol unless ``--protocol``) has its runs in ``OUT/<critic_loss>__a<init_log_alpha>``;
+all cells are one sweep of the suite's runner (so ``--jobs`` stays filled from cell to cell),
+restartable: rerunning the command finishes what an interrupted one left. The report (``OUT/defaults_grid.csv`` and ``.md``) gives
 per task and cell the paper's average final return (per run the best evaluation in the final
 10% of iterations) and the mean evaluation return over the whole run (the area under the
 curve per iteration), each as mean [min, max] over seeds, and per cell a score: on each task
@@ -52,7 +52,8 @@ def cell_runs(args, loss: str, init_log_alpha: float) -> list[RunSpec]:
                  *args.train_args.split()]
         env_id = TASKS[task].env_id if task in TASKS else task
         runs += [RunSpec(task, env_id, "dsac-t", seed, 1.0, iterations,
-                         f"{task}__dsac-t__s{seed}", extra) for seed in args.seeds]
+                         f"{task}__dsac-t__s{seed}", extra, group=cell_name(loss, init_log_alpha))
+                 for seed in args.seeds]
     return runs
 
 
@@ -143,9 +144,9 @@ def main() -> None:
     args.iterations_for = _task_iterations(args.iterations_for)
     out = Path(args.out)
     if not args.report_only:
-        for loss, a in cells():
-            run_sweep(cell_runs(args, loss, a), out / cell_name(loss, a), jobs=args.jobs,
-                      experiment=f"defaults-grid {cell_name(loss, a)}")
+        # one sweep over every cell, so --jobs stays filled across cells
+        run_sweep([r for loss, a in cells() for r in cell_runs(args, loss, a)], out,
+                  jobs=args.jobs, experiment="defaults-grid")
     print(report(collect(out), out), end="")
     print(f"wrote {out / 'defaults_grid.csv'}, {out / 'defaults_grid.md'}")
 

@@ -38,9 +38,10 @@ def plan(args) -> list[RunSpec]:
     runs = []
     for algo in args.algos:
         for scale in args.scales:
-            for variant, flags in VARIANTS.items():
-                if scale == 1.0 and variant == "alpha-fixed":
-                    continue  # the same run as alpha-follows at scale 1
+            # at scale 1 the variants are the same run: trained once, as alpha-follows
+            variants = ["alpha-follows"] if scale == 1.0 else args.variants
+            for variant in variants:
+                flags = VARIANTS[variant]
                 for seed in args.seeds:
                     runs.append(RunSpec(args.env, env_id, algo, seed, float(scale), args.iterations,
                                         f"{algo}__{variant}__rs{scale:g}__s{seed}", base + flags))
@@ -128,6 +129,9 @@ def main() -> None:
     p.add_argument("--env", default="Pendulum-v1", help="a suite task name or a gymnasium env id")
     p.add_argument("--algos", nargs="+", default=["dsac-t"])
     p.add_argument("--scales", type=float, nargs="+", default=[0.01, 1.0, 10.0])
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
+                   help="where alpha starts (default: both); a second command with other"
+                        " --algos/--variants and the same --out adds to the same report")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--iterations", type=int, default=8000)
     p.add_argument("--eval-every", type=int, default=None)

@@ -5,6 +5,9 @@
         --seeds 1 2 3 --target -200 --runs dsact-sample-efficient sb3-sac
 
 Runs one process at a time (never side by side, so each has the whole machine), seed by seed.
+dsact's runs use its compilation cache (dsact.compile_cache), so from the second dsact run of
+the same shapes on a machine the seconds exclude compiling, as for a user's later runs;
+``--cold-compile`` makes every dsact run compile as a first run does.
 Each run trains until its *training* wall clock (evaluation time excluded, for all alike)
 exceeds the budget. Every ``--eval-every-steps`` environment steps, from the first, each run is
 evaluated the same way: 10 deterministic episodes from the start states of evaluation index
@@ -381,6 +384,9 @@ def main() -> None:
                    help="dsact config overrides for the dsact runs (e.g. warmup=1000)")
     p.add_argument("--fresh", action="store_true",
                    help="start a new CSV (default: keep the rows of the runs and seeds not rerun)")
+    p.add_argument("--cold-compile", action="store_true",
+                   help="dsact runs without its compilation cache (each compiles as a first"
+                        " run would); by default a run loads what an earlier run compiled")
     p.add_argument("--one", choices=RUNS, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)  # the child's
     args = p.parse_args()
@@ -407,8 +413,10 @@ def main() -> None:
                str(args.minutes), "--eval-every-steps", str(args.eval_every_steps),
                "--seed", str(seed), "--out", str(out), "--runs-dir", args.runs_dir,
                "--set", *args.set]
-        proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True,
-                              env={**os.environ, "MPLBACKEND": "Agg"})
+        env = {**os.environ, "MPLBACKEND": "Agg"}
+        if args.cold_compile:
+            env["DSACT_COMPILATION_CACHE"] = "off"
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env=env)
         lines = proc.stdout.splitlines()
         for line in lines:
             if not line.startswith("ROWS "):

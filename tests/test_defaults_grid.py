@@ -54,6 +54,11 @@ def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
                           / "runs" / "InvertedDoublePendulum__dsac-t__s1" / "config.json").read_text())
         assert (cfg["algo"]["critic_loss"], cfg["algo"]["init_log_alpha"]) == (
             r["critic_loss"], float(r["init_log_alpha"]))
+    # all cells are one sweep (so --jobs stays filled), each cell's runs and logs in its folder
+    sweep = json.loads((tmp_path / "sweep.json").read_text())["runs"]
+    assert sorted(r["group"] for r in sweep) == sorted(grid.cell_name(*c) for c in grid.cells())
+    assert all((tmp_path / r["group"] / f"{r['name']}.log").is_file() for r in sweep)
+    assert not (tmp_path / "runs").exists()
     table = (tmp_path / "defaults_grid.md").read_text().splitlines()
     assert len(table) == 2 + len(grid.cells()) and table[0].startswith("| critic_loss |")
     assert sum("**" in line for line in table) == 1  # the best cell is marked

@@ -42,3 +42,20 @@ def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):
     table = (tmp_path / "reward_scale.md").read_text().splitlines()
     assert len(table) == 2 + 4  # scale 1 shown in both variants' rows
     assert (tmp_path / "reward_scale.png").stat().st_size > 10_000
+
+
+def test_variants_narrow_the_plan_but_scale_1_is_always_trained_once(study):
+    import argparse
+    args = argparse.Namespace(env="Pendulum-v1", algos=["dsac-t", "dsac-t-no-va"],
+                              scales=[0.01, 1.0, 10.0], seeds=[1], iterations=100,
+                              eval_every=None, protocol="paper", train_args="",
+                              variants=["alpha-fixed"])
+    names = [r.name for r in study.plan(args)]
+    assert names == ["dsac-t__alpha-fixed__rs0.01__s1", "dsac-t__alpha-follows__rs1__s1",
+                     "dsac-t__alpha-fixed__rs10__s1", "dsac-t-no-va__alpha-fixed__rs0.01__s1",
+                     "dsac-t-no-va__alpha-follows__rs1__s1", "dsac-t-no-va__alpha-fixed__rs10__s1"]
+    fixed = [r for r in study.plan(args) if "fixed" in r.name]
+    assert all("--no-alpha-follows-reward-scale" in r.extra for r in fixed)
+    args.variants = ["alpha-follows"]
+    follows = study.plan(args)
+    assert len(follows) == 6 and not any("--no-alpha-follows-reward-scale" in r.extra for r in follows)

@@ -2,6 +2,7 @@
 the CSV, the figure and the table. SB3 itself is not needed: its rows here are synthetic."""
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -83,8 +84,13 @@ def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
 def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     cmd = [sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--minutes", "0.3",
            "--eval-every-steps", "100", "--seeds", "1", "--runs", "dsact-sample-efficient",
-           "--out", str(tmp_path), "--runs-dir", str(tmp_path / "runs"), "--set", "warmup=300", "batch_size=64", "hidden_sizes=[32,32]"]
-    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
+           "--out", str(tmp_path), "--runs-dir", str(tmp_path / "runs"), "--set", "warmup=300",
+           "batch_size=64", "hidden_sizes=[32,32]", "--cold-compile"]
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DSACT_COMPILATION_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600,
+                   env={**env, "XDG_CACHE_HOME": str(tmp_path / "xdg")})
+    assert not (tmp_path / "xdg" / "dsact").exists()  # --cold-compile: no compilation cache
     stem = tmp_path / "vs_sb3_Pendulum-v1"
     with open(f"{stem}.csv") as f:
         rows = list(csv.DictReader(f))

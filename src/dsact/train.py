@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import registry, rundir, serialization
+from . import compile_cache, registry, rundir, serialization
 from .algos import Batch
 from .config import Config, ConfigError
 from .envs import EnvSpec, env_spec, make_run_env
@@ -107,6 +107,7 @@ class Trainer:
             raise ConfigError(
                 f"{spec.name} is {kind}; {type(self).__name__} cannot run it: build the trainer"
                 " with dsact.train.make_trainer(config, run_dir), which picks the right one")
+        compile_cache.enable()  # before anything compiles: later runs skip the compile time
         self.config = config
         self.run_dir = Path(run_dir)
         self._lock: rundir.RunDirLock | None = None

@@ -76,6 +76,13 @@ class RunSpec:
     iterations: int
     name: str
     extra: list[str]
+    group: str = ""  # a subfolder of the sweep directory: its run in OUT/GROUP/runs/NAME
+
+    def run_dir(self, sweep_dir: Path) -> Path:
+        return Path(sweep_dir) / self.group / "runs" / self.name
+
+    def log_path(self, sweep_dir: Path) -> Path:
+        return Path(sweep_dir) / self.group / f"{self.name}.log"
 
     def command(self, out: Path) -> list[str]:
         return [sys.executable, "-m", "dsact", "train", "--env", self.env_id, "--algo", self.algo,
@@ -150,13 +157,14 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
     if jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {jobs}")
     out = Path(out)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    for runs_dir in {r.run_dir(out).parent for r in runs}:
+        runs_dir.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(
         {"experiment": experiment, "runs": [asdict(r) for r in runs]}, indent=1) + "\n")
     todo, counts = [], {"skipped": 0, "resumed": 0, "started": 0, "failed": 0}
     for r in runs:
-        status = run_status(runs_dir / r.name, r.iterations)
+        status = run_status(r.run_dir(out), r.iterations)
         if status == "done":
             counts["skipped"] += 1
         else:
@@ -168,7 +176,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
 
     def one(item) -> str:
         r, status = item
-        run_dir = runs_dir / r.name
+        run_dir, log_path = r.run_dir(out), r.log_path(out)
         if status == "resumable":
             cmd = [sys.executable, "-m", "dsact", "train", "--resume", str(run_dir),
                    "--iterations", str(r.iterations), "--no-progress"]
@@ -176,9 +184,9 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
         else:
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # a partial run without a checkpoint starts over
-            cmd, outcome = r.command(runs_dir), "started"
+            cmd, outcome = r.command(run_dir.parent), "started"
         t0 = time.perf_counter()
-        with open(out / f"{r.name}.log", "a") as logf:
+        with open(log_path, "a") as logf:
             p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
                                  env={**os.environ, "MPLBACKEND": "Agg"})
             with lock:
@@ -187,9 +195,9 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             with lock:
                 procs.discard(p)
         if code != 0 or run_status(run_dir, r.iterations) != "done":
-            log(f"  FAILED {r.name} (exit {code}); see {out / (r.name + '.log')}")
+            log(f"  FAILED {r.name} (exit {code}); see {log_path}")
             return "failed"
-        log(f"  {outcome:8s} {r.name}: done in {time.perf_counter() - t0:.0f} s")
+        log(f"  {outcome:8s} {Path(r.group) / r.name}: done in {time.perf_counter() - t0:.0f} s")
         return outcome
 
     def stop(signum, frame):  # pass SIGINT/SIGTERM on: each run checkpoints and stops
