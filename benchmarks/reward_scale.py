@@ -104,6 +104,8 @@ def _plot(groups, path: Path, random_return, what: str) -> None:
     for algo, variant in sorted({(a, v) for a, v, _ in groups}):
         keys = sorted(k for k in groups if k[:2] == (algo, variant))
         scales = [k[2] for k in keys]
+        if scales == [1.0]:
+            continue  # only the scale-1 run, which the other variant's line already shows
         vals = [[r["last5_return"] for r in groups[k]] for k in keys]
         mean = [np.mean(v) for v in vals]
         label = f"{algo}, alpha starts at " + ("1" if variant == "alpha-fixed" else "the reward scale")

@@ -1,6 +1,7 @@
 """dsact.compile_cache: a second run loads every compiled program from the cache and writes
 the same rows; off means off; the user's own JAX cache setting wins."""
 
+import json
 import os
 import subprocess
 import sys
@@ -55,3 +56,14 @@ def test_the_default_folder_is_per_machine_under_the_cache_home(monkeypatch, tmp
     tag = compile_cache.machine_tag()
     assert tag == compile_cache.machine_tag() and tag.split("-")[0]
     assert compile_cache.default_dir() == tmp_path / "dsact" / "jax" / tag
+
+
+def test_the_benchmark_times_a_cold_and_a_cached_run_per_round():
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "compile_cache.py"
+    out = subprocess.run([sys.executable, str(script), "--iterations", "300", "--rounds", "1",
+                          "--json"], check=True, capture_output=True, text=True, timeout=600)
+    res = json.loads(out.stdout.splitlines()[-1])
+    assert len(res["rounds"]) == 1 and set(res["rounds"][0]) == {
+        "cold_wall_s", "cold_cpu_s", "cached_wall_s", "cached_cpu_s"}
+    assert all(v > 0 for v in res["rounds"][0].values())
+    assert res["wall_ratio"] > 0 and res["cpu_ratio"] > 0
