@@ -7,7 +7,8 @@
 Every cell of {paper, official, official-2025} x {init_log_alpha 0, 1} (DSAC-T only, the
 paper protocol unless ``--protocol``) has its runs in ``OUT/<critic_loss>__a<init_log_alpha>``;
 all cells are one sweep of the suite's runner (so ``--jobs`` stays filled from cell to cell),
-restartable: rerunning the command finishes what an interrupted one left. The report (``OUT/defaults_grid.csv`` and ``.md``) gives
+restartable: rerunning the command finishes what an interrupted one left. ``--critic-losses``
+and ``--init-log-alphas`` run part of the grid; the report then scores the cells that were run. The report (``OUT/defaults_grid.csv`` and ``.md``) gives
 per task and cell the paper's average final return (per run the best evaluation in the final
 10% of iterations) and the mean evaluation return over the whole run (the area under the
 curve per iteration), each as mean [min, max] over seeds, and per cell a score: on each task
@@ -77,18 +78,24 @@ def scores(rows: list[dict]) -> dict[tuple[str, float], float]:
     """Per cell: on each task, (cell mean - worst cell mean) / (best - worst) of the final
     return, averaged over the tasks every cell has runs of."""
     tasks = sorted({r["task"] for r in rows})
+    grid = _present(rows)  # the cells that were run (all six unless narrowed)
     per: dict[tuple[str, float], list[float]] = {}
     for task in tasks:
         means = {c: np.mean([r["final_return"] for r in rows if r["task"] == task
-                             and (r["critic_loss"], r["init_log_alpha"]) == c]) for c in cells()
+                             and (r["critic_loss"], r["init_log_alpha"]) == c]) for c in grid
                  if any(r["task"] == task and (r["critic_loss"], r["init_log_alpha"]) == c
                         for r in rows)}
-        if len(means) < len(cells()):
+        if len(means) < len(grid):
             continue
         lo, hi = min(means.values()), max(means.values())
         for c, m in means.items():
             per.setdefault(c, []).append(1.0 if hi == lo else (m - lo) / (hi - lo))
     return {c: float(np.mean(v)) for c, v in per.items()}
+
+
+def _present(rows: list[dict]) -> list[tuple[str, float]]:
+    have = {(r["critic_loss"], float(r["init_log_alpha"])) for r in rows}
+    return [c for c in cells() if c in have]
 
 
 def report(rows: list[dict], out: Path) -> str:
@@ -103,7 +110,7 @@ def report(rows: list[dict], out: Path) -> str:
         f"{t} final | {t} mean over run" for t in tasks) + " | score (0 worst .. 1 best) |",
         "|---|---|" + "---|---|" * len(tasks) + "---|"]
     best = max(score, key=score.get) if score else None
-    for c in cells():
+    for c in _present(rows):
         cols = []
         for t in tasks:
             mine = [r for r in rows if r["task"] == t and (r["critic_loss"], r["init_log_alpha"]) == c]
@@ -137,6 +144,10 @@ def main() -> None:
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--protocol", default="paper")
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--critic-losses", nargs="+", choices=CRITIC_LOSSES, default=list(CRITIC_LOSSES),
+                   help="run only these rows of the grid (the report scores the cells run)")
+    p.add_argument("--init-log-alphas", type=float, nargs="+", choices=INIT_LOG_ALPHAS,
+                   default=list(INIT_LOG_ALPHAS), help="run only these columns of the grid")
     p.add_argument("--train-args", default="", help="more `dsact train` flags for every run")
     p.add_argument("--out", default="runs/defaults-grid")
     p.add_argument("--report-only", action="store_true")
@@ -145,7 +156,9 @@ def main() -> None:
     out = Path(args.out)
     if not args.report_only:
         # one sweep over every cell, so --jobs stays filled across cells
-        run_sweep([r for loss, a in cells() for r in cell_runs(args, loss, a)], out,
+        chosen = [(loss, a) for loss, a in cells()
+                  if loss in args.critic_losses and a in args.init_log_alphas]
+        run_sweep([r for loss, a in chosen for r in cell_runs(args, loss, a)], out,
                   jobs=args.jobs, experiment="defaults-grid")
     print(report(collect(out), out), end="")
     print(f"wrote {out / 'defaults_grid.csv'}, {out / 'defaults_grid.md'}")

@@ -39,6 +39,19 @@ def test_score_places_each_cell_between_the_worst_and_the_best(grid):
     assert grid.scores(rows)[("official-2025", 1.0)] == pytest.approx(1.0)
 
 
+def test_a_narrowed_grid_scores_and_reports_only_the_cells_it_ran(grid, tmp_path):
+    ran = {("paper", 0.0): 0.0, ("paper", 1.0): 3.0, ("official-2025", 0.0): 1.0,
+           ("official-2025", 1.0): 2.0}
+    rows = [r for r in _rows(grid, lambda task, loss, a, seed: ran.get((loss, a), 0.0))
+            if (r["critic_loss"], r["init_log_alpha"]) in ran]
+    score = grid.scores(rows)  # "official" was not run: the others still get scores
+    assert score == pytest.approx({("paper", 0.0): 0.0, ("paper", 1.0): 1.0,
+                                   ("official-2025", 0.0): 1 / 3, ("official-2025", 1.0): 2 / 3})
+    table = grid.report(rows, tmp_path).splitlines()
+    assert len(table) == 2 + 4 and not any(line.startswith("| official |") for line in table)
+    assert "**1.00**" in next(line for line in table if line.startswith("| paper | 1 |"))
+
+
 def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
     tiny = ("--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2"
             " --no-tensorboard")
@@ -62,3 +75,14 @@ def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
     table = (tmp_path / "defaults_grid.md").read_text().splitlines()
     assert len(table) == 2 + len(grid.cells()) and table[0].startswith("| critic_loss |")
     assert sum("**" in line for line in table) == 1  # the best cell is marked
+
+
+def test_critic_losses_and_init_log_alphas_narrow_the_sweep(tmp_path):
+    tiny = "--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2 --no-tensorboard"
+    subprocess.run([sys.executable, str(SCRIPT), "--tasks", "Pendulum-v1", "--seeds", "1",
+                    "--iterations", "20", "--eval-every", "10", "--critic-losses", "official",
+                    "--init-log-alphas", "1", "--out", str(tmp_path), "--train-args", tiny],
+                   check=True, capture_output=True, timeout=600)
+    sweep = json.loads((tmp_path / "sweep.json").read_text())["runs"]
+    assert [(r["group"], r["name"]) for r in sweep] == [("official__a1", "Pendulum-v1__dsac-t__s1")]
+    assert (tmp_path / "defaults_grid.md").read_text().count("\n") == 3  # header, rule, one cell
