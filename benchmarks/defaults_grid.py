@@ -158,8 +158,10 @@ def main() -> None:
         # one sweep over every cell, so --jobs stays filled across cells
         chosen = [(loss, a) for loss, a in cells()
                   if loss in args.critic_losses and a in args.init_log_alphas]
-        run_sweep([r for loss, a in chosen for r in cell_runs(args, loss, a)], out,
-                  jobs=args.jobs, experiment="defaults-grid")
+        counts = run_sweep([r for loss, a in chosen for r in cell_runs(args, loss, a)], out,
+                           jobs=args.jobs, experiment="defaults-grid")
+        if counts["stopped"]:
+            raise SystemExit(130)  # stopped by a signal: rerun to continue
     print(report(collect(out), out), end="")
     print(f"wrote {out / 'defaults_grid.csv'}, {out / 'defaults_grid.md'}")
 

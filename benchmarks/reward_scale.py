@@ -147,7 +147,9 @@ def main() -> None:
     args = p.parse_args()
     out = Path(args.out)
     if not args.report_only:
-        run_sweep(plan(args), out, jobs=args.jobs, experiment="reward-scale")
+        counts = run_sweep(plan(args), out, jobs=args.jobs, experiment="reward-scale")
+        if counts["stopped"]:
+            raise SystemExit(130)  # stopped by a signal: rerun to continue
     what = f"{args.env}, {args.iterations} iterations, {args.protocol} protocol"
     print(report(collect(out), out, args.random_return, what), end="")
     print(f"wrote {out / 'reward_scale.csv'}, {out / 'reward_scale.md'}, {out / 'reward_scale.png'}")

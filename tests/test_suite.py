@@ -175,11 +175,11 @@ def sweep(tmp_path_factory):
 
 def test_sweep_completes_then_a_rerun_does_no_work(sweep):
     out, runs, counts = sweep
-    assert counts == {"skipped": 0, "resumed": 0, "started": 4, "failed": 0}
+    assert counts == {"skipped": 0, "resumed": 0, "started": 4, "failed": 0, "stopped": 0}
     assert all(run_status(out / "runs" / r.name, r.iterations) == "done" for r in runs)
     mtimes = {r.name: os.path.getmtime(out / "runs" / r.name / "progress.csv") for r in runs}
     again = run_sweep(runs, out, jobs=2, log=lambda *a: None)
-    assert again == {"skipped": 4, "resumed": 0, "started": 0, "failed": 0}
+    assert again == {"skipped": 4, "resumed": 0, "started": 0, "failed": 0, "stopped": 0}
     assert mtimes == {r.name: os.path.getmtime(out / "runs" / r.name / "progress.csv") for r in runs}
 
 
@@ -210,6 +210,25 @@ def test_a_killed_sweep_completes_only_the_missing_runs(tmp_path):
     for r in runs:  # no run counted twice: one row per evaluation, iterations 10 and 20
         rows = list(csv.DictReader(open(out / "runs" / r.name / "progress.csv")))
         assert [int(x["iteration"]) for x in rows] == [10, 20]
+
+
+def test_a_signal_stops_the_sweep_and_no_further_run_starts(tmp_path):
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "dsact", "suite", "run", "benchmark", "--tasks",
+           "InvertedDoublePendulum", "--algos", "dsac-t", "--seeds", "1", "2",
+           "--iterations", "100000", "--eval-every", "10", "--jobs", "1", "--out", str(out),
+           "--train-args", " ".join(TINY)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = out / "runs" / "InvertedDoublePendulum__dsac-t__s1"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (first / "progress.csv").is_file():
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)  # the sweep only, as `kill PID` does
+    output, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 130, output
+    assert run_status(first, 100000) == "resumable"  # it checkpointed on the way out
+    assert not (out / "runs" / "InvertedDoublePendulum__dsac-t__s2").exists()  # never started
+    assert "'stopped': 2" in output and "rerun the same command" in output
 
 
 def test_report_writes_tables_in_the_papers_layout_and_the_figures(sweep):

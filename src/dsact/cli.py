@@ -542,7 +542,7 @@ def _suite(args) -> int:
             print(f"{run_status(out / 'runs' / r.name, r.iterations):9s} {r.name}")
         return 0
     counts = run_sweep(runs, out, args.jobs, experiment=args.experiment)
-    return 1 if counts["failed"] else 0
+    return 130 if counts["stopped"] else 1 if counts["failed"] else 0
 
 
 if __name__ == "__main__":

@@ -153,7 +153,9 @@ def run_status(run_dir: Path, iterations: int) -> str:
 
 
 def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experiment: str = "") -> dict:
-    """Run what is not done yet, ``jobs`` processes at a time; returns counts per outcome."""
+    """Run what is not done yet, ``jobs`` processes at a time; returns counts per outcome.
+    SIGINT/SIGTERM stop the sweep: the runs under way get SIGTERM (each checkpoints and
+    exits), no further run starts, and ``stopped`` counts the runs left for a rerun."""
     if jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {jobs}")
     out = Path(out)
@@ -162,7 +164,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
         runs_dir.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(
         {"experiment": experiment, "runs": [asdict(r) for r in runs]}, indent=1) + "\n")
-    todo, counts = [], {"skipped": 0, "resumed": 0, "started": 0, "failed": 0}
+    todo, counts = [], {"skipped": 0, "resumed": 0, "started": 0, "failed": 0, "stopped": 0}
     for r in runs:
         status = run_status(r.run_dir(out), r.iterations)
         if status == "done":
@@ -173,6 +175,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
         f" {len(todo)} to run, {jobs} at a time")
     procs: set[subprocess.Popen] = set()
     lock = threading.Lock()
+    stopping = threading.Event()  # after SIGINT/SIGTERM no run starts
 
     def one(item) -> str:
         r, status = item
@@ -187,13 +190,18 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             cmd, outcome = r.command(run_dir.parent), "started"
         t0 = time.perf_counter()
         with open(log_path, "a") as logf:
-            p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
-                                 env={**os.environ, "MPLBACKEND": "Agg"})
             with lock:
+                if stopping.is_set():
+                    return "stopped"
+                p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
+                                     env={**os.environ, "MPLBACKEND": "Agg"})
                 procs.add(p)
             code = p.wait()
             with lock:
                 procs.discard(p)
+        if stopping.is_set() and run_status(run_dir, r.iterations) != "done":
+            log(f"  stopped  {Path(r.group) / r.name} (exit {code})")
+            return "stopped"
         if code != 0 or run_status(run_dir, r.iterations) != "done":
             log(f"  FAILED {r.name} (exit {code}); see {log_path}")
             return "failed"
@@ -202,6 +210,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
 
     def stop(signum, frame):  # pass SIGINT/SIGTERM on: each run checkpoints and stops
         with lock:
+            stopping.set()
             for p in procs:
                 p.send_signal(signal.SIGTERM)
 
@@ -217,4 +226,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             for s, h in old.items():
                 signal.signal(s, h)
     log(f"sweep {experiment}: {counts}")
+    if counts["stopped"]:
+        log(f"sweep {experiment} stopped by a signal: the runs under way wrote a checkpoint;"
+            " rerun the same command to continue")
     return counts
