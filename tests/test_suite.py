@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from conftest import progress_rows
 from dsact.envs import make_env
 from dsact.envs.tasks import TASKS, PaperCarRacingActions, ScaleReward
 from dsact.evaluate import BiasEstimator, soft_returns, value_bias
@@ -221,7 +222,9 @@ def test_a_signal_stops_the_sweep_and_no_further_run_starts(tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first = out / "runs" / "InvertedDoublePendulum__dsac-t__s1"
     deadline = time.time() + 240
-    while time.time() < deadline and not (first / "progress.csv").is_file():
+    # a first evaluation row: the run is in its training loop, where a signal checkpoints
+    while time.time() < deadline and not ((first / "progress.csv").is_file()
+                                          and len(progress_rows(first)) >= 1):
         time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)  # the sweep only, as `kill PID` does
     output, _ = proc.communicate(timeout=240)
