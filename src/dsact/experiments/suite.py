@@ -179,6 +179,8 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
 
     def one(item) -> str:
         r, status = item
+        if stopping.is_set():
+            return "stopped"
         run_dir, log_path = r.run_dir(out), r.log_path(out)
         if status == "resumable":
             cmd = [sys.executable, "-m", "dsact", "train", "--resume", str(run_dir),
@@ -203,7 +205,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             log(f"  stopped  {Path(r.group) / r.name} (exit {code})")
             return "stopped"
         if code != 0 or run_status(run_dir, r.iterations) != "done":
-            log(f"  FAILED {r.name} (exit {code}); see {log_path}")
+            log(f"  FAILED {Path(r.group) / r.name} (exit {code}); see {log_path}")
             return "failed"
         log(f"  {outcome:8s} {Path(r.group) / r.name}: done in {time.perf_counter() - t0:.0f} s")
         return outcome
@@ -227,6 +229,6 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
                 signal.signal(s, h)
     log(f"sweep {experiment}: {counts}")
     if counts["stopped"]:
-        log(f"sweep {experiment} stopped by a signal: the runs under way wrote a checkpoint;"
-            " rerun the same command to continue")
+        log(f"sweep {experiment} stopped by a signal: the runs under way were told to checkpoint"
+            " and stop; rerun the same command to continue")
     return counts
