@@ -8,10 +8,11 @@ Every cell of {paper, official, official-2025} x {init_log_alpha 0, 1} (DSAC-T o
 paper protocol unless ``--protocol``) has its runs in ``OUT/<critic_loss>__a<init_log_alpha>``;
 all cells are one sweep of the suite's runner (so ``--jobs`` stays filled from cell to cell),
 restartable: rerunning the command finishes what an interrupted one left. ``--critic-losses``
-and ``--init-log-alphas`` run part of the grid; the report then scores the cells that were run. The report (``OUT/defaults_grid.csv`` and ``.md``) gives
-per task and cell the paper's average final return (per run the best evaluation in the final
-10% of iterations) and the mean evaluation return over the whole run (the area under the
-curve per iteration), each as mean [min, max] over seeds, and per cell a score: on each task
+and ``--init-log-alphas`` run part of the grid; the report then scores the cells that were
+run. The report (``OUT/defaults_grid.csv`` and ``.md``) gives per task and cell the paper's
+average final return (per run the best evaluation in the final 10% of iterations) and the
+mean evaluation return over the whole run (the area under the curve per iteration), each as
+mean [min, max] over seeds, and per cell a score: on each task
 the cell's mean final return placed between the worst (0) and the best (1) cell, averaged
 over tasks. The best cell on average is the one the defaults should be.
 """

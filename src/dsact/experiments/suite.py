@@ -201,10 +201,11 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             code = p.wait()
             with lock:
                 procs.discard(p)
-        if stopping.is_set() and run_status(run_dir, r.iterations) != "done":
+        done = run_status(run_dir, r.iterations) == "done"
+        if stopping.is_set() and not done:
             log(f"  stopped  {Path(r.group) / r.name} (exit {code})")
             return "stopped"
-        if code != 0 or run_status(run_dir, r.iterations) != "done":
+        if code != 0 or not done:
             log(f"  FAILED {Path(r.group) / r.name} (exit {code}); see {log_path}")
             return "failed"
         log(f"  {outcome:8s} {Path(r.group) / r.name}: done in {time.perf_counter() - t0:.0f} s")
