@@ -5,12 +5,15 @@
 Variants, each timed for 1 s per round in interleaved rounds (the machine is noisy, so only
 ratios within a round are compared): ``plain`` (state not donated, actor step behind
 ``lax.cond``: the session-2 path), ``donate`` (state donated), ``donate+phase`` (donated, actor
-step compiled in or out from the host's count: what the trainer does) and ``relu`` (the same
-with ReLU instead of exact GELU, for scale). Prints per variant the median it/s and the median
-ratio to ``plain``.
+step compiled in or out from the host's count: what the trainer does), ``gelu-erfc`` (the same
+with the exact GELU as ``jax.nn.gelu(approximate=False)`` computes it -- erfc form, derivative
+by autodiff -- the activation before session 12; ``networks.gelu`` gives its derivative in
+closed form) and ``relu`` (the same with ReLU instead of exact GELU, for scale). Prints per
+variant the median it/s and the median ratios to ``plain`` and to ``donate+phase``.
 """
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -18,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dsact import registry
+from dsact import networks, registry
 from dsact.algos import Batch
 from dsact.config import build_config
 
@@ -39,9 +42,12 @@ def main():
         return registry.make_algorithm("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
                           np.ones(ad))
 
-    gelu, relu = learner(), learner(activation="relu")
+    gelu, relu, erfc = learner(), learner(activation="relu"), learner()
+    networks._ACTIVATIONS["gelu-erfc"] = lambda x: jax.nn.gelu(x, approximate=False)
+    erfc.cfg = dataclasses.replace(erfc.cfg, activation="gelu-erfc")  # looked up when traced
     variants = {"plain": (gelu, False, False), "donate": (gelu, True, False),
-                "donate+phase": (gelu, True, True), "relu": (relu, True, True)}
+                "donate+phase": (gelu, True, True), "gelu-erfc": (erfc, True, True),
+                "relu": (relu, True, True)}
     states = {k: v[0].init(jax.random.PRNGKey(0)) for k, v in variants.items()}
     counts = {k: 0 for k in variants}
     rates = {k: [] for k in variants}
@@ -68,8 +74,9 @@ def main():
             rates[name].append(run(name, 1.0))
     for name, r in rates.items():
         ratio = statistics.median(a / p for a, p in zip(r, rates["plain"]))
+        trainer = statistics.median(a / p for a, p in zip(r, rates["donate+phase"]))
         print(f"{name:14s} {statistics.median(r):7.1f} it/s (median of {args.rounds})"
-              f"  ratio to plain {ratio:.3f}")
+              f"  ratio to plain {ratio:.3f}, to donate+phase {trainer:.3f}")
 
 
 if __name__ == "__main__":

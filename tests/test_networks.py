@@ -1,4 +1,5 @@
-"""tanh-Gaussian policy: density, finiteness at the bounds, bounds respected."""
+"""Networks: the exact GELU and its derivative; tanh-Gaussian policy: density, finiteness at the
+bounds, bounds respected."""
 
 import math
 
@@ -90,3 +91,27 @@ def test_initialisation_is_torchs_uniform():
         bound = 1.0 / np.sqrt(fan_in)
         assert np.all(np.abs(w) <= bound) and np.all(np.abs(np.asarray(layer["b"])) <= bound)
         assert w.std() == pytest.approx(bound / np.sqrt(3.0), rel=0.05)  # U(-bound, bound)
+
+
+def test_gelu_and_its_closed_form_derivative_match_float64_references():
+    """The exact GELU x Phi(x) (torch's erf form) and the derivative its custom JVP supplies,
+    Phi(x) + x phi(x), against scipy in float64 and against autodiff of jax.nn.gelu's erfc
+    form, in float32 over the range a hidden layer sees; also in float64, to 1e-12."""
+    from scipy.special import erf
+    x64 = np.linspace(-10, 10, 20_001)
+    phi = np.exp(-0.5 * x64**2) / math.sqrt(2 * math.pi)
+    cdf = 0.5 * (1 + erf(x64 / math.sqrt(2)))
+    x = jnp.asarray(x64, jnp.float32)
+    value, grad = np.asarray(nets.gelu(x)), np.asarray(jax.vmap(jax.grad(nets.gelu))(x))
+    np.testing.assert_allclose(value, x64 * cdf, rtol=1e-6, atol=2e-6)
+    np.testing.assert_allclose(grad, cdf + x64 * phi, rtol=1e-6, atol=1e-6)
+    autodiff = jax.vmap(jax.grad(lambda v: jax.nn.gelu(v, approximate=False)))(x)
+    np.testing.assert_allclose(grad, np.asarray(autodiff), atol=1e-6)
+    # forward mode and second use of the rule: jvp of the same function agrees with grad
+    _, tangent = jax.jvp(nets.gelu, (x,), (jnp.ones_like(x),))
+    np.testing.assert_array_equal(np.asarray(tangent), grad)
+    with jax.enable_x64(True):
+        g64 = np.asarray(jax.vmap(jax.grad(nets.gelu))(jnp.asarray(x64)))
+        np.testing.assert_allclose(np.asarray(nets.gelu(jnp.asarray(x64))), x64 * cdf,
+                                   rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(g64, cdf + x64 * phi, rtol=1e-12, atol=1e-14)

@@ -27,9 +27,34 @@ from .runtime import conv_features
 
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
+_SQRT_HALF = 1.0 / math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+@jax.custom_jvp
+def gelu(x: jax.Array) -> jax.Array:
+    """The exact GELU x Phi(x), written as torch.nn.GELU computes it (the authors' networks
+    use it): 0.5 x (1 + erf(x / sqrt 2)).
+
+    Its derivative Phi(x) + x phi(x) is given in closed form (below), so under ``jax.grad``
+    the forward pass computes it once, fused with the activation, and the backward pass is
+    one multiply. Against ``jax.nn.gelu(approximate=False)`` (erfc form, derivative by
+    autodiff), in interleaved rounds (``python benchmarks/learner_ab.py``, its ``gelu-erfc``
+    row; 2-core Xeon, session 12): 1.10x the DSAC-T update at the Humanoid shape, 1.07x at
+    HalfCheetah's. Values differ from the erfc form by
+    at most 1e-6 (rounding), derivatives by 2.4e-7."""
+    return 0.5 * x * (1.0 + jax.lax.erf(x * _SQRT_HALF))
+
+
+@gelu.defjvp
+def _gelu_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    cdf = 0.5 * (1.0 + jax.lax.erf(x * _SQRT_HALF))
+    return x * cdf, (cdf + x * _INV_SQRT_2PI * jnp.exp(-0.5 * x * x)) * dx
+
+
 _ACTIVATIONS: dict[str, Callable] = {
-    # Exact (erf) GELU, as torch.nn.GELU, which the authors' networks use.
-    "gelu": lambda x: jax.nn.gelu(x, approximate=False),
+    "gelu": gelu,
     "relu": jax.nn.relu,
     "tanh": jnp.tanh,
     "elu": jax.nn.elu,
