@@ -8,8 +8,9 @@ ratios within a round are compared): ``plain`` (state not donated, actor step be
 step compiled in or out from the host's count: what the trainer does), ``gelu-erfc`` (the same
 with the exact GELU as ``jax.nn.gelu(approximate=False)`` computes it -- erfc form, derivative
 by autodiff -- the activation before session 12; ``networks.gelu`` gives its derivative in
-closed form) and ``relu`` (the same with ReLU instead of exact GELU, for scale). Prints per
-variant the median it/s and the median ratios to ``plain`` and to ``donate+phase``.
+closed form), ``flat-adam`` (the same with Adam on one flat parameter vector per optimiser,
+``optax.flatten``) and ``relu`` (the same with ReLU instead of exact GELU, for scale). Prints
+per variant the median it/s and the median ratios to ``plain`` and to ``donate+phase``.
 """
 
 import argparse
@@ -20,9 +21,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from dsact import networks, registry
 from dsact.algos import Batch
+from dsact.algos.base import adam
 from dsact.config import build_config
 
 
@@ -42,12 +45,14 @@ def main():
         return registry.make_algorithm("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
                           np.ones(ad))
 
-    gelu, relu, erfc = learner(), learner(activation="relu"), learner()
+    gelu, relu, erfc, flat = learner(), learner(activation="relu"), learner(), learner()
+    flat.actor_tx, flat.critic_tx = (optax.flatten(adam(flat.cfg.actor_lr)),
+                                     optax.flatten(adam(flat.cfg.critic_lr)))
     networks._ACTIVATIONS["gelu-erfc"] = lambda x: jax.nn.gelu(x, approximate=False)
     erfc.cfg = dataclasses.replace(erfc.cfg, activation="gelu-erfc")  # looked up when traced
     variants = {"plain": (gelu, False, False), "donate": (gelu, True, False),
                 "donate+phase": (gelu, True, True), "gelu-erfc": (erfc, True, True),
-                "relu": (relu, True, True)}
+                "flat-adam": (flat, True, True), "relu": (relu, True, True)}
     states = {k: v[0].init(jax.random.PRNGKey(0)) for k, v in variants.items()}
     counts = {k: 0 for k in variants}
     rates = {k: [] for k in variants}
