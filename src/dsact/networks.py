@@ -41,8 +41,8 @@ def gelu(x: jax.Array) -> jax.Array:
     one multiply. Against ``jax.nn.gelu(approximate=False)`` (erfc form, derivative by
     autodiff), in interleaved rounds (``python benchmarks/learner_ab.py``, its ``gelu-erfc``
     row; 2-core Xeon, session 12): 1.10x the DSAC-T update at the Humanoid shape, 1.07x at
-    HalfCheetah's. Values differ from the erfc form by
-    at most 1e-6 (rounding), derivatives by 2.4e-7."""
+    HalfCheetah's. Values differ from the erfc form by at most 1e-6 (rounding), derivatives
+    by 2.4e-7; the numpy runtime and the ONNX export compute this same form."""
     return 0.5 * x * (1.0 + jax.lax.erf(x * _SQRT_HALF))
 
 
