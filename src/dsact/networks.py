@@ -43,13 +43,18 @@ def gelu(x: jax.Array) -> jax.Array:
     row; 2-core Xeon, session 12): 1.10x the DSAC-T update at the Humanoid shape, 1.07x at
     HalfCheetah's. Values differ from the erfc form by at most 1e-6 (rounding), derivatives
     by 2.4e-7; the numpy runtime and the ONNX export compute this same form."""
-    return 0.5 * x * (1.0 + jax.lax.erf(x * _SQRT_HALF))
+    return x * _normal_cdf(x)
+
+
+def _normal_cdf(x):
+    return 0.5 * (1.0 + jax.lax.erf(x * _SQRT_HALF))
 
 
 @gelu.defjvp
 def _gelu_jvp(primals, tangents):
+    # the same expression as gelu's, so a forward pass gives the same values under jax.grad
     (x,), (dx,) = primals, tangents
-    cdf = 0.5 * (1.0 + jax.lax.erf(x * _SQRT_HALF))
+    cdf = _normal_cdf(x)
     return x * cdf, (cdf + x * _INV_SQRT_2PI * jnp.exp(-0.5 * x * x)) * dx
 
 
