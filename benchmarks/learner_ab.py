@@ -1,6 +1,7 @@
 """What each learner optimisation is worth, measured side by side in one process.
 
-    python benchmarks/learner_ab.py [--obs-dim 376] [--act-dim 17] [--rounds 8]
+    python benchmarks/learner_ab.py [--obs-dim 376] [--act-dim 17] [--rounds 8] \
+        [--policy-delay 2] [--variants NAME ...]
 
 Variants, each timed for 1 s per round in interleaved rounds (the machine is noisy, so only
 ratios within a round are compared): ``plain`` (state not donated, actor step behind
@@ -10,7 +11,8 @@ with the exact GELU as ``jax.nn.gelu(approximate=False)`` computes it -- erfc fo
 by autodiff -- the activation before session 12; ``networks.gelu`` gives its derivative in
 closed form), ``flat-adam`` (the same with Adam on one flat parameter vector per optimiser,
 ``optax.flatten``) and ``relu`` (the same with ReLU instead of exact GELU, for scale). Prints
-per variant the median it/s and the median ratios to ``plain`` and to ``donate+phase``.
+per variant the median it/s and the median ratios to ``plain`` and to ``donate+phase`` (those
+of them that ran: ``--variants`` picks some, e.g. ``--variants donate+phase gelu-erfc``).
 """
 
 import argparse
@@ -34,6 +36,11 @@ def main():
     ap.add_argument("--obs-dim", type=int, default=376)
     ap.add_argument("--act-dim", type=int, default=17)
     ap.add_argument("--rounds", type=int, default=8)
+    ap.add_argument("--policy-delay", type=int, default=None,
+                    help="the actor's update period (default: the paper's 2; the"
+                         " sample-efficient preset's is 1)")
+    ap.add_argument("--variants", nargs="+", default=None, metavar="NAME",
+                    help="run only these variants (default: all)")
     args = ap.parse_args()
     od, ad, b = args.obs_dim, args.act_dim, 256
     rng = np.random.default_rng(0)
@@ -42,8 +49,10 @@ def main():
         rng.normal(size=(b, od)), np.zeros(b))))
 
     def learner(**kw):
-        return registry.make_algorithm("dsac-t", build_config(algo="dsac-t", **kw).algo, od, -np.ones(ad),
-                          np.ones(ad))
+        if args.policy_delay is not None:
+            kw["policy_delay"] = args.policy_delay
+        return registry.make_algorithm("dsac-t", build_config(algo="dsac-t", **kw).algo, od,
+                                       -np.ones(ad), np.ones(ad))
 
     gelu, relu, erfc, flat = learner(), learner(activation="relu"), learner(), learner()
     flat.actor_tx, flat.critic_tx = (optax.flatten(adam(flat.cfg.actor_lr)),
@@ -53,6 +62,11 @@ def main():
     variants = {"plain": (gelu, False, False), "donate": (gelu, True, False),
                 "donate+phase": (gelu, True, True), "gelu-erfc": (erfc, True, True),
                 "flat-adam": (flat, True, True), "relu": (relu, True, True)}
+    if args.variants:
+        unknown = sorted(set(args.variants) - set(variants))
+        if unknown:
+            ap.error(f"unknown variants {unknown}; choose from {list(variants)}")
+        variants = {k: v for k, v in variants.items() if k in args.variants}
     states = {k: v[0].init(jax.random.PRNGKey(0)) for k, v in variants.items()}
     counts = {k: 0 for k in variants}
     rates = {k: [] for k in variants}
@@ -78,10 +92,11 @@ def main():
         for name in variants:
             rates[name].append(run(name, 1.0))
     for name, r in rates.items():
-        ratio = statistics.median(a / p for a, p in zip(r, rates["plain"]))
-        trainer = statistics.median(a / p for a, p in zip(r, rates["donate+phase"]))
-        print(f"{name:14s} {statistics.median(r):7.1f} it/s (median of {args.rounds})"
-              f"  ratio to plain {ratio:.3f}, to donate+phase {trainer:.3f}")
+        ratios = ", ".join(
+            f"to {ref} {statistics.median(a / p for a, p in zip(r, rates[ref])):.3f}"
+            for ref in ("plain", "donate+phase") if ref in rates)
+        print(f"{name:16s} {statistics.median(r):7.1f} it/s (median of {args.rounds})"
+              + (f"  ratio {ratios}" if ratios else ""))
 
 
 if __name__ == "__main__":

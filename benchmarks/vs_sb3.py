@@ -247,10 +247,11 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
     env steps all runs reached and at the training seconds all reached, env steps and seconds
     to ``target``; against SB3 on the same seed: its env steps and seconds to ``target`` over
     the run's (> 1: the run is faster), the area above the random policy against env steps
-    over SB3's (> 1: ahead), and at how many evaluation points the run's mean is at or above
-    SB3's, at equal env steps and at equal training seconds (with the worst gap, and how many
-    points are behind by more than twice the standard error the evaluation episodes' spread
-    gives the difference: "beyond noise")."""
+    over SB3's (> 1: ahead; none where SB3's area is not positive on some seed), and at how
+    many evaluation points the run's mean is at or above SB3's, at equal env steps and at
+    equal training seconds (with the worst gap, and how many points are behind by more than
+    twice the standard error the evaluation episodes' spread gives the difference: "beyond
+    noise")."""
     runs = by_run(rows)
     base = {s: r[0]["eval_return_mean"] for s, r in runs.pop(RANDOM, {}).items()}
     if not runs:
@@ -286,8 +287,12 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
                 ratio_t = mean_range([a["train_wall_s"] / max(b["train_wall_s"], 1e-9)
                                    for a, b in both], "{:.2f}")
             if all(s in base for s in paired):
-                area = mean_range([area_above(seeds[s], base[s], upto)
-                                / area_above(ref[s], base[s], upto) for s in paired], "{:.2f}")
+                ref_area = {s: area_above(ref[s], base[s], upto) for s in paired}
+                below = sum(a <= 0 for a in ref_area.values())
+                # a ratio to an area at or below the random policy's has no meaning
+                area = (f"-- (SB3 not above random on {below}/{len(paired)} seeds)" if below
+                        else mean_range([area_above(seeds[s], base[s], upto) / ref_area[s]
+                                         for s in paired], "{:.2f}"))
             (a1, n1, g1, c1), (a2, n2, g2, c2) = ahead_counts(runs, name, upto, t0, t1)
             ahead_s = f"{a1}/{n1} (worst {g1:+.1f}; {c1} beyond noise)" if n1 else "--"
             ahead_t = f"{a2}/{n2} (worst {g2:+.1f}; {c2} beyond noise)" if n2 else "--"

@@ -72,6 +72,16 @@ def test_summary_table(vs):
     assert lines[-1] == "Random policy (same start states): -100.0 [-100.0, -100.0]."
 
 
+def test_no_area_ratio_where_sb3_is_not_above_random(vs):
+    # SB3 below the random policy's return on seed 2: a ratio of areas would change sign
+    rows = [r if not (r["run"] == vs.SB3 and r["seed"] == 2)
+            else dict(r, eval_return_mean=r["eval_return_mean"] - 200.0) for r in _rows(vs)]
+    lines = vs.summarise(rows, target=None)
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    row = dict(zip(head, (c.strip() for c in lines[2].strip("|").split("|"))))
+    assert row["area above random vs SB3"] == "-- (SB3 not above random on 1/2 seeds)"
+
+
 def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
     path = tmp_path / "old.csv"
     path.write_text("run,env_steps,train_wall_s,eval_return_mean,eval_return_std\n"
