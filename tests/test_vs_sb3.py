@@ -55,10 +55,15 @@ def test_area_threshold_and_ahead_counts(vs):
     assert vs.mean_range([2.0, float("nan")]) == "2.0"  # non-finite values dropped
 
 
+def _table_row(lines, i):
+    """Row ``i`` of a Markdown table (``lines[0]`` its header) as {column: cell}."""
+    cells = lambda line: [c.strip() for c in line.strip("|").split("|")]  # noqa: E731
+    return dict(zip(cells(lines[0]), cells(lines[i])))
+
+
 def test_summary_table(vs):
     lines = vs.summarise(_rows(vs), target=0.0)
-    head = [c.strip() for c in lines[0].strip("|").split("|")]
-    row = dict(zip(head, (c.strip() for c in lines[2].strip("|").split("|"))))
+    row = _table_row(lines, 2)
     assert row["run"] == "dsact-sample-efficient" and row["seeds"] == "2"
     assert row["return at 300 env steps"] == "115.0 [110.0, 120.0]"
     assert row["env steps to 0"] == "100 [100, 100]"
@@ -67,7 +72,7 @@ def test_summary_table(vs):
     # areas above -100 up to 300 steps: dsact 12500 + (150 + 210|220) * 50, SB3 20000
     assert row["area above random vs SB3"] == "1.54 [1.52, 1.55]"
     assert row["at or above SB3 (env steps)"] == "3/3 (worst +50.0; 0 beyond noise)"
-    sb3 = dict(zip(head, (c.strip() for c in lines[3].strip("|").split("|"))))
+    sb3 = _table_row(lines, 3)
     assert sb3["run"] == vs.SB3 and sb3["area above random vs SB3"] == "--"
     assert lines[-1] == "Random policy (same start states): -100.0 [-100.0, -100.0]."
 
@@ -76,9 +81,7 @@ def test_no_area_ratio_where_sb3_is_not_above_random(vs):
     # SB3 below the random policy's return on seed 2: a ratio of areas would change sign
     rows = [r if not (r["run"] == vs.SB3 and r["seed"] == 2)
             else dict(r, eval_return_mean=r["eval_return_mean"] - 200.0) for r in _rows(vs)]
-    lines = vs.summarise(rows, target=None)
-    head = [c.strip() for c in lines[0].strip("|").split("|")]
-    row = dict(zip(head, (c.strip() for c in lines[2].strip("|").split("|"))))
+    row = _table_row(vs.summarise(rows, target=None), 2)
     assert row["area above random vs SB3"] == "-- (SB3 not above random on 1/2 seeds)"
 
 
