@@ -370,7 +370,9 @@ def test_sigint_during_a_long_warmup_stops_promptly_with_a_checkpoint(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "dsact", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd="/tmp")
     assert proc.stdout.readline().startswith("dsact: training")
-    time.sleep(2.0)
+    # Soon after the banner: the set-up before the warm-up (tracing the update step for the
+    # log's columns) takes 0.4-2.5 s, and a signal during it must get its checkpoint too.
+    time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

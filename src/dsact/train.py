@@ -268,13 +268,19 @@ class Trainer:
     def run(self, iterations: int, callback: Callback | None = None) -> None:
         """Run until ``self.iteration == iterations`` (a total, not an increment);
         ``callback(info)`` after each iteration stops the run by returning ``False``."""
-        bar, t0 = self._start_run(iterations)
+        self._check_iterations(iterations)
+        # The handlers go in before the set-up: opening the log traces the update step
+        # (seconds on a slow machine), and a signal then still gets its checkpoint.
+        self._install_signals()
+        bar = None
         try:
+            bar, t0 = self._start_run(iterations)
             self._loop(iterations, callback, bar, t0)
             self.wall_s = time.perf_counter() - t0
             self._log_remote_evaluations(wait=True)
         finally:
-            bar.close()
+            if bar is not None:
+                bar.close()
             self._restore_signals()
         self.save_policy(self.run_dir / "policy_final.msgpack")
 
@@ -334,21 +340,21 @@ class Trainer:
         warm = math.ceil(max(warm, 0) / rc.num_envs) * rc.num_envs
         return max(1, math.ceil((env_steps - warm) / rc.samples_per_iteration))
 
-    def _start_run(self, iterations: int):
-        """Checks, log files, progress bar, signal handlers; returns (bar, t0) where t0 makes
-        ``time.perf_counter() - t0`` the run's wall time including earlier sessions."""
+    def _check_iterations(self, iterations: int) -> None:
         if iterations < 1:
             raise ConfigError(f"iterations must be a positive integer; got {iterations}")
         if iterations < self.iteration:
             raise ConfigError(f"the run is already at iteration {self.iteration}; iterations"
                               f" ({iterations}) is the run's total and cannot be smaller")
+
+    def _start_run(self, iterations: int):
+        """Log files and progress bar; returns (bar, t0) where t0 makes
+        ``time.perf_counter() - t0`` the run's wall time including earlier sessions."""
         rc = self.config.run
         self._open_logger()
         bar = _progress_bar(rc.progress, total=iterations, initial=self.iteration,
                             desc=f"{rc.algo} {rc.env_id}")
-        t0 = time.perf_counter() - self.wall_s
-        self._install_signals()
-        return bar, t0
+        return bar, time.perf_counter() - self.wall_s
 
     def _after_update(self, iterations: int, bar, t0: float) -> dict:
         """Count the iteration; evaluate and log when due. Returns the callback's info."""
