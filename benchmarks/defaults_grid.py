@@ -27,7 +27,8 @@ import numpy as np
 
 from dsact.config import CRITIC_LOSSES
 from dsact.envs.tasks import TASKS
-from dsact.experiments.metrics import average_final_return, load_run, mean_range
+from dsact.experiments.metrics import (average_final_return, load_run, mean_range,
+                                       merge_earlier_rows)
 from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 INIT_LOG_ALPHAS = (0.0, 1.0)
@@ -152,6 +153,10 @@ def main() -> None:
     p.add_argument("--train-args", default="", help="more `dsact train` flags for every run")
     p.add_argument("--out", default="runs/defaults-grid")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--merge", type=Path, default=None, metavar="CSV",
+                   help="an earlier report's defaults_grid.csv (e.g. the one in docs/benchmarks)"
+                        " whose runs are not in OUT: its rows join the report, and a run in OUT"
+                        " replaces the row of the same task, cell and seed")
     args = p.parse_args()
     args.iterations_for = _task_iterations(args.iterations_for)
     out = Path(args.out)
@@ -163,7 +168,12 @@ def main() -> None:
                            jobs=args.jobs, experiment="defaults-grid")
         if counts["stopped"]:
             raise SystemExit(130)  # stopped by a signal: rerun to continue
-    print(report(collect(out), out), end="")
+    out.mkdir(parents=True, exist_ok=True)  # --report-only may name a new folder
+    rows = collect(out)
+    if args.merge is not None:
+        rows = merge_earlier_rows(args.merge, rows, ("task", "critic_loss", "init_log_alpha", "seed"),
+                                  ("init_log_alpha", "seed", "final_return", "mean_return"))
+    print(report(rows, out), end="")
     print(f"wrote {out / 'defaults_grid.csv'}, {out / 'defaults_grid.md'}")
 
 

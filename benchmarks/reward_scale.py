@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from dsact.envs.tasks import TASKS
-from dsact.experiments.metrics import average_final_return, load_run, mean_range
+from dsact.experiments.metrics import (average_final_return, load_run, mean_range,
+                                       merge_earlier_rows)
 from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
 VARIANTS = {"alpha-fixed": ["--no-alpha-follows-reward-scale"], "alpha-follows": []}
@@ -144,6 +145,10 @@ def main() -> None:
                    help="the random policy's return, drawn as a line")
     p.add_argument("--out", default="runs/reward-scale")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--merge", type=Path, default=None, metavar="CSV",
+                   help="an earlier report's reward_scale.csv (e.g. the one in docs/benchmarks)"
+                        " whose runs are not in OUT: its rows join the report, and a run in OUT"
+                        " replaces the row of the same algo, variant, scale and seed")
     args = p.parse_args()
     out = Path(args.out)
     if not args.report_only:
@@ -151,7 +156,13 @@ def main() -> None:
         if counts["stopped"]:
             raise SystemExit(130)  # stopped by a signal: rerun to continue
     what = f"{args.env}, {args.iterations} iterations, {args.protocol} protocol"
-    print(report(collect(out), out, args.random_return, what), end="")
+    out.mkdir(parents=True, exist_ok=True)  # --report-only may name a new folder
+    rows = collect(out)
+    if args.merge is not None:
+        rows = merge_earlier_rows(args.merge, rows, ("algo", "variant", "reward_scale", "seed"),
+                                  ("reward_scale", "seed", "last5_return", "final_return",
+                                   "final_alpha"))
+    print(report(rows, out, args.random_return, what), end="")
     print(f"wrote {out / 'reward_scale.csv'}, {out / 'reward_scale.md'}, {out / 'reward_scale.png'}")
 
 

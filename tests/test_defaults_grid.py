@@ -86,3 +86,36 @@ def test_critic_losses_and_init_log_alphas_narrow_the_sweep(tmp_path):
     sweep = json.loads((tmp_path / "sweep.json").read_text())["runs"]
     assert [(r["group"], r["name"]) for r in sweep] == [("official__a1", "Pendulum-v1__dsac-t__s1")]
     assert (tmp_path / "defaults_grid.md").read_text().count("\n") == 3  # header, rule, one cell
+
+
+DOCS = SCRIPT.parent.parent / "docs" / "benchmarks"
+
+
+def test_merging_the_docs_csv_reproduces_the_docs_table_and_a_new_run_replaces_its_row(tmp_path):
+    docs_csv = DOCS / "defaults_grid_se_HalfCheetah-v5.csv"
+    cmd = [sys.executable, str(SCRIPT), "--report-only", "--out", str(tmp_path), "--merge",
+           str(docs_csv)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "defaults_grid.md").read_text() == \
+        (DOCS / "defaults_grid_se_HalfCheetah-v5.md").read_text()
+    assert (tmp_path / "defaults_grid.csv").read_text() == docs_csv.read_text()
+
+    from dsact.experiments.metrics import merge_earlier_rows
+    new = {"task": "HalfCheetah-v5", "critic_loss": "paper", "init_log_alpha": 0.0, "seed": 2,
+           "final_return": -1.0, "mean_return": -2.0}
+    rows = merge_earlier_rows(docs_csv, [new], ("task", "critic_loss", "init_log_alpha", "seed"),
+                              ("init_log_alpha", "seed", "final_return", "mean_return"))
+    assert len(rows) == 12 and rows.count(new) == 1
+    same_cell = [r for r in rows if (r["critic_loss"], r["init_log_alpha"]) == ("paper", 0.0)]
+    assert sorted(r["seed"] for r in same_cell) == [1, 2, 3]
+    assert all(isinstance(r["final_return"], float) for r in rows)
+
+
+def test_merge_refuses_a_missing_file_and_another_studys_csv(tmp_path):
+    for path, why in [(tmp_path / "nope.csv", "no such file"),
+                      (DOCS / "reward_scale_se_HalfCheetah-v5.csv", "has no column(s) task")]:
+        cmd = [sys.executable, str(SCRIPT), "--report-only", "--out", str(tmp_path),
+               "--merge", str(path)]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 1 and why in p.stderr, p.stderr

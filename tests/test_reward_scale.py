@@ -59,3 +59,14 @@ def test_variants_narrow_the_plan_but_scale_1_is_always_trained_once(study):
     args.variants = ["alpha-follows"]
     follows = study.plan(args)
     assert len(follows) == 6 and not any("--no-alpha-follows-reward-scale" in r.extra for r in follows)
+
+
+def test_merging_the_docs_csv_reproduces_the_docs_table(tmp_path):
+    docs = SCRIPT.parent.parent / "docs" / "benchmarks"
+    cmd = [sys.executable, str(SCRIPT), "--report-only", "--out", str(tmp_path), "--merge",
+           str(docs / "reward_scale_se_HalfCheetah-v5.csv")]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "reward_scale.md").read_text() == \
+        (docs / "reward_scale_se_HalfCheetah-v5.md").read_text()
+    assert (tmp_path / "reward_scale.png").stat().st_size > 10_000

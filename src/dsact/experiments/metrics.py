@@ -150,3 +150,28 @@ def bootstrap_ci(values, stat=iqm, reps: int = 2000, seed: int = 0) -> tuple[flo
     rng = np.random.default_rng(seed)
     boots = [stat(rng.choice(v, v.size, replace=True)) for _ in range(reps)]
     return float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))
+
+
+def merge_earlier_rows(path: Path, rows: list[dict], key: tuple[str, ...],
+                       numeric: tuple[str, ...]) -> list[dict]:
+    """A study's per-run rows joined with those of an earlier report's CSV (``path``), whose
+    run directories are gone (they stay on the machine that ran them; the CSV is what the
+    docs keep): a row of ``rows`` replaces the earlier one with the same ``key`` fields.
+    ``numeric`` names the columns read back as numbers (``seed`` as int). The earlier runs
+    must have had the same budget and protocol; nothing in the CSV can check that."""
+    import csv
+
+    path = Path(path)
+    if not path.is_file():
+        raise SystemExit(f"--merge: no such file {path}; give the CSV an earlier report wrote")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [k for k in (*key, *numeric) if k not in (reader.fieldnames or [])]
+        if missing:
+            raise SystemExit(f"--merge: {path} has no column(s) {', '.join(missing)}; is it"
+                             " this study's CSV?")
+        earlier = [{k: (int(v) if k == "seed" else float(v)) if k in numeric else v
+                    for k, v in r.items()} for r in reader]
+    have = {tuple(r[k] for k in key) for r in rows}
+    kept = [r for r in earlier if tuple(r[k] for k in key) not in have]
+    return kept + rows
