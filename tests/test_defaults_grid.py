@@ -106,7 +106,8 @@ def test_merging_the_docs_csv_reproduces_the_docs_table_and_a_new_run_replaces_i
            "final_return": -1.0, "mean_return": -2.0}
     rows = merge_earlier_rows(docs_csv, [new], ("task", "critic_loss", "init_log_alpha", "seed"),
                               ("init_log_alpha", "seed", "final_return", "mean_return"))
-    assert len(rows) == 12 and rows.count(new) == 1
+    earlier = docs_csv.read_text().splitlines()[1:]
+    assert len(rows) == len(earlier) and rows.count(new) == 1
     same_cell = [r for r in rows if (r["critic_loss"], r["init_log_alpha"]) == ("paper", 0.0)]
     assert sorted(r["seed"] for r in same_cell) == [1, 2, 3]
     assert all(isinstance(r["final_return"], float) for r in rows)
