@@ -67,3 +67,20 @@ def test_the_benchmark_times_a_cold_and_a_cached_run_per_round():
         "cold_wall_s", "cold_cpu_s", "cached_wall_s", "cached_cpu_s"}
     assert all(v > 0 for v in res["rounds"][0].values())
     assert res["wall_ratio"] > 0 and res["cpu_ratio"] > 0
+
+
+def test_the_startup_benchmark_times_each_part_against_another_source(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "startup.py"
+    src = Path(__file__).resolve().parents[1] / "src"
+    out = subprocess.run([sys.executable, str(script), "--rounds", "1", "--against", str(src),
+                          "--json"], check=True, capture_output=True, text=True, timeout=600)
+    res = json.loads(out.stdout.splitlines()[-1])
+    for name in ("this", "against"):
+        parts = res[name]
+        assert all(parts[k] > 0 for k in ("import_s", "construct_s", "warmup_s", "first_update_s"))
+        # one round: the medians are that round's parts, and the clock's part is their sum
+        assert abs(parts["to_first_update_s"] - parts["warmup_s"] - parts["first_update_s"]) < 0.01
+    assert set(res["ratio"]) == set(res["this"]) and all(v > 0 for v in res["ratio"].values())
+    bad = subprocess.run([sys.executable, str(script), "--against", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no dsact/train.py there" in bad.stderr

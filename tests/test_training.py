@@ -133,3 +133,20 @@ def test_each_evaluation_draws_its_own_reproducible_start_states():
     np.testing.assert_array_equal(a, b)
     assert not np.isclose(a, c).all(axis=1).any()
     ev.close()
+
+
+@pytest.mark.parametrize("policy_delay", [1, 2])
+def test_a_run_traces_each_update_program_once(tmp_path, tiny_hparams, policy_delay):
+    # The log's column names come from tracing the loop's own first call, which jit keeps: a
+    # run start traces the step once per program (one per phase of the policy-delay cycle),
+    # not once more for the names (seconds of a user's wall time on a slow CPU).
+    m = DSACT("Pendulum-v1", seed=0, run_dir=tmp_path / "run",
+              **{**tiny_hparams, "policy_delay": policy_delay})
+    algo = m._get_trainer().algo
+    traced, step = [], algo._step
+    algo._step = lambda *a, **k: (traced.append(k.get("phase")), step(*a, **k))[1]
+    m.learn(iterations=12)
+    assert sorted(traced) == list(range(policy_delay))
+    header = open(tmp_path / "run" / "progress.csv").readline().strip().split(",")
+    assert {"critic_loss", "actor_loss", "alpha", "b_1", "omega_2"} <= set(header)
+    m.close()

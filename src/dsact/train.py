@@ -415,10 +415,22 @@ class Trainer:
         return self.sampler.env_steps
 
     def _metric_names(self) -> list[str]:
-        dummy = Batch(*(np.zeros((2, *s), np.float32) for s in
-                        (self.spec.obs_shape, (self.spec.act_dim,), (), self.spec.obs_shape, ())))
-        _, m = jax.eval_shape(self.algo.step, self.state, dummy)
-        return list(m)
+        """The update's metric names (the CSV's columns), from tracing the very call the
+        loop makes first: same jitted function, phase, donation, argument shapes and dtypes.
+        jit keeps that trace, so the first update does not trace the step again (tracing a
+        whole DSAC-T step takes seconds on a slow CPU, and it counts in the run's wall time)."""
+        rc = self.config.run
+        k = rc.updates_per_iteration
+        lead = (rc.batch_size,) if k == 1 else (k, rc.batch_size)
+        batch = Batch(**{f: np.zeros((*lead, *shape), dtype)
+                         for f, (shape, dtype) in self.buffer.spec.items()})
+        if k == 1:
+            phase = int(jax.device_get(self.state.step))
+            call = lambda s, b: self.algo.step(  # noqa: E731
+                s, b, donate=self._host_acting, phase=phase)
+        else:
+            call = lambda s, b: self.algo.multi_step(s, b, donate=self._host_acting)  # noqa: E731
+        return list(jax.eval_shape(call, self.state, batch)[1])
 
     def _newest_checkpoint(self) -> Path | None:
         from .checkpoint import list_checkpoints
