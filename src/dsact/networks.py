@@ -22,8 +22,8 @@ from typing import Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-# at import, with JAX's: imported by the first host action instead, it cost a second in the
-# run's first iteration (0.9-1.2 s on a 2.0 GHz Xeon)
+# at import, with JAX's: imported by the first host action instead, it lengthened the run's
+# first iteration (benchmarks/startup.py)
 from scipy.special import erf as _np_erf
 
 from .runtime import conv_features

@@ -418,7 +418,7 @@ class Trainer:
         """The update's metric names (the CSV's columns), from tracing the very call the
         loop makes first: same jitted function, phase, donation, argument shapes and dtypes.
         jit keeps that trace, so the first update does not trace the step again (tracing a
-        whole DSAC-T step takes seconds on a slow CPU, and it counts in the run's wall time)."""
+        whole DSAC-T step takes a second or more on a slow CPU: benchmarks/startup.py)."""
         rc = self.config.run
         k = rc.updates_per_iteration
         lead = (rc.batch_size,) if k == 1 else (k, rc.batch_size)
