@@ -111,11 +111,11 @@ def main() -> None:
         print(json.dumps(res))
         return
     print(f"{args.env}, {args.protocol}: median seconds over {args.rounds} rounds")
-    print("source   " + "".join(f"{k:>19}" for k in PARTS))
+    print(f"{'source':12}" + "".join(f"{k:>19}" for k in PARTS))
     for name in sources:
-        print(f"{name:8} " + "".join(f"{res[name][k]:19.3f}" for k in PARTS))
+        print(f"{name:12}" + "".join(f"{res[name][k]:19.3f}" for k in PARTS))
     if "ratio" in res:
-        print("this/against" + "".join(f"{res['ratio'][k]:19.3f}" for k in PARTS)[3:])
+        print(f"{'this/against':12}" + "".join(f"{res['ratio'][k]:19.3f}" for k in PARTS))
 
 
 if __name__ == "__main__":

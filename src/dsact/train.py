@@ -299,13 +299,10 @@ class Trainer:
             policy = self._policy(self.state.actor)
             if k == 1:
                 batch = Batch(**self.buffer.sample(self.rng, rc.batch_size))
-                self.state, metrics = self.algo.step(
-                    self.state, batch, donate=self._host_acting, phase=updates)
             else:
                 many = [self.buffer.sample(self.rng, rc.batch_size) for _ in range(k)]
                 batch = Batch(**{f: np.stack([b[f] for b in many]) for f in many[0]})
-                self.state, metrics = self.algo.multi_step(self.state, batch,
-                                                           donate=self._host_acting)
+            self.state, metrics = self._update(self.state, batch, updates)
             updates += k
             self._pending.append(metrics)
             self.buffer.add(self._collect(steps_per_env, policy))
@@ -424,13 +421,17 @@ class Trainer:
         lead = (rc.batch_size,) if k == 1 else (k, rc.batch_size)
         batch = Batch(**{f: np.zeros((*lead, *shape), dtype)
                          for f, (shape, dtype) in self.buffer.spec.items()})
-        if k == 1:
-            phase = int(jax.device_get(self.state.step))
-            call = lambda s, b: self.algo.step(  # noqa: E731
-                s, b, donate=self._host_acting, phase=phase)
-        else:
-            call = lambda s, b: self.algo.multi_step(s, b, donate=self._host_acting)  # noqa: E731
-        return list(jax.eval_shape(call, self.state, batch)[1])
+        phase = int(jax.device_get(self.state.step))
+        update = lambda state, batch: self._update(state, batch, phase)  # noqa: E731
+        return list(jax.eval_shape(update, self.state, batch)[1])
+
+    def _update(self, state, batch: Batch, phase: int):
+        """The loop's update: one step (``phase``: the updates ``state`` has had, known on
+        the host) or, with ``updates_per_iteration`` k > 1, k steps in one call on ``batch``
+        stacked k deep. The state is donated when the host acts (its policy is fetched)."""
+        if self.config.run.updates_per_iteration == 1:
+            return self.algo.step(state, batch, donate=self._host_acting, phase=phase)
+        return self.algo.multi_step(state, batch, donate=self._host_acting)
 
     def _newest_checkpoint(self) -> Path | None:
         from .checkpoint import list_checkpoints
