@@ -1,7 +1,8 @@
 """Reward-scale sensitivity and the initial temperature: DSAC-T (and any other algorithm)
-at several reward scales, with alpha starting at 1 whatever the scale (the authors' code,
-``--no-alpha-follows-reward-scale``) and with alpha starting at the reward scale (dsact's
-default, ``alpha_follows_reward_scale``).
+at several reward scales, with alpha starting at 1 whatever the scale (variant alpha-fixed:
+``--init-alpha-scaling fixed``, the authors' code) and with alpha starting at the reward scale
+(alpha-follows: ``--init-alpha-scaling follow``). dsact's default, ``down``, is alpha-follows
+below scale 1 and alpha-fixed above it, so its runs are these ones.
 
     python benchmarks/reward_scale.py --env Pendulum-v1 --scales 0.01 1 10 --seeds 1 2 3 \
         --iterations 8000 --jobs 2 --out runs/reward-scale
@@ -27,7 +28,8 @@ from dsact.experiments.metrics import (average_final_return, load_run, mean_rang
                                        merge_earlier_rows)
 from dsact.experiments.suite import RunSpec, checkpoint_every, default_eval_every, run_sweep
 
-VARIANTS = {"alpha-fixed": ["--no-alpha-follows-reward-scale"], "alpha-follows": []}
+VARIANTS = {"alpha-fixed": ["--init-alpha-scaling", "fixed"],
+            "alpha-follows": ["--init-alpha-scaling", "follow"]}
 
 
 def plan(args) -> list[RunSpec]:

@@ -174,21 +174,27 @@ def test_phase_given_step_matches_the_conditional_step():
 
 
 @pytest.mark.parametrize("algo", ["dsac-t", "sac"])
-@pytest.mark.parametrize("scale, follows, init, expected", [
-    (1.0, True, 0.0, 0.0),                   # scale 1: nothing changes
-    (0.01, True, 0.0, np.log(0.01)),         # alpha starts at 0.01: the scale-1 balance
-    (10.0, True, 1.0, 1.0 + np.log(10.0)),   # relative to the user's init_log_alpha
-    (0.01, False, 0.0, 0.0),                 # off: the authors' fixed start
+@pytest.mark.parametrize("scale, scaling, init, expected", [
+    (1.0, "follow", 0.0, 0.0),                  # scale 1: nothing changes
+    (1.0, "down", 0.5, 0.5),
+    (0.01, "follow", 0.0, np.log(0.01)),        # alpha starts at 0.01: the scale-1 balance
+    (10.0, "follow", 1.0, 1.0 + np.log(10.0)),  # relative to the user's init_log_alpha
+    (0.01, "down", 0.0, np.log(0.01)),          # the default: small scales as follow ...
+    (0.01, "down", 1.0, 1.0 + np.log(0.01)),
+    (10.0, "down", 1.0, 1.0),                   # ... large ones as fixed
+    (0.01, "fixed", 0.0, 0.0),                  # the authors' fixed start
+    (10.0, "fixed", 0.0, 0.0),
 ])
-def test_initial_alpha_follows_the_reward_scale(algo, scale, follows, init, expected):
+def test_initial_alpha_scales_with_the_reward_scale(algo, scale, scaling, init, expected):
     from dsact.envs import env_spec
     from dsact.train import make_algorithm
     import gymnasium as gym
 
     cfg = build_config(algo=algo, env_id="Pendulum-v1", reward_scale=scale, init_log_alpha=init,
-                       alpha_follows_reward_scale=follows)
+                       init_alpha_scaling=scaling)
     env = gym.make("Pendulum-v1")
     state = make_algorithm(cfg, env_spec("Pendulum-v1", env.observation_space,
                                          env.action_space)).init(jax.random.PRNGKey(0))
     assert float(state.log_alpha) == pytest.approx(expected, abs=1e-6)
     assert cfg.algo.init_log_alpha == init  # the config keeps what the user gave
+

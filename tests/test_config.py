@@ -167,8 +167,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
     cfg = Config.from_dict(old)
     # a file from before the switch describes a run whose alpha started at 1 at any scale
-    before = ({"alpha_follows_reward_scale": False}
-              if hasattr(cfg.algo, "alpha_follows_reward_scale") else {})
+    before = ({"init_alpha_scaling": "fixed"}
+              if hasattr(cfg.algo, "init_alpha_scaling") else {})
     fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
                          hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}), **before)
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
@@ -177,8 +177,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
         if name in ("encoder", "conv_channels"):  # added after session 4: their defaults
             assert value == getattr(defaults, name)
             continue
-        if name == "alpha_follows_reward_scale":
-            assert value is False and defaults.alpha_follows_reward_scale is True
+        if name == "init_alpha_scaling":
+            assert value == "fixed" and defaults.init_alpha_scaling == "down"
             continue
         assert old["algo"][name] == (list(value) if isinstance(value, tuple) else value)
     again = Config.from_dict(json.loads(cfg.to_json()))
@@ -225,3 +225,35 @@ def test_a_field_has_one_type_and_default_in_every_family():
         for f in dataclasses.fields(cls):
             key = (str(f.type), f.default)
             assert seen.setdefault(f.name, key) == key, (cls.__name__, f.name)
+
+
+def test_the_default_alpha_scaling_is_down():
+    assert build_config(algo="dsac-t").algo.init_alpha_scaling == "down"
+    assert build_config(algo="sac").algo.init_alpha_scaling == "down"
+    with pytest.raises(ConfigError, match="init_alpha_scaling must be one of down, follow, fixed"):
+        build_config(algo="dsac-t", init_alpha_scaling="up")
+    with pytest.raises(ConfigError, match="alpha_follows_reward_scale was replaced by"
+                                          " init_alpha_scaling"):
+        build_config(algo="dsac-t", alpha_follows_reward_scale=False)
+
+
+@pytest.mark.parametrize("old, now", [(True, "follow"), (False, "fixed"), (None, "fixed")])
+def test_config_files_of_the_boolean_switch_load_as_they_ran(old, now):
+    """Sessions 9-16 wrote alpha_follows_reward_scale (a bool); files from before it have
+    neither key, and their alpha started at exp(init_log_alpha) at any scale."""
+    d = json.loads(build_config(algo="dsac-t", reward_scale=10.0).to_json())
+    del d["algo"]["init_alpha_scaling"]
+    if old is not None:
+        d["algo"]["alpha_follows_reward_scale"] = old
+    cfg = Config.from_dict(d)
+    assert cfg.algo.init_alpha_scaling == now
+    assert Config.from_dict(json.loads(cfg.to_json())) == cfg
+
+
+@pytest.mark.parametrize("flag, value", [("--no-alpha-follows-reward-scale", "fixed"),
+                                         ("--alpha-follows-reward-scale", "follow"),
+                                         ("--init-alpha-scaling=down", "down")])
+def test_the_old_alpha_flags_keep_their_meaning(flag, value):
+    from dsact.cli import build_parser
+
+    assert build_parser().parse_args(["train", flag]).init_alpha_scaling == value

@@ -141,7 +141,7 @@ def test_each_algorithm_reads_exactly_the_settings_it_accepts(name, settings):
     algo = registry.make_algorithm(name, rec.cfg, OBS, -np.ones(ACT), np.ones(ACT))
     (_exercise_on_policy if registry.get(name).on_policy else _exercise_off_policy)(algo)
     # fields the trainer reads for the algorithm are tested where it reads them
-    # (test_algorithm.py::test_initial_alpha_follows_the_reward_scale)
+    # (test_algorithm.py::test_initial_alpha_scales_with_the_reward_scale)
     fields = {f.name for f in dataclasses.fields(cfg)} - set(TRAINER_READ_ALGO_FIELDS)
     unread = set(cfg.unread())
     assert rec.seen == fields - unread, (

@@ -31,7 +31,7 @@ def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):
                      "dsac-t__alpha-follows__rs1__s1"]  # scale 1 is trained once
     for name in names:
         cfg = json.loads((tmp_path / "runs" / name / "config.json").read_text())
-        assert cfg["algo"]["alpha_follows_reward_scale"] == ("follows" in name)
+        assert cfg["algo"]["init_alpha_scaling"] == ("follow" if "follows" in name else "fixed")
         # alpha after 10 updates of lr 3e-4 is still within 1% of where it started
         alpha = float(progress_rows(tmp_path / "runs" / name / "progress.csv")[0]["alpha"])
         start = cfg["run"]["reward_scale"] if "follows" in name else 1.0
@@ -55,10 +55,11 @@ def test_variants_narrow_the_plan_but_scale_1_is_always_trained_once(study):
                      "dsac-t__alpha-fixed__rs10__s1", "dsac-t-no-va__alpha-fixed__rs0.01__s1",
                      "dsac-t-no-va__alpha-follows__rs1__s1", "dsac-t-no-va__alpha-fixed__rs10__s1"]
     fixed = [r for r in study.plan(args) if "fixed" in r.name]
-    assert all("--no-alpha-follows-reward-scale" in r.extra for r in fixed)
+    assert all(r.extra[-2:] == ["--init-alpha-scaling", "fixed"] for r in fixed)
     args.variants = ["alpha-follows"]
     follows = study.plan(args)
-    assert len(follows) == 6 and not any("--no-alpha-follows-reward-scale" in r.extra for r in follows)
+    assert len(follows) == 6
+    assert all(r.extra[-2:] == ["--init-alpha-scaling", "follow"] for r in follows)
 
 
 def test_merging_the_docs_csv_reproduces_the_docs_table(tmp_path):

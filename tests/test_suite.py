@@ -260,5 +260,6 @@ def test_report_writes_tables_in_the_papers_layout_and_the_figures(sweep):
 def test_the_reward_scale_ablation_keeps_the_papers_fixed_initial_alpha():
     runs = plan("ablation-reward-scale", seeds=[1], iterations=100)
     assert sorted({r.reward_scale for r in runs}) == [0.01, 0.1, 1.0, 10.0]
-    assert all("--no-alpha-follows-reward-scale" in r.extra for r in runs)
-    assert not any("--no-alpha-follows-reward-scale" in r.extra for r in _plan(seeds=[1]))
+    fixed = ["--init-alpha-scaling", "fixed"]
+    assert all(r.extra[-2:] == fixed for r in runs)
+    assert not any("--init-alpha-scaling" in r.extra for r in _plan(seeds=[1]))

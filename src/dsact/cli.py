@@ -111,6 +111,11 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
                 group.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
             else:
                 group.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
+    # the flags of sessions 9-16 (alpha_follows_reward_scale), in the meaning they had then
+    for flag, value in (("--alpha-follows-reward-scale", "follow"),
+                        ("--no-alpha-follows-reward-scale", "fixed")):
+        p.add_argument(flag, dest="init_alpha_scaling", action="store_const", const=value,
+                       default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
 

@@ -301,7 +301,10 @@ class _TanhGaussianPolicy:
 
 #: Algorithm fields the trainer reads on the algorithm's behalf (dsact.train.effective_algo_config:
 #: the initial temperature needs the run's reward scale, which the algorithm does not see).
-TRAINER_READ_ALGO_FIELDS = ("alpha_follows_reward_scale",)
+TRAINER_READ_ALGO_FIELDS = ("init_alpha_scaling",)
+
+#: How the initial alpha scales with the run's reward scale c (dsact.train.effective_algo_config).
+INIT_ALPHA_SCALINGS = ("down", "follow", "fixed")
 
 
 @dataclass
@@ -310,8 +313,8 @@ class _Temperature:
     """learning rate of log(alpha), the entropy temperature; Adam (0.9, 0.999)"""
     init_log_alpha: float = 0.0
     """initial log(alpha): 0 is alpha = 1, as SB3 and CleanRL start; the authors' code uses 1.0"""
-    alpha_follows_reward_scale: bool = True
-    """start alpha at reward_scale * exp(init_log_alpha), so the entropy bonus weighs against the rewards as at scale 1 (the temperature's own update does not depend on the scale); nothing changes at reward_scale 1; off: a fixed initial alpha, as the authors' code"""
+    init_alpha_scaling: str = "down"
+    """how the initial alpha exp(init_log_alpha) scales with the reward_scale c: down (times min(1, c): small rewards get a small alpha, the scale-1 balance; large ones keep exp(init_log_alpha), which learned better at c = 10), follow (times c), fixed (not at all, as the authors' code); nothing changes at c = 1"""
     target_entropy: float | None = None
     """entropy the temperature steers the policy to (default: -dim(A))"""
 
@@ -487,6 +490,7 @@ def _conv_channels(obj, name: str) -> None:
 #: Range checks by field name, applied to whichever of these fields a config has.
 _RULES = {
     "encoder": _one_of(("separate", "shared")),
+    "init_alpha_scaling": _one_of(INIT_ALPHA_SCALINGS),
     "conv_channels": _conv_channels,
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),
@@ -502,6 +506,19 @@ _RULES = {
 
 
 # --- the whole config -------------------------------------------------------------------------
+
+def _migrate_alpha_scaling(section: Mapping) -> dict:
+    """An algorithm section as the current fields read it. Files from sessions 9-16 carry
+    ``alpha_follows_reward_scale`` (True: alpha started at c * exp(init_log_alpha), False: at
+    exp(init_log_alpha)); files from before it started alpha at exp(init_log_alpha) at any
+    scale. Either way the run is described as it ran."""
+    section = dict(section)
+    if "init_alpha_scaling" in section:
+        return section
+    old = section.pop("alpha_follows_reward_scale", False)
+    section["init_alpha_scaling"] = "follow" if old is True else "fixed"
+    return section
+
 
 @dataclass
 class Config:
@@ -537,10 +554,8 @@ class Config:
             known = all_algo_fields()
             section = {k: v for k, v in section.items()
                        if k in _field_names(algo_cls) or k not in known}
-        if (isinstance(section, Mapping) and "alpha_follows_reward_scale" in _field_names(algo_cls)
-                and "alpha_follows_reward_scale" not in section):
-            # written before the switch (session 9): those runs started alpha at 1 at any scale
-            section = {**section, "alpha_follows_reward_scale": False}
+        if isinstance(section, Mapping) and "init_alpha_scaling" in _field_names(algo_cls):
+            section = _migrate_alpha_scaling(section)
         algo = _from_mapping(algo_cls, section, "algo")
         return cls(run=run.validate(), algo=algo.validate())
 
@@ -601,12 +616,21 @@ def build_config(**settings: Any) -> Config:
     return config
 
 
+#: Settings of earlier versions, and what says the same now.
+_RENAMED_SETTINGS = {
+    "alpha_follows_reward_scale": "init_alpha_scaling (True: 'follow', False: 'fixed'; the"
+                                  " default is now 'down', see docs/benchmarks)",
+}
+
+
 def _check_settings_apply(spec, settings: Mapping[str, Any]) -> None:
     """Every explicit setting must be a field the algorithm (or its trainer) reads."""
     from . import registry
 
     run_names, algo_names = _field_names(RunConfig), _field_names(spec.config)
     unknown = sorted(set(settings) - run_names - all_algo_fields())
+    for name in set(unknown) & set(_RENAMED_SETTINGS):
+        raise ConfigError(f"{name} was replaced by {_RENAMED_SETTINGS[name]}")
     if unknown:
         raise ConfigError(
             f"unknown option(s): {', '.join(unknown)}; see `dsact train --help` for the valid ones"

@@ -63,14 +63,18 @@ def make_algorithm(cfg: Config, spec: EnvSpec):
 
 
 def effective_algo_config(cfg: Config):
-    """``cfg.algo`` as the update uses it: with ``alpha_follows_reward_scale`` the initial
-    log(alpha) is ``init_log_alpha + log(reward_scale)``. Rewards scaled by c scale Q by c, so
-    an entropy bonus that starts at alpha = 1 outweighs rewards of scale 0.01 for thousands
-    of updates (docs/benchmarks: Pendulum-v1 does not learn in 8,000 iterations); alpha's
-    own loss does not depend on c, so starting it at c keeps the scale-1 balance."""
+    """``cfg.algo`` as the update uses it: the initial log(alpha) is ``init_log_alpha`` plus
+    log(c) (``init_alpha_scaling`` follow), log(min(1, c)) (down, the default) or nothing
+    (fixed), for the run's reward scale c. Rewards scaled by c scale Q by c, and alpha's own
+    loss does not depend on c, so an entropy bonus that starts at alpha = 1 outweighs rewards
+    of scale 0.01 for thousands of updates (docs/benchmarks: Pendulum-v1 and HalfCheetah-v5
+    do not learn); starting at c keeps the scale-1 balance. At c = 10 starting at c learned
+    worse than starting at 1 on both tasks, hence 'down'."""
     algo = cfg.algo
-    if getattr(algo, "alpha_follows_reward_scale", False) and cfg.run.reward_scale != 1.0:
-        algo = replace(algo, init_log_alpha=algo.init_log_alpha + math.log(cfg.run.reward_scale))
+    scaling, c = getattr(algo, "init_alpha_scaling", "fixed"), cfg.run.reward_scale
+    factor = {"follow": c, "down": min(1.0, c)}.get(scaling, 1.0)
+    if factor != 1.0:
+        algo = replace(algo, init_log_alpha=algo.init_log_alpha + math.log(factor))
     return algo
 
 

@@ -60,7 +60,7 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
                " across reward scales)", ("HalfCheetah",), ("dsac-t", "dsac-t-no-va"),
                reward_scales=(0.01, 0.1, 1.0, 10.0),
                # the paper's setting: alpha starts where it would at scale 1, whatever the scale
-               train_args=("--no-alpha-follows-reward-scale",)),
+               train_args=("--init-alpha-scaling", "fixed")),
     Experiment("cost", "seconds per 1000 iterations (Section: computational cost)", ("Humanoid",),
                ("dsac-t", "dsacv1", "sac", "td3", "ddpg"), settings={"cost": True}),
 ]}
