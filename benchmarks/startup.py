@@ -14,7 +14,10 @@ uncounted process per source fills it first). The child times, with ``time.perf_
   cache) each update program, the first update, its env steps;
 * ``to_first_update_s`` = warmup + first update: the part of the run's wall clock that
   ``benchmarks/vs_sb3.py`` counts before the first update is in (its clock starts after
-  construction).
+  construction);
+* ``policy_load_s``: in another fresh process, ``dsact.Policy.load`` of the policy file the
+  run saved after its first update (what ``dsact eval``, export and a deployed policy start
+  with), and ``first_action_s``: its first action after that.
 
 ``--against SRC`` (another checkout's ``src`` folder, e.g. a ``git worktree`` of an earlier
 commit) runs the same measurement with that code, alternating with this checkout's in every
@@ -34,7 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
-PARTS = ("import_s", "construct_s", "warmup_s", "first_update_s", "to_first_update_s")
+PARTS = ("import_s", "construct_s", "warmup_s", "first_update_s", "to_first_update_s",
+         "policy_load_s", "first_action_s")
 HERE_SRC = Path(__file__).resolve().parents[1] / "src"
 
 
@@ -51,22 +55,37 @@ def _child(args) -> None:
     t3 = time.perf_counter()
     done = []
     trainer.run(10**9, lambda info: (done.append(time.perf_counter()), False)[1])
+    trainer.save_policy(Path(args.child) / "policy.msgpack")
     trainer.close()
     out = {"import_s": t1 - t0, "construct_s": t2 - t1, "warmup_s": t3 - t2,
            "first_update_s": done[0] - t3, "to_first_update_s": done[0] - t2}
     print("RESULT " + json.dumps(out), flush=True)
 
 
+def _child_load(args) -> None:
+    import numpy as np
+    from dsact.policy import Policy
+    t0 = time.perf_counter()
+    policy = Policy.load(Path(args.child_load) / "policy.msgpack")
+    t1 = time.perf_counter()
+    policy(np.zeros(policy.spec.obs_shape, np.float32))
+    t2 = time.perf_counter()
+    print("RESULT " + json.dumps({"policy_load_s": t1 - t0, "first_action_s": t2 - t1}),
+          flush=True)
+
+
 def _measure(args, src: Path, tmp: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(src), "MPLBACKEND": "Agg"}
     env.setdefault("JAX_PLATFORMS", "cpu")
-    res = subprocess.run([sys.executable, __file__, "--env", args.env, "--protocol",
-                          args.protocol, "--child", str(tmp)],
-                         env=env, capture_output=True, text=True)
-    lines = [x for x in res.stdout.splitlines() if x.startswith("RESULT ")]
-    if res.returncode or not lines:
-        sys.exit(f"startup.py: the measurement with {src} failed:\n{res.stderr[-3000:]}")
-    return json.loads(lines[-1].removeprefix("RESULT "))
+    out = {}
+    for child in (["--child", str(tmp)], ["--child-load", str(tmp)]):
+        res = subprocess.run([sys.executable, __file__, "--env", args.env, "--protocol",
+                              args.protocol, *child], env=env, capture_output=True, text=True)
+        lines = [x for x in res.stdout.splitlines() if x.startswith("RESULT ")]
+        if res.returncode or not lines:
+            sys.exit(f"startup.py: the measurement with {src} failed:\n{res.stderr[-3000:]}")
+        out.update(json.loads(lines[-1].removeprefix("RESULT ")))
+    return out
 
 
 def main() -> None:
@@ -78,9 +97,12 @@ def main() -> None:
                    help="another checkout's src folder, measured alternately with this one")
     p.add_argument("--json", action="store_true", help="one JSON line instead of the table")
     p.add_argument("--child", help=argparse.SUPPRESS)
+    p.add_argument("--child-load", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
         return _child(args)
+    if args.child_load:
+        return _child_load(args)
     if args.rounds < 1:
         p.error("--rounds must be at least 1")
     sources = {"this": HERE_SRC}

@@ -221,3 +221,22 @@ def test_files_with_stacked_twin_critics_still_load():
         np.testing.assert_array_equal(out["critic"][i][0]["b"], stacked["critic/0/b"][i])
     with pytest.raises(FileFormatError, match="missing array"):
         unflatten_like(template, {"critic/0/w": stacked["critic/0/w"]}, "", "old.dsact")
+
+
+def test_a_shape_only_template_checks_every_array():
+    # Policy.load and DSACT.load take their template from jax.eval_shape (no initial values
+    # are computed just to be overwritten): shapes and dtypes are still checked per array
+    import jax
+    from dsact.serialization import unflatten_like
+    template = {"actor": [{"w": jax.ShapeDtypeStruct((3, 4), np.float32),
+                           "b": jax.ShapeDtypeStruct((4,), np.float32)}],
+                "step": jax.ShapeDtypeStruct((), np.int32)}
+    good = {"actor/0/w": np.ones((3, 4), np.float32), "actor/0/b": np.ones(4, np.float32),
+            "step": np.array(7, np.int32)}
+    out = unflatten_like(template, good, "", "p.msgpack")
+    assert int(out["step"]) == 7 and out["actor"][0]["w"].shape == (3, 4)
+    with pytest.raises(FileFormatError, match=r"'actor/0/w' is float32\[4, 3\], expected"
+                                              r" float32\[3, 4\]"):
+        unflatten_like(template, {**good, "actor/0/w": np.ones((4, 3), np.float32)}, "", "p")
+    with pytest.raises(FileFormatError, match=r"'step' is float32\[\], expected int32\[\]"):
+        unflatten_like(template, {**good, "step": np.array(7, np.float32)}, "", "p")

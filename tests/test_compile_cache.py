@@ -77,7 +77,8 @@ def test_the_startup_benchmark_times_each_part_against_another_source(tmp_path):
     res = json.loads(out.stdout.splitlines()[-1])
     for name in ("this", "against"):
         parts = res[name]
-        assert all(parts[k] > 0 for k in ("import_s", "construct_s", "warmup_s", "first_update_s"))
+        assert all(parts[k] > 0 for k in ("import_s", "construct_s", "warmup_s", "first_update_s",
+                                          "policy_load_s", "first_action_s"))
         # one round: the medians are that round's parts, and the clock's part is their sum
         assert abs(parts["to_first_update_s"] - parts["warmup_s"] - parts["first_update_s"]) < 0.01
     assert set(res["ratio"]) == set(res["this"]) and all(v > 0 for v in res["ratio"].values())

@@ -205,7 +205,7 @@ class DSACT:
         model._setup(config, eval_env, run_dir, overwrite)
         model.spec = spec
         model._algo = make_algorithm(model.config, spec)
-        template = model._algo.init(jax.random.PRNGKey(0))
+        template = jax.eval_shape(model._algo.init, jax.random.PRNGKey(0))
         model._state = serialization.unflatten_like(template, arrays, "state/", str(path))
         updates = int(np.asarray(model._state.step))
         model._loaded = {

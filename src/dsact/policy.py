@@ -73,7 +73,7 @@ class Policy:
         cfg = Config.from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         algo = make_algorithm(cfg, spec)
-        template = algo.init(jax.random.PRNGKey(0)).actor
+        template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).actor
         actor = serialization.unflatten_like(template, arrays, "actor/", str(path))
         return cls(algo, actor, spec, meta)
 

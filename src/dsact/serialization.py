@@ -279,11 +279,13 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
         a = arrays[name] if name in arrays else _from_stacked(arrays, prefix, p)
         if a is None:
             raise FileFormatError(f"{source}: missing array {name!r}")
-        ref = np.asarray(ref)
-        if a.shape != ref.shape or a.dtype != ref.dtype:
+        # an array or a jax.ShapeDtypeStruct (jax.eval_shape's template: no values needed)
+        shape, dtype = ((tuple(ref.shape), np.dtype(ref.dtype)) if hasattr(ref, "dtype")
+                        else (np.shape(ref), np.asarray(ref).dtype))
+        if a.shape != shape or a.dtype != dtype:
             raise FileFormatError(
                 f"{source}: array {name!r} is {a.dtype}{list(a.shape)}, expected"
-                f" {ref.dtype}{list(ref.shape)} (saved with another config?)"
+                f" {dtype}{list(shape)} (saved with another config?)"
             )
         out.append(a)
     return jax.tree_util.tree_unflatten(treedef, out)
