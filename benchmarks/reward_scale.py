@@ -115,6 +115,17 @@ def _plot(groups, path: Path, random_return, what: str) -> None:
         line, = ax.plot(scales, mean, marker="o", label=label)
         ax.fill_between(scales, [min(v) for v in vals], [max(v) for v in vals],
                         color=line.get_color(), alpha=0.2)
+    # dsact's default (init_alpha_scaling down) is alpha-follows below scale 1 and
+    # alpha-fixed above it: its curve, wherever both variants ran
+    styles = iter([":", "--", "-."] * 4)
+    for algo in sorted({a for a, _, _ in groups}):
+        keys = sorted({k[2] for k in groups if k[0] == algo})
+        keys = [(algo, "alpha-follows" if c < 1.0 else "alpha-fixed", c) for c in keys]
+        if len(keys) > 1 and all(k in groups for k in keys):
+            ax.plot([k[2] for k in keys], [np.mean([r["last5_return"] for r in groups[k]])
+                                           for k in keys],
+                    color="black", ls=next(styles), lw=1.5, marker="x",
+                    label=f"{algo}, dsact's default: alpha starts at min(1, scale)")
     if random_return is not None:
         ax.axhline(random_return, color="gray", ls="--", lw=1, label="random policy")
     ax.set_xscale("log")

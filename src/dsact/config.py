@@ -629,8 +629,9 @@ def _check_settings_apply(spec, settings: Mapping[str, Any]) -> None:
 
     run_names, algo_names = _field_names(RunConfig), _field_names(spec.config)
     unknown = sorted(set(settings) - run_names - all_algo_fields())
-    for name in set(unknown) & set(_RENAMED_SETTINGS):
-        raise ConfigError(f"{name} was replaced by {_RENAMED_SETTINGS[name]}")
+    renamed = [name for name in unknown if name in _RENAMED_SETTINGS]
+    if renamed:
+        raise ConfigError(f"{renamed[0]} was replaced by {_RENAMED_SETTINGS[renamed[0]]}")
     if unknown:
         raise ConfigError(
             f"unknown option(s): {', '.join(unknown)}; see `dsact train --help` for the valid ones"
