@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -117,10 +118,10 @@ def _plot(groups, path: Path, random_return, what: str) -> None:
                         color=line.get_color(), alpha=0.2)
     # dsact's default (init_alpha_scaling down) is alpha-follows below scale 1 and
     # alpha-fixed above it: its curve, wherever both variants ran
-    styles = iter([":", "--", "-."] * 4)
+    styles = itertools.cycle([":", "--", "-."])
     for algo in sorted({a for a, _, _ in groups}):
-        keys = sorted({k[2] for k in groups if k[0] == algo})
-        keys = [(algo, "alpha-follows" if c < 1.0 else "alpha-fixed", c) for c in keys]
+        keys = [(algo, "alpha-follows" if c < 1.0 else "alpha-fixed", c)
+                for c in sorted({k[2] for k in groups if k[0] == algo})]
         if len(keys) > 1 and all(k in groups for k in keys):
             ax.plot([k[2] for k in keys], [np.mean([r["last5_return"] for r in groups[k]])
                                            for k in keys],

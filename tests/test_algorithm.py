@@ -197,4 +197,3 @@ def test_initial_alpha_scales_with_the_reward_scale(algo, scale, scaling, init, 
                                          env.action_space)).init(jax.random.PRNGKey(0))
     assert float(state.log_alpha) == pytest.approx(expected, abs=1e-6)
     assert cfg.algo.init_log_alpha == init  # the config keeps what the user gave
-

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 from . import registry
-from .config import (OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, PROTOCOL_PRESETS,
-                     ConfigError, RunConfig, algo_config_classes, field_docs)
+from .config import (OFF_POLICY_RUN_FIELDS, OLD_ALPHA_SWITCH, ON_POLICY_RUN_FIELDS,
+                     PROTOCOL_PRESETS, ConfigError, RunConfig, algo_config_classes, field_docs)
 
 EXIT_USAGE = 2
 
@@ -112,10 +112,11 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
             else:
                 group.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
     # the flags of sessions 9-16 (alpha_follows_reward_scale), in the meaning they had then
-    for flag, value in (("--alpha-follows-reward-scale", "follow"),
-                        ("--no-alpha-follows-reward-scale", "fixed")):
-        p.add_argument(flag, dest="init_alpha_scaling", action="store_const", const=value,
-                       default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    for on in (True, False):
+        p.add_argument(f"--{'' if on else 'no-'}alpha-follows-reward-scale",
+                       dest="init_alpha_scaling", action="store_const",
+                       const=OLD_ALPHA_SWITCH[on], default=argparse.SUPPRESS,
+                       help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
 

@@ -305,6 +305,8 @@ TRAINER_READ_ALGO_FIELDS = ("init_alpha_scaling",)
 
 #: How the initial alpha scales with the run's reward scale c (dsact.train.effective_algo_config).
 INIT_ALPHA_SCALINGS = ("down", "follow", "fixed")
+#: What the boolean ``alpha_follows_reward_scale`` of sessions 9-16 meant, in those terms.
+OLD_ALPHA_SWITCH = {True: "follow", False: "fixed"}
 
 
 @dataclass
@@ -516,7 +518,7 @@ def _migrate_alpha_scaling(section: Mapping) -> dict:
     if "init_alpha_scaling" in section:
         return section
     old = section.pop("alpha_follows_reward_scale", False)
-    section["init_alpha_scaling"] = "follow" if old is True else "fixed"
+    section["init_alpha_scaling"] = OLD_ALPHA_SWITCH[old is True]
     return section
 
 
@@ -618,8 +620,9 @@ def build_config(**settings: Any) -> Config:
 
 #: Settings of earlier versions, and what says the same now.
 _RENAMED_SETTINGS = {
-    "alpha_follows_reward_scale": "init_alpha_scaling (True: 'follow', False: 'fixed'; the"
-                                  " default is now 'down', see docs/benchmarks)",
+    "alpha_follows_reward_scale": f"init_alpha_scaling (True: {OLD_ALPHA_SWITCH[True]!r},"
+                                  f" False: {OLD_ALPHA_SWITCH[False]!r}; the default is now"
+                                  " 'down', see docs/benchmarks)",
 }
 
 
