@@ -1,13 +1,15 @@
 """How close the whole trainer comes to what its parts allow (issue 15, item 1).
 
     python benchmarks/pipeline.py --env Humanoid-v4 [--protocol paper|sample-efficient]
-                                  [--algo dsac-t] [--seconds 20] [--json]
+                                  [--algo dsac-t] [--seconds 20] [--rounds 5] [--json]
                                   [--env-backend gymnasium|envpool] [--batch-size B]
                                   [--sampler ray --num-samplers N]
 
 (``--env CarRacing``: pixels, the frame-once buffer and the task's 8 samples per iteration.)
 
-Measures in one run, one after the other:
+Measures in one run, in ``rounds`` interleaved rounds (each part ``seconds / rounds`` per
+round, one part after the other), so that a machine whose speed drifts over minutes moves
+all three parts alike instead of whichever happened to run in a slow minute:
 
 * ``learner_it_s``: the update alone at the env's shapes, called as the trainer calls it
   (donated state, phase from the host; ``updates_per_iteration`` updates per iteration);
@@ -17,13 +19,19 @@ Measures in one run, one after the other:
 
 With ``--sampler ray`` the trainer samples on N Ray actors (``num_envs`` = N, so each steps
 one env), and ``ray_sampler_it_s`` is the sampling side alone through them (parameters put in
-the object store, N calls, transitions back); ``ray_overhead_ms`` = its time per iteration
-minus the local sampler's (same num_envs, measured just before).
+the object store, N calls, transitions back), measured after the rounds; ``ray_overhead_ms``
+= its time per iteration minus the local sampler's (same num_envs).
 
 And, from the CPU time each part used (``time.process_time``, all threads), the **packing
 bound** = cores / (core-seconds per iteration of the update + of sampling): the rate if the two
-shared the cores perfectly, and ``fraction_of_bound`` = trainer / bound. With ``--json``, one
-JSON line with those keys (and env steps/s for each).
+shared the cores perfectly, and the trainer's fraction of it. Each round gives its own bound
+and fraction; the figures reported are medians over the rounds (``fraction_of_bound``: the
+median of the rounds' fractions, ``fraction_of_bound_range``: their [min, max]; ``per_round``
+has each round's figures). ``steal_fraction``: the share of the machine's CPU time the
+hypervisor took during a round (``/proc/stat``; a virtual machine's cores are not all its
+own, and CPU time not given cannot be packed: a bound that counts full cores is then too
+high), median over rounds. With ``--json``, one JSON line with those keys (and env steps/s
+for each).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +52,7 @@ import numpy as np  # noqa: E402
 
 from dsact import registry  # noqa: E402
 from dsact.algos import Batch  # noqa: E402
+from dsact.bench import cpu_ticks, steal_fraction  # noqa: E402
 from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
 from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
@@ -66,7 +76,10 @@ def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, flo
 
 
 def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str = "gymnasium",
-            batch_size: int | None = None, sampler: str = "local", num_samplers: int = 1) -> dict:
+            batch_size: int | None = None, sampler: str = "local", num_samplers: int = 1,
+            rounds: int = 5) -> dict:
+    if rounds < 1:
+        raise ValueError(f"rounds must be at least 1; got {rounds}")
     extra = {} if batch_size is None else {"batch_size": batch_size}
     ray_kw = {"sampler": "ray", "num_samplers": num_samplers} if sampler == "ray" else {}
     if ray_kw:
@@ -104,8 +117,6 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
         state["n"] += k
         jax.block_until_ready(state["s"])
 
-    learner_it_s, update_cpu = _timed(update, seconds)
-
     local = VectorSampler([lambda: make_env(env_id, backend) for _ in range(rc.num_envs)], 0,
                             env_id, obs_shape=spec.obs_shape)
     obs_dtype = np.uint8 if image else np.float32
@@ -117,7 +128,29 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
     policy = HostPolicy(learner.host_act, jax.device_get(state["s"].actor),
                         np.random.default_rng(1), spec.act_dim)
     steps = rc.samples_per_iteration // rc.num_envs
-    sampler_it_s, sample_cpu = _timed(lambda: buffer.add(local.collect(steps, policy)), seconds)
+    sample = lambda: buffer.add(local.collect(steps, policy))  # noqa: E731
+
+    per = seconds / rounds
+    steal: list[float | None] = []
+    parts: dict[str, list[float]] = {name: [] for name in ("learner", "update_cpu", "sampler",
+                                                             "sample_cpu", "trainer")}
+    with tempfile.TemporaryDirectory() as d:
+        tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
+                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
+                            progress=False, tensorboard=False, buffer_size=200_000,
+                            env_backend=backend, **extra, **ray_kw)
+        trainer = make_trainer(tcfg, Path(d) / "run")
+        for r in range(rounds):
+            ticks = cpu_ticks()
+            # the first round warms up: each position of the policy-delay cycle compiles its
+            # own program, and the trainer's first 20 iterations include those compilations
+            for name, fn in (("learner", update), ("sampler", sample)):
+                rate, cpu = _timed(fn, per, warm=4 if r == 0 else 0)
+                parts[name].append(rate)
+                parts["update_cpu" if name == "learner" else "sample_cpu"].append(cpu)
+            parts["trainer"].append(_trainer_rate(trainer, per, skip=20 if r == 0 else 2))
+            steal.append(steal_fraction(ticks, cpu_ticks()))
+        trainer.close()
     local.close()
     ray_part = {}
     if ray_kw:
@@ -134,40 +167,59 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
         remote.close()
         ray_part = {"sampler": "ray", "num_samplers": num_samplers,
                     "ray_sampler_it_s": round(ray_it_s, 2),
-                    "ray_overhead_ms": round(1e3 * (1 / ray_it_s - 1 / sampler_it_s), 3)}
-
-    with tempfile.TemporaryDirectory() as d:
-        tcfg = build_config(env_id=env_id, algo=algo, protocol=protocol, warmup=2_000,
-                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
-                            progress=False, tensorboard=False, buffer_size=200_000,
-                            env_backend=backend, **extra, **ray_kw)
-        trainer = make_trainer(tcfg, Path(d) / "run")
-        marks = {}
-
-        def callback(info):
-            i = info["iteration"]
-            if i == 20:
-                marks["t0"] = time.perf_counter()
-            if i > 20 and time.perf_counter() - marks["t0"] >= seconds:
-                marks.update(n=i - 20, t1=time.perf_counter())
-                return False
-        trainer.run(10**9, callback)
-        trainer.close()
-    trainer_it_s = marks["n"] / (marks["t1"] - marks["t0"])
+                    "ray_overhead_ms": round(1e3 * (1 / ray_it_s
+                                                    - 1 / statistics.median(parts["sampler"])), 3)}
 
     cores = len(os.sched_getaffinity(0))
-    bound = cores / (update_cpu + sample_cpu)
+    bounds = [cores / (u + c) for u, c in zip(parts["update_cpu"], parts["sample_cpu"])]
+    fractions = [t / b for t, b in zip(parts["trainer"], bounds)]
+    med = {k: statistics.median(v) for k, v in parts.items()}
+    bound, trainer_it_s = statistics.median(bounds), med["trainer"]
     spi = rc.samples_per_iteration
     return {"env_id": env_id, "protocol": protocol, "algo": algo, "cores": cores,
             "env_backend": backend, "batch_size": b, "num_envs": rc.num_envs, **ray_part,
-            "learner_it_s": round(learner_it_s, 2), "sampler_it_s": round(sampler_it_s, 2),
+            "rounds": rounds, "seconds_per_part_per_round": round(per, 3),
+            "learner_it_s": round(med["learner"], 2), "sampler_it_s": round(med["sampler"], 2),
             "trainer_it_s": round(trainer_it_s, 2),
-            "update_core_ms": round(update_cpu * 1e3, 3), "sampling_core_ms": round(sample_cpu * 1e3, 3),
+            "update_core_ms": round(med["update_cpu"] * 1e3, 3),
+            "sampling_core_ms": round(med["sample_cpu"] * 1e3, 3),
             "packing_bound_it_s": round(bound, 2),
-            "fraction_of_bound": round(trainer_it_s / bound, 3),
+            "fraction_of_bound": round(statistics.median(fractions), 3),
+            "fraction_of_bound_range": [round(min(fractions), 3), round(max(fractions), 3)],
             "trainer_env_steps_s": round(trainer_it_s * spi, 1),
             "bound_env_steps_s": round(bound * spi, 1),
+            "per_round": {"learner_it_s": _rounded(parts["learner"]),
+                          "sampler_it_s": _rounded(parts["sampler"]),
+                          "trainer_it_s": _rounded(parts["trainer"]),
+                          "update_core_ms": _rounded(parts["update_cpu"], 1e3),
+                          "sampling_core_ms": _rounded(parts["sample_cpu"], 1e3),
+                          "packing_bound_it_s": _rounded(bounds),
+                          "fraction_of_bound": _rounded(fractions),
+                          "steal_fraction": steal},
+            "steal_fraction": (None if None in steal else round(statistics.median(steal), 3)),
             "machine": platform.processor() or platform.machine(), "jax": jax.__version__}
+
+
+def _rounded(values, scale: float = 1.0) -> list[float]:
+    return [round(v * scale, 4) for v in values]
+
+
+def _trainer_rate(trainer, seconds: float, skip: int) -> float:
+    """Iterations per second of ``trainer``'s own loop over about ``seconds``, timed from
+    this call's ``skip``-th iteration (the first call's first iterations compile)."""
+    marks = {"seen": 0}
+
+    def callback(info):
+        marks["seen"] += 1
+        now = time.perf_counter()
+        if marks["seen"] == skip:
+            marks.update(i0=info["iteration"], t0=now)
+        elif marks["seen"] > skip and now - marks["t0"] >= seconds:
+            marks.update(n=info["iteration"] - marks["i0"], t1=now)
+            return False
+        return None
+    trainer.run(10**9, callback)
+    return marks["n"] / (marks["t1"] - marks["t0"])
 
 
 def main() -> None:
@@ -175,15 +227,21 @@ def main() -> None:
     p.add_argument("--env", default="Humanoid-v4")
     p.add_argument("--protocol", default="paper", choices=("paper", "sample-efficient"))
     p.add_argument("--algo", default="dsac-t")
-    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--seconds", type=float, default=20.0,
+                   help="time per part in all (split over the rounds)")
+    p.add_argument("--rounds", type=int, default=5,
+                   help="interleaved rounds of learner, sampler, trainer (medians reported)")
     p.add_argument("--env-backend", default="gymnasium", choices=("gymnasium", "envpool"))
     p.add_argument("--batch-size", type=int, default=None, help="default: the protocol's")
     p.add_argument("--sampler", default="local", choices=("local", "ray"))
     p.add_argument("--num-samplers", type=int, default=1, help="Ray samplers (--sampler ray)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
+    if args.rounds < 1 or args.seconds <= 0:
+        p.error(f"--rounds must be at least 1 and --seconds positive; got {args.rounds},"
+                f" {args.seconds}")
     res = measure(args.env, args.protocol, args.algo, args.seconds, args.env_backend,
-                  args.batch_size, args.sampler, args.num_samplers)
+                  args.batch_size, args.sampler, args.num_samplers, args.rounds)
     if args.json:
         print(json.dumps(res), flush=True)
     else:
@@ -192,7 +250,9 @@ def main() -> None:
               f" learner {res['learner_it_s']} it/s ({res['update_core_ms']} core-ms/it), sampler"
               f" {res['sampler_it_s']} it/s ({res['sampling_core_ms']} core-ms/it), trainer"
               f" {res['trainer_it_s']} it/s; packing bound {res['packing_bound_it_s']} it/s;"
-              f" fraction {res['fraction_of_bound']}"
+              f" fraction {res['fraction_of_bound']} (median of {res['rounds']} rounds,"
+              f" range {res['fraction_of_bound_range']}); CPU stolen by the hypervisor"
+              f" {res['steal_fraction']}"
               + (f"; Ray sampler ({res['num_samplers']}) {res['ray_sampler_it_s']} it/s, overhead"
                  f" {res['ray_overhead_ms']} ms/it" if "ray_sampler_it_s" in res else ""),
               flush=True)

@@ -91,6 +91,18 @@ def test_bench_learner_json(capsys):
         res["iterations_per_s"] * res["flops_per_iteration"] / (res["matmul_gflops"] * 1e9), rel=0.02)
     # the FLOP count is that of the matmuls JAX traces for the update (actor step every 2nd)
     assert res["flops_per_iteration"] == _traced_matmul_flops(5, 2, 256)
+    assert res["steal_fraction"] is None or 0 <= res["steal_fraction"] <= 1
+
+
+def test_steal_fraction_is_the_stolen_share_of_the_ticks_between_readings():
+    from dsact import bench
+
+    assert bench.steal_fraction((100, 1000), (130, 1200)) == pytest.approx(0.15)
+    assert bench.steal_fraction((100, 1000), (100, 1000)) is None  # no time passed
+    assert bench.steal_fraction(None, (1, 2)) is None
+    ticks = bench.cpu_ticks()
+    if ticks is not None:  # Linux
+        assert 0 <= ticks[0] <= ticks[1]
 
 
 def _traced_matmul_flops(obs_dim, act_dim, batch):

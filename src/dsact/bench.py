@@ -180,11 +180,13 @@ def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsa
     low, high = -np.ones(act_dim), np.ones(act_dim)
     learner = registry.make_algorithm(algo, acfg, obs_dim, low, high)
     state = learner.init(jax.random.PRNGKey(0))
+    ticks = cpu_ticks()
     its, _ = _time_steps(learner, state, batch, acfg.policy_delay, seconds * 0.6)
     full = registry.make_algorithm(algo, dataclasses.replace(acfg, policy_delay=1), obs_dim,
                                    low, high)
     ups, _ = _time_steps(full, full.init(jax.random.PRNGKey(0)), batch, 1, seconds * 0.25)
     peak, peaks = matmul_peak_gflops(seconds=max(1.0, seconds * 0.15), detail=True)
+    stolen = steal_fraction(ticks, cpu_ticks())
     flops = flops_per_iteration(acfg, obs_dim, act_dim, batch_size, algo)
     return {
         "algo": algo, "obs_dim": int(np.prod(shape)), "obs_shape": list(shape),
@@ -193,8 +195,29 @@ def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsa
         "matmul_gflops": round(peak, 1), "matmul_peaks": peaks,
         "flops_per_iteration": int(flops["per_iteration"]),
         "roofline_fraction": round(its * flops["per_iteration"] / (peak * 1e9), 3),
+        "steal_fraction": stolen,
         "backend": jax.default_backend(), "jax": jax.__version__, "machine": platform.machine(),
     }
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, all) CPU ticks of the whole machine since boot, from /proc/stat (Linux; None
+    elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (ticks[7], sum(ticks)) if len(ticks) == 8 else None
+
+
+def steal_fraction(before, after) -> float | None:
+    """The share of the machine's CPU time that its hypervisor took between two
+    :func:`cpu_ticks` readings: a virtual machine's cores are not all its own, and a
+    benchmark there measures less than its cores could do."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round((after[0] - before[0]) / (after[1] - before[1]), 4)
 
 
 def _rate(fn, seconds: float) -> float:
@@ -285,4 +308,6 @@ def format_result(res: dict, as_json: bool) -> str:
             f" {res['batch_size']}: {res['iterations_per_s']} iterations/s,"
             f" {res['updates_per_s']} full updates/s; {res['flops_per_iteration'] / 1e9:.3f}"
             f" GFLOP/iteration; matmul peak {res['matmul_gflops']} GFLOP/s;"
-            f" roofline fraction {res['roofline_fraction']}")
+            f" roofline fraction {res['roofline_fraction']}"
+            + (f"; CPU stolen by the hypervisor {res['steal_fraction']:.1%}"
+               if res.get("steal_fraction") else ""))
