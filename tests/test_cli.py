@@ -94,9 +94,13 @@ def test_bench_learner_json(capsys):
     assert res["steal_fraction"] is None or 0 <= res["steal_fraction"] <= 1
 
 
-def test_steal_fraction_is_the_stolen_share_of_the_ticks_between_readings():
+def test_steal_fraction_is_the_stolen_share_of_the_ticks_between_readings(tmp_path):
     from dsact import bench
 
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  10 20 30 40 50 60 70 80 90 100\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    assert bench.cpu_ticks(str(stat)) == (80, 360)  # steal is the 8th; guest time not added
+    assert bench.cpu_ticks(str(tmp_path / "missing")) is None
     assert bench.steal_fraction((100, 1000), (130, 1200)) == pytest.approx(0.15)
     assert bench.steal_fraction((100, 1000), (100, 1000)) is None  # no time passed
     assert bench.steal_fraction(None, (1, 2)) is None

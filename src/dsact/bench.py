@@ -200,11 +200,11 @@ def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsa
     }
 
 
-def cpu_ticks() -> tuple[int, int] | None:
-    """(steal, all) CPU ticks of the whole machine since boot, from /proc/stat (Linux; None
-    elsewhere)."""
+def cpu_ticks(path: str = "/proc/stat") -> tuple[int, int] | None:
+    """(steal, all) CPU ticks of the whole machine since boot: the first line of /proc/stat
+    is ``cpu user nice system idle iowait irq softirq steal ...`` (Linux; None elsewhere)."""
     try:
-        with open("/proc/stat") as f:
+        with open(path) as f:
             ticks = [int(x) for x in f.readline().split()[1:9]]
     except (OSError, ValueError):
         return None
