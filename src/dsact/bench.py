@@ -310,4 +310,4 @@ def format_result(res: dict, as_json: bool) -> str:
             f" GFLOP/iteration; matmul peak {res['matmul_gflops']} GFLOP/s;"
             f" roofline fraction {res['roofline_fraction']}"
             + (f"; CPU stolen by the hypervisor {res['steal_fraction']:.1%}"
-               if res.get("steal_fraction") else ""))
+               if res.get("steal_fraction") is not None else ""))
