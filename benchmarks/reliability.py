@@ -21,6 +21,9 @@ Cases:
   second run, same directory     started while the first runs: must exit 2; the first's rows
   train into a finished run      must exit 2; the old run stays intact
   resume to a smaller total      must exit 2; the run stays intact
+  export onto its own input      `dsact export P --out P`: must exit 2; the policy stays intact
+  --overwrite on user files      a folder of a user's files (no run), and a run that also holds
+                                 a user's file: both must exit 2 and stay intact
 """
 
 from __future__ import annotations
@@ -207,6 +210,24 @@ def main() -> None:
         record("resume to a smaller total", 1, int(smaller.returncode != 2 or not intact),
                lost(reference, rows(work / "reference")),
                f"exit {smaller.returncode}, run {'intact' if intact else 'CHANGED'}")
+
+        # the user's own files: an export onto its input, --overwrite on folders holding them
+        policy = work / "reference" / "policy_final.msgpack"
+        before_policy = policy.read_bytes()
+        p = dsact("export", str(policy), "--out", str(policy))
+        intact = policy.read_bytes() == before_policy
+        record("export onto its own input", 1, int(p.returncode != 2 or not intact), 0,
+               f"exit {p.returncode}, policy {'intact' if intact else 'CHANGED'}")
+        mine = work / "mine"
+        (mine / "sub").mkdir(parents=True)
+        (mine / "notes.txt").write_text("my notes")
+        (mine / "sub" / "data.csv").write_text("1,2\n")
+        (work / "reference" / "notes.txt").write_text("my notes")
+        before_mine, before_ref = snapshot(mine), snapshot(work / "reference")
+        codes = [train(work, name, "--overwrite").returncode for name in ("mine", "reference")]
+        intact = snapshot(mine) == before_mine and snapshot(work / "reference") == before_ref
+        record("--overwrite on user files", 2, sum(c != 2 for c in codes) + int(not intact), 0,
+               f"exits {codes}, files {'intact' if intact else 'CHANGED'}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:

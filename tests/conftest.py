@@ -34,6 +34,21 @@ def progress_rows(path) -> list[dict]:
                 for r in csv.DictReader(f)]
 
 
+#: Tolerance for float32 results computed on another machine (a file in tests/data, a figure
+#: in the docs): XLA picks kernels by CPU (AVX-512 on Intel, AVX2 on AMD), which may round
+#: the last bit differently; seen: one element of 6e-8 (one ulp) on an AMD EPYC.
+ULPS_ACROSS_CPUS = 8
+
+
+def assert_equal_to_rounding(actual, expected, ulps: int = ULPS_ACROSS_CPUS) -> None:
+    """``actual`` equals ``expected`` up to ``ulps`` units in the last place of float32 at
+    the largest magnitude of ``expected``: the comparison for results computed on another
+    CPU. Results computed in the same run are compared exactly."""
+    expected = np.asarray(expected, np.float32)
+    atol = ulps * np.finfo(np.float32).eps * max(1.0, float(np.max(np.abs(expected))))
+    np.testing.assert_allclose(np.asarray(actual, np.float32), expected, rtol=0, atol=atol)
+
+
 class PointEnv(gym.Env):
     """1-D point: x' = clip(x + 0.2 a), reward -x^2; 40 steps; start x ~ U(-1, 1).
     Learnable in a few thousand updates; a random policy scores far below a good one."""

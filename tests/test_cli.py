@@ -27,7 +27,7 @@ def _run(*args, timeout=240):
     (["train", "--algo", "dsacv1", "--xi", "5"], "variance_adjustment is off"),
     (["train", "--critic-lr", "abc"], "invalid float value"),
     (["train", "--num-envs", "3"], "multiple of num_envs"),
-    (["eval", "/nonexistent/run"], "not a run directory"),
+    (["eval", "/nonexistent/run"], "does not exist"),
     (["bench", "learner", "--obs-dim", "0", "--act-dim", "2"], "must be positive"),
     (["bench", "learner", "--obs-dim", "3", "--act-dim", "2", "--algo", "ppo"], "on-policy"),
     (["bench", "actor", "--obs-dim", "3", "--act-dim", "2", "--env", "Nope-v0"], "Nope-v0"),

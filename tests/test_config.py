@@ -154,15 +154,15 @@ def test_with_settings_follows_the_same_rules():
 
 # --- config files of older versions -----------------------------------------------------------
 
-DATA = Path(__file__).parent / "data" / "session4"
-_SESSION4_SETTINGS = {"dsac-t": dict(xi=2.5, critic_loss="official"),
+DATA = Path(__file__).parent / "data" / "config-v1"
+_V1_SETTINGS = {"dsac-t": dict(xi=2.5, critic_loss="official"),
                       "td3": dict(exploration_noise=0.2), "ppo": dict(ppo_epochs=3)}
 
 
 @pytest.mark.parametrize("algo", ["dsac-t", "dsacv1", "td3", "rac-sac", "ppo", "trpo"])
 def test_config_json_written_before_the_per_family_configs_still_loads(algo):
-    """tests/data/session4/config_*.json were written by session 4's code (one flat algorithm
-    section with every family's fields, no config_version)."""
+    """tests/data/config-v1/config_*.json were written by the first config layout (one flat
+    algorithm section with every family's fields, no config_version)."""
     old = json.loads((DATA / f"config_{algo}.json").read_text())
     assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
     cfg = Config.from_dict(old)
@@ -170,11 +170,11 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     before = ({"init_alpha_scaling": "fixed"}
               if hasattr(cfg.algo, "init_alpha_scaling") else {})
     fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
-                         hidden_sizes=(8, 8), **_SESSION4_SETTINGS.get(algo, {}), **before)
+                         hidden_sizes=(8, 8), **_V1_SETTINGS.get(algo, {}), **before)
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
     defaults = type(cfg.algo)()
     for name, value in dataclasses.asdict(cfg.algo).items():
-        if name in ("encoder", "conv_channels"):  # added after session 4: their defaults
+        if name in ("encoder", "conv_channels"):  # added after that layout: their defaults
             assert value == getattr(defaults, name)
             continue
         if name == "init_alpha_scaling":
@@ -200,11 +200,15 @@ def test_model_and_policy_files_written_before_the_change_still_load(tmp_path):
     import numpy as np
     from dsact import DSACT, load_policy
 
+    from conftest import assert_equal_to_rounding
+
     obs, actions = np.load(DATA / "obs.npy"), np.load(DATA / "actions.npy")
     model = DSACT.load(DATA / "model_dsac-t.dsact", out=str(tmp_path))
-    np.testing.assert_array_equal(model.predict(obs)[0], actions)
+    # the actions were computed on another CPU: equal to float32 rounding, not bit for bit
+    assert_equal_to_rounding(model.predict(obs)[0], actions)
     policy, meta = load_policy(DATA / "policy_dsac-t.msgpack")
-    np.testing.assert_array_equal(policy(obs), actions)  # the policy of the same run
+    assert_equal_to_rounding(policy(obs), actions)  # the policy of the same run
+    np.testing.assert_array_equal(policy(obs), model.predict(obs)[0])  # same process: exact
     assert meta["config"]["run"]["algo"] == "dsac-t"
 
 

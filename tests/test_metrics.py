@@ -62,6 +62,7 @@ def test_aligned_curves_keep_only_the_iterations_every_run_logged():
 def _fake_run(root, name, env_id, algo, seed, returns, bias, wall, evals):
     run = root / "runs" / name
     run.mkdir(parents=True)
+    (root / "sweep.json").write_text('{"experiment": "benchmark", "runs": []}\n')
     cfg = {"run": {"env_id": env_id, "algo": algo, "seed": seed, "reward_scale": 1.0,
                    "iterations": 1000}, "algo": {}}
     (run / "config.json").write_text(json.dumps(cfg))

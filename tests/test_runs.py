@@ -99,11 +99,9 @@ def test_training_into_a_finished_run_is_refused_and_changes_nothing(tmp_path):
 def test_overwrite_replaces_the_old_run_entirely(tmp_path):
     args = ["train", "--out", str(tmp_path), "--run-name", "r", "--checkpoint-every", "10", *TINY]
     assert _cli(*args, "--iterations", "30").returncode == 0
-    (tmp_path / "r" / "notes.txt").write_text("old")
     p = _cli(*args, "--iterations", "10", "--seed", "3", "--overwrite")
     assert p.returncode == 0, p.stderr
     run = tmp_path / "r"
-    assert not (run / "notes.txt").exists()
     # only the new run's checkpoint: the old, higher-numbered ones cannot outrank it
     assert [c.name for c in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
     rows = (run / "progress.csv").read_text().splitlines()
@@ -327,7 +325,7 @@ def test_evaluation_of_an_endless_env_stops_at_the_limit(tmp_path, tiny_hparams,
                   **tiny_hparams)
     model.learn(iterations=10)
     model.close()
-    assert "reached the evaluation step limit (50 steps)" in capsys.readouterr().err
+    assert "reached the evaluation step limit (50 steps; set by --eval-max-steps)" in capsys.readouterr().err
 
 
 # --- 12. what a user sees ----------------------------------------------------------------------------

@@ -17,12 +17,13 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from . import rundir, serialization
+from . import registry, rundir, serialization
 from .config import Config, ConfigError, build_config
 from .envs import EnvError, EnvSpec, env_spec, make_env
 from .policy import Policy, load_policy
 from .serialization import FileFormatError
-from .train import Callback, Trainer, make_algorithm, make_trainer
+from .train import (Callback, Trainer, as_callback, check_env_step_budget, make_algorithm,
+                    make_trainer)
 
 __all__ = ["DSACT", "Policy", "load_policy"]
 
@@ -95,8 +96,10 @@ class DSACT:
         paper's unit: for the paper protocol 20 env steps and one update each).
         ``callback(info)`` is called after each iteration (``info`` has iteration,
         env_steps, and the evaluation row when one ran) and stops training by returning
-        ``False``. Calling learn() again continues; after :meth:`load`, the counters
-        continue from the saved model's, in a new run directory."""
+        ``False``; a list of callbacks is called in order. A ``total_timesteps`` below the
+        warm-up still to come is refused (it would collect more than asked for). Calling
+        learn() again continues; after :meth:`load`, the counters continue from the saved
+        model's, in a new run directory."""
         if (total_timesteps is None) == (iterations is None):
             raise ConfigError("learn() takes total_timesteps (env steps, as in SB3) or"
                               " iterations= (the paper's unit), one of them")
@@ -104,6 +107,11 @@ class DSACT:
                    else ("total_timesteps", total_timesteps))
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
             raise ConfigError(f"{name} must be a positive integer; got {n!r}")
+        callback = as_callback(callback)
+        off_policy = not registry.get(self.config.run.algo).on_policy
+        if iterations is None and self._trainer is None and off_policy:  # before the run exists
+            check_env_step_budget(self.config.run, int(n), self._loaded is None or
+                                  bool(self._loaded.get("random_warmup")))
         trainer = self._get_trainer()
         more = int(n) if iterations is not None else trainer.iterations_for_env_steps(int(n))
         trainer.run(trainer.iteration + more, callback)
@@ -199,6 +207,11 @@ class DSACT:
         spec = EnvSpec.from_dict(meta["env"])
         if env is not None:
             _check_same_spaces(spec, env, path)
+        elif spec.wrappers:
+            raise ConfigError(
+                f"{path}: the model was trained on a wrapped env instance ({spec.env_id} with"
+                f" {', '.join(spec.wrappers)}), which the env id alone does not rebuild; pass"
+                " env= the same wrapped env")
         model = cls.__new__(cls)
         env_id = model._take_env(env if env is not None else spec.env_id)
         config = saved.with_settings(**{"env_id": env_id, "run_name": None, **settings})

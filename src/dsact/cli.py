@@ -20,6 +20,7 @@ from .config import (OFF_POLICY_RUN_FIELDS, OLD_ALPHA_SWITCH, ON_POLICY_RUN_FIEL
                      PROTOCOL_PRESETS, ConfigError, RunConfig, algo_config_classes, field_docs)
 
 EXIT_USAGE = 2
+MIN_HZ, MAX_HZ = 1.0, 1000.0  # dsact deploy run: control rates a cycle can keep to
 
 
 class _Parser(argparse.ArgumentParser):
@@ -137,8 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="delete what the run directory holds and start a new run there"
                         " (without it, a non-empty run directory is refused)")
 
-    e = sub.add_parser("eval", help="evaluate a run directory's saved policy")
-    e.add_argument("run_dir", type=Path)
+    e = sub.add_parser("eval", help="evaluate a saved policy on its env")
+    e.add_argument("run_dir", type=Path, metavar="POLICY",
+                   help="run directory, policy_*.msgpack or exported .npz")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--which", choices=("final", "best"), default="final")
     e.add_argument("--seed", type=int, default=0)
@@ -147,9 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true")
 
     x = sub.add_parser("export", help="export a policy for deployment (numpy runtime or ONNX)")
-    x.add_argument("source", type=Path, metavar="RUN_DIR_OR_POLICY")
-    x.add_argument("--format", choices=("npz", "onnx"), default="npz",
-                   help="npz: for dsact.runtime (numpy only); onnx: for onnxruntime and others")
+    x.add_argument("source", type=Path, metavar="POLICY",
+                   help="run directory, policy_*.msgpack or exported .npz")
+    x.add_argument("--format", choices=("npz", "onnx"), default=None,
+                   help="npz: for dsact.runtime (numpy only); onnx: for onnxruntime and others"
+                        " (default: from --out's extension, else npz)")
     x.add_argument("--which", choices=("final", "best"), default="final",
                    help="with a run directory: which of its policies")
     x.add_argument("--out", type=Path, default=None,
@@ -179,14 +183,21 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("deploy", help="deployment runtimes")
     dsub = d.add_subparsers(dest="deploy", parser_class=_Parser, required=True)
     db = dsub.add_parser("bench", help="per-action latency on one core: numpy runtime and ONNX")
-    db.add_argument("source", type=Path, metavar="RUN_DIR_OR_POLICY")
+    db.add_argument("source", type=Path, metavar="POLICY",
+                    help="run directory, policy_*.msgpack or exported .npz")
     db.add_argument("--which", choices=("final", "best"), default="final")
     db.add_argument("--calls", type=int, default=10_000)
     db.add_argument("--json", action="store_true")
     dr = dsub.add_parser("run", help="drive the robot env in real time with the numpy runtime")
-    dr.add_argument("source", type=Path, metavar="POLICY", help="run directory, policy file or .npz")
-    dr.add_argument("--hz", type=float, default=50.0)
-    dr.add_argument("--seconds", type=float, default=None, help="stop early (default: one drive)")
+    dr.add_argument("source", type=Path, metavar="POLICY",
+                    help="run directory, policy_*.msgpack or exported .npz")
+    dr.add_argument("--which", choices=("final", "best"), default="final")
+    dr.add_argument("--hz", type=float, default=None,
+                    help="control rate: each cycle steps the simulated robot 1/hz s, so"
+                         " simulated time runs as wall time (default: the env's 50 Hz, the"
+                         f" rate policies are trained at; {MIN_HZ:g} to {MAX_HZ:g})")
+    dr.add_argument("--seconds", type=float, default=None,
+                    help="stop after this many seconds (simulated = wall time; default: one drive)")
     dr.add_argument("--seed", type=int, default=10_000)
     dr.add_argument("--path", default="straight")
     dr.add_argument("--json", action="store_true")
@@ -237,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .runtime import PolicyFileError
     from .serialization import FileFormatError
 
     try:
@@ -254,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "robot":
             return _robot(args)
         return _bench(args)
-    except (_UsageError, ConfigError, FileFormatError) as exc:
+    except (_UsageError, ConfigError, FileFormatError, PolicyFileError) as exc:
         print(f"dsact: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
@@ -262,21 +274,33 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _train_settings(args) -> dict:
+    """The ``train`` flags given, as :func:`dsact.config.build_config` settings."""
+    settings = {k: v for k, v in vars(args).items()
+                if k not in ("command", "no_progress", "no_tensorboard", "resume", "overwrite")}
+    settings["progress"] = not args.no_progress
+    settings["tensorboard"] = not args.no_tensorboard
+    return settings
+
+
 def _train(args) -> int:
     from .api import DSACT
 
     if args.resume is not None:
         return _resume(args)
-    overrides = {k: v for k, v in vars(args).items()
-                 if k not in ("command", "no_progress", "no_tensorboard", "resume", "overwrite")}
-    overrides["progress"] = not args.no_progress
-    overrides["tensorboard"] = not args.no_tensorboard
-    model = DSACT(overrides.pop("env_id", RunConfig.env_id), overwrite=args.overwrite, **overrides)
-    model._get_trainer()  # validates the env and claims the run directory before the banner
+    settings = _train_settings(args)
+    model = DSACT(settings.pop("env_id", RunConfig.env_id), overwrite=args.overwrite, **settings)
+    trainer = model._get_trainer()  # validates the env and claims the run directory before the banner
     rc = model.config.run
-    protocol = (f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
-                if registry.get(rc.algo).on_policy else
-                f"{rc.samples_per_iteration} samples/iteration, warm-up {rc.warmup}")
+    if registry.get(rc.algo).on_policy:
+        protocol = f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
+    else:
+        warm = trainer.warmup_steps_left()
+        why = (f": --warmup {rc.warmup} raised to one minibatch (--batch-size {rc.batch_size})"
+               if rc.warmup < rc.batch_size else
+               f": --warmup {rc.warmup} rounded up to steps of all {rc.num_envs} envs"
+               if warm != rc.warmup else "")
+        protocol = f"{rc.samples_per_iteration} samples/iteration, warm-up {warm}{why}"
     print(f"dsact: training {rc.algo} on {rc.env_id} for {rc.iterations} iterations "
           f"({protocol}) -> {model.run_dir}", flush=True)
 
@@ -356,37 +380,52 @@ def _eval(args) -> int:
 
     import numpy as np
 
-    from .api import load_policy
-    from .config import Config, check_seed
+    from .config import check_seed
     from .envs import make_run_env
     from .evaluate import Evaluator
+    from .export import load_any, player_info, policy_file
+    from .outputs import check_output_file
 
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
     check_seed(args.seed, "--seed")
-    if args.render_video is not None and args.render_video.suffix.lower() != ".gif":
-        raise ConfigError(f"--render-video writes GIF files; give a name ending in .gif, not"
-                          f" {args.render_video.name!r}")
-    path = args.run_dir / f"policy_{args.which}.msgpack"
-    if not args.run_dir.is_dir():
-        raise ConfigError(f"{args.run_dir} is not a run directory")
-    act, meta = load_policy(path)
-    env_id = meta["env"]["env_id"]
-    # the run's env wrappers (Config.from_dict: none for policies saved before they existed);
-    # the backend may be absent here, so gymnasium's env plays
-    rc = Config.from_dict(meta["config"]).run if "config" in meta else RunConfig()
-    rc = dataclasses.replace(rc, env_id=env_id, env_backend="gymnasium")
-    frames = []
     if args.render_video is not None:
+        check_output_file(args.render_video, "--render-video", (".gif",))
+    source = args.run_dir
+    if not source.exists():
+        raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
+                          " an exported .npz")
+    if source.is_dir() and not (source / "config.json").is_file():
+        raise ConfigError(f"{source} is not a run directory (it has no config.json)")
+    act = load_any(source, args.which)
+    info = player_info(act)
+    env_id = info["env_id"]
+    if info["env_wrappers"]:
+        raise ConfigError(
+            f"{source} was trained on an env instance with {', '.join(info['env_wrappers'])},"
+            f" which dsact eval cannot rebuild from the id {env_id} (a wrapper's state, such as"
+            " observation statistics, is not saved): evaluate it in Python on the same wrapped"
+            " env (policy.predict)")
+    # the run's env settings (action repeat, frame stack, ...); gymnasium's env plays
+    settings = {k: v for k, v in info["env_settings"].items() if k != "env_backend"}
+    rc = dataclasses.replace(RunConfig(), env_id=env_id, env_backend="gymnasium", **settings)
+    if info["env_settings"].get("env_backend", "gymnasium") != "gymnasium":
+        print(f"dsact: note: {source} was trained on {info['env_settings']['env_backend']}'s"
+              f" {env_id}; dsact eval plays gymnasium's, whose episodes may differ (CarRacing:"
+              " other tracks)", file=sys.stderr, flush=True)
+    written = 0
+    if args.render_video is not None:
+        frames = []
         env = make_run_env(rc, render_mode="rgb_array")
         Evaluator([lambda: env], 1, args.seed, env_id).run(
             act, on_frame=lambda t: frames.append(env.render()))
-        _write_gif(args.render_video, frames)
+        written = _write_gif(args.render_video, frames)
     evaluator = Evaluator([lambda: make_run_env(rc) for _ in range(args.episodes)],
                           args.episodes, args.seed, env_id)
     returns = evaluator.run(act)
     evaluator.close()
-    res = {"run_dir": str(args.run_dir), "policy": path.name, "env_id": env_id,
+    path = policy_file(source, args.which)
+    res = {"run_dir": str(source), "policy": path.name, "env_id": env_id,
            "episodes": args.episodes, "return_mean": float(np.mean(returns)),
            "return_std": float(np.std(returns)), "returns": [float(r) for r in returns]}
     if args.json:
@@ -394,31 +433,43 @@ def _eval(args) -> int:
     else:
         print(f"{env_id}: {args.episodes} episodes, return {res['return_mean']:.2f} +-"
               f" {res['return_std']:.2f} ({path})")
-        if frames:
-            print(f"video: {args.render_video} ({len(frames)} frames)")
+        if written:
+            print(f"video: {args.render_video} ({written} frames)")
     return 0
 
 
-def _write_gif(path: Path, frames) -> None:
+def _write_gif(path: Path, frames) -> int:
+    """Write every second frame (25 fps) as an animated GIF; returns the frames the file
+    holds (read back: the GIF writer merges identical consecutive frames)."""
     from PIL import Image
 
     if not frames:
         raise ConfigError("the env rendered no frames")
     images = [Image.fromarray(f) for f in frames[::2]]
     images[0].save(path, save_all=True, append_images=images[1:], duration=40, loop=0)
+    with Image.open(path) as gif:
+        return gif.n_frames
 
 
 def _export(args) -> int:
-    from .export import export_npz, export_onnx, load_source
+    from .export import export_npz, export_onnx, load_any, player_info, policy_file
+    from .outputs import check_output_file
 
-    policy = load_source(args.source, args.which)
+    source = policy_file(args.source, args.which)
+    fmt = args.format
+    if fmt is None:
+        fmt = args.out.suffix.lower()[1:] if args.out and args.out.suffix.lower() in (".npz", ".onnx") else "npz"
     base = args.source / f"policy_{args.which}" if args.source.is_dir() else args.source.with_suffix("")
-    out = args.out or base.with_suffix(f".{args.format}")
-    if out.is_dir() or not out.parent.is_dir():
-        raise ConfigError(f"cannot write {out}: give a file name in an existing directory")
-    path = (export_npz if args.format == "npz" else export_onnx)(policy, out)
-    print(f"dsact: wrote {path} ({path.stat().st_size / 1e3:.1f} kB, {args.format}) from"
-          f" {policy.config.run.algo} on {policy.spec.env_id}", flush=True)
+    out = args.out or base.with_suffix(f".{fmt}")
+    check_output_file(out, "--out", (f".{fmt}",), inputs=(source,), why=f"--format {fmt}")
+    if not source.exists():
+        raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
+                          " an exported .npz")
+    policy = load_any(args.source, args.which)
+    path = (export_npz if fmt == "npz" else export_onnx)(policy, out)
+    info = player_info(policy)
+    print(f"dsact: wrote {path} ({path.stat().st_size / 1e3:.1f} kB, {fmt}) from"
+          f" {info['algo']} on {info['env_id']}", flush=True)
     return 0
 
 
@@ -428,14 +479,21 @@ def _deploy(args) -> int:
     from .deploy import bench_deploy, format_result, run_realtime
 
     if args.deploy == "run":
-        if not args.hz > 0 or (args.seconds is not None and not args.seconds > 0):
-            raise ConfigError("--hz and --seconds must be positive")
-        res = run_realtime(args.source, args.hz, args.seconds, args.seed, args.path)
+        if args.hz is not None and not MIN_HZ <= args.hz <= MAX_HZ:
+            raise ConfigError(f"--hz must be between {MIN_HZ:g} and {MAX_HZ:g} (a cycle's action,"
+                              f" step and wake-up must fit in its period); got {args.hz:g}")
+        if args.seconds is not None and not args.seconds > 0:
+            raise ConfigError(f"--seconds must be positive; got {args.seconds:g}")
+        path = _robot_path(args.path)
+        res = run_realtime(args.source, args.hz, args.seconds, args.seed, path, args.which)
         print(json.dumps(res) if args.json else (
-            f"{res['cycles']} cycles at {args.hz:g} Hz: {res['missed_deadlines']} missed deadlines;"
-            f" action latency median {res['action_median_ms']} ms, p99 {res['action_p99_ms']} ms;"
-            f" cycle jitter {res['jitter_ms']} ms (longest period {res['max_period_ms']} ms);"
-            f" drive: {res['outcome']} after {res['drive_s']} s"), flush=True)
+            f"{res['cycles']} cycles at {res['hz']:g} Hz: {res['missed_deadlines']} missed"
+            f" deadlines (periods over {res['late_after_ms']} ms); action latency median"
+            f" {res['action_median_ms']} ms, p99 {res['action_p99_ms']} ms; cycle jitter"
+            f" {res['jitter_ms']} ms (longest period {res['max_period_ms']} ms); drive:"
+            f" {res['outcome']} after {res['drive_s']} s"
+            + (f" (the policy was trained at {res['trained_hz']:g} Hz)"
+               if res["hz"] != res["trained_hz"] else "")), flush=True)
         return 0
     if args.calls < 1000:
         raise ConfigError(f"--calls must be at least 1000 for a p99; got {args.calls}")
@@ -444,26 +502,45 @@ def _deploy(args) -> int:
     return 0
 
 
+def _robot_path(path: str):
+    """``--path`` as the robot env takes it, checked now: a name or a JSON file of points."""
+    from .envs.robot import make_path
+
+    try:
+        make_path(path)
+    except (ValueError, TypeError, OSError) as exc:
+        raise ConfigError(f"--path {path}: {exc}") from None
+    return path
+
+
 def _robot(args) -> int:
     import json
 
     from .config import check_seed
     from .experiments.robot import evaluate
+    from .outputs import check_output_file
 
+    path = _robot_path(args.path)
     if args.robot == "figures":
         from .experiments.robot import drive_figures
         check_seed(args.seed, "--seed")
+        if args.out.exists() and not args.out.is_dir():
+            raise ConfigError(f"--out {args.out} is a file; robot figures writes a folder of"
+                              " figures: give a folder name")
+        check_output_file(args.out / "trajectory.png", "--out") if args.out.is_dir() else None
         controller, source = _robot_controller(args)
-        res = drive_figures(controller, args.out, args.seed, title=args.controller, path=args.path)
+        res = drive_figures(controller, args.out, args.seed, title=args.controller, path=path)
         print(f"{source}, scenario {args.seed}: {res['outcome']} at {res['time_s']:.1f} s; wrote"
               f" {res['trajectory']}, {res['states']}, {res['keyframes']}, {res['gif']}", flush=True)
         return 0
     if args.scenarios < 1:
         raise ConfigError(f"--scenarios must be a positive integer; got {args.scenarios}")
     check_seed(args.first_seed, "--first-seed")
+    if args.out is not None:
+        check_output_file(args.out, "--out", (".json",))
     controller, source = _robot_controller(args)
     res = {"controller": args.controller, "policy": source, "path": args.path,
-           **evaluate(controller, args.scenarios, args.first_seed, path=args.path)}
+           **evaluate(controller, args.scenarios, args.first_seed, path=path)}
     if args.out is not None:
         args.out.write_text(json.dumps(res, indent=1) + "\n")
     if args.json:
@@ -480,19 +557,16 @@ def _robot(args) -> int:
 
 def _robot_controller(args):
     """``(controller(obs, env) -> action, description)`` for --controller dsac|classical."""
-    from .experiments.robot import PurePursuit, policy_controller
+    from .experiments.robot import PurePursuit, check_robot_policy, policy_controller
+    from .export import load_any
 
     if args.controller == "classical":
         return PurePursuit(), "classical (pure pursuit + reactive avoidance)"
     if args.policy is None:
         raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
                           " policy_*.msgpack or an exported .npz)")
-    if args.policy.suffix == ".npz":
-        from .runtime import NumpyPolicy
-        act = NumpyPolicy.load(args.policy)
-    else:
-        from .export import load_source
-        act = load_source(args.policy)
+    act = load_any(args.policy)
+    check_robot_policy(act, args.policy, path=args.path)
     return policy_controller(act), str(args.policy)
 
 
@@ -540,15 +614,40 @@ def _suite(args) -> int:
         return 0
     from .experiments.suite import plan, run_status, run_sweep
     import shlex
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be positive; got {args.jobs}")
+    try:
+        extra = shlex.split(args.train_args)
+    except ValueError as exc:
+        raise ConfigError(f"--train-args {args.train_args!r}: {exc}") from None
     runs = plan(args.experiment, args.tasks, args.algos, args.seeds, args.iterations,
-                args.eval_every, shlex.split(args.train_args))
+                args.eval_every, extra)
     out = args.out or Path("runs") / f"suite-{args.experiment}"
+    _check_sweep_commands(runs, out)
     if args.dry_run:
         for r in runs:
             print(f"{run_status(out / 'runs' / r.name, r.iterations):9s} {r.name}")
         return 0
     counts = run_sweep(runs, out, args.jobs, experiment=args.experiment)
     return 130 if counts["stopped"] else 1 if counts["failed"] else 0
+
+
+def _check_sweep_commands(runs, out: Path) -> None:
+    """Parse each run's ``dsact train`` command and build its config, as the run would, so
+    that a bad ``--train-args`` fails now (also in a dry run), not in every run's log."""
+    from .config import build_config
+
+    parser = build_parser()
+    for r in runs:
+        argv = r.command(out)[3:]  # after "python -m dsact"
+        try:
+            settings = _train_settings(parser.parse_args(argv))
+        except _UsageError as exc:
+            raise ConfigError(f"run {r.name}: {exc}") from None
+        try:
+            build_config(**settings)
+        except ConfigError as exc:
+            raise ConfigError(f"run {r.name}: {exc}") from None
 
 
 if __name__ == "__main__":

@@ -29,9 +29,7 @@ import textwrap
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
-
-class ConfigError(ValueError):
-    """A configuration value that cannot be used; the message says what to do instead."""
+from .errors import ConfigError  # noqa: F401 - re-exported: the name many modules import
 
 
 #: Training protocols of the off-policy algorithms: values they set on the run and on the
@@ -98,7 +96,7 @@ class RunConfig:
     updates_per_iteration: int = 1
     """updates per iteration, each on its own minibatch"""
     num_envs: int = 1
-    """training envs stepped side by side"""
+    """training envs stepped side by side (with --sampler ray: num_samplers unless given)"""
     buffer_size: int = 1_000_000
     """replay buffer capacity, in transitions"""
     batch_size: int = 256
@@ -180,9 +178,11 @@ class RunConfig:
             raise ConfigError(f"warmup must be >= 0; got {self.warmup}")
         per_env = "rollout_steps" if spec.on_policy else "samples_per_iteration"
         if getattr(self, per_env) % self.num_envs:
+            fix = (f"; try {_ray_envs_suggestion(self.samples_per_iteration, self.num_samplers)}"
+                   if self.sampler == "ray" else "")
             raise ConfigError(
                 f"{per_env} ({getattr(self, per_env)}) must be a multiple of num_envs"
-                f" ({self.num_envs}): each env steps {per_env}/num_envs times"
+                f" ({self.num_envs}): each env steps {per_env}/num_envs times{fix}"
             )
         self._check_sampler(spec)
         if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
@@ -207,15 +207,28 @@ class RunConfig:
         if spec.on_policy:
             raise ConfigError(f"{self.algo} is on-policy; --sampler ray runs the off-policy"
                               " trainer's sampling only")
-        if self.num_samplers < 1 or self.num_envs % self.num_samplers:
+        if self.num_samplers < 1:
+            raise ConfigError(f"num_samplers must be a positive integer; got {self.num_samplers}")
+        if self.num_envs % self.num_samplers:
             raise ConfigError(
-                f"num_envs ({self.num_envs}) must be a positive multiple of num_samplers"
+                f"num_envs ({self.num_envs}) must be a multiple of num_samplers"
                 f" ({self.num_samplers}): each Ray sampler steps num_envs/num_samplers envs;"
-                f" give --num-envs {max(self.num_samplers, 1)} (samples_per_iteration must stay a"
-                " multiple of it)")
+                f" try {_ray_envs_suggestion(self.samples_per_iteration, self.num_samplers)}")
         if not self.host_acting:
             raise ConfigError("--sampler ray acts with the numpy policy on each sampler: it needs"
                               " --host-acting")
+
+
+def _ray_envs_suggestion(samples: int, samplers: int) -> str:
+    """Flags that make ``samplers`` Ray samplers work with ``samples`` per iteration:
+    num_envs a multiple of the samplers that divides the samples, else other counts."""
+    for envs in range(samplers, samples + 1, samplers):
+        if samples % envs == 0:
+            return f"--num-envs {envs}"
+    fits = [d for d in range(2, samples + 1) if samples % d == 0][:4]
+    return (f"--num-envs {samplers} --samples-per-iteration"
+            f" {math.ceil(samples / samplers) * samplers}, or --num-samplers"
+            f" {' or '.join(map(str, fits))} with --num-envs the same")
 
 
 #: RunConfig fields only the off-policy trainer reads; only the on-policy trainer reads these.
@@ -610,6 +623,8 @@ def build_config(**settings: Any) -> Config:
     task = task_overrides(settings.get("env_id", RunConfig.env_id))
     resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
     resolved.update(settings)
+    if resolved.get("sampler") == "ray" and "num_envs" not in settings:
+        resolved["num_envs"] = resolved.get("num_samplers", 1)  # one env per Ray sampler
     resolved = _tuples(resolved)
     run = RunConfig(**{k: v for k, v in resolved.items() if k in run_names})
     algo = spec.config(**{k: v for k, v in resolved.items() if k in algo_names})

@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError
-from .export import export_npz, export_onnx, load_source
+from .export import export_npz, export_onnx, load_any, player_info
 from .runtime import NumpyPolicy
 
 
@@ -39,20 +38,26 @@ def _summary(prefix: str, ms: np.ndarray) -> dict:
 
 
 def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
-    policy = load_source(source, which)
+    """Latency of one action call of the policy in ``source`` (a run directory, a
+    ``policy_*.msgpack`` or an exported ``.npz``) in the numpy runtime and, where
+    onnxruntime is installed, in its ONNX export; milliseconds, on one pinned core."""
+    policy = load_any(source, which)
+    info = player_info(policy)
+    shape = tuple(info["obs_shape"])
     rng = np.random.default_rng(0)
-    if len(policy.spec.obs_shape) == 3:  # pixels
-        obs = rng.integers(0, 256, (256, *policy.spec.obs_shape)).astype(np.float32)
+    if len(shape) == 3:  # pixels
+        obs = rng.integers(0, 256, (256, *shape)).astype(np.float32)
     else:
-        obs = rng.normal(size=(256, policy.spec.obs_dim)).astype(np.float32)
-    res = {"policy": str(source), "env_id": policy.spec.env_id, "algo": policy.config.run.algo,
-           "obs_dim": policy.spec.obs_dim, "act_dim": policy.spec.act_dim, "calls": calls,
-           "machine": platform.processor() or platform.machine()}
+        obs = rng.normal(size=(256, *shape)).astype(np.float32)
     cpus = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(cpus)})
     try:
         with tempfile.TemporaryDirectory() as d:
-            runtime = NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz"))
+            runtime = (policy if isinstance(policy, NumpyPolicy) else
+                       NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz")))
+            res = {"policy": str(source), "env_id": info["env_id"], "algo": info["algo"],
+                   "obs_dim": int(np.prod(shape)), "act_dim": runtime.act_dim, "calls": calls,
+                   "machine": platform.processor() or platform.machine()}
             res.update(_summary("numpy", _latencies(runtime, obs, calls)))
             try:
                 import onnxruntime as ort
@@ -83,27 +88,40 @@ def format_result(res: dict) -> str:
     return line + " (50 Hz budget: 20 ms)"
 
 
-def run_realtime(source: str | Path, hz: float = 50.0, seconds: float | None = None,
+#: A cycle is late when the time from its start to the next cycle's start exceeds the
+#: period by more than this share of it (at 50 Hz: 2 ms, ten times Linux's usual wake-up
+#: latency), or, for the last cycle, when its work ends after its deadline.
+LATE_TOLERANCE = 0.1
+
+
+def run_realtime(source: str | Path, hz: float | None = None, seconds: float | None = None,
                  seed: int = 10_000, path: str = "straight", which: str = "final") -> dict:
     """Drive ``dsact/MobileRobot-v0`` in real time with the numpy runtime, as the robot's
     controller would: every 1/hz s read the observation, compute the action, step the plant
-    (the simulator stands in for the robot), sleep to the next deadline. Reports the action
-    latency, missed deadlines (a cycle's work ending after its deadline), the jitter of the
-    cycle starts and the drive's outcome. ``seconds``: stop early (default: one episode)."""
-    from .envs.robot import MobileRobotEnv
+    (the simulator stands in for the robot) by 1/hz simulated seconds, sleep to the next
+    deadline. ``hz`` defaults to the env's control rate (50 Hz, the rate policies are trained
+    at); another rate runs the plant at that period, so simulated time is wall time and
+    ``seconds`` (stop early; default: one drive) counts both. Reports the action latency,
+    missed deadlines (late cycles, :data:`LATE_TOLERANCE`), the jitter of the cycle starts
+    and the drive's outcome."""
+    from dataclasses import replace
 
-    src = Path(source)
+    from .envs.robot import MobileRobotEnv, RobotParams
+    from .experiments.robot import check_robot_policy
+
+    policy = load_any(source, which)
+    check_robot_policy(policy, source, path=path)
     with tempfile.TemporaryDirectory() as d:
-        runtime = (NumpyPolicy.load(src) if src.suffix == ".npz" else
-                   NumpyPolicy.load(export_npz(load_source(src, which), Path(d) / "p.npz")))
-    env = MobileRobotEnv(path=path)
-    if runtime.obs_dim != env.observation_space.shape[0]:
-        raise ConfigError(f"{source} takes {runtime.obs_dim} observations; dsact/MobileRobot-v0"
-                          f" gives {env.observation_space.shape[0]}: is it a robot policy?")
+        runtime = (policy if isinstance(policy, NumpyPolicy) else
+                   NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
+    params = RobotParams()
+    hz = 1.0 / params.dt if hz is None else float(hz)
+    env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))
     obs, _ = env.reset(seed=seed)
     period = 1.0 / hz
-    latency, starts, missed, info, done = [], [], 0, {}, False
+    latency, starts, info, done = [], [], {}, False
     deadline = time.perf_counter()
+    last_overran = False
     while not done:
         start = time.perf_counter()
         starts.append(start)
@@ -113,17 +131,21 @@ def run_realtime(source: str | Path, hz: float = 50.0, seconds: float | None = N
         obs, _, term, trunc, info = env.step(action)
         done = term or trunc or (seconds is not None and env.t >= seconds - 1e-9)
         now = time.perf_counter()
-        if now > deadline:
-            missed += 1
+        last_overran = now > deadline
+        if last_overran:
             deadline = now  # start the next cycle at once, from here
         else:
             time.sleep(deadline - now)
     ms = np.asarray(latency) * 1e3
     intervals = np.diff(starts) * 1e3 if len(starts) > 1 else np.zeros(1)
+    late_after = period * 1e3 * (1 + LATE_TOLERANCE)
+    missed = int(np.sum(np.diff(starts) * 1e3 > late_after)) + int(last_overran)
     outcome = ("success" if info.get("success") else "collision" if info.get("collision") else
                "left the corridor" if info.get("left_corridor") else "stopped")
-    return {"policy": str(source), "hz": hz, "cycles": len(latency), "missed_deadlines": missed,
+    return {"policy": str(source), "hz": hz, "trained_hz": 1.0 / params.dt,
+            "cycles": len(latency), "missed_deadlines": missed,
             **_summary("action", ms), "period_ms": round(period * 1e3, 3),
+            "late_after_ms": round(late_after, 3),
             "jitter_ms": round(float(np.std(intervals)), 4),
             "max_period_ms": round(float(np.max(intervals)), 4), "outcome": outcome,
             "drive_s": round(env.t, 2)}

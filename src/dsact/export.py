@@ -22,24 +22,61 @@ from .runtime import FORMAT, VERSION, NumpyPolicy
 ONNX_OPSET = 17  # Erf (opset 13) gives the exact GELU; onnxruntime 1.17+ runs opset 17
 
 
+def policy_file(path: str | Path, which: str = "final") -> Path:
+    """The file a policy argument names: a run directory's ``policy_<which>.msgpack``, or
+    the file itself."""
+    path = Path(path)
+    return path / f"policy_{which}.msgpack" if path.is_dir() else path
+
+
 def load_source(path: str | Path, which: str = "final") -> Policy:
     """A :class:`Policy` from a run directory (its ``policy_<which>.msgpack``) or a policy file."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / f"policy_{which}.msgpack"
+    path = policy_file(path, which)
     if not path.is_file():
-        raise ConfigError(f"{path} does not exist; give a run directory or a policy_*.msgpack file")
+        raise ConfigError(f"{path} does not exist; give a run directory, a policy_*.msgpack or"
+                          " an exported .npz file")
     return Policy.load(path)
+
+
+def load_any(path: str | Path, which: str = "final") -> Policy | NumpyPolicy:
+    """What every command that plays a policy accepts: a run directory, a
+    ``policy_*.msgpack`` file (a :class:`Policy`) or an exported ``.npz`` (a
+    :class:`~dsact.runtime.NumpyPolicy`); both are ``policy(obs) -> action``."""
+    path = Path(path)
+    if path.suffix.lower() == ".npz" and not path.is_dir():
+        return NumpyPolicy.load(path)
+    return load_source(path, which)
+
+
+def player_info(policy: Policy | NumpyPolicy) -> dict:
+    """``{"env_id", "algo", "obs_shape", "env_settings", "env_wrappers"}`` of either kind of
+    loaded policy (:func:`load_any`): what a command needs to play it on its env."""
+    if isinstance(policy, NumpyPolicy):
+        m = policy.meta
+        return {"env_id": m["env_id"], "algo": m.get("algo", "?"), "obs_shape": policy.obs_shape,
+                "env_settings": m.get("env_settings", {}), "env_wrappers": m.get("env_wrappers", [])}
+    rc = policy.config.run
+    return {"env_id": policy.spec.env_id, "algo": rc.algo, "obs_shape": tuple(policy.spec.obs_shape),
+            "env_settings": {k: getattr(rc, k) for k in ENV_SETTINGS},
+            "env_wrappers": list(policy.spec.wrappers)}
+
+
+#: The run settings that shape the env a policy acts in (dsact.envs.make_run_env), carried
+#: into exported files so that ``dsact eval`` plays an npz on the env it was trained on.
+ENV_SETTINGS = ("env_backend", "action_repeat", "end_without_reward", "frame_stack", "grayscale")
 
 
 Pair = tuple[np.ndarray, np.ndarray]
 
 
-def deployable(policy: Policy) -> tuple[list[Pair], dict, list[Pair]]:
+def deployable(policy: Policy | NumpyPolicy) -> tuple[list[Pair], dict, list[Pair]]:
     """``(layers, meta, conv)`` of the deterministic policy, extra inputs folded in; ``conv``:
-    the encoder's (HWIO weights, bias) of an image policy, else empty."""
+    the encoder's (HWIO weights, bias) of an image policy, else empty. An exported npz gives
+    back what it holds (so it can be exported to ONNX too)."""
     from .networks import CONV_STRIDES
 
+    if isinstance(policy, NumpyPolicy):
+        return list(policy.layers), dict(policy.meta), list(policy.conv)
     spec = policy.spec
     actor = jax.device_get(policy.actor)
     conv: list[Pair] = []
@@ -56,13 +93,15 @@ def deployable(policy: Policy) -> tuple[list[Pair], dict, list[Pair]]:
     cfg = policy.config
     meta = {"env_id": spec.env_id, "algo": cfg.run.algo, "activation": cfg.algo.activation,
             "obs_dim": spec.obs_dim, "act_low": list(spec.act_low), "act_high": list(spec.act_high),
-            "iteration": policy.meta.get("iteration"), "env_steps": policy.meta.get("env_steps")}
+            "iteration": policy.meta.get("iteration"), "env_steps": policy.meta.get("env_steps"),
+            "env_settings": {k: getattr(cfg.run, k) for k in ENV_SETTINGS},
+            "env_wrappers": list(spec.wrappers)}
     if conv:
         meta.update(obs_shape=list(spec.obs_shape), conv_strides=list(CONV_STRIDES))
     return layers, meta, conv
 
 
-def export_npz(policy: Policy, path: str | Path) -> Path:
+def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
     layers, meta, conv = deployable(policy)
     meta = {**meta, "format": FORMAT, "version": VERSION if conv else 1,
@@ -79,7 +118,7 @@ def export_npz(policy: Policy, path: str | Path) -> Path:
     return path
 
 
-def export_onnx(policy: Policy, path: str | Path) -> Path:
+def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
     pixels 0-255 as float32 -- output ``action`` (n, act_dim)."""
     try:

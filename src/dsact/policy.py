@@ -16,6 +16,7 @@ import numpy as np
 from . import serialization
 from .config import Config
 from .envs import EnvSpec
+from .runtime import ObservationError, non_finite_message
 from .serialization import FileFormatError
 
 
@@ -85,15 +86,20 @@ def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
 
 
 def check_obs(obs, spec: EnvSpec) -> np.ndarray:
-    """``obs`` as float32 of the env's shape, or a batch of them, else a ValueError that says
-    what the policy expects."""
+    """``obs`` as float32 of the env's shape, or a batch of them, else an
+    :class:`~dsact.runtime.ObservationError` (a ValueError) that says what the policy expects.
+    NaN and infinite values are refused, as training refuses them: an action computed from
+    them would be NaN or arbitrary."""
     try:
         a = np.asarray(obs, np.float32)
     except (TypeError, ValueError):
-        raise ValueError(f"observation must be an array of numbers; got {type(obs).__name__}") from None
+        raise ObservationError(f"observation must be an array of numbers; got"
+                               f" {type(obs).__name__}") from None
     shape = tuple(spec.obs_shape)
     if a.shape[-len(shape):] != shape or a.ndim not in (len(shape), len(shape) + 1):
         want = ", ".join(map(str, shape))
-        raise ValueError(f"observation has shape {a.shape}; this policy ({spec.env_id}) expects"
-                         f" {shape} or (n, {want})")
+        raise ObservationError(f"observation has shape {a.shape}; this policy ({spec.env_id})"
+                               f" expects {shape} or (n, {want})")
+    if not np.isfinite(a).all():
+        raise ObservationError(non_finite_message(a))
     return a

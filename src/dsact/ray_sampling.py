@@ -60,11 +60,33 @@ def _ray():
 
 
 def _connect(ray, address: str | None) -> bool:
-    """Start (or join) Ray unless this process is connected already; True if it started it."""
+    """Start (or join) Ray unless this process is connected already; True if it started it.
+    A ``host:port`` address is tried first with a plain TCP connection (3 s): Ray itself
+    retries an unreachable head for minutes, printing time-out warnings."""
     if ray.is_initialized():
         return False
+    if address and address not in ("auto", "local"):
+        check_reachable(address)
     ray.init(address=address or None, include_dashboard=False, logging_level="warning")
     return True
+
+
+def check_reachable(address: str, timeout: float = 3.0) -> None:
+    """Raise :class:`ConfigError` unless a TCP connection to ``address`` (``host:port`` or
+    ``ray://host:port``) opens within ``timeout`` seconds."""
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError(f"--ray-address {address!r}: give host:port of the Ray head (e.g."
+                          " 127.0.0.1:6379, as `ray start --head` prints it), or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ConfigError(f"cannot reach a Ray cluster at {address} ({exc.strerror or exc});"
+                          " start one with `ray start --head` there, or check --ray-address") from None
+
 
 
 def _check_cpus(ray, need: int, what: str, close) -> None:

@@ -11,9 +11,14 @@ A run directory belongs to one run for that run's whole life:
   every old entry into one hidden folder with single renames (under the lock) and then deletes
   that folder, so no file of the old run can be mixed into the new one, even after a crash
   half-way through the deletion.
+* **Only a run's own files.** A directory is a run when it holds ``config.json``; what a run
+  writes is :data:`RUN_ENTRIES`. Overwriting removes only those: a directory that also holds
+  anything else (a user's notes, data), or holds files but is no run, is refused, whatever the
+  mode, with a message that lists what is there.
 * **Nothing on a failed start.** The directory is created only by :func:`claim`, which the
   trainer calls after the env and the config have been validated; :meth:`RunDirLock.abandon`
-  removes what the claim created when the start fails later.
+  removes what the claim created when the start fails later, and :meth:`RunDirLock.discard`
+  what a new run wrote before it failed with nothing to keep.
 
 Default names (:func:`default_run_name`) are made unique in this process and against what
 exists on disk; the lock is the guarantee across processes.
@@ -28,18 +33,27 @@ import shutil
 import time
 from pathlib import Path
 
-from .config import ConfigError
+from .errors import ConfigError
 
 LOCK_NAME = ".lock"
 _TRASH_PREFIX = ".overwritten-"
+#: What a run writes in its directory (and ``dsact export``'s default outputs beside its
+#: policies): the entries ``--overwrite`` may remove.
+RUN_ENTRIES = frozenset({
+    "config.json", "progress.csv", "learning_curve.png", "tb", "checkpoints",
+    "policy_final.msgpack", "policy_best.msgpack", "policy_final.npz", "policy_best.npz",
+    "policy_final.onnx", "policy_best.onnx"})
+#: The file that makes a directory a run's.
+RUN_MARKER = "config.json"
 _handed_out: set[str] = set()  # default run paths given out by this process
 
 
 class RunDirLock:
     """An exclusive lock on a run directory (see the module docstring)."""
 
-    def __init__(self, run_dir: Path, fd: int, created: bool):
+    def __init__(self, run_dir: Path, fd: int, created: bool, fresh: bool = True):
         self.run_dir, self._fd, self._created = run_dir, fd, created
+        self.fresh = fresh  # a new run starts here (mode new or overwrite), not a resumed one
 
     @property
     def held(self) -> bool:
@@ -61,6 +75,17 @@ class RunDirLock:
                 self.run_dir.rmdir()
             except OSError:
                 pass
+
+    def discard(self) -> None:
+        """Remove a new run's own entries (:data:`RUN_ENTRIES`) and release; the directory
+        too if this claim created it. For a start that failed with nothing worth keeping."""
+        if not self.fresh:
+            raise ValueError("discard() is for a new run, not a resumed one")
+        for name in run_files(self.run_dir):
+            if name in RUN_ENTRIES:
+                p = self.run_dir / name
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+        self.abandon()
 
 
 def run_files(run_dir: Path) -> list[str]:
@@ -94,16 +119,27 @@ def claim(run_dir: Path, mode: str = "new") -> RunDirLock:
         raise ConfigError(f"run directory {run_dir} is in use by another training run (it"
                           " holds the directory's lock); wait for it to finish, or choose"
                           " another --run-name") from None
-    lock = RunDirLock(run_dir, fd, created)
+    lock = RunDirLock(run_dir, fd, created, fresh=mode != "resume")
     try:
         _write_owner(fd)
         existing = run_files(run_dir)
-        if mode == "new" and existing:
+        foreign = [name for name in existing if name not in RUN_ENTRIES]
+        if existing and RUN_MARKER not in existing:
             raise ConfigError(
-                f"run directory {run_dir} already holds a run ({', '.join(existing[:4])}"
-                f"{', ...' if len(existing) > 4 else ''}); continue it with"
-                f" `dsact train --resume {run_dir}`, replace it with --overwrite, or choose"
-                " another --run-name")
+                f"{run_dir} holds files but no dsact run (no {RUN_MARKER}: {_listing(existing)});"
+                " dsact writes a run only into a new or empty directory: choose another"
+                " --run-name or --out")
+        if foreign and mode != "resume":
+            raise ConfigError(
+                f"run directory {run_dir} holds files a run does not write"
+                f" ({_listing(foreign)}); --overwrite removes only a run's own files, so"
+                " move those away first, or choose another --run-name")
+        if mode == "new" and existing:
+            resume = (f"continue it with `dsact train --resume {run_dir}`, "
+                      if (run_dir / "checkpoints").is_dir() else "")
+            raise ConfigError(
+                f"run directory {run_dir} already holds a run ({_listing(existing)}); {resume}"
+                "replace it with --overwrite, or choose another --run-name")
         if mode == "overwrite":
             _clear(run_dir)
         else:
@@ -127,6 +163,10 @@ def default_run_name(env_id: str, algo: str, seed: int, out: Path) -> str:
     raise AssertionError("unreachable")
 
 
+def _listing(names: list[str]) -> str:
+    return ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+
+
 def _write_owner(fd: int) -> None:
     """Record who holds the lock (for a person looking at the file; the flock decides)."""
     os.ftruncate(fd, 0)
@@ -134,8 +174,9 @@ def _write_owner(fd: int) -> None:
 
 
 def _clear(run_dir: Path) -> None:
-    """Move every run entry into one fresh trash folder (single renames), then delete it."""
-    entries = run_files(run_dir)
+    """Move every run entry into one fresh trash folder (single renames), then delete it
+    (:func:`claim` has checked that the directory holds nothing else)."""
+    entries = [name for name in run_files(run_dir) if name in RUN_ENTRIES]
     if entries:
         trash = run_dir / f"{_TRASH_PREFIX}{os.getpid()}-{time.time_ns()}"
         trash.mkdir()

@@ -24,6 +24,15 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "dsact-policy-npz"
+
+
+class PolicyFileError(ValueError):
+    """A file the runtime cannot load as a policy; the message names the file and why."""
+
+
+class ObservationError(ValueError):
+    """An observation the policy must not act on (wrong shape, NaN or infinite values)."""
+
 VERSION = 2  # 2: optional conv encoder (image policies); version 1 files read unchanged
 READS = (1, 2)
 
@@ -93,17 +102,31 @@ class NumpyPolicy:
 
     @classmethod
     def load(cls, path: str | Path) -> "NumpyPolicy":
-        with np.load(path, allow_pickle=False) as data:
-            if "meta_json" not in data:
-                raise ValueError(f"{path}: not a dsact npz policy (no meta_json)")
-            meta = json.loads(bytes(data["meta_json"]).decode())
-            if meta.get("format") != FORMAT or meta.get("version") not in READS:
-                raise ValueError(f"{path}: format {meta.get('format')!r} version"
-                                 f" {meta.get('version')!r}; this runtime reads {FORMAT}"
-                                 f" {', '.join(map(str, READS))}")
-            layers = [(data[f"layer_{i}_w"], data[f"layer_{i}_b"]) for i in range(meta["n_layers"])]
-            conv = [(data[f"conv_{i}_w"], data[f"conv_{i}_b"]) for i in range(meta.get("n_conv", 0))]
-        return cls(layers, meta, conv)
+        """The policy in ``path`` (written by ``dsact export --format npz``); a file that is
+        not one -- missing, truncated, another format -- raises :class:`PolicyFileError`."""
+        path = Path(path)
+        if not path.is_file():
+            raise PolicyFileError(f"{path}: no such file")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if "meta_json" not in data:
+                    raise PolicyFileError(f"{path}: not a dsact npz policy (no meta_json)")
+                meta = json.loads(bytes(data["meta_json"]).decode())
+                if meta.get("format") != FORMAT or meta.get("version") not in READS:
+                    raise PolicyFileError(f"{path}: format {meta.get('format')!r} version"
+                                          f" {meta.get('version')!r}; this runtime reads {FORMAT}"
+                                          f" {', '.join(map(str, READS))}")
+                layers = [(data[f"layer_{i}_w"], data[f"layer_{i}_b"])
+                          for i in range(meta["n_layers"])]
+                conv = [(data[f"conv_{i}_w"], data[f"conv_{i}_b"])
+                        for i in range(meta.get("n_conv", 0))]
+            return cls(layers, meta, conv)
+        except PolicyFileError:
+            raise
+        except Exception as exc:  # zipfile, zlib, json and numpy raise many kinds for bad bytes
+            raise PolicyFileError(f"{path}: not a readable dsact npz policy ({_what_it_is(path)};"
+                                  f" {type(exc).__name__}); export one with `dsact export"
+                                  " POLICY --format npz`") from None
 
     def encode(self, x: np.ndarray) -> np.ndarray:
         """Pixels (n, H, W, C) -> conv features (n, embedding)."""
@@ -115,8 +138,10 @@ class NumpyPolicy:
         single = x.ndim == rank
         if x.shape[x.ndim - rank:] != self.obs_shape or x.ndim not in (rank, rank + 1):
             want = ", ".join(map(str, self.obs_shape))
-            raise ValueError(f"observation has shape {x.shape}; this policy expects"
-                             f" ({want}{',' if rank == 1 else ''}) or (n, {want})")
+            raise ObservationError(f"observation has shape {x.shape}; this policy expects"
+                                   f" ({want}{',' if rank == 1 else ''}) or (n, {want})")
+        if not np.isfinite(x).all():
+            raise ObservationError(non_finite_message(x))
         if single:
             x = x[None]
         if self.conv:
@@ -127,3 +152,28 @@ class NumpyPolicy:
         out = x @ w + b
         a = self.center + self.half * np.tanh(out[:, :self.act_dim])
         return a[0] if single else a
+
+
+def non_finite_message(obs: np.ndarray) -> str:
+    """What is wrong with an observation holding NaN or infinite values (shared with the JAX
+    policy's check): a deployed policy refuses them rather than act on them."""
+    bad = np.flatnonzero(~np.isfinite(np.asarray(obs, np.float64).reshape(-1)))
+    shown = ", ".join(str(int(i)) for i in bad[:5]) + (", ..." if len(bad) > 5 else "")
+    return (f"observation has {len(bad)} non-finite value(s) (NaN or inf; flat index {shown});"
+            " a policy acts on finite observations only: check the sensor or its driver")
+
+
+def _what_it_is(path: Path) -> str:
+    """A guess at what a file that is not an npz policy is, from its first bytes."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        return f"cannot read it: {exc.strerror}"
+    if head.startswith(b"PK"):
+        return "a damaged or truncated zip archive"
+    if head[:1] == b"\x08":
+        return "it looks like an ONNX model: run it with onnxruntime"
+    if head.startswith(b"DSACT") or head[:1] in (b"\x82", b"\x83", b"\x84", b"\x85"):
+        return "it looks like a dsact msgpack file: give it as the policy itself"
+    return "not an npz archive"

@@ -29,7 +29,7 @@ import numpy as np
 from . import compile_cache, registry, rundir, serialization
 from .algos import Batch
 from .config import Config, ConfigError
-from .envs import EnvSpec, env_spec, make_run_env
+from .envs import EnvError, EnvSpec, env_spec, evaluation_copy, instance_wrappers, make_run_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
 from .replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
@@ -132,6 +132,8 @@ class Trainer:
         env_fns, eval_fns = _env_factories(rc, env, eval_env)
         probe = env_fns[0]()
         self.spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
+        if env is not None:  # recorded, so that dsact eval can say what it cannot rebuild
+            self.spec = replace(self.spec, wrappers=instance_wrappers(env))
         probe_is_user_env = env is not None and probe is env
         if not probe_is_user_env:
             probe.close()
@@ -245,16 +247,20 @@ class Trainer:
         self.sampler.env_steps = int(env_steps)
         self.random_warmup = bool(random_warmup)
 
+    def warmup_steps_left(self) -> int:
+        """Env steps the warm-up still collects before the first update: ``warmup``
+        uniform-random samples, raised to one minibatch (``batch_size``) when fewer, or after
+        :meth:`adopt` one minibatch from the current policy; in whole steps of all
+        ``num_envs`` envs; 0 once the buffer holds them."""
+        held = self.buffer.total_added if self.random_warmup else len(self.buffer)
+        return warmup_env_steps(self.config.run, self.random_warmup, held)
+
     def warmup(self) -> None:
-        """Fill the buffer before the first update: ``warmup`` uniform-random samples (at
-        least one minibatch), or after :meth:`adopt` one minibatch from the current policy.
-        Collected in chunks so that a stopping signal is honoured within a second or so."""
+        """Fill the buffer before the first update (:meth:`warmup_steps_left`), in chunks so
+        that a stopping signal is honoured within a second or so."""
         rc = self.config.run
-        if self.random_warmup:
-            need, policy = max(rc.warmup, rc.batch_size) - self.buffer.total_added, self._random_policy
-        else:
-            need, policy = rc.batch_size - len(self.buffer), self._policy(self.state.actor)
-        steps = math.ceil(max(need, 0) / rc.num_envs)
+        policy = self._random_policy if self.random_warmup else self._policy(self.state.actor)
+        steps = self.warmup_steps_left() // rc.num_envs
         while steps > 0:
             chunk = min(steps, _WARMUP_CHUNK)
             self.buffer.add(self._collect(chunk, policy))
@@ -282,6 +288,10 @@ class Trainer:
             self._loop(iterations, callback, bar, t0)
             self.wall_s = time.perf_counter() - t0
             self._log_remote_evaluations(wait=True)
+        except Exception as exc:
+            if not isinstance(exc, TrainingInterrupted) and self._nothing_to_keep():
+                self._discard_run()
+            raise
         finally:
             if bar is not None:
                 bar.close()
@@ -316,6 +326,21 @@ class Trainer:
                              or self.iteration == iterations)
             stop = _stop_requested(callback, info)
 
+    def _nothing_to_keep(self) -> bool:
+        """A new run that failed before its first evaluation, checkpoint or policy file (an
+        env that returned NaN in the warm-up, say): what it wrote is only its start."""
+        return (self._lock is not None and self._lock.fresh and not self.history
+                and self._newest_checkpoint() is None
+                and not any(self.run_dir.glob("policy_*.msgpack")))
+
+    def _discard_run(self) -> None:
+        """Remove what a failed start wrote (config.json, the log's header), as a start that
+        fails before the directory is claimed leaves nothing: the same command can run again."""
+        if self._logger is not None:
+            self._logger.close()
+            self._logger = None
+        self._lock.discard()
+
     def _safe_point(self, info: dict, t0: float, due: bool) -> None:
         """Between iterations (both trainers): write a checkpoint when one is ``due`` or a
         stopping signal arrived (then stop with :class:`TrainingInterrupted`); the
@@ -332,14 +357,12 @@ class Trainer:
 
     def iterations_for_env_steps(self, env_steps: int) -> int:
         """How many more iterations collect at least ``env_steps`` more env steps, the
-        warm-up still to come included (``DSACT.learn(total_timesteps)``); at least 1."""
-        rc = self.config.run
-        if self.random_warmup:
-            warm = max(rc.warmup, rc.batch_size) - self.buffer.total_added
-        else:
-            warm = rc.batch_size - len(self.buffer)
-        warm = math.ceil(max(warm, 0) / rc.num_envs) * rc.num_envs
-        return max(1, math.ceil((env_steps - warm) / rc.samples_per_iteration))
+        warm-up still to come included (``DSACT.learn(total_timesteps)``); at least 1. A
+        budget smaller than that warm-up is refused: it would silently collect several
+        times what was asked for."""
+        warm = self.warmup_steps_left()
+        check_env_step_budget(self.config.run, env_steps, self.random_warmup, warm)
+        return max(1, math.ceil((env_steps - warm) / self.config.run.samples_per_iteration))
 
     def _check_iterations(self, iterations: int) -> None:
         if iterations < 1:
@@ -527,10 +550,12 @@ class Trainer:
         """Say (once per run) that evaluation episodes were cut at the step limit."""
         if cut and not self._eval_limit_told:
             self._eval_limit_told = True
+            why = ("set by --eval-max-steps" if self.config.run.eval_max_steps else
+                   "the env has no time limit of its own")
             _say(f"dsact: note: {cut} evaluation episode(s) at iteration {iteration} reached"
-                 f" the evaluation step limit ({limit} steps) without ending; the env has no"
-                 " time limit of its own. Their returns are those of the first"
-                 f" {limit} steps; change the limit with --eval-max-steps.")
+                 f" the evaluation step limit ({limit} steps; {why}) without ending. Their"
+                 f" returns are those of the first {limit} steps; change the limit with"
+                 " --eval-max-steps.")
 
     # --- the trainer's state -----------------------------------------------------------------
     def state_dict(self, include_buffer: bool | None = None) -> tuple[dict[str, np.ndarray], dict]:
@@ -622,9 +647,12 @@ class Trainer:
 
         run_dir = Path(run_dir)
         ckpts = list_checkpoints(run_dir)
-        if not (run_dir / "config.json").is_file() or not ckpts:
-            raise ConfigError(f"{run_dir} has no config.json and checkpoints/ to resume from;"
-                              " was it trained with --checkpoint-every?")
+        if not (run_dir / "config.json").is_file():
+            raise ConfigError(f"{run_dir} is not a run directory (it has no config.json)")
+        if not ckpts:
+            raise ConfigError(f"{run_dir} has no checkpoint to resume from (a run writes one"
+                              " every --checkpoint-every iterations and at its end); start it"
+                              " again with --overwrite")
         try:
             data = json.loads((run_dir / "config.json").read_text())
         except ValueError as exc:
@@ -694,10 +722,31 @@ def _env_factories(rc, env, eval_env):
         raise ConfigError("num_envs > 1 needs an env id, not an env instance")
     if eval_env is not None:  # the user's eval env plays the K episodes in turn
         return [lambda: env], [lambda: eval_env]
-    if env.spec is None:
-        raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
-                          " pass eval_env=... as well")
-    return [lambda: env], [lambda: gym.make(env.spec) for _ in range(rc.eval_episodes)]
+    # the evaluator makes its envs while the trainer is built: a copy that cannot be made is
+    # refused before the run directory is claimed
+    return [lambda: env], [lambda: evaluation_copy(env) for _ in range(rc.eval_episodes)]
+
+
+def warmup_env_steps(rc, random_warmup: bool = True, held: int = 0) -> int:
+    """Env steps a warm-up collects before the first update when the buffer holds ``held``:
+    ``warmup`` uniform-random samples raised to one minibatch (``batch_size``), or, without
+    ``random_warmup`` (after ``DSACT.load``), one minibatch from the policy; in whole steps
+    of all ``num_envs`` envs."""
+    need = (max(rc.warmup, rc.batch_size) if random_warmup else rc.batch_size) - held
+    return math.ceil(max(need, 0) / rc.num_envs) * rc.num_envs
+
+
+def check_env_step_budget(rc, env_steps: int, random_warmup: bool = True,
+                          warm: int | None = None) -> None:
+    """Refuse a ``total_timesteps`` smaller than the warm-up still to come (``warm``, by
+    default that of a new run): it would silently collect several times what was asked."""
+    warm = warmup_env_steps(rc, random_warmup) if warm is None else warm
+    if env_steps < warm:
+        raise ConfigError(
+            f"total_timesteps={env_steps:,} is less than the {warm:,} env steps of warm-up still"
+            f" to come (warmup={rc.warmup:,}, protocol {rc.protocol}, batch_size {rc.batch_size})"
+            f" before the first update; ask for at least {warm:,}, or set a smaller warmup= (at"
+            f" least batch_size, {rc.batch_size})")
 
 
 def make_evaluator(rc, env_fns) -> Evaluator:
@@ -721,6 +770,23 @@ def available_memory_bytes() -> int | None:
 def _stop_requested(callback: Callback | None, info: dict) -> bool:
     """Call the user's callback; True when it asks to stop (returns ``False``)."""
     return callback is not None and callback(info) is False
+
+
+def as_callback(callback) -> Callback | None:
+    """``learn(callback=...)``'s argument as one callback: None, a function of ``info``, or
+    a list of them (called in order, as SB3 takes a list; training stops when any returns
+    ``False``). Anything else is a :class:`ConfigError`."""
+    if callback is None or callable(callback):
+        return callback
+    if isinstance(callback, (list, tuple)) and all(callable(c) for c in callback):
+        funcs = list(callback)
+
+        def each(info):
+            stops = [f(info) is False for f in funcs]
+            return False if any(stops) else None
+        return each
+    raise ConfigError(f"callback must be a function of info or a list of them; got"
+                      f" {type(callback).__name__}")
 
 
 def _mean_metrics(pending: list[dict]) -> tuple[dict[str, float], list[str]]:

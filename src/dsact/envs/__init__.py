@@ -21,12 +21,15 @@ class EnvError(ConfigError):
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """What the algorithm needs to know about an env (saved with a model)."""
+    """What the algorithm needs to know about an env (saved with a model). ``wrappers``:
+    for a run on an env *instance*, the wrappers it had beyond what ``gym.make(env_id)``
+    builds (:func:`instance_wrappers`), which ``dsact eval`` cannot rebuild from the id."""
     env_id: str
     obs_shape: tuple[int, ...]
     obs_dtype: str
     act_low: tuple[float, ...]
     act_high: tuple[float, ...]
+    wrappers: tuple[str, ...] = ()
 
     @property
     def obs_dim(self) -> int:
@@ -38,12 +41,14 @@ class EnvSpec:
 
     def to_dict(self) -> dict:
         return {"env_id": self.env_id, "obs_shape": list(self.obs_shape), "obs_dtype": self.obs_dtype,
-                "act_low": list(self.act_low), "act_high": list(self.act_high)}
+                "act_low": list(self.act_low), "act_high": list(self.act_high),
+                **({"wrappers": list(self.wrappers)} if self.wrappers else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "EnvSpec":
         return cls(str(d["env_id"]), tuple(int(x) for x in d["obs_shape"]), str(d["obs_dtype"]),
-                   tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]))
+                   tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]),
+                   tuple(str(w) for w in d.get("wrappers", ())))
 
 
 class ActionRepeat(gym.Wrapper):
@@ -132,6 +137,65 @@ class StackFrames(gym.Wrapper):
         return np.concatenate(self._stack, axis=-1), reward, terminated, truncated, info
 
 
+#: Wrappers ``gym.make`` adds by itself (not the user's).
+_MAKE_WRAPPERS = ("TimeLimit", "OrderEnforcing", "PassiveEnvChecker")
+
+
+def instance_wrappers(env: gym.Env) -> tuple[str, ...]:
+    """The wrappers of an env instance beyond what ``gym.make`` of its id adds, innermost
+    first (gymnasium records them in ``env.spec.additional_wrappers``; an env without a spec
+    lists every wrapper class it has)."""
+    if env.spec is not None:
+        return tuple(w.name for w in env.spec.additional_wrappers)
+    names, e = [], env
+    while isinstance(e, gym.Wrapper):
+        names.append(type(e).__name__)
+        e = e.env
+    return tuple(n for n in reversed(names) if n not in _MAKE_WRAPPERS)
+
+
+def _chain(env: gym.Env, kind: type) -> list:
+    out, e = [], env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, kind):
+            out.append(e)
+        e = e.env
+    return out
+
+
+def evaluation_copy(env: gym.Env) -> gym.Env:
+    """A copy of a training env instance to evaluate on: ``gym.make(env.spec)`` (its recorded
+    wrappers rebuilt), with every :class:`gymnasium.wrappers.NormalizeObservation` reading the
+    training env's running statistics, frozen: evaluation neither updates them nor starts from
+    statistics of its own, so the policy sees observations scaled as in training. Envs whose
+    copy would differ from what was trained on are refused with a :class:`ConfigError`."""
+    from gymnasium.wrappers import NormalizeObservation, NormalizeReward
+
+    if env.spec is None:
+        raise ConfigError("this env instance has no gymnasium spec to copy for evaluation;"
+                          " pass eval_env=... as well")
+    if _chain(env, NormalizeReward):
+        raise ConfigError("NormalizeReward changes the rewards an evaluation would report, and"
+                          " its statistics would not carry over to the evaluation envs; drop it"
+                          " (dsact's reward_scale= scales the training rewards only) or pass"
+                          " eval_env=... as well")
+    try:
+        copy = gym.make(env.spec)
+    except (gym.error.Error, ValueError, TypeError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"cannot copy this env instance for evaluation ({reason}); pass"
+                          " eval_env=... as well") from None
+    ours, theirs = _chain(env, NormalizeObservation), _chain(copy, NormalizeObservation)
+    if len(ours) != len(theirs):
+        copy.close()
+        raise ConfigError("the evaluation copy of this env instance has other observation"
+                          " normalisers than the env itself; pass eval_env=... as well")
+    for train, ev in zip(ours, theirs):
+        ev.obs_rms = train.obs_rms  # shared, and updated by the training env only
+        ev.update_running_mean = False
+    return copy
+
+
 def make_run_env(rc, **kwargs) -> gym.Env:
     """The env a run's settings (:class:`dsact.config.RunConfig`) describe: its id, backend,
     early end, action repeat and frame stack (``kwargs``: env arguments, e.g. render_mode).
@@ -173,6 +237,11 @@ def _make_env(env_id: str, backend: str, **kwargs) -> gym.Env:
     except gym.error.Error as exc:
         raise EnvError(f"cannot make env {env_id!r}: {exc}") from None
     except (ImportError, ModuleNotFoundError) as exc:
+        module = env_id.split(":", 1)[0] if ":" in env_id else None
+        if module is not None and f"No module named '{module.split('.')[0]}'" in str(exc):
+            raise EnvError(f"cannot import {module!r} for env {env_id!r}: the module that"
+                           " registers the env must be importable: install it, or put its folder"
+                           f" on PYTHONPATH (e.g. PYTHONPATH=. dsact train --env {env_id})") from None
         raise EnvError(f"env {env_id!r} needs a missing package: {exc}") from None
 
 

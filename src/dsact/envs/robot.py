@@ -130,6 +130,8 @@ class PolylinePath:
         seg = np.diff(pts, axis=0)
         length = np.hypot(seg[:, 0], seg[:, 1])
         keep = np.concatenate([[True], length > 1e-9])
+        if not np.all(np.isfinite(pts)) or keep.sum() < 2:
+            raise ValueError("a path needs at least 2 distinct, finite points (x, y)")
         self.points = pts[keep]
         seg = np.diff(self.points, axis=0)
         self.seg_len = np.hypot(seg[:, 0], seg[:, 1])

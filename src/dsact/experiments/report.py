@@ -107,10 +107,18 @@ def _budget(records) -> str:
 
 
 def write_report(directory: Path) -> list[Path]:
+    """Tables and figures of the sweep in ``directory`` (written by ``dsact suite run``,
+    which leaves its sweep.json there) into ``directory/report``; returns the paths. Any
+    other folder is refused before anything is written: its runs would be pooled as seeds of
+    one setting whatever their budgets."""
+    from ..errors import ConfigError
+
     directory = Path(directory)
+    if not (directory / "sweep.json").is_file():
+        raise ConfigError(f"{directory} is not a sweep directory (no sweep.json): `dsact suite"
+                          " report` reads what `dsact suite run` writes")
     records = collect(directory)
     if not records:
-        from ..config import ConfigError
         raise ConfigError(f"{directory} holds no run directories with progress.csv")
     out = directory / "report"
     out.mkdir(exist_ok=True)

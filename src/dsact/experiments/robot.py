@@ -129,6 +129,21 @@ def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **e
     }
 
 
+def check_robot_policy(policy, source, **env_kwargs) -> None:
+    """Refuse, with a :class:`ConfigError`, a loaded policy (:func:`dsact.export.load_any`)
+    whose observations are not those of ``MobileRobotEnv(**env_kwargs)``: one trained on
+    another env (Pendulum, CarRacing) would fail in its first step, after the set-up."""
+    from ..errors import ConfigError
+    from ..export import player_info
+
+    info = player_info(policy)
+    want = MobileRobotEnv(**env_kwargs).observation_space.shape
+    if tuple(info["obs_shape"]) != tuple(want):
+        raise ConfigError(f"{source} is a policy for {info['env_id']} (observations"
+                          f" {tuple(info['obs_shape'])}); the robot commands take one trained on"
+                          f" dsact/MobileRobot-v0 (observations {tuple(want)})")
+
+
 def policy_controller(act: Callable) -> Callable:
     """A controller from a policy ``act(obs) -> action`` (a dsact Policy or NumpyPolicy)."""
     return lambda obs, env: act(obs)

@@ -1,0 +1,59 @@
+"""Files a command is about to write, checked before its work starts.
+
+Every command that writes a file (``export --out``, ``eval --render-video``, ``robot eval
+--out``) checks the target first, so that a bad name costs one line and exit 2, never the
+results of minutes of work, and never the input it reads from: the target must be a file name
+(not a directory) in an existing, writable directory, end in the suffix the command writes,
+and not be one of the command's inputs (the same file after resolving links).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import ConfigError
+
+
+def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, ...] = (),
+                      inputs: tuple[str | os.PathLike, ...] = (), why: str = "") -> Path:
+    """``path`` as a :class:`Path` if a command may write it, else a :class:`ConfigError`
+    naming ``flag``. ``suffixes``: the endings accepted (e.g. ``(".gif",)``), ``why`` what
+    asks for them; ``inputs``: files the command reads, which the output must not replace.
+    Writability is tried by creating and removing a temporary file beside the target, so
+    nothing is left behind."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"cannot write {path} ({flag}): it is a directory; give a file name")
+    for src in inputs:
+        if same_file(path, src):
+            raise ConfigError(f"{flag} {path} is the input {src}: writing it would replace the"
+                              " file being read; give another name")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{flag} {path}: the file name must end in {' or '.join(suffixes)}"
+                          + (f" ({why})" if why else ""))
+    parent = path.parent
+    if not parent.is_dir():
+        raise ConfigError(f"cannot write {path} ({flag}): the directory {parent} does not exist;"
+                          " create it first")
+    try:
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".dsact-probe-")
+    except OSError as exc:
+        raise ConfigError(f"cannot write {path} ({flag}): {exc.strerror or exc} in"
+                          f" {parent}") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether ``a`` and ``b`` name the same file: the same inode when both exist (links,
+    hard links), else the same resolved path."""
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
