@@ -1,17 +1,19 @@
 # Quick start:  make train   (venv + install + train DSAC-T on Pendulum-v1, progress, plot)
-#               make test    (venv + install + the test suite)
+#               make test    (venv + install + the whole test suite, as CI runs it)
+# Development:  make test-fast (the suite without the slow end-to-end and Ray tests)
+#               make docs    (the documentation site into build/site, strict: broken links fail)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 RUN ?= runs/pendulum-dsac-t
 
-.PHONY: setup train test bench mutants reliability clean
+.PHONY: setup train test test-fast docs bench mutants reliability clean
 
 # constraints.txt pins the exact versions the README's figures were measured with
 # (`pip freeze` of this venv); pyproject.toml keeps the compatible ranges for other installs.
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool,ray]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool,ray,docs]'
 	touch $@
 
 setup: $(VENV)/.installed
@@ -23,8 +25,14 @@ train: setup
 test: setup
 	$(PY) -m pytest
 
-# Mutation testing of the maths (long: see README "Tests"); exits 1 if a mutant of the
-# DSAC family's update survives.
+test-fast: setup
+	$(PY) -m pytest -m "not slow and not ray"
+
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
+# Mutation testing (long: see docs/testing.md); exits 1 if a mutant of the DSAC family's
+# update survives.
 mutants: setup
 	$(PY) tools/mutants.py --json mutants.json
 
@@ -36,4 +44,4 @@ bench: setup
 	$(VENV)/bin/dsact bench learner --obs-dim 17 --act-dim 6 --json
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache mutants.json
+	rm -rf $(VENV) runs build .pytest_cache mutants.json

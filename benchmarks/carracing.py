@@ -29,12 +29,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-
-from dsact.config import Config  # noqa: E402
-from dsact.envs import make_run_env  # noqa: E402
-from dsact.evaluate import Evaluator  # noqa: E402
-from dsact.sampling import UniformPolicy  # noqa: E402
+from dsact.config import Config
+from dsact.envs import make_run_env
+from dsact.evaluate import Evaluator
+from dsact.sampling import UniformPolicy
 
 
 def read_progress(run_dir: Path) -> list[dict]:

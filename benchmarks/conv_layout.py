@@ -24,17 +24,13 @@ import argparse
 import functools
 import json
 import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
-
-from dsact import networks as nets  # noqa: E402
+from dsact import networks as nets
 
 CHANNELS = (8, 16, 32, 64, 128, 256)
 

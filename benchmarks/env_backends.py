@@ -17,16 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
-
-from dsact.envs import make_env  # noqa: E402
-from dsact.envs.tasks import resolve_task  # noqa: E402
+from dsact.envs import make_env
+from dsact.envs.tasks import resolve_task
 
 
 def steps_per_s(env, seconds: float, rng) -> float:

@@ -3,9 +3,8 @@
     python benchmarks/eval_start_states.py RUN_DIR [--random 100]
 
 Plays the run's final deterministic policy from (a) the one fixed set of start states that
-versions before session 3 reused at every evaluation (episode k reset with seed
-run_seed + 1_000_003 + k), (b) the states of the run's last evaluation (fresh per evaluation
-since session 3) and (c) N random start states, and prints one JSON line with the three means
+earlier versions reused at every evaluation (episode k reset with seed
+run_seed + 1_000_003 + k), (b) the states of the run's last evaluation (fresh per evaluation) and (c) N random start states, and prints one JSON line with the three means
 (and the standard error of (c)). A fixed set far from (c) biases every point of a curve.
 """
 

@@ -5,10 +5,10 @@
 
 Variants, each timed for 1 s per round in interleaved rounds (the machine is noisy, so only
 ratios within a round are compared): ``plain`` (state not donated, actor step behind
-``lax.cond``: the session-2 path), ``donate`` (state donated), ``donate+phase`` (donated, actor
+``lax.cond``: the naive path), ``donate`` (state donated), ``donate+phase`` (donated, actor
 step compiled in or out from the host's count: what the trainer does), ``gelu-erfc`` (the same
 with the exact GELU as ``jax.nn.gelu(approximate=False)`` computes it -- erfc form, derivative
-by autodiff -- the activation before session 12; ``networks.gelu`` gives its derivative in
+by autodiff -- the activation of earlier versions; ``networks.gelu`` gives its derivative in
 closed form), ``flat-adam`` (the same with Adam on one flat parameter vector per optimiser,
 ``optax.flatten``) and ``relu`` (the same with ReLU instead of exact GELU, for scale). Prints
 per variant the median it/s and the median ratios to ``plain`` and to ``donate+phase`` (those

@@ -1,4 +1,4 @@
-"""How close the whole trainer comes to what its parts allow (issue 15, item 1).
+"""How close the whole trainer comes to what its parts allow.
 
     python benchmarks/pipeline.py --env Humanoid-v4 [--protocol paper|sample-efficient]
                                   [--algo dsac-t] [--seconds 20] [--rounds 5] [--json]

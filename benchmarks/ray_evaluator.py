@@ -1,5 +1,5 @@
 """What evaluating on a Ray actor (``--evaluator ray``) costs or saves against evaluating in the
-driver, for the same run (issue 15: Ray overhead).
+driver, for the same run.
 
     python benchmarks/ray_evaluator.py --env HalfCheetah-v5 --iterations 2000 --eval-every 250 \
         [--rounds 2] [--json]

@@ -113,7 +113,7 @@ def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
 
 
 def test_multi_step_equals_single_steps():
-    # Both run the same compiled loop body, so they agree bit for bit on CPU (issue 6).
+    # Both run the same compiled loop body, so they agree bit for bit on CPU.
     algo = _algo(algo="dsac-t")
     s1 = s2 = algo.init(jax.random.PRNGKey(3))
     batches = [_batch(t) for t in range(3)]

@@ -1,4 +1,4 @@
-"""The Python API's Stable-Baselines3 surface and the trainer's own state (issue 12)."""
+"""The Python API's Stable-Baselines3 surface and the trainer's own state."""
 
 import gymnasium as gym
 import numpy as np

@@ -207,7 +207,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 
 
 def test_files_with_stacked_twin_critics_still_load():
-    # Before session 3 twin critics were one tree stacked on a leading axis (critic/0/w of
+    # Older files kept twin critics as one tree stacked on a leading axis (critic/0/w of
     # shape (2, in, out)); now a tuple of trees (critic/1/0/w). Old files load by slicing.
     from dsact.serialization import unflatten_like
     r = np.random.default_rng(0)

@@ -94,7 +94,7 @@ def test_flop_count_by_hand_for_a_tiny_net():
     assert f["per_iteration"] == critic + actor / 2
 
 
-# --- settings the algorithm does not read (issue 12) ----------------------------------------
+# --- settings the algorithm does not read ----------------------------------------
 
 @pytest.mark.parametrize("kw,needle", [
     (dict(algo="td3", xi=5.0), "td3 does not read --xi (xi) (a setting of dsac-t"),
@@ -243,7 +243,7 @@ def test_the_default_alpha_scaling_is_down():
 
 @pytest.mark.parametrize("old, now", [(True, "follow"), (False, "fixed"), (None, "fixed")])
 def test_config_files_of_the_boolean_switch_load_as_they_ran(old, now):
-    """Sessions 9-16 wrote alpha_follows_reward_scale (a bool); files from before it have
+    """Older versions wrote alpha_follows_reward_scale (a bool); files from before it have
     neither key, and their alpha started at exp(init_log_alpha) at any scale."""
     d = json.loads(build_config(algo="dsac-t", reward_scale=10.0).to_json())
     del d["algo"]["init_alpha_scaling"]

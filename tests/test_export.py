@@ -1,4 +1,4 @@
-"""Export for deployment (issue 14, part 5): the numpy runtime and ONNX act as the JAX policy."""
+"""Export for deployment: the numpy runtime and ONNX act as the JAX policy."""
 
 import json
 import subprocess

@@ -1,4 +1,4 @@
-"""Every registered algorithm learns a cheap task (issue 12), as SB3's identity tests check:
+"""Every registered algorithm learns a cheap task, as SB3's identity tests check:
 the 1-D point task of conftest.py, where the untrained policy (mean action ~0) scores about
 -13 and the uniform-random one about -26; a policy that steers to 0 scores about -1. The
 threshold, -5, is out of reach of both; measured here, each algorithm ends between -0.2 and

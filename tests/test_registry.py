@@ -1,5 +1,5 @@
 """The algorithm registry, the trainer/algorithm protocol, and which settings each algorithm
-reads (issue 12)."""
+reads."""
 
 import dataclasses
 import subprocess

@@ -1,4 +1,4 @@
-"""The mobile-robot application (issue 14): kinematics, path geometry, collisions, reward,
+"""The mobile-robot application: kinematics, path geometry, collisions, reward,
 the classical anchor and `dsact robot eval`."""
 
 import json
@@ -270,7 +270,7 @@ def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
 
 
 def test_the_shipped_policy_keeps_its_measured_success_rate():
-    """policies/MobileRobot-v0_dsac-t.msgpack (session 7: DSAC-T, seed 1, paper protocol,
+    """policies/MobileRobot-v0_dsac-t.msgpack (DSAC-T, seed 1, paper protocol,
     the checkpoint at 200,000 iterations) succeeded in all of the first 20 scenarios with no
     collision, and in 0.95 of 100 (the anchor: 0.86); the test allows three scenarios of drift
     across machines."""

@@ -1,4 +1,4 @@
-"""Run directories that cannot be clobbered, and the rough edges of a first hour (issue 11).
+"""Run directories that cannot be clobbered, and the rough edges of a first hour.
 
 Each test reproduces one reported case; each failed before the fix."""
 

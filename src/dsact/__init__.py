@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+__version__ = "1.0.0"
 
 _EXPORTS = {
     "DSACT": "dsact.api", "Policy": "dsact.policy", "load_policy": "dsact.policy",

@@ -112,7 +112,7 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
                 group.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
             else:
                 group.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
-    # the flags of sessions 9-16 (alpha_follows_reward_scale), in the meaning they had then
+    # the boolean flags that init_alpha_scaling replaced, in the meaning they had
     for on in (True, False):
         p.add_argument(f"--{'' if on else 'no-'}alpha-follows-reward-scale",
                        dest="init_alpha_scaling", action="store_const",

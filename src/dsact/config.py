@@ -318,7 +318,7 @@ TRAINER_READ_ALGO_FIELDS = ("init_alpha_scaling",)
 
 #: How the initial alpha scales with the run's reward scale c (dsact.train.effective_algo_config).
 INIT_ALPHA_SCALINGS = ("down", "follow", "fixed")
-#: What the boolean ``alpha_follows_reward_scale`` of sessions 9-16 meant, in those terms.
+#: What the boolean ``alpha_follows_reward_scale`` it replaced meant, in those terms.
 OLD_ALPHA_SWITCH = {True: "follow", False: "fixed"}
 
 
@@ -523,9 +523,9 @@ _RULES = {
 # --- the whole config -------------------------------------------------------------------------
 
 def _migrate_alpha_scaling(section: Mapping) -> dict:
-    """An algorithm section as the current fields read it. Files from sessions 9-16 carry
+    """An algorithm section as the current fields read it. Older files carry
     ``alpha_follows_reward_scale`` (True: alpha started at c * exp(init_log_alpha), False: at
-    exp(init_log_alpha)); files from before it started alpha at exp(init_log_alpha) at any
+    exp(init_log_alpha)); files older still started alpha at exp(init_log_alpha) at any
     scale. Either way the run is described as it ran."""
     section = dict(section)
     if "init_alpha_scaling" in section:

@@ -43,7 +43,7 @@ def gelu(x: jax.Array) -> jax.Array:
     the forward pass computes it once, fused with the activation, and the backward pass is
     one multiply. Against ``jax.nn.gelu(approximate=False)`` (erfc form, derivative by
     autodiff), in interleaved rounds (``python benchmarks/learner_ab.py``, its ``gelu-erfc``
-    row; 2-core Xeon, session 12): 1.10x the DSAC-T update at the Humanoid shape, 1.07x at
+    row; 2-core Xeon): 1.10x the DSAC-T update at the Humanoid shape, 1.07x at
     HalfCheetah's. Values differ from the erfc form by at most 1e-6 (rounding), derivatives
     by 2.4e-7; the numpy runtime and the ONNX export compute this same form."""
     return x * _normal_cdf(x)

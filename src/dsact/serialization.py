@@ -292,7 +292,7 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
 
 
 def _from_stacked(arrays, prefix: str, path):
-    """Files written before session 3 kept twin critics as one tree stacked on a leading
+    """Older files kept twin critics as one tree stacked on a leading
     axis (``critic/0/w`` of shape (2, in, out)); now they are a tuple of trees
     (``critic/1/0/w``). Find such a leaf as the slice of its stacked ancestor, or None."""
     for j, k in enumerate(path):

@@ -29,7 +29,7 @@ import numpy as np
 from . import compile_cache, registry, rundir, serialization
 from .algos import Batch
 from .config import Config, ConfigError
-from .envs import EnvError, EnvSpec, env_spec, evaluation_copy, instance_wrappers, make_run_env
+from .envs import EnvSpec, env_spec, evaluation_copy, instance_wrappers, make_run_env
 from .evaluate import BiasEstimator, Evaluator
 from .logger import RunLogger, plot_learning_curve
 from .replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
@@ -373,7 +373,7 @@ class Trainer:
 
     def _start_run(self, iterations: int):
         """Log files and progress bar; returns (bar, t0) where t0 makes
-        ``time.perf_counter() - t0`` the run's wall time including earlier sessions."""
+        ``time.perf_counter() - t0`` the run's wall time, the time before a resume included."""
         rc = self.config.run
         self._open_logger()
         bar = _progress_bar(rc.progress, total=iterations, initial=self.iteration,

@@ -226,7 +226,7 @@ class OffPolicyAlgorithm:
         c = self.cfg
         out = nets.mlp_numpy(actor_params, obs, c.activation)
         # slices, not np.split: 1.12-1.15x the host actions/s at HalfCheetah's shape
-        # (`dsact bench actor --obs-dim 17 --act-dim 6`, session 12)
+        # (`dsact bench actor --obs-dim 17 --act-dim 6`)
         mean, log_std = out[..., :self.act_dim], out[..., self.act_dim:]
         log_std = np.clip(log_std, c.log_std_min, c.log_std_max)
         u = mean + np.exp(log_std) * rng.standard_normal(mean.shape, np.float32)

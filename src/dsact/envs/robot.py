@@ -63,28 +63,19 @@ class RobotParams:
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the per-step costs and the terminal penalties, set by two training runs here
-    (session 5, seed 1, paper protocol). With lateral 1.0, speed 5 and penalties 100, DSAC-T
-    collided in every evaluation at 35,000 iterations: ending the episode also ends its
-    (negative) per-step rewards, and a 0.9 m detour costs more than a distant collision. With
-    lateral 0.5, speed 5 and penalties 500 it learned to crawl (0.13 m/s) so that obstacles timed
-    for a 0.28 m/s robot pass ahead of it: 80% timeouts at 60,000 iterations. These weights
-    make a detour cheap (0.3 * 0.9^2 per step), crawling dear (20 (v - 0.28)^2) and a collision
-    dearer than either; with them it tracked the path well but still collided every time at
-    50,000 iterations, so a proximity cost warns before contact: proximity * (1 - gap /
-    safe_gap)^2 while the gap between the circles is below safe_gap. That policy (session 5,
-    0.38 success) yielded by driving a loop at full speed, which the speed error on |v| did not
-    charge for, and timed out in 38% of drives; since session 7 the speed error is on the speed
-    along the path, v cos(heading error), so a loop costs more than standing still and a detour
-    at an angle asks for more speed (as in the paper's drive, up to about 0.5 m/s). The
-    proximity cost also looks ahead: it uses the closest approach predicted within
-    ``horizon`` s, so a collision course costs from the moment it is set, and each small turn
-    or change of speed that widens the predicted miss pays at once: the policy's action is an
-    acceleration, three integrations from its lateral position, and white exploration noise
-    alone rarely finds a detour. Measured (seed 1, paper protocol): the along-path speed alone
-    still collided in every drive at 40,000 iterations, with gamma 0.995 too (90% at 50,000);
-    with the look-ahead the checkpoint at 200,000 iterations succeeded in 0.95 of 100 drives
-    with no collision (the shipped policy; README, "The robot application")."""
+    """Weights of the per-step costs and the terminal penalties, each set by training runs
+    (seed 1, paper protocol; the runs are described in docs/robot.md). A detour is cheap
+    (lateral 0.3: 0.3 * 0.9^2 per step), crawling is dear (speed 20 on the speed *along the
+    path*, v cos(heading error), so a loop costs more than standing still and a detour at an
+    angle asks for more speed), and a collision or leaving the corridor (300) dearer than
+    either: with penalties of 100 ending the episode was cheaper than a detour, and with 500
+    and a smaller lateral weight the policy learned to crawl so that obstacles passed ahead of
+    it. The proximity cost warns before contact: proximity * (1 - gap / safe_gap)^2 on the gap
+    at the closest approach predicted within ``horizon`` s, so a collision course costs from
+    the moment it is set and each small turn that widens the predicted miss pays at once (the
+    action is an acceleration, three integrations from the lateral position, and white
+    exploration noise alone rarely finds a detour). With these weights the checkpoint at
+    200,000 iterations succeeded in 0.95 of 100 drives with no collision (the shipped policy)."""
 
     lateral: float = 0.3
     heading: float = 0.1
