@@ -61,7 +61,7 @@ def main() -> None:
 
     from dsact import registry
     from dsact.config import build_config
-    from dsact.train import make_trainer
+    from dsact.training import make_trainer
 
     rand = random_return(args.env, args.seed,
                          [args.iterations - EVAL_EVERY * k for k in range(5)])  # the last 5

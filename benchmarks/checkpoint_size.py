@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dsact.config import build_config
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 
 def _peak_rss_gb() -> float:

@@ -57,7 +57,7 @@ from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
 from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 from dsact.sampling import HostPolicy, VectorSampler  # noqa: E402
-from dsact.train import make_trainer  # noqa: E402
+from dsact.training import make_trainer  # noqa: E402
 
 
 def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, float]:

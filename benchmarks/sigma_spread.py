@@ -27,7 +27,7 @@ from dsact import networks as nets
 from dsact.algos import Batch
 from dsact.checkpoint import list_checkpoints, load_checkpoint
 from dsact.config import Config
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 
 def main() -> None:

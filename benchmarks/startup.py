@@ -45,7 +45,10 @@ HERE_SRC = Path(__file__).resolve().parents[1] / "src"
 def _child(args) -> None:
     t0 = time.perf_counter()
     from dsact.config import build_config
-    from dsact.train import Trainer
+    try:
+        from dsact.training import Trainer
+    except ImportError:  # a checkout from before the training package
+        from dsact.train import Trainer
     t1 = time.perf_counter()
     cfg = build_config(env_id=args.env, protocol=args.protocol, seed=1, iterations=10**9,
                        eval_every=10**9, progress=False, tensorboard=False, checkpoint_every=0)
@@ -107,8 +110,8 @@ def main() -> None:
         p.error("--rounds must be at least 1")
     sources = {"this": HERE_SRC}
     if args.against is not None:
-        if not (args.against / "dsact" / "train.py").is_file():
-            p.error(f"--against {args.against}: no dsact/train.py there; give a checkout's"
+        if not any((args.against / "dsact" / t).exists() for t in ("training", "train.py")):
+            p.error(f"--against {args.against}: no dsact trainer there; give a checkout's"
                     " src folder (e.g. git worktree add /tmp/old <commit>; --against /tmp/old/src)")
         sources["against"] = args.against.resolve()
     rows: dict[str, list[dict]] = {name: [] for name in sources}

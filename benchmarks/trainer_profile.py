@@ -15,7 +15,7 @@ import tempfile
 import time
 
 from dsact.config import build_config
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 
 def main():

@@ -74,7 +74,7 @@ def _parse_sets(pairs: list[str]) -> dict:
 def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int,
               run_dir: Path, overrides: dict | None = None):
     from dsact.config import build_config
-    from dsact.train import Trainer
+    from dsact.training import Trainer
 
     spi = PROTOCOL_PRESETS[protocol]["samples_per_iteration"]
     if every % spi:

@@ -187,13 +187,13 @@ def test_phase_given_step_matches_the_conditional_step():
 ])
 def test_initial_alpha_scales_with_the_reward_scale(algo, scale, scaling, init, expected):
     from dsact.envs import env_spec
-    from dsact.train import make_algorithm
+    from dsact.registry import algorithm_for_run
     import gymnasium as gym
 
     cfg = build_config(algo=algo, env_id="Pendulum-v1", reward_scale=scale, init_log_alpha=init,
                        init_alpha_scaling=scaling)
     env = gym.make("Pendulum-v1")
-    state = make_algorithm(cfg, env_spec("Pendulum-v1", env.observation_space,
-                                         env.action_space)).init(jax.random.PRNGKey(0))
+    state = algorithm_for_run(cfg, env_spec("Pendulum-v1", env.observation_space,
+                                           env.action_space)).init(jax.random.PRNGKey(0))
     assert float(state.log_alpha) == pytest.approx(expected, abs=1e-6)
     assert cfg.algo.init_log_alpha == init  # the config keeps what the user gave

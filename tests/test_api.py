@@ -6,7 +6,7 @@ import pytest
 
 from dsact import DSACT, Policy, load_policy
 from dsact.config import ConfigError, build_config
-from dsact.train import make_trainer
+from dsact.training import make_trainer
 
 from conftest import progress_rows
 

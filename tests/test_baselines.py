@@ -16,7 +16,7 @@ from dsact.algos.onpolicy import (Rollout, conjugate_gradient, gae, gaussian_kl,
                                   line_search)
 from dsact.api import load_policy
 from dsact.config import build_config
-from dsact.train import Trainer, make_trainer
+from dsact.training import Trainer, make_trainer
 
 from conftest import progress_rows
 

@@ -8,7 +8,7 @@ import numpy as np
 from dsact.config import build_config
 from dsact.envs import make_env
 from dsact.evaluate import Evaluator
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 from conftest import benchmark_script
 

@@ -12,7 +12,7 @@ from dsact import DSACT
 from dsact.checkpoint import list_checkpoints
 from dsact.config import build_config
 from dsact.serialization import FileFormatError, load_arrays
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 from conftest import progress_rows
 
@@ -153,7 +153,7 @@ def test_nan_observation_is_caught_with_env_and_step(tmp_path):
 
 
 def test_divergence_stops_with_iteration_and_keeps_last_checkpoint(tmp_path):
-    from dsact.train import TrainingDivergedError
+    from dsact.training import TrainingDivergedError
 
     run = tmp_path / "run"
     # learning rates that blow up within a few dozen updates, checkpoints every iteration
@@ -186,7 +186,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
     import errno
 
     from dsact import serialization
-    from dsact.train import CheckpointWriteError
+    from dsact.training import CheckpointWriteError
 
     run = tmp_path / "run"
     t = Trainer(build_config(iterations=20, **HP), run)  # checkpoints every 10 iterations

@@ -84,4 +84,4 @@ def test_the_startup_benchmark_times_each_part_against_another_source(tmp_path):
     assert set(res["ratio"]) == set(res["this"]) and all(v > 0 for v in res["ratio"].values())
     bad = subprocess.run([sys.executable, str(script), "--against", str(tmp_path)],
                          capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "no dsact/train.py there" in bad.stderr
+    assert bad.returncode == 2 and "no dsact trainer there" in bad.stderr

@@ -23,7 +23,7 @@ from dsact.evaluate import Evaluator
 from dsact.policy import load_policy
 from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from dsact.sampling import VectorSampler
-from dsact.train import Trainer
+from dsact.training import Trainer
 
 from conftest import PixelPointEnv, progress_rows
 
@@ -498,8 +498,8 @@ def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, cap
 
 
 def test_a_buffer_that_does_not_fit_is_refused_before_training(tmp_path, monkeypatch):
-    from dsact import train
-    monkeypatch.setattr(train, "available_memory_bytes", lambda: 2**30)
+    from dsact.training import components
+    monkeypatch.setattr(components, "available_memory_bytes", lambda: 2**30)
     cfg = build_config(iterations=10, **{**PIXEL_HP, "buffer_size": 200_000})
     with pytest.raises(ConfigError, match=r"needs 5\.\d GiB.*lower --buffer-size"):
         Trainer(cfg, tmp_path / "run")

@@ -170,12 +170,13 @@ class _OnlyProtocol:
     ("trpo", dict(rollout_steps=100, batch_size=100)),
 ])
 def test_the_trainers_call_nothing_but_the_protocol(monkeypatch, tmp_path, tiny_hparams, name, extra):
-    from dsact import train
+    from dsact import training as train
 
     spec = registry.get(name)
     protocol = OnPolicyLearner if spec.on_policy else OffPolicyLearner
-    real = train.make_algorithm
-    monkeypatch.setattr(train, "make_algorithm", lambda c, s: _OnlyProtocol(real(c, s), protocol))
+    real = registry.algorithm_for_run
+    monkeypatch.setattr(registry, "algorithm_for_run",
+                        lambda c, s: _OnlyProtocol(real(c, s), protocol))
     hp = dict(tiny_hparams)
     if spec.on_policy:
         hp.pop("warmup")
@@ -193,8 +194,8 @@ def test_the_trainers_call_nothing_but_the_protocol(monkeypatch, tmp_path, tiny_
 
 
 def test_a_trainer_refuses_the_other_kind_of_algorithm(tmp_path, tiny_hparams):
-    from dsact.train import Trainer
-    from dsact.train_onpolicy import OnPolicyTrainer
+    from dsact.training import Trainer
+    from dsact.training import OnPolicyTrainer
 
     hp = {k: v for k, v in tiny_hparams.items() if k != "warmup"}
     with pytest.raises(ConfigError, match="ppo is on-policy; Trainer cannot run it.*make_trainer"):

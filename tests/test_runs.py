@@ -21,7 +21,7 @@ from dsact.config import ConfigError, build_config
 from dsact.envs import EnvError, with_action_bounds
 from dsact.evaluate import DEFAULT_MAX_STEPS, Evaluator
 from dsact.serialization import load_arrays, read_meta
-from dsact.train import PlainProgress, Trainer, TrainingDivergedError
+from dsact.training import PlainProgress, Trainer, TrainingDivergedError
 
 from conftest import PointEnv, UnboundedEnv
 
@@ -384,14 +384,14 @@ def test_sigint_during_a_long_warmup_stops_promptly_with_a_checkpoint(tmp_path):
 def test_a_second_signal_aborts_at_once(tmp_path, tiny_hparams):
     t = Trainer(build_config(iterations=10, **tiny_hparams), tmp_path / "run")
     try:
-        t._install_signals()
+        t.signals.install()
         os.kill(os.getpid(), signal.SIGINT)
-        assert t._signal == "SIGINT"
+        assert t.signals.received == "SIGINT"
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(1)
     finally:
-        t._restore_signals()
+        t.signals.restore()
         t.close()
 
 

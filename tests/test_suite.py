@@ -62,7 +62,7 @@ def test_reward_scale_wrapper_scales_once_and_keeps_the_unscaled_reward():
 
 def test_trainer_stores_scaled_rewards_and_logs_unscaled_returns(tmp_path, tiny_hparams):
     from dsact.config import build_config
-    from dsact.train import Trainer
+    from dsact.training import Trainer
     runs = {}
     for scale in (1.0, 10.0):
         cfg = build_config(env_id="dsact-test/Point-v0", iterations=5, seed=2, reward_scale=scale,
@@ -138,7 +138,7 @@ def test_bias_estimator_returns_the_known_bias():
 
 def test_bias_is_logged_during_training(tmp_path, tiny_hparams):
     from dsact.config import build_config
-    from dsact.train import Trainer
+    from dsact.training import Trainer
     cfg = build_config(env_id="dsact-test/Point-v0", iterations=20, seed=0, bias_every=10,
                        bias_episodes=2, checkpoint_every=0, **tiny_hparams)
     t = Trainer(cfg, tmp_path / "run")

@@ -22,8 +22,8 @@ from .config import Config, ConfigError, build_config
 from .envs import EnvError, EnvSpec, env_spec, make_env
 from .policy import Policy, load_policy
 from .serialization import FileFormatError
-from .train import (Callback, Trainer, as_callback, check_env_step_budget, make_algorithm,
-                    make_trainer)
+from .training import Callback, TrainerBase, as_callback, make_trainer
+from .training.components import check_env_step_budget
 
 __all__ = ["DSACT", "Policy", "load_policy"]
 
@@ -64,7 +64,7 @@ class DSACT:
         self._eval_env = eval_env
         self._run_dir = Path(run_dir) if run_dir is not None else None
         self._overwrite = bool(overwrite)
-        self._trainer: Trainer | None = None
+        self._trainer: TrainerBase | None = None
         self._algo = None
         self._state = None  # the algorithm's state pytree after load()
         self._loaded: dict[str, Any] | None = None  # counters of a loaded model
@@ -80,7 +80,7 @@ class DSACT:
             self._run_dir = Path(rc.out) / name
         return self._run_dir
 
-    def _get_trainer(self) -> Trainer:
+    def _get_trainer(self) -> TrainerBase:
         if self._trainer is None:
             self._trainer = make_trainer(self.config, self.run_dir, self._env, self._eval_env,
                                          mode="overwrite" if self._overwrite else "new")
@@ -217,7 +217,7 @@ class DSACT:
         config = saved.with_settings(**{"env_id": env_id, "run_name": None, **settings})
         model._setup(config, eval_env, run_dir, overwrite)
         model.spec = spec
-        model._algo = make_algorithm(model.config, spec)
+        model._algo = registry.algorithm_for_run(model.config, spec)
         template = jax.eval_shape(model._algo.init, jax.random.PRNGKey(0))
         model._state = serialization.unflatten_like(template, arrays, "state/", str(path))
         updates = int(np.asarray(model._state.step))

@@ -1,7 +1,7 @@
 """Full-state checkpoints of a training run, safe and atomic.
 
 This module only does files: what a checkpoint holds is the trainer's
-:meth:`~dsact.train.Trainer.state_dict`. A checkpoint
+:meth:`~dsact.training.TrainerBase.state_dict`. A checkpoint
 ``<run_dir>/checkpoints/ckpt_<iteration>.msgpack`` holds the whole TrainState
 (networks, targets, optimiser states, log_alpha, b/omega averages, RNG key, counters), the
 replay buffer (optional, on by default), the metrics not yet logged, and in its metadata the

@@ -335,7 +335,7 @@ def _report(info) -> None:
 def _guarded_run(run, close, run_dir) -> int | None:
     """Run training; on divergence or a stopping signal print one line and return the exit
     code (1 or 130); None when training completed. ``close`` runs in every case."""
-    from .train import CheckpointWriteError, TrainingDivergedError, TrainingInterrupted
+    from .errors import CheckpointWriteError, TrainingDivergedError, TrainingInterrupted
 
     try:
         run()
@@ -352,7 +352,7 @@ def _guarded_run(run, close, run_dir) -> int | None:
 
 
 def _resume(args) -> int:
-    from .train import Trainer
+    from .training import TrainerBase as Trainer
 
     extra = sorted(k for k in vars(args) if k not in (
         "command", "no_progress", "no_tensorboard", "resume", "iterations", "overwrite")) + (

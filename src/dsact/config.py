@@ -56,8 +56,6 @@ CONFIG_VERSION = 2
 
 # --- the run --------------------------------------------------------------------------------
 
-#: Who can simulate the env (``--env-backend``; see dsact.envs.make_env).
-ENV_BACKENDS = ("gymnasium", "envpool")
 #: Where the training envs step (``--sampler``; see dsact.ray_sampling).
 SAMPLERS = ("local", "ray")
 #: Where the evaluation episodes run (``--evaluator``; see dsact.ray_sampling.RayEvaluator).
@@ -149,6 +147,8 @@ class RunConfig:
             raise ConfigError(
                 f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOL_PRESETS)}"
             )
+        from .envs import ENV_BACKENDS
+
         if self.env_backend not in ENV_BACKENDS:
             raise ConfigError(f"env_backend must be {' or '.join(ENV_BACKENDS)}; got"
                               f" {self.env_backend!r}")
@@ -312,11 +312,11 @@ class _TanhGaussianPolicy:
     """upper clamp of the policy's log standard deviation"""
 
 
-#: Algorithm fields the trainer reads on the algorithm's behalf (dsact.train.effective_algo_config:
+#: Algorithm fields the trainer reads on the algorithm's behalf (dsact.registry.effective_algo_config:
 #: the initial temperature needs the run's reward scale, which the algorithm does not see).
 TRAINER_READ_ALGO_FIELDS = ("init_alpha_scaling",)
 
-#: How the initial alpha scales with the run's reward scale c (dsact.train.effective_algo_config).
+#: How the initial alpha scales with the run's reward scale c (dsact.registry.effective_algo_config).
 INIT_ALPHA_SCALINGS = ("down", "follow", "fixed")
 #: What the boolean ``alpha_follows_reward_scale`` it replaced meant, in those terms.
 OLD_ALPHA_SWITCH = {True: "follow", False: "fixed"}

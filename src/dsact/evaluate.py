@@ -14,6 +14,14 @@ from .envs import check_finite_obs
 DEFAULT_MAX_STEPS = 1000
 
 
+def make_evaluator(rc, env_fns) -> "Evaluator":
+    """The evaluator of a run's settings (:class:`dsact.config.RunConfig`) on the envs of
+    ``env_fns``: its episodes, seed and step limit (the trainer's and the Ray evaluator's
+    actor build the same one, so they evaluate from the same start states)."""
+    return Evaluator(env_fns, rc.eval_episodes, rc.seed + 1_000_003, rc.env_id,
+                     max_steps=rc.eval_max_steps or None)
+
+
 class Evaluator:
     """Plays ``episodes`` evaluation episodes on the envs made by ``env_fns``, side by side
     (one episode per env and round; with fewer envs than episodes, in several rounds).

@@ -13,7 +13,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from . import serialization
+from . import registry, serialization
 from .config import Config
 from .envs import EnvSpec
 from .runtime import ObservationError, non_finite_message
@@ -66,14 +66,12 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path) -> "Policy":
-        from .train import make_algorithm
-
         arrays, meta = serialization.load_arrays(path)
         if meta.get("kind") != "policy":
             raise FileFormatError(f"{path}: not a dsact policy file (kind={meta.get('kind')!r})")
         cfg = Config.from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
-        algo = make_algorithm(cfg, spec)
+        algo = registry.algorithm_for_run(cfg, spec)
         template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).actor
         actor = serialization.unflatten_like(template, arrays, "actor/", str(path))
         return cls(algo, actor, spec, meta)

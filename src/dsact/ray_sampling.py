@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from . import registry
 from .config import Config, ConfigError
 from .sampling import EpisodeCounters, HostPolicy, UniformPolicy
 
@@ -124,11 +125,10 @@ class SamplerWorker(_Worker):
     def __init__(self, config: dict, spec: dict, first_env: int, num_envs: int, seed: int):
         from .envs import EnvSpec, make_run_env
         from .sampling import VectorSampler
-        from .train import make_algorithm
 
         cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
-        self.algo = make_algorithm(cfg, spec)
+        self.algo = registry.algorithm_for_run(cfg, spec)
         self.first_env = first_env
         self.sampler = VectorSampler(
             [lambda: make_run_env(rc) for _ in range(num_envs)],
@@ -280,11 +280,11 @@ class EvalWorker(_Worker):
         import jax
 
         from .envs import EnvSpec, make_run_env
-        from .train import make_algorithm, make_evaluator
+        from .evaluate import make_evaluator
 
         cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
-        self.algo = make_algorithm(cfg, spec)
+        self.algo = registry.algorithm_for_run(cfg, spec)
         self.act = self.algo.make_act_fn(deterministic=True)
         self.key = jax.random.split(jax.random.PRNGKey(rc.seed))[1]  # the driver's act_key
         self.evaluator = make_evaluator(

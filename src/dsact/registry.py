@@ -6,20 +6,24 @@ and the trainer that runs it. The CLI's choices and help, the presets, the bench
 suite and the API all read this table. Adding an algorithm is one entry here plus its module
 (and its config class in :mod:`dsact.config` if no existing family fits).
 
-Classes are named as ``"module:Class"`` strings and imported on first use, so that reading a
-config (or ``dsact train --help``) does not import JAX.
+Classes are named as ``"module:Class"`` strings and imported on first use: the algorithm
+classes so that reading a config (or ``dsact train --help``) does not import JAX, the config
+classes so that this table sits below the configuration that reads it (:mod:`dsact.config`
+validates a run against its algorithm's entry; nothing here imports it back).
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
-from .config import (ConfigError, DSACConfig, PPOConfig, SACConfig, TD3Config, TRPOConfig)
+from .errors import ConfigError
 
-OFF_POLICY_TRAINER = "dsact.train:Trainer"
-ON_POLICY_TRAINER = "dsact.train_onpolicy:OnPolicyTrainer"
+OFF_POLICY_TRAINER = "dsact.training.offpolicy:Trainer"
+ON_POLICY_TRAINER = "dsact.training.onpolicy:OnPolicyTrainer"
 
 
 @dataclass(frozen=True)
@@ -30,8 +34,8 @@ class AlgoSpec:
     """the ``--algo`` name"""
     algorithm: str
     """the implementing class, ``"module:Class"``; one class may serve several names"""
-    config: type
-    """its config class (the family's fields)"""
+    config_class: str
+    """its config class (the family's fields), ``"module:Class"``"""
     preset: Mapping[str, Any] = field(default_factory=dict)
     """values this algorithm sets, on its config or the run; explicit settings override them"""
     on_policy: bool = False
@@ -48,6 +52,11 @@ class AlgoSpec:
         """The implementation's short name (``dsac``, ``sac``, ``td3``, ``ppo``, ``trpo``)."""
         return self.algorithm.rsplit(":", 1)[1].lower()
 
+    @property
+    def config(self) -> type:
+        """The config class (:class:`dsact.config.DSACConfig`, ...)."""
+        return _load(self.config_class)
+
     def algorithm_class(self):
         return _load(self.algorithm)
 
@@ -56,7 +65,7 @@ class AlgoSpec:
 
 
 def _dsac(name: str, evs: bool, twin: bool, va: bool, summary: str) -> AlgoSpec:
-    return AlgoSpec(name, "dsact.algos.dsac:DSAC", DSACConfig,
+    return AlgoSpec(name, "dsact.algos.dsac:DSAC", "dsact.config:DSACConfig",
                     dict(expected_value_substitution=evs, twin_critics=twin,
                          variance_adjustment=va), summary=summary)
 
@@ -73,19 +82,19 @@ ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
     _dsac("dsac-t-no-twin", True, False, True, "ablation: DSAC-T without twin value distributions"),
     _dsac("dsac-t-no-va", True, True, False, "ablation: DSAC-T without the variance-based adjustment"),
     # Baselines: the same networks and shared hyperparameters (spec section 6).
-    AlgoSpec("sac", "dsact.algos.sac:SAC", SACConfig, dict(twin_critics=True),
+    AlgoSpec("sac", "dsact.algos.sac:SAC", "dsact.config:SACConfig", dict(twin_critics=True),
              summary="SAC: twin Q, automatic temperature"),
-    AlgoSpec("rac-sac", "dsact.algos.sac:SAC", SACConfig, dict(ensemble_size=10),
+    AlgoSpec("rac-sac", "dsact.algos.sac:SAC", "dsact.config:SACConfig", dict(ensemble_size=10),
              summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std", images=False),
-    AlgoSpec("td3", "dsact.algos.td3:TD3", TD3Config,
+    AlgoSpec("td3", "dsact.algos.td3:TD3", "dsact.config:TD3Config",
              dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
              summary="TD3: clipped double Q, target smoothing, delayed actor"),
-    AlgoSpec("ddpg", "dsact.algos.td3:TD3", TD3Config,
+    AlgoSpec("ddpg", "dsact.algos.td3:TD3", "dsact.config:TD3Config",
              dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
              summary="DDPG: one critic, deterministic policy"),
-    AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", PPOConfig, _ON_POLICY_BATCH, on_policy=True,
+    AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", "dsact.config:PPOConfig", _ON_POLICY_BATCH, on_policy=True,
              trainer=ON_POLICY_TRAINER, summary="PPO: clipped surrogate, GAE", images=False),
-    AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", TRPOConfig, _ON_POLICY_BATCH, on_policy=True,
+    AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", "dsact.config:TRPOConfig", _ON_POLICY_BATCH, on_policy=True,
              trainer=ON_POLICY_TRAINER, summary="TRPO: natural gradient, KL line search, GAE",
              images=False),
 ]}
@@ -112,6 +121,32 @@ def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high):
     return spec.algorithm_class()(cfg, obs_dim, act_low, act_high)
 
 
+def algorithm_for_run(config, spec):
+    """The algorithm ``config.run.algo`` names, for an env of ``spec``
+    (:class:`dsact.envs.EnvSpec`: images pass their shape, flat observations their size), with
+    the algorithm settings the run adjusts (:func:`effective_algo_config`)."""
+    obs = spec.obs_shape if len(spec.obs_shape) > 1 else spec.obs_dim
+    return make_algorithm(config.run.algo, effective_algo_config(config), obs, spec.act_low,
+                          spec.act_high)
+
+
+def effective_algo_config(config):
+    """``config.algo`` as the update uses it: the initial log(alpha) is ``init_log_alpha`` plus
+    log(c) (``init_alpha_scaling`` follow), log(min(1, c)) (down, the default) or nothing
+    (fixed), for the run's reward scale c. Rewards scaled by c scale Q by c, and alpha's own
+    loss does not depend on c, so an entropy bonus that starts at alpha = 1 outweighs rewards
+    of scale 0.01 for thousands of updates (docs/benchmarks: Pendulum-v1 and HalfCheetah-v5
+    do not learn); starting at c keeps the scale-1 balance. At c = 10 starting at c learned
+    worse than starting at 1 on both tasks, hence 'down'."""
+    algo = config.algo
+    scaling, c = getattr(algo, "init_alpha_scaling", "fixed"), config.run.reward_scale
+    factor = {"follow": c, "down": min(1.0, c)}.get(scaling, 1.0)
+    if factor != 1.0:
+        algo = replace(algo, init_log_alpha=algo.init_log_alpha + math.log(factor))
+    return algo
+
+
+@functools.cache
 def _load(target: str):
     module, _, attr = target.partition(":")
     return getattr(importlib.import_module(module), attr)

@@ -15,7 +15,7 @@ import numpy as np
 
 @runtime_checkable
 class OffPolicyLearner(Protocol):
-    """Called by :class:`dsact.train.Trainer`."""
+    """Called by :class:`dsact.training.Trainer`."""
 
     #: metrics that describe the update but are not used by it (the divergence guard skips them)
     diagnostic_metrics: tuple[str, ...]
@@ -41,7 +41,7 @@ class OffPolicyLearner(Protocol):
 
 @runtime_checkable
 class OnPolicyLearner(Protocol):
-    """Called by :class:`dsact.train_onpolicy.OnPolicyTrainer`."""
+    """Called by :class:`dsact.training.OnPolicyTrainer`."""
 
     #: metrics that describe the update but are not used by it (the divergence guard skips them)
     diagnostic_metrics: tuple[str, ...]

@@ -12,7 +12,11 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from ..config import ENV_BACKENDS, ConfigError
+from ..errors import ConfigError
+
+#: Who can simulate an env (``--env-backend``): gymnasium's envs, or EnvPool's C++ ones
+#: (:mod:`dsact.envs.envpool_env`).
+ENV_BACKENDS = ("gymnasium", "envpool")
 
 
 class EnvError(ConfigError):

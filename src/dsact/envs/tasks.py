@@ -157,6 +157,6 @@ def resolve_task(name_or_id: str) -> Task:
         return TASKS[name_or_id]
     t = task_for_env(name_or_id)
     if t is None:
-        from ..config import ConfigError
+        from ..errors import ConfigError
         raise ConfigError(f"unknown task {name_or_id!r}; choose from {', '.join(TASKS)}")
     return t

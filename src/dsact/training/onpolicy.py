@@ -1,13 +1,14 @@
 """The on-policy trainer (PPO, TRPO): collect a batch, prepare advantages, update, repeat.
 
-It shares the off-policy :class:`~dsact.train.Trainer`'s sampler, evaluator, logging,
-checkpoints (``state_dict``), divergence guard, signal handling and safe points; only the
-loop differs. What it calls on the algorithm is :class:`dsact.algos.protocol.OnPolicyLearner`. One **iteration** is
+It shares :class:`~dsact.training.base.TrainerBase`'s sampler, evaluation log, checkpoints
+(``state_dict``), divergence guard, signal handling and safe points with the off-policy
+loop; it has no replay buffer. What it calls on the algorithm is
+:class:`dsact.algos.protocol.OnPolicyLearner`. One **iteration** is
 one network update, as the paper counts for on-policy methods: a batch of ``rollout_steps``
 env steps (split over ``num_envs``) feeds ``algo.updates_per_batch`` iterations (PPO:
 ppo_epochs x minibatches; TRPO: 1). Evaluation happens every ``eval_every`` iterations;
 checkpoints are written at batch boundaries only (the first one at or after each multiple of
-``checkpoint_every``), so a resumed run continues exactly. There is no replay buffer.
+``checkpoint_every``), so a resumed run continues exactly.
 """
 
 from __future__ import annotations
@@ -17,13 +18,15 @@ import math
 import jax
 import numpy as np
 
-from .algos.onpolicy import Rollout, Samples
-from .config import ConfigError
-from .train import Callback, Trainer, _stop_requested
+from ..algos.onpolicy import Rollout, Samples
+from ..errors import ConfigError
+from .base import TrainerBase
+from .session import Callback, stop_requested
 
 
-class OnPolicyTrainer(Trainer):
-    uses_replay = False
+class OnPolicyTrainer(TrainerBase):
+    """Runs the on-policy protocol (batches of ``rollout_steps``) for PPO and TRPO."""
+
     on_policy = True
 
     def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new"):
@@ -33,9 +36,6 @@ class OnPolicyTrainer(Trainer):
                               f" num_envs ({rc.num_envs})")
         super().__init__(config, run_dir, env, eval_env, mode)
         self._sample = self.algo.make_sample_fn()
-
-    def warmup(self) -> None:  # on-policy: no random warm-up
-        return None
 
     def _metric_names(self) -> list[str]:
         z = lambda *s: np.zeros(s, np.float32)
@@ -88,7 +88,7 @@ class OnPolicyTrainer(Trainer):
             # the batch's last one can carry the checkpoint written after it
             for mb in self._minibatches(samples):
                 if info is not None:
-                    stop, info = _stop_requested(callback, info), None
+                    stop, info = stop_requested(callback, info), None
                 if self.iteration >= iterations or stop:
                     break
                 self.state, metrics = self.algo.step(self.state, mb)
@@ -99,7 +99,7 @@ class OnPolicyTrainer(Trainer):
             self._safe_point(info if info is not None else {}, t0,
                              due=crossed or self.iteration == iterations)
             if info is not None:
-                stop = _stop_requested(callback, info)
+                stop = stop_requested(callback, info)
 
     def iterations_for_env_steps(self, env_steps: int) -> int:
         """Iterations of the whole batches that collect at least ``env_steps`` env steps."""
