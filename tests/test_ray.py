@@ -109,7 +109,7 @@ def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(sampler="ray", num_envs=1, num_samplers=2), "must be a multiple of num_samplers; try"),
+    (dict(sampler="ray", num_envs=1, num_samplers=2), r"must be a multiple of num_samplers \(2\).*try --num-envs 2"),
     (dict(sampler="ray", host_acting=False), "needs --host-acting"),
     (dict(num_samplers=2), "read only with --sampler ray"),
     (dict(ray_address="auto"), "read only with --sampler ray or --evaluator ray"),
