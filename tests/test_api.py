@@ -8,7 +8,7 @@ from dsact import DSACT, Policy, load_policy
 from dsact.config import ConfigError, build_config
 from dsact.training import make_trainer
 
-from conftest import progress_rows
+from conftest import PointEnv, progress_rows
 
 
 def _model(tmp_path, tiny_hparams, **kw):
@@ -160,3 +160,53 @@ def test_device_acting_in_the_trainer(tmp_path, tiny_hparams):
     assert progress_rows(tmp_path / "dev") == progress_rows(tmp_path / "dev2")  # deterministic
     assert dev.env_steps == host.env_steps == 200 + 10 * 20
     assert progress_rows(tmp_path / "dev") != progress_rows(tmp_path / "host")  # different noise, as documented
+
+
+def test_evaluate_policy_takes_models_policies_files_and_envs(tmp_path, tiny_hparams):
+    from dsact import evaluate_policy
+    from dsact.export import export_npz
+
+    m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", **tiny_hparams)
+    m.learn(iterations=10)
+    m.close()
+    mean, std = evaluate_policy(m, n_eval_episodes=3, seed=4)
+    returns = evaluate_policy(tmp_path / "run" / "policy_final.msgpack", n_eval_episodes=3,
+                              seed=4, return_episode_rewards=True)
+    assert len(returns) == 3 and mean == pytest.approx(np.mean(returns), rel=1e-12)
+    assert std == pytest.approx(np.std(returns), rel=1e-12)
+    npz = export_npz(m.policy, tmp_path / "p.npz")
+    np.testing.assert_allclose(evaluate_policy(npz, n_eval_episodes=3, seed=4,
+                                               return_episode_rewards=True), returns, atol=1e-3)
+    # an env instance plays the episodes in turn from the same start states (acting on
+    # batches of 1 instead of 3 rounds the matmuls differently: equal to 1e-6)
+    np.testing.assert_allclose(evaluate_policy(m, PointEnv(), n_eval_episodes=3, seed=4,
+                                               return_episode_rewards=True), returns, rtol=1e-6)
+    with pytest.raises(ConfigError, match="n_eval_episodes must be a positive integer"):
+        evaluate_policy(m, n_eval_episodes=0)
+
+
+def test_resume_through_the_api_continues_the_run_exactly(tmp_path, tiny_hparams):
+    hp = dict(tiny_hparams, checkpoint_every=10)
+    straight = DSACT("dsact-test/Point-v0", seed=2, run_dir=tmp_path / "a", **hp)
+    straight.learn(iterations=30)
+    straight.close()
+    first = DSACT("dsact-test/Point-v0", seed=2, run_dir=tmp_path / "b", **hp)
+    first.learn(iterations=20)
+    first.close()
+    model = DSACT.resume(tmp_path / "b", iterations=30)
+    assert model.iteration == 20 and model.resumed_from.name == "ckpt_000000020.msgpack"
+    model.learn(iterations=30 - model.iteration)
+    model.close()
+    assert progress_rows(tmp_path / "b") == progress_rows(tmp_path / "a")
+    with pytest.raises(ConfigError, match="cannot be 10"):
+        DSACT.resume(tmp_path / "b", iterations=10)
+
+
+def test_setup_claims_the_run_directory_before_learning(tmp_path, tiny_hparams):
+    m = DSACT("dsact-test/Point-v0", run_dir=tmp_path / "run", **tiny_hparams).setup()
+    assert (tmp_path / "run" / "config.json").is_file()
+    assert m.warmup_steps_left == 200 and m.iteration == 0
+    with pytest.raises(ConfigError, match="in use by another training run"):
+        DSACT("dsact-test/Point-v0", run_dir=tmp_path / "run", overwrite=True,
+              **tiny_hparams).setup()
+    m.close()

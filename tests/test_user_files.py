@@ -167,7 +167,7 @@ def test_normalize_observation_is_evaluated_with_the_training_statistics_frozen(
     assert meta["env"]["wrappers"] == ["NormalizeObservation"]
     # dsact eval cannot rebuild the wrapper's state: it says so instead of playing the bare env
     _refused(capsys, ["eval", str(tmp_path / "run"), "--episodes", "1"], "NormalizeObservation",
-             "cannot rebuild")
+             "cannot be rebuilt")
     model.save(tmp_path / "m.dsact")
     with pytest.raises(ConfigError, match="wrapped env instance"):
         DSACT.load(tmp_path / "m.dsact")

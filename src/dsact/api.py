@@ -25,7 +25,7 @@ from .serialization import FileFormatError
 from .training import Callback, TrainerBase, as_callback, make_trainer
 from .training.components import check_env_step_budget
 
-__all__ = ["DSACT", "Policy", "load_policy"]
+__all__ = ["DSACT", "Policy", "load_policy", "evaluate_policy"]
 
 
 class DSACT:
@@ -79,6 +79,47 @@ class DSACT:
             name = rc.run_name or rundir.default_run_name(rc.env_id, rc.algo, rc.seed, Path(rc.out))
             self._run_dir = Path(rc.out) / name
         return self._run_dir
+
+    def setup(self) -> "DSACT":
+        """Validate the env and claim the run directory now (:meth:`learn` does it on its
+        first call); a bad env or a directory that holds another run is refused here."""
+        self._get_trainer()
+        return self
+
+    @property
+    def iteration(self) -> int:
+        """Iterations trained so far (the paper's unit)."""
+        if self._trainer is not None:
+            return self._trainer.iteration
+        return int((self._loaded or {}).get("iteration", 0))
+
+    @property
+    def warmup_steps_left(self) -> int:
+        """Env steps of uniform-random warm-up (or, after :meth:`load`, of the loaded policy)
+        still to come before the first update; 0 for on-policy algorithms."""
+        trainer = self._get_trainer()
+        return trainer.warmup_steps_left() if hasattr(trainer, "warmup_steps_left") else 0
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, iterations: int | None = None) -> "DSACT":
+        """The run in ``run_dir``, restored from its newest complete checkpoint (exactly:
+        with the replay buffer in the checkpoint, the rest of the run writes what a run that
+        never stopped writes). ``iterations``: a new total for the run (not fewer than done).
+        :meth:`learn` then continues in the same directory; ``model.config.run.iterations``
+        is the run's total."""
+        from .training import TrainerBase as _Trainer
+
+        trainer = _Trainer.resume(Path(run_dir), iterations)
+        model = cls.__new__(cls)
+        model._env = None
+        model._setup(trainer.config, None, trainer.run_dir, False)
+        model._trainer, model._algo, model.spec = trainer, trainer.algo, trainer.spec
+        return model
+
+    @property
+    def resumed_from(self) -> Path | None:
+        """The checkpoint a :meth:`resume` started from."""
+        return None if self._trainer is None else self._trainer.resumed_from
 
     def _get_trainer(self) -> TrainerBase:
         if self._trainer is None:
@@ -256,3 +297,44 @@ def _check_same_spaces(spec: EnvSpec, env, path) -> None:
             f" actions in [{list(spec.act_low)}, {list(spec.act_high)}]); the env passed to load()"
             f" has observations {other.obs_shape} and actions in [{list(other.act_low)},"
             f" {list(other.act_high)}]")
+
+
+def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: int = 10,
+                    seed: int = 0, return_episode_rewards: bool = False, on_frame=None):
+    """Play ``n_eval_episodes`` deterministic episodes, as Stable-Baselines3's function of
+    that name does: ``(mean, std)`` of the returns, or the returns themselves with
+    ``return_episode_rewards``. ``policy``: a :class:`DSACT` model, a :class:`Policy`, an
+    exported :class:`~dsact.runtime.NumpyPolicy`, or a path to any of those files or a run
+    directory. ``env``: an env id or instance (default: the policy's own env, rebuilt from its
+    id and the run's env settings; a policy trained on a wrapped env instance must be given
+    that env). Episode k starts from the k-th seed of ``SeedSequence([seed, 0])``, the start
+    states ``dsact eval --seed`` uses. ``on_frame(t)`` is called after each step of a
+    one-episode evaluation (to render it)."""
+    from .envs import make_run_env
+    from .evaluate import Evaluator
+    from .export import load_any, player_env_config, player_info
+
+    if isinstance(policy, (str, Path)):
+        policy = load_any(policy)
+    elif isinstance(policy, DSACT):
+        policy = policy.policy
+    if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, numbers.Integral) \
+            or n_eval_episodes < 1:
+        raise ConfigError(f"n_eval_episodes must be a positive integer; got {n_eval_episodes!r}")
+    info = player_info(policy)
+    if env is None:
+        rc = player_env_config(info, "this policy")
+        fns = [lambda: make_run_env(rc) for _ in range(n_eval_episodes)]
+    elif isinstance(env, str):
+        fns = [lambda: make_env(env) for _ in range(n_eval_episodes)]
+    else:
+        fns = [lambda: env]
+    evaluator = Evaluator(fns, n_eval_episodes, seed, info["env_id"])
+    try:
+        returns = evaluator.run(policy, on_frame=on_frame)
+    finally:
+        if env is None or isinstance(env, str):
+            evaluator.close()
+    if return_episode_rewards:
+        return [float(r) for r in returns]
+    return float(np.mean(returns)), float(np.std(returns))

@@ -290,12 +290,12 @@ def _train(args) -> int:
         return _resume(args)
     settings = _train_settings(args)
     model = DSACT(settings.pop("env_id", RunConfig.env_id), overwrite=args.overwrite, **settings)
-    trainer = model._get_trainer()  # validates the env and claims the run directory before the banner
+    model.setup()  # validates the env and claims the run directory before the banner
     rc = model.config.run
     if registry.get(rc.algo).on_policy:
         protocol = f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
     else:
-        warm = trainer.warmup_steps_left()
+        warm = model.warmup_steps_left
         why = (f": --warmup {rc.warmup} raised to one minibatch (--batch-size {rc.batch_size})"
                if rc.warmup < rc.batch_size else
                f": --warmup {rc.warmup} rounded up to steps of all {rc.num_envs} envs"
@@ -352,7 +352,7 @@ def _guarded_run(run, close, run_dir) -> int | None:
 
 
 def _resume(args) -> int:
-    from .training import TrainerBase as Trainer
+    from .api import DSACT
 
     extra = sorted(k for k in vars(args) if k not in (
         "command", "no_progress", "no_tensorboard", "resume", "iterations", "overwrite")) + (
@@ -361,16 +361,22 @@ def _resume(args) -> int:
         raise ConfigError(f"--resume takes only --iterations; the run's config.json fixes the rest"
                           f" (got {', '.join('--' + k.replace('_', '-') for k in extra)})")
     t0 = time.perf_counter()
-    trainer = Trainer.resume(args.resume, getattr(args, "iterations", None))
-    print(f"dsact: resuming {args.resume} from {trainer.resumed_from.name} (iteration"
-          f" {trainer.iteration}) to {trainer.config.run.iterations} iterations;"
-          f" loaded in {time.perf_counter() - t0:.2f} s", flush=True)
-    code = _guarded_run(lambda: trainer.run(trainer.config.run.iterations, _report),
-                        trainer.close, args.resume)
+    model = DSACT.resume(args.resume, getattr(args, "iterations", None))
+    total = model.config.run.iterations
+    print(f"dsact: resuming {args.resume} from {model.resumed_from.name} (iteration"
+          f" {model.iteration}) to {total} iterations; loaded in"
+          f" {time.perf_counter() - t0:.2f} s", flush=True)
+    more = total - model.iteration
+    if more == 0:
+        model.close()
+        print(f"dsact: {args.resume} is already at {total} iterations; nothing to train"
+              " (give a larger --iterations to go on)", flush=True)
+        return 0
+    code = _guarded_run(lambda: model.learn(iterations=more, callback=_report), model.close,
+                        args.resume)
     if code is not None:
         return code
-    trainer.plot()
-    last = trainer.history[-1] if trainer.history else {}
+    last = model.history[-1] if model.history else {}
     print(f"dsact: done; final eval return {last.get('eval_return_mean', float('nan')):.2f}", flush=True)
     return 0
 
@@ -380,10 +386,10 @@ def _eval(args) -> int:
 
     import numpy as np
 
+    from .api import evaluate_policy
     from .config import check_seed
     from .envs import make_run_env
-    from .evaluate import Evaluator
-    from .export import load_any, player_info, policy_file
+    from .export import load_any, player_env_config, player_info, policy_file
     from .outputs import check_output_file
 
     if args.episodes < 1:
@@ -400,15 +406,7 @@ def _eval(args) -> int:
     act = load_any(source, args.which)
     info = player_info(act)
     env_id = info["env_id"]
-    if info["env_wrappers"]:
-        raise ConfigError(
-            f"{source} was trained on an env instance with {', '.join(info['env_wrappers'])},"
-            f" which dsact eval cannot rebuild from the id {env_id} (a wrapper's state, such as"
-            " observation statistics, is not saved): evaluate it in Python on the same wrapped"
-            " env (policy.predict)")
-    # the run's env settings (action repeat, frame stack, ...); gymnasium's env plays
-    settings = {k: v for k, v in info["env_settings"].items() if k != "env_backend"}
-    rc = dataclasses.replace(RunConfig(), env_id=env_id, env_backend="gymnasium", **settings)
+    rc = player_env_config(info, source)
     if info["env_settings"].get("env_backend", "gymnasium") != "gymnasium":
         print(f"dsact: note: {source} was trained on {info['env_settings']['env_backend']}'s"
               f" {env_id}; dsact eval plays gymnasium's, whose episodes may differ (CarRacing:"
@@ -417,13 +415,10 @@ def _eval(args) -> int:
     if args.render_video is not None:
         frames = []
         env = make_run_env(rc, render_mode="rgb_array")
-        Evaluator([lambda: env], 1, args.seed, env_id).run(
-            act, on_frame=lambda t: frames.append(env.render()))
+        evaluate_policy(act, env, 1, args.seed, on_frame=lambda t: frames.append(env.render()))
+        env.close()
         written = _write_gif(args.render_video, frames)
-    evaluator = Evaluator([lambda: make_run_env(rc) for _ in range(args.episodes)],
-                          args.episodes, args.seed, env_id)
-    returns = evaluator.run(act)
-    evaluator.close()
+    returns = evaluate_policy(act, None, args.episodes, args.seed, return_episode_rewards=True)
     path = policy_file(source, args.which)
     res = {"run_dir": str(source), "policy": path.name, "env_id": env_id,
            "episodes": args.episodes, "return_mean": float(np.mean(returns)),

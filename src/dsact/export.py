@@ -61,6 +61,26 @@ def player_info(policy: Policy | NumpyPolicy) -> dict:
             "env_wrappers": list(policy.spec.wrappers)}
 
 
+def player_env_config(info: dict, source):
+    """The run settings (:class:`~dsact.config.RunConfig`) that rebuild the env a loaded
+    policy acts in from its :func:`player_info` (its id, action repeat, frame stack, ...;
+    gymnasium's env, whichever backend trained it). A policy trained on an env instance
+    with wrappers is refused: the id alone does not rebuild them, nor their state."""
+    import dataclasses
+
+    from .config import RunConfig
+
+    if info["env_wrappers"]:
+        raise ConfigError(
+            f"{source} was trained on an env instance with {', '.join(info['env_wrappers'])},"
+            f" which cannot be rebuilt from the id {info['env_id']} (a wrapper's state, such as"
+            " observation statistics, is not saved): evaluate it in Python on the same wrapped"
+            " env (dsact.evaluate_policy(policy, env))")
+    settings = {k: v for k, v in info["env_settings"].items() if k != "env_backend"}
+    return dataclasses.replace(RunConfig(), env_id=info["env_id"], env_backend="gymnasium",
+                               **settings)
+
+
 #: The run settings that shape the env a policy acts in (dsact.envs.make_run_env), carried
 #: into exported files so that ``dsact eval`` plays an npz on the env it was trained on.
 ENV_SETTINGS = ("env_backend", "action_repeat", "end_without_reward", "frame_stack", "grayscale")
