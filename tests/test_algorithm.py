@@ -26,6 +26,7 @@ def _batch(seed, terminated=None):
                  jnp.asarray(term, jnp.float32))
 
 
+@pytest.mark.slow
 def test_moving_averages_follow_recurrence_per_critic_from_first_batch():
     algo = _algo(algo="dsac-t")
     state = algo.init(jax.random.PRNGKey(0))
@@ -82,6 +83,7 @@ def test_terminated_does_not_bootstrap_truncated_does():
     assert float(y_q[1]) == pytest.approx(1.0 + 0.99 * 10.0)  # a time-limit cut bootstraps
 
 
+@pytest.mark.slow
 def test_single_critic_uses_it_alone():
     algo = _algo(algo="dsac-t-no-twin")
     state = algo.init(jax.random.PRNGKey(1))
@@ -90,6 +92,7 @@ def test_single_critic_uses_it_alone():
     assert "q_mean_2" not in m and np.isfinite(float(m["q_mean_1"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_phase", [False, True])
 @pytest.mark.parametrize("delay", [2, 3])
 def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
@@ -112,6 +115,7 @@ def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
     assert changes == {name: k for name in changes}
 
 
+@pytest.mark.slow
 def test_multi_step_equals_single_steps():
     # Both run the same compiled loop body, so they agree bit for bit on CPU.
     algo = _algo(algo="dsac-t")
@@ -130,6 +134,7 @@ def test_multi_step_equals_single_steps():
     assert np.isfinite(float(metrics["actor_loss"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sequential", [False, True])
 def test_actor_gradient_uses_the_critics_the_switch_names(sequential):
     # Default (the authors' code): the actor's step sees the critics from before this
@@ -152,6 +157,7 @@ def test_actor_gradient_uses_the_critics_the_switch_names(sequential):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_donating_step_gives_the_same_state_and_consumes_the_input():
     algo = _algo(algo="dsac-t")
     plain, _ = algo.step(algo.init(jax.random.PRNGKey(5)), _batch(1))
@@ -162,6 +168,7 @@ def test_donating_step_gives_the_same_state_and_consumes_the_input():
     assert jax.tree_util.tree_leaves(given)[0].is_deleted()
 
 
+@pytest.mark.slow
 def test_phase_given_step_matches_the_conditional_step():
     algo = _algo(algo="dsac-t")
     s1 = s2 = algo.init(jax.random.PRNGKey(6))

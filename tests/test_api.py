@@ -120,6 +120,7 @@ def test_state_dict_round_trip_continues_exactly(tmp_path, tiny_hparams, algo):
     assert len(progress_rows(tmp_path / "a")) == 4
 
 
+@pytest.mark.slow
 def test_updates_per_iteration_above_one_in_the_trainer(tmp_path, tiny_hparams):
     def run(name, **kw):
         cfg = build_config(env_id="dsact-test/Point-v0", iterations=10, seed=2,

@@ -44,6 +44,7 @@ def test_stop_and_resume_equals_straight_through(tmp_path, straight):
     assert len(list_checkpoints(run)) == 2  # keep_checkpoints=2: 20 and 30
 
 
+@pytest.mark.slow
 def test_kill_during_checkpoint_write_then_resume(tmp_path, straight):
     run = tmp_path / "run"
     args = [sys.executable, "-m", "dsact", "train", "--out", str(tmp_path), "--run-name", "run",
@@ -90,6 +91,7 @@ class _Boom:
         return (os.system, ("touch PWNED_BY_PICKLE",))
 
 
+@pytest.mark.slow
 def test_pickle_payload_does_not_execute(tmp_path, monkeypatch):
     run = tmp_path / "run"
     t = Trainer(build_config(iterations=10, **HP), run)

@@ -54,6 +54,7 @@ def test_bad_input_in_a_subprocess_has_no_traceback():
     assert [line for line in p.stderr.splitlines() if line.startswith("dsact: error:")]
 
 
+@pytest.mark.slow
 def test_train_then_eval_and_render(tmp_path):
     out = tmp_path / "runs"
     p = _run("train", "--env", "Pendulum-v1", "--iterations", "20", "--warmup", "200",
@@ -80,6 +81,7 @@ def test_eval_refuses_a_corrupted_policy(tmp_path):
     assert main(["eval", str(run)]) == 2
 
 
+@pytest.mark.slow
 def test_bench_learner_json(capsys):
     assert main(["bench", "learner", "--obs-dim", "5", "--act-dim", "2", "--seconds", "1",
                  "--json"]) == 0

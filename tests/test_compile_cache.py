@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from conftest import progress_rows
 
 from dsact import compile_cache
@@ -28,6 +30,7 @@ def _entries(folder: Path) -> set[str]:
     return {p.name for p in folder.rglob("*-cache")} if folder.exists() else set()
 
 
+@pytest.mark.slow
 def test_a_second_run_loads_everything_from_the_cache_and_writes_the_same_rows(tmp_path):
     cache = tmp_path / "cache"
     first = _train(tmp_path, "first", **{compile_cache.ENV_VAR: str(cache)})
@@ -40,6 +43,7 @@ def test_a_second_run_loads_everything_from_the_cache_and_writes_the_same_rows(t
     assert progress_rows(second) == progress_rows(first)
 
 
+@pytest.mark.slow
 def test_off_writes_no_cache_and_a_users_jax_cache_dir_is_kept(tmp_path):
     xdg = tmp_path / "xdg"
     _train(tmp_path, "off", XDG_CACHE_HOME=str(xdg), **{compile_cache.ENV_VAR: "off"})
@@ -58,6 +62,7 @@ def test_the_default_folder_is_per_machine_under_the_cache_home(monkeypatch, tmp
     assert compile_cache.default_dir() == tmp_path / "dsact" / "jax" / tag
 
 
+@pytest.mark.slow
 def test_the_benchmark_times_a_cold_and_a_cached_run_per_round():
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "compile_cache.py"
     out = subprocess.run([sys.executable, str(script), "--iterations", "300", "--rounds", "1",
@@ -69,6 +74,7 @@ def test_the_benchmark_times_a_cold_and_a_cached_run_per_round():
     assert res["wall_ratio"] > 0 and res["cpu_ratio"] > 0
 
 
+@pytest.mark.slow
 def test_the_startup_benchmark_times_each_part_against_another_source(tmp_path):
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "startup.py"
     src = Path(__file__).resolve().parents[1] / "src"

@@ -131,6 +131,7 @@ def test_dsacv1_is_eq_clipped_gradient():
     np.testing.assert_allclose(gs, es, rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_gradient_reaches_network_parameters_through_q_and_sigma():
     """The parameter gradient of the surrogate is the paper's closed form chained through
     the networks: grad_theta = sum_i dJ/dQ_i dQ_i/dtheta + dJ/dsigma_i dsigma_i/dtheta, with

@@ -52,6 +52,7 @@ def test_a_narrowed_grid_scores_and_reports_only_the_cells_it_ran(grid, tmp_path
     assert "**1.00**" in next(line for line in table if line.startswith("| paper | 1 |"))
 
 
+@pytest.mark.slow
 def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
     tiny = ("--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2"
             " --no-tensorboard")
@@ -77,6 +78,7 @@ def test_a_tiny_grid_runs_every_cell_and_reports(tmp_path, grid):
     assert sum("**" in line for line in table) == 1  # the best cell is marked
 
 
+@pytest.mark.slow
 def test_critic_losses_and_init_log_alphas_narrow_the_sweep(tmp_path):
     tiny = "--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2 --no-tensorboard"
     subprocess.run([sys.executable, str(SCRIPT), "--tasks", "Pendulum-v1", "--seeds", "1",

@@ -1,5 +1,6 @@
-"""Every Python block in the README and the docs runs as printed (in a fresh process, in an
-empty folder, with nothing defined beforehand)."""
+"""Every Python block in the README and the docs runs as printed: in a fresh process, with
+nothing defined beforehand, in a folder that has what a checkout has (`policies/`) and
+nothing else."""
 
 import re
 import subprocess
@@ -23,8 +24,10 @@ def test_the_readme_has_a_python_block():
     assert list(_blocks())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("code", list(_blocks()))
 def test_a_python_block_runs_as_printed(code, tmp_path):
+    (tmp_path / "policies").symlink_to(ROOT / "policies")
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                        timeout=600, env={"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
                                          "MPLBACKEND": "Agg", "HOME": str(tmp_path)})

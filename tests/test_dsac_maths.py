@@ -59,6 +59,7 @@ def _logp_reference(actor, obs, key, **policy_kw):
     return np.sum(gauss - np.log(1 - np.tanh(u) ** 2 + 1e-30), axis=-1)  # half-range 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("log_std,direction", [(0.5, -1), (-4.0, +1)])
 def test_temperature_step_is_the_closed_form(log_std, direction):
     """J(alpha) = E[-alpha (log pi + H_bar)] with H_bar = -dim(A), stepped on log alpha:
@@ -81,6 +82,7 @@ def test_temperature_step_is_the_closed_form(log_std, direction):
     assert float(m["entropy"]) == pytest.approx(-float(np.mean(logp)), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_actor_objective_and_its_gradient_are_the_papers():
     """J_pi = E[alpha log pi(a|s) - min_i Q_i(s, a)], a ~ pi reparameterised; its value is
     the logged actor_loss and the actor's first Adam step has the sign of -grad J_pi."""
@@ -149,6 +151,7 @@ def test_the_entropy_term_of_the_targets_uses_alpha():
     np.testing.assert_allclose(np.asarray(y_z), np.asarray(y_q))  # zero noise: Z = Q
 
 
+@pytest.mark.slow
 def test_polyak_targets_follow_the_updated_networks_only_on_actor_steps():
     algo = _algo(algo="dsac-t", critic_lr=1e-2, actor_lr=1e-2)
     state = algo.init(jax.random.PRNGKey(6))
@@ -166,6 +169,7 @@ def test_polyak_targets_follow_the_updated_networks_only_on_actor_steps():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("use_phase", [False, True])
 def test_the_actor_steps_on_updates_0_2_4(use_phase):
     algo = _algo(algo="dsac-t", policy_delay=2)

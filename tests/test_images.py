@@ -38,6 +38,7 @@ def _pixels(n, seed=0):
 
 # --- the encoder -------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_encoder_takes_96x96x3_to_a_256_embedding_whose_field_is_the_whole_image():
     conv = nets.init_conv(jax.random.PRNGKey(0), 3, PAPER_CHANNELS)
     assert [l["w"].shape for l in conv] == [(4, 4, 3, 8), (3, 3, 8, 16), (3, 3, 16, 32),
@@ -77,6 +78,7 @@ def test_uint8_pixels_are_scaled_inside_and_numpy_host_encoder_agrees():
     np.testing.assert_allclose(host, from_uint8, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_the_two_encoder_formulations_agree_in_value_and_gradient():
     conv = nets.init_conv(jax.random.PRNGKey(4), 3, PAPER_CHANNELS)
     px = jnp.asarray(_pixels(4, seed=4))
@@ -102,6 +104,7 @@ def _image_batch(n=8):
                  jnp.zeros(n, jnp.float32))
 
 
+@pytest.mark.slow
 def test_the_critic_gradient_trains_the_critic_encoders_and_only_those():
     algo = _image_algo()
     state = algo.init(jax.random.PRNGKey(0))
@@ -127,6 +130,7 @@ def test_the_critic_gradient_trains_the_critic_encoders_and_only_those():
     assert all(changed)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["dsac-t", "sac", "td3"])
 def test_shared_encoder_is_critic_ones_and_the_actor_gradient_does_not_train_it(name):
     algo = _image_algo(name, encoder="shared")
@@ -403,6 +407,7 @@ def test_frames_are_stacked_oldest_first_and_gray_is_the_luminance():
         StackFrames(make_env("Pendulum-v1"), 2)
 
 
+@pytest.mark.slow
 def test_pixel_training_on_stacked_gray_frames(tmp_path):
     cfg = build_config(algo="dsac-t", iterations=12, frame_stack=2, grayscale=True,
                        action_repeat=2, end_without_reward=3, **{**PIXEL_HP, "checkpoint_every": 0})
@@ -475,6 +480,7 @@ PIXEL_HP = dict(env_id="dsact-test/PixelPointTerminating-v0", hidden_sizes=(16,)
                 tensorboard=False, seed=2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dsac-t", "td3"])
 def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, capsys):
     straight = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "a")

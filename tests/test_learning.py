@@ -41,6 +41,7 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,extra", CASES, ids=[n + ("-device-k2" if e else "") for n, e in CASES])
 def test_each_algorithm_learns_the_point_task(tmp_path, name, extra):
     spec = registry.get(name)

@@ -39,6 +39,7 @@ def test_log_prob_matches_change_of_variables_and_integrates_to_one(mean, log_st
     assert integral == pytest.approx(1.0, abs=2e-3)
 
 
+@pytest.mark.slow
 def test_log_prob_is_finite_at_the_bounds():
     u = jnp.array([[-30.0], [-15.0], [0.0], [15.0], [30.0]], jnp.float32)
     logp = nets.tanh_gaussian_log_prob(u, jnp.zeros((5, 1)), jnp.zeros((5, 1)), jnp.ones(1))
@@ -48,6 +49,7 @@ def test_log_prob_is_finite_at_the_bounds():
     assert np.all(np.isfinite(np.asarray(g)))
 
 
+@pytest.mark.slow
 def test_sampled_actions_respect_asymmetric_bounds():
     low, high = np.array([-3.0, 0.0, 10.0], np.float32), np.array([1.0, 0.5, 12.0], np.float32)
     bounds = ((high + low) / 2, (high - low) / 2)
@@ -93,6 +95,7 @@ def test_initialisation_is_torchs_uniform():
         assert w.std() == pytest.approx(bound / np.sqrt(3.0), rel=0.05)  # U(-bound, bound)
 
 
+@pytest.mark.slow
 def test_gelu_and_its_closed_form_derivative_match_float64_references():
     """The exact GELU x Phi(x) (torch's erf form) and the derivative its custom JVP supplies,
     Phi(x) + x phi(x), against scipy in float64 and against autodiff of jax.nn.gelu's erfc

@@ -11,6 +11,7 @@ from conftest import benchmark_script
 MODULE, SCRIPT = benchmark_script("pipeline")
 
 
+@pytest.mark.slow
 def test_rounds_give_medians_and_the_fraction_with_its_range():
     res = MODULE.measure("Pendulum-v1", "paper", "dsac-t", seconds=1.0, rounds=3)
     assert res["rounds"] == 3 and res["seconds_per_part_per_round"] == pytest.approx(1 / 3, abs=1e-3)

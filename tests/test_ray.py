@@ -36,6 +36,7 @@ def _train(run, iterations=30, callback=None, **kw):
     return t, progress_rows(run / "progress.csv")
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_one_ray_sampler_reproduces_the_local_run_and_two_run_alike(tmp_path, local_ray):
     _, local = _train(tmp_path / "local", num_envs=2)
@@ -51,6 +52,7 @@ def test_one_ray_sampler_reproduces_the_local_run_and_two_run_alike(tmp_path, lo
     assert t.sampler.env is None  # DSACT.get_env(): the envs live in the Ray actors
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_a_killed_sampler_is_replaced_and_the_run_goes_on(tmp_path, local_ray, capsys):
     pids = []
@@ -76,6 +78,7 @@ def test_a_killed_sampler_is_replaced_and_the_run_goes_on(tmp_path, local_ray, c
     assert "Ray sampler 1 died" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_a_sampler_error_reaches_the_driver_as_itself(tmp_path, local_ray):
     """NaN parameters make the samplers' actions non-finite; the trainer reports divergence."""
@@ -92,6 +95,7 @@ def test_a_sampler_error_reaches_the_driver_as_itself(tmp_path, local_ray):
         trainer.close()
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
     kw = dict(sampler="ray", num_envs=2, num_samplers=2, checkpoint_every=10)
@@ -132,6 +136,7 @@ def test_the_ray_sampler_and_evaluator_refuse_an_env_instance(tmp_path, where):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_the_ray_evaluator_logs_the_local_runs_rows(tmp_path, local_ray):
     """Training does not wait for the evaluation, and nothing else changes: every figure of
@@ -155,6 +160,7 @@ def test_the_ray_evaluator_logs_the_local_runs_rows(tmp_path, local_ray):
     np.testing.assert_array_equal(a(obs), b(obs))
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_a_killed_evaluator_is_replaced_and_its_evaluations_sent_again(tmp_path, local_ray, capsys):
     def kill_it(info):
@@ -173,6 +179,7 @@ def test_a_killed_evaluator_is_replaced_and_its_evaluations_sent_again(tmp_path,
     assert "the Ray evaluator died" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_an_env_the_samplers_cannot_make_is_a_clear_error(tmp_path, local_ray):
     """dsact-test/Point-v0 is registered by conftest in this process only, as a user's script

@@ -10,6 +10,7 @@ import pytest
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ray_evaluator.py"
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_the_benchmark_times_a_local_and_a_ray_evaluator_run():
     pytest.importorskip("ray")

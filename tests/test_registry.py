@@ -163,6 +163,7 @@ class _OnlyProtocol:
         return getattr(self._algo, name)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,extra", [
     ("dsac-t", dict(bias_every=10, updates_per_iteration=2)),
     ("td3", dict(host_acting=False)),

@@ -19,6 +19,7 @@ def study():
     return MODULE
 
 
+@pytest.mark.slow
 def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):
     tiny = ("--hidden-sizes 16 16 --warmup 100 --batch-size 16 --eval-episodes 2"
             " --no-tensorboard")

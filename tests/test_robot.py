@@ -212,6 +212,7 @@ def test_the_env_is_registered_and_imports_without_jax():
     assert out.stdout.strip() == "(13,) (2,)"
 
 
+@pytest.mark.slow
 def test_the_classical_controller_and_robot_eval(tmp_path, capsys):
     from dsact.experiments.robot import PurePursuit, evaluate
     res = evaluate(PurePursuit(), 20)
@@ -269,6 +270,7 @@ def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["cycles"] == 10
 
 
+@pytest.mark.slow
 def test_the_shipped_policy_keeps_its_measured_success_rate():
     """policies/MobileRobot-v0_dsac-t.msgpack (DSAC-T, seed 1, paper protocol,
     the checkpoint at 200,000 iterations) succeeded in all of the first 20 scenarios with no

@@ -85,6 +85,7 @@ def test_lock_is_released_when_the_process_is_killed(tmp_path):
 
 # --- 2. an existing run directory is never overwritten silently ---------------------------------
 
+@pytest.mark.slow
 def test_training_into_a_finished_run_is_refused_and_changes_nothing(tmp_path):
     args = ["train", "--out", str(tmp_path), "--run-name", "r", "--checkpoint-every", "10", *TINY]
     assert _cli(*args, "--iterations", "30").returncode == 0
@@ -96,6 +97,7 @@ def test_training_into_a_finished_run_is_refused_and_changes_nothing(tmp_path):
     assert _snapshot(tmp_path / "r") == before
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_the_old_run_entirely(tmp_path):
     args = ["train", "--out", str(tmp_path), "--run-name", "r", "--checkpoint-every", "10", *TINY]
     assert _cli(*args, "--iterations", "30").returncode == 0
@@ -139,6 +141,7 @@ def test_default_run_names_are_unique(tmp_path):
 
 # --- 4. resume to a smaller total ---------------------------------------------------------------
 
+@pytest.mark.slow
 def test_resume_to_fewer_iterations_than_done_is_refused(tmp_path):
     args = ["train", "--out", str(tmp_path), "--run-name", "r", "--checkpoint-every", "10", *TINY]
     assert _cli(*args, "--iterations", "20").returncode == 0
@@ -184,6 +187,7 @@ def test_logged_nll_carries_epsilon_and_sigma_min_is_logged(tmp_path, tiny_hpara
 
 # --- 6. continuing after load() ------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_continue_after_load_at_an_odd_iteration_keeps_counters_and_phase(tmp_path, tiny_hparams):
     hp = dict(tiny_hparams, eval_every=4)
     straight = DSACT("Pendulum-v1", out=str(tmp_path), **hp)
@@ -222,6 +226,7 @@ def test_random_warmup_after_load_on_request(tmp_path, tiny_hparams):
 
 # --- 7. divergence is reported as divergence -----------------------------------------------------
 
+@pytest.mark.slow
 def test_divergence_from_huge_rates_is_exit_1_and_names_a_good_checkpoint(tmp_path):
     p = _cli("train", "--env", "Pendulum-v1", "--out", str(tmp_path), "--run-name", "d",
              "--iterations", "300", "--reward-scale", "1e6", "--critic-lr", "100",
@@ -330,6 +335,7 @@ def test_evaluation_of_an_endless_env_stops_at_the_limit(tmp_path, tiny_hparams,
 
 # --- 12. what a user sees ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_version_and_preset_aware_help():
     from dsact import __version__
     p = _cli("--version")
@@ -343,6 +349,7 @@ def test_version_and_preset_aware_help():
 
 # --- 13. progress output in a log --------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_progress_in_a_redirected_log_has_no_carriage_returns(tmp_path):
     args = [a for a in TINY if a != "--no-progress"]
     p = _cli("train", "--out", str(tmp_path), "--run-name", "r", "--iterations", "20", *args)
@@ -423,6 +430,7 @@ def test_progress_csv_uses_lf_and_files_follow_the_umask(tmp_path, tiny_hparams)
         assert stat.S_IMODE((run / name).stat().st_mode) == 0o640, name
 
 
+@pytest.mark.slow
 def test_sigterm_during_training_checkpoints_exits_130_and_resumes(tmp_path):
     args = ["train", "--out", str(tmp_path), "--run-name", "t", "--iterations", "100000",
             "--checkpoint-every", "0", *TINY]

@@ -174,6 +174,7 @@ def sweep(tmp_path_factory):
     return out, runs, counts
 
 
+@pytest.mark.slow
 def test_sweep_completes_then_a_rerun_does_no_work(sweep):
     out, runs, counts = sweep
     assert counts == {"skipped": 0, "resumed": 0, "started": 4, "failed": 0, "stopped": 0}
@@ -184,6 +185,7 @@ def test_sweep_completes_then_a_rerun_does_no_work(sweep):
     assert mtimes == {r.name: os.path.getmtime(out / "runs" / r.name / "progress.csv") for r in runs}
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_completes_only_the_missing_runs(tmp_path):
     runs = _plan(seeds=[1, 2])
     out = tmp_path / "sweep"
@@ -213,6 +215,7 @@ def test_a_killed_sweep_completes_only_the_missing_runs(tmp_path):
         assert [int(x["iteration"]) for x in rows] == [10, 20]
 
 
+@pytest.mark.slow
 def test_a_signal_stops_the_sweep_and_no_further_run_starts(tmp_path):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "dsact", "suite", "run", "benchmark", "--tasks",

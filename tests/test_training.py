@@ -55,6 +55,7 @@ def test_reward_scale_applies_to_storage_not_to_logged_returns():
     assert s2.pop_episode_returns()[0] == pytest.approx(float(a["reward"].sum()), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_progress(tmp_path, tiny_hparams):
     rows = []
     for i in range(2):

@@ -94,6 +94,7 @@ def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
                                    "eval_return_std": 12.0}]
 
 
+@pytest.mark.slow
 def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     cmd = [sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--minutes", "0.3",
            "--eval-every-steps", "100", "--seeds", "1", "--runs", "dsact-sample-efficient",
