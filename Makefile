@@ -31,8 +31,8 @@ test-fast: setup
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 
-# Mutation testing (long: see docs/testing.md); exits 1 if a mutant of the DSAC family's
-# update survives.
+# Mutation testing (long: see docs/testing.md); exits 1 if any mutant survives that is not
+# listed as equivalent. The maths and the plumbing; `--module NAME` runs one module's.
 mutants: setup
 	$(PY) tools/mutants.py --json mutants.json
 

@@ -1,19 +1,22 @@
-"""Mutation testing of the maths: do the tests fail when a formula is wrong?
+"""Mutation testing: do the tests fail when a formula, or the plumbing around it, is wrong?
 
     python tools/mutants.py [--module NAME ...] [--only ID ...] [--list] [--json FILE]
     make mutants
 
-Each mutant below is one named, plausible mistake in the maths modules (a sign flip, a
-swapped min/max, a dropped term, an off-by-one in the policy delay, y_q and y_z swapped, a
-wrong discount, ...), written as an exact piece of source and its replacement. For each
+Each mutant below is one named, plausible mistake (in the maths: a sign flip, a swapped
+min/max, a dropped term, an off-by-one in the policy delay, y_q and y_z swapped, a wrong
+discount; in the plumbing: an episode return that carries over, a truncation stored as a
+termination, a checkpoint rotation that keeps the oldest files, a tampered file that loads, a
+user's file removed by --overwrite, ...), written as an exact piece of source and its
+replacement. For each
 mutant the tool copies ``src/dsact`` into a scratch directory, applies the one change, and
 runs that module's tests (``TESTS``) against the copy (``PYTHONPATH`` puts it ahead of the
 installed package; checked before the first mutant). A mutant is **killed** when the tests
 fail (or time out), **survives** when they pass. The unmutated tree must pass first.
 
 Prints one line per mutant and a table per module (generated / killed / survived), and exits
-1 if any mutant of the DSAC family's update survives. Equivalent mutants (changes that cannot
-alter behaviour) are not listed; ``EXPLAINED`` documents the ones we keep for the record.
+1 if any mutant survives that ``EXPLAINED`` does not list as equivalent (a change that cannot
+alter behaviour).
 """
 
 from __future__ import annotations
@@ -56,6 +59,21 @@ NETS = "networks.py"
 REPLAY = "replay.py"
 METRICS = "experiments/metrics.py"
 EVAL = "evaluate.py"
+SAMPLING = "sampling.py"
+ENVS = "envs/__init__.py"
+SERIAL = "serialization.py"
+CKPT = "checkpoint.py"
+EVALLOG = "training/evaluation.py"
+BASETRAIN = "training/base.py"
+COMPONENTS = "training/components.py"
+RUNDIR = "rundir.py"
+OUTPUTS = "outputs.py"
+RUNTIME = "runtime.py"
+EXPORT = "export.py"
+ROBOT = "envs/robot.py"
+
+_RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
+                "        return {k: v[idx] for k, v in self._data.items()}")
 
 MUTANTS = [
     # --- the DSAC family's update: targets ---------------------------------------------------
@@ -281,13 +299,13 @@ MUTANTS = [
       "return 2.0 * (_LOG_2 - u - jax.nn.softplus(2.0 * u))", "log(1 - tanh^2) wrong"),
     M("nets-init-bound", NETS, "bound = 1.0 / math.sqrt(n_in)", "bound = 1.0 / n_in",
       "initialisation not torch's"),
-    M("nets-np-gelu", NETS, "return 0.5 * x * (1.0 + erf(x * np.float32(1.0 / math.sqrt(2.0))))",
-      "return 0.5 * x * (1.0 + erf(x * np.float32(1.0 / math.sqrt(3.0))))", "numpy GELU wrong"),
+    M("nets-np-gelu", NETS, "return 0.5 * x * (1.0 + _np_erf(x * np.float32(1.0 / math.sqrt(2.0))))",
+      "return 0.5 * x * (1.0 + _np_erf(x * np.float32(1.0 / math.sqrt(3.0))))", "numpy GELU wrong"),
     # --- replay ------------------------------------------------------------------------------------
-    M("replay-sample-unfilled", REPLAY, "idx = rng.integers(0, self.size, size=batch_size)",
-      "idx = rng.integers(0, self.size + 1, size=batch_size)", "samples an unfilled slot"),
-    M("replay-never-newest", REPLAY, "idx = rng.integers(0, self.size, size=batch_size)",
-      "idx = rng.integers(0, max(1, self.size - 1), size=batch_size)", "never samples the newest slot"),
+    M("replay-sample-unfilled", REPLAY, _RING_SAMPLE, _RING_SAMPLE.replace("self.size,", "self.size + 1,"),
+      "samples an unfilled slot"),
+    M("replay-never-newest", REPLAY, _RING_SAMPLE,
+      _RING_SAMPLE.replace("self.size,", "max(1, self.size - 1),"), "never samples the newest slot"),
     M("replay-wrap-off-by-one", REPLAY, "idx = (self.pos + np.arange(n)) % self.capacity",
       "idx = (self.pos + np.arange(n)) % max(1, self.capacity - 1)", "ring wraps one slot early"),
     M("replay-pos", REPLAY, "self.pos = int((self.pos + n) % self.capacity)",
@@ -320,6 +338,119 @@ MUTANTS = [
       "out[t] = acc", "soft value keeps the k = 0 entropy term"),
     M("eval-bias-first", EVAL, "diffs.append(np.asarray(q, np.float64)[:first] - true[:first])",
       "diffs.append(np.asarray(q, np.float64) - true)", "bias over all states, not the first 200"),
+    # === the plumbing ==============================================================================
+    # --- sampling: episode returns, counters, terminated vs truncated --------------------------------
+    M("sampling-return-carries-over", SAMPLING, "                self._ep_return[i] = 0.0",
+      "                pass", "a finished episode's return carries into the next one"),
+    M("sampling-return-scaled", SAMPLING, "self._ep_return += reward",
+      "self._ep_return += reward * self.reward_scale", "logged training returns are scaled"),
+    M("sampling-truncated-terminates", SAMPLING,
+      'out["terminated"].append(np.asarray(terminated, np.float32))',
+      'out["terminated"].append(np.asarray(done, np.float32))', "a time-limit cut stored as a termination"),
+    M("sampling-next-is-reset", SAMPLING, 'stored_next[i] = info["final_obs"][i]', "pass",
+      "the reset observation stored as the episode's last next_obs"),
+    M("sampling-env-steps", SAMPLING, "self.env_steps += self.num_envs", "self.env_steps += 1",
+      "env steps counted per step of all envs, not per env"),
+    M("sampling-restart-keeps-return", SAMPLING, "        self._ep_return[:] = 0.0", "        pass",
+      "a restart keeps the interrupted episodes' partial returns"),
+    M("sampling-reward-unscaled", SAMPLING,
+      'out["reward"].append((reward * self.reward_scale).astype(np.float32))',
+      'out["reward"].append(reward.astype(np.float32))', "the reward scale is not applied"),
+    M("sampling-checkpoint-drops-returns", SAMPLING, '"finished_returns": list(self._finished)}',
+      '"finished_returns": []}', "a checkpoint loses the finished, unlogged returns"),
+    # --- env wrappers -----------------------------------------------------------------------------
+    M("envs-repeat-no-early-stop", ENVS, "            if terminated or truncated:\n                break",
+      "            if False:\n                break", "action repeat steps past the episode's end"),
+    M("envs-repeat-last-reward", ENVS, "total += float(reward)", "total = float(reward)",
+      "action repeat returns the last frame's reward only"),
+    M("envs-early-end-no-reset", ENVS, "        self._since = 0\n        return self.env.reset(**kwargs)",
+      "        return self.env.reset(**kwargs)", "the no-reward count survives a reset"),
+    M("envs-early-end-zero-reward", ENVS, "self._since = 0 if reward > 0 else self._since + 1",
+      "self._since = 0 if reward >= 0 else self._since + 1", "a zero reward restarts the count"),
+    M("envs-stack-newest-first", ENVS, "self._stack = self._stack[1:] + [self._image(obs)]",
+      "self._stack = [self._image(obs)] + self._stack[:-1]", "frames stacked newest first"),
+    M("envs-bounds-not-clipped", ENVS, "lambda a: np.clip(a, lo, hi), box)", "lambda a: a, box)",
+      "actions outside the declared bounds reach the wrapped env"),
+    M("envs-eval-stats-updating", ENVS, "ev.update_running_mean = False",
+      "ev.update_running_mean = True", "evaluation updates the observation statistics"),
+    M("envs-eval-stats-own", ENVS, "ev.obs_rms = train.obs_rms  # shared, and updated by the training env only",
+      "pass", "evaluation normalises with statistics of its own"),
+    # --- the frame-once replay buffer at its boundaries ---------------------------------------------
+    M("frames-boundary-linked", REPLAY, "apart[:-s] = ~np.all((next_obs[:-s] == obs[s:]).reshape(n - s, -1), axis=1)",
+      "apart[:-s] = False", "an episode end's next frame taken from the reset that follows"),
+    M("frames-tail-kept", REPLAY, "            self._release(self._tail[linked])", "            pass",
+      "the newest step's pooled frame kept when the next chunk links it"),
+    M("frames-stride", REPLAY, "succ = np.where(apart, 0, (idx + self.stride) % self.capacity)",
+      "succ = np.where(apart, 0, (idx + 1) % self.capacity)", "next frame of another env (stride 1)"),
+    M("frames-checkpoint-tail", REPLAY, 'self._tail = np.asarray(state["frames/tail"], np.int64)',
+      'self._tail = np.zeros(0, np.int64)', "a resumed buffer forgets its newest step"),
+    # --- files: the two formats' integrity checks, atomic writes --------------------------------------
+    M("serial-v2-checksum", SERIAL, "    if f.read(32) != digest.digest():", "    if False:",
+      "a tampered file of the current format loads"),
+    M("serial-v1-checksum", SERIAL,
+      'if not isinstance(payload, bytes) or hashlib.sha256(payload).hexdigest() != outer.get("sha256"):',
+      "if not isinstance(payload, bytes):", "a tampered file of the older format loads"),
+    M("serial-v2-length", SERIAL, "    if size != expected:", "    if size < expected:",
+      "trailing bytes after a file are accepted"),
+    M("serial-atomic-leaves-temp", SERIAL, "        try:\n            os.unlink(tmp)",
+      "        try:\n            pass", "a failed atomic write leaves its temporary file"),
+    M("serial-dtype-allowed", SERIAL, "            if dtype not in _ALLOWED_DTYPES:\n                raise FileFormatError(f\"{path}: array {name!r} has disallowed dtype {dtype!r}\")\n            shape = tuple(int(s) for s in shape)",
+      "            shape = tuple(int(s) for s in shape)", "an object dtype in a file is accepted"),
+    # --- checkpoints and the best policy across a resume ----------------------------------------------
+    M("ckpt-rotation-keeps-oldest", CKPT, "for old in list_checkpoints(trainer.run_dir)[:-keep]:",
+      "for old in list_checkpoints(trainer.run_dir)[keep:]:", "rotation deletes the newest, keeps the oldest"),
+    M("best-not-restored", EVALLOG,
+      '        self.best_return = -np.inf if meta["best_return"] is None else float(meta["best_return"])',
+      "        self.best_return = -np.inf", "a resumed run overwrites policy_best with a worse policy"),
+    M("best-always-saved", EVALLOG, 'if row["eval_return_mean"] > self.best_return:', "if True:",
+      "every evaluation replaces policy_best"),
+    M("eval-train-return-max", EVALLOG,
+      'tail = {"train_return_mean": float(np.mean(train_returns)) if train_returns else math.nan,',
+      'tail = {"train_return_mean": float(np.max(train_returns)) if train_returns else math.nan,',
+      "the logged training return is the best episode's"),
+    M("eval-history-not-restored", EVALLOG, '        self.history = list(meta["history"])',
+      "        self.history = []", "a resumed run's progress.csv loses the rows before the checkpoint"),
+    M("base-pending-kept", BASETRAIN, "            self._pending = []\n", "",
+      "the logged training metrics average over the whole run"),
+    M("warmup-below-batch", COMPONENTS,
+      "need = (max(rc.warmup, rc.batch_size) if random_warmup else rc.batch_size) - held",
+      "need = (rc.warmup if random_warmup else rc.batch_size) - held",
+      "a warm-up smaller than one minibatch"),
+    # --- run directories, outputs -------------------------------------------------------------------
+    M("rundir-foreign-files", RUNDIR, "foreign = [name for name in existing if name not in RUN_ENTRIES]",
+      "foreign = []", "--overwrite removes a user's files in a run folder"),
+    M("rundir-no-marker", RUNDIR, "if existing and RUN_MARKER not in existing:", "if False:",
+      "a folder of a user's files is taken for a run"),
+    M("rundir-no-lock", RUNDIR, "fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "pass",
+      "two runs share one directory"),
+    M("outputs-input-overwritten", OUTPUTS, "        if same_file(path, src):", "        if False:",
+      "an export may replace its own input"),
+    M("outputs-suffix", OUTPUTS, "    if suffixes and path.suffix.lower() not in suffixes:", "    if False:",
+      "an output's extension may contradict its format"),
+    # --- the deployment runtime and export ------------------------------------------------------------
+    M("runtime-nan-accepted", RUNTIME, "        if not np.isfinite(x).all():\n            raise ObservationError(non_finite_message(x))\n",
+      "", "the numpy runtime acts on NaN observations"),
+    M("runtime-half-range", RUNTIME, "self.center, self.half = (high + low) / 2, (high - low) / 2",
+      "self.center, self.half = (high + low) / 2, (high - low)", "actions scaled to twice the range"),
+    M("runtime-gelu-scale", RUNTIME, "return 0.5 * x * (1.0 + erf(x * (1.0 / math.sqrt(2.0))))",
+      "return 0.5 * x * (1.0 + erf(x))", "GELU without the 1/sqrt(2)"),
+    M("runtime-log-std-half", RUNTIME, "a = self.center + self.half * np.tanh(out[:, :self.act_dim])",
+      "a = self.center + self.half * np.tanh(out[:, -self.act_dim:])", "acts on the log-std half"),
+    M("export-extra-not-folded", EXPORT, "layers[0] = (w[:d], (b + extra @ w[d:]).astype(np.float32))",
+      "layers[0] = (w[:d], b.astype(np.float32))", "RAC-SAC's acting beta dropped at export"),
+    M("export-onnx-gelu-half", EXPORT, 'const(f"half{i}", np.float32(0.5))', 'const(f"half{i}", np.float32(1.0))',
+      "ONNX GELU without its 1/2"),
+    # --- the robot: reward and collision terms --------------------------------------------------------
+    M("robot-speed-not-along", ROBOT, "v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress",
+      "v_along = self.state[3]", "the speed cost on |v|: circling counts as progress"),
+    M("robot-collision-touch", ROBOT, "collided = gap < 0.0", "collided = gap < -0.05",
+      "overlap of 5 cm is no collision"),
+    M("robot-corridor-no-penalty", ROBOT, "            reward -= wts.corridor_penalty", "            pass",
+      "leaving the corridor costs nothing"),
+    M("robot-proximity-now", ROBOT, "ahead = self.predicted_gap(wts.horizon)", "ahead = self.predicted_gap(0.0)",
+      "the proximity cost does not look ahead"),
+    M("robot-success-after-collision", ROBOT, "success=done_path and not collided and not left)",
+      "success=done_path)", "a drive that collided at the end counts as a success"),
 ]
 
 #: Survivors that cannot change behaviour, with the reason. Left out of the catalogue as
@@ -345,9 +476,26 @@ TESTS = {
     METRICS: ["tests/test_metrics.py", "tests/test_suite.py", "-k",
               "final or bias or confidence or soft or metric or iqm or bootstrap or cost or aligned"],
     EVAL: ["tests/test_metrics.py", "tests/test_suite.py", "-k", "bias or soft"],
+    # the plumbing: the behaviour tests of each part (pytest -k matches file names too)
+    SAMPLING: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
+               "-k", "not kill and not pickle"],
+    ENVS: ["tests/test_images.py", "tests/test_runs.py", "tests/test_user_files.py",
+           "tests/test_plumbing.py", "-k", "repeat or early or stack or gray or unbounded or bounds"
+           " or normalize or wrapper or plumbing"],
+    SERIAL: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
+    CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
+    EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
+              "-k", "not kill and not pickle"],
+    BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py"],
+    COMPONENTS: ["tests/test_user_files.py", "tests/test_plumbing.py", "-k",
+                 "warm or budget or banner or plumbing"],
+    RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",
+             "overwrite or refused or lock or folder or locked or user_files"],
+    OUTPUTS: ["tests/test_user_files.py", "-k", "export or output or video or unwritable"],
+    RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "-k", "export or nan or numpy"],
+    EXPORT: ["tests/test_export.py"],
+    ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
 }
-#: Modules whose every mutant must be killed (the DSAC family's update).
-MUST_KILL = {DSAC, BASE}
 
 
 def run_tests(pythonpath: Path, tests: list[str], timeout: float) -> tuple[str, float]:
@@ -453,7 +601,7 @@ def main() -> int:
               + (f" -- equivalent: {EXPLAINED[r['id']]}" if r["id"] in EXPLAINED else ""))
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
-    bad = [r for r in survivors if r["module"] in MUST_KILL and r["id"] not in EXPLAINED]
+    bad = [r for r in survivors if r["id"] not in EXPLAINED]
     return 1 if bad else 0
 
 
