@@ -1,0 +1,85 @@
+"""``dsact eval``: play a saved policy on its env (and render a GIF)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..config import ConfigError
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("eval", help="evaluate a saved policy on its env")
+    e.add_argument("run_dir", type=Path, metavar="POLICY",
+                   help="run directory, policy_*.msgpack or exported .npz")
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--which", choices=("final", "best"), default="final")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--render-video", type=Path, default=None, metavar="FILE",
+                   help="write the first episode as an animated GIF (FILE must end in .gif)")
+    e.add_argument("--json", action="store_true")
+
+
+def run(args) -> int:
+    import json
+
+    import numpy as np
+
+    from ..api import evaluate_policy
+    from ..config import check_seed
+    from ..envs import make_run_env
+    from ..export import load_any, player_env_config, player_info, policy_file
+    from ..outputs import check_output_file
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
+    check_seed(args.seed, "--seed")
+    if args.render_video is not None:
+        check_output_file(args.render_video, "--render-video", (".gif",))
+    source = args.run_dir
+    if not source.exists():
+        raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
+                          " an exported .npz")
+    if source.is_dir() and not (source / "config.json").is_file():
+        raise ConfigError(f"{source} is not a run directory (it has no config.json)")
+    act = load_any(source, args.which)
+    info = player_info(act)
+    env_id = info["env_id"]
+    rc = player_env_config(info, source)
+    if info["env_settings"].get("env_backend", "gymnasium") != "gymnasium":
+        print(f"dsact: note: {source} was trained on {info['env_settings']['env_backend']}'s"
+              f" {env_id}; dsact eval plays gymnasium's, whose episodes may differ (CarRacing:"
+              " other tracks)", file=sys.stderr, flush=True)
+    written = 0
+    if args.render_video is not None:
+        frames = []
+        env = make_run_env(rc, render_mode="rgb_array")
+        evaluate_policy(act, env, 1, args.seed, on_frame=lambda t: frames.append(env.render()))
+        env.close()
+        written = _write_gif(args.render_video, frames)
+    returns = evaluate_policy(act, None, args.episodes, args.seed, return_episode_rewards=True)
+    path = policy_file(source, args.which)
+    res = {"run_dir": str(source), "policy": path.name, "env_id": env_id,
+           "episodes": args.episodes, "return_mean": float(np.mean(returns)),
+           "return_std": float(np.std(returns)), "returns": [float(r) for r in returns]}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{env_id}: {args.episodes} episodes, return {res['return_mean']:.2f} +-"
+              f" {res['return_std']:.2f} ({path})")
+        if written:
+            print(f"video: {args.render_video} ({written} frames)")
+    return 0
+
+
+def _write_gif(path: Path, frames) -> int:
+    """Write every second frame (25 fps) as an animated GIF; returns the frames the file
+    holds (read back: the GIF writer merges identical consecutive frames)."""
+    from PIL import Image
+
+    if not frames:
+        raise ConfigError("the env rendered no frames")
+    images = [Image.fromarray(f) for f in frames[::2]]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=40, loop=0)
+    with Image.open(path) as gif:
+        return gif.n_frames

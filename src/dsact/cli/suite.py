@@ -1,0 +1,92 @@
+"""``dsact suite``: the paper's experiments: the task table, sweeps, reports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..config import ConfigError
+from .common import Parser, UsageError
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("suite", help="the paper's experiments: tasks, sweeps, reports")
+    ssub = s.add_subparsers(dest="suite", parser_class=Parser, required=True)
+    st = ssub.add_parser("tasks", help="list the task registry")
+    st.add_argument("--json", action="store_true")
+    sr = ssub.add_parser("run", help="run (or continue) an experiment's sweep")
+    sr.add_argument("experiment", help="benchmark, bias, ablation-stability,"
+                    " ablation-reward-scale or cost")
+    sr.add_argument("--tasks", nargs="+", default=None, help="task names (default: the experiment's)")
+    sr.add_argument("--algos", nargs="+", default=None, help="algo names (default: the experiment's)")
+    sr.add_argument("--seeds", nargs="+", type=int, default=None,
+                    help="default: the paper's 12345 22345 32345 42345 52345")
+    sr.add_argument("--iterations", type=int, default=None, help="per run (default: 1,500,000)")
+    sr.add_argument("--eval-every", type=int, default=None,
+                    help="default: iterations / 50, at most 2,500")
+    sr.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
+    sr.add_argument("--out", type=Path, default=None, help="default: runs/suite-EXPERIMENT")
+    sr.add_argument("--dry-run", action="store_true", help="list the runs and their status only")
+    sr.add_argument("--train-args", default="", metavar="'FLAGS'",
+                    help="extra `dsact train` flags for every run, in one quoted string")
+    sp = ssub.add_parser("report", help="tables and figures of a sweep directory")
+    sp.add_argument("directory", type=Path)
+
+
+def run(args) -> int:
+    import json
+
+    if args.suite == "tasks":
+        from ..envs.tasks import TASKS
+        if args.json:
+            print(json.dumps([t.to_dict() for t in TASKS.values()]))
+            return 0
+        for t in TASKS.values():
+            obs = "x".join(map(str, t.obs_shape))
+            extra = f"  {t.settings}" if t.settings else ""
+            note = f"  ({t.note})" if t.note else ""
+            print(f"{t.name:24s} {t.env_id:28s} obs {obs:9s} act {t.act_dim:2d}{extra}{note}")
+        return 0
+    if args.suite == "report":
+        from ..experiments.report import write_report
+        if not args.directory.is_dir():
+            raise ConfigError(f"{args.directory} is not a directory")
+        for path in write_report(args.directory):
+            print(path)
+        return 0
+    from ..experiments.suite import plan, run_status, run_sweep
+    import shlex
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be positive; got {args.jobs}")
+    try:
+        extra = shlex.split(args.train_args)
+    except ValueError as exc:
+        raise ConfigError(f"--train-args {args.train_args!r}: {exc}") from None
+    runs = plan(args.experiment, args.tasks, args.algos, args.seeds, args.iterations,
+                args.eval_every, extra)
+    out = args.out or Path("runs") / f"suite-{args.experiment}"
+    _check_sweep_commands(runs, out)
+    if args.dry_run:
+        for r in runs:
+            print(f"{run_status(out / 'runs' / r.name, r.iterations):9s} {r.name}")
+        return 0
+    counts = run_sweep(runs, out, args.jobs, experiment=args.experiment)
+    return 130 if counts["stopped"] else 1 if counts["failed"] else 0
+
+
+def _check_sweep_commands(runs, out: Path) -> None:
+    """Parse each run's ``dsact train`` command and build its config, as the run would, so
+    that a bad ``--train-args`` fails now (also in a dry run), not in every run's log."""
+    from ..config import build_config
+    from . import train
+
+    parser = train.standalone_parser()
+    for r in runs:
+        argv = r.command(out)[4:]  # after "python -m dsact train"
+        try:
+            settings = train.settings(parser.parse_args(argv))
+        except UsageError as exc:
+            raise ConfigError(f"run {r.name}: {exc}") from None
+        try:
+            build_config(**settings)
+        except ConfigError as exc:
+            raise ConfigError(f"run {r.name}: {exc}") from None
