@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import platform
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+from dsact import logger
+from dsact.bench import machine
 from dsact.config import Config
 from dsact.envs import make_run_env
 from dsact.evaluate import Evaluator
@@ -36,9 +38,10 @@ from dsact.sampling import UniformPolicy
 
 
 def read_progress(run_dir: Path) -> list[dict]:
-    with open(run_dir / "progress.csv") as f:
-        return [{k: float(v) for k, v in r.items() if v not in ("", None)}
-                for r in csv.DictReader(f) if r.get("eval_return_mean")]
+    """progress.csv's rows (:func:`dsact.logger.read_progress`), empty cells left out."""
+    cols = logger.read_progress(run_dir / "progress.csv")
+    return [{k: v[i] for k, v in cols.items() if not math.isnan(v[i])}
+            for i in range(len(cols.get("iteration", [])))]
 
 
 def random_returns(cfg: Config, iterations: list[int]) -> dict[int, np.ndarray]:
@@ -165,7 +168,7 @@ def main(argv=None) -> int:
     all_random = np.concatenate(list(rand.values()))
     lines = [
         "# DSAC-T on CarRacing (pixels)", "",
-        f"Machine: {platform.processor() or platform.machine()}, {_cores()} cores; JAX CPU.",
+        f"Machine: {machine()}; JAX CPU.",
         f"Run: `{run_dir}`; seed {rc.seed}; batch {rc.batch_size}; buffer {rc.buffer_size:,};"
         f" {rc.samples_per_iteration} samples/iteration; warm-up {rc.warmup:,};"
         f" action repeat {rc.action_repeat} (env steps count decisions of that many frames);"
@@ -201,11 +204,6 @@ def main(argv=None) -> int:
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
-
-
-def _cores() -> int:
-    import os
-    return len(os.sched_getaffinity(0))
 
 
 if __name__ == "__main__":

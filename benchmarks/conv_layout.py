@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import platform
 import time
 
 import jax
@@ -31,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dsact import networks as nets
+from dsact.bench import machine
 
 CHANNELS = (8, 16, 32, 64, 128, 256)
 
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         for kind, (fwd, grad) in fns.items():
             times[kind]["fwd"].append(_ms(fwd, (layers, obs), args.seconds / 2))
             times[kind]["fwd_bwd"].append(_ms(grad, (layers, obs), args.seconds / 2))
-    res = {"batch": args.batch, "machine": platform.processor() or platform.machine(),
+    res = {"batch": args.batch, "machine": machine(),
            "jax": jax.__version__, "ms": {}}
     for kind in kinds:
         res["ms"][kind] = {m: round(float(np.median(v)), 2) for m, v in times[kind].items()}

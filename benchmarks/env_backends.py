@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import numpy as np
 
+from dsact.bench import machine
 from dsact.envs import make_env
 from dsact.envs.tasks import resolve_task
 
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     rows = [compare_speed(resolve_task(t).env_id, args.seconds) for t in args.tasks]
-    res = {"machine": f"{platform.processor() or platform.machine()}", "rows": rows}
+    res = {"machine": machine(), "rows": rows}
     if "CarRacing" in args.tasks:
         res["car_racing"] = car_racing_layout(args.episodes)
     if args.json:

@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -51,6 +50,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dsact import registry  # noqa: E402
+from dsact.bench import machine  # noqa: E402
 from dsact.algos import Batch  # noqa: E402
 from dsact.bench import cpu_ticks, steal_fraction  # noqa: E402
 from dsact.config import build_config  # noqa: E402
@@ -197,7 +197,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
                           "fraction_of_bound": _rounded(fractions),
                           "steal_fraction": steal},
             "steal_fraction": (None if None in steal else round(statistics.median(steal), 3)),
-            "machine": platform.processor() or platform.machine(), "jax": jax.__version__}
+            "machine": machine(), "jax": jax.__version__}
 
 
 def _rounded(values, scale: float = 1.0) -> list[float]:

@@ -20,7 +20,6 @@ the last evaluation).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import statistics
@@ -29,6 +28,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from dsact.logger import read_progress
 
 
 def _train(args, out: Path, name: str, evaluator: str, iterations: int) -> dict:
@@ -41,11 +42,10 @@ def _train(args, out: Path, name: str, evaluator: str, iterations: int) -> dict:
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL,
                    env={**os.environ, "MPLBACKEND": "Agg"})
     wall = time.perf_counter() - t0
-    with open(out / name / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    loop = float(rows[-1]["wall_s"])
-    return {f"{evaluator}_wall_s": round(wall, 2), f"{evaluator}_loop_s": round(loop, 2),
-            f"{evaluator}_eval_s": round(float(rows[-1]["eval_s"]), 2)}
+    progress = read_progress(out / name / "progress.csv")
+    return {f"{evaluator}_wall_s": round(wall, 2),
+            f"{evaluator}_loop_s": round(progress["wall_s"][-1], 2),
+            f"{evaluator}_eval_s": round(progress["eval_s"][-1], 2)}
 
 
 def main() -> None:

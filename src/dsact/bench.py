@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import platform
 import time
 
@@ -198,6 +199,22 @@ def bench_learner(obs_dim, act_dim: int, seconds: float = 10.0, algo: str = "dsa
         "steal_fraction": stolen,
         "backend": jax.default_backend(), "jax": jax.__version__, "machine": platform.machine(),
     }
+
+
+def machine() -> str:
+    """The CPU model and the cores this process may use, for a figure's caption: e.g.
+    ``"AMD EPYC 7B13, 2 cores"`` (``/proc/cpuinfo``; the platform's name elsewhere)."""
+    model = None
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{model or platform.processor() or platform.machine()}, {cores} cores"
 
 
 def cpu_ticks(path: str = "/proc/stat") -> tuple[int, int] | None:
