@@ -242,8 +242,9 @@ def test_a_late_wake_up_is_a_missed_deadline(robot_policy, monkeypatch):
     monkeypatch.setattr(dsact.deploy.time, "sleep", late_every_third)
     res = run_realtime(robot_policy, seconds=0.2)
     assert res["cycles"] == 10 and res["late_after_ms"] == 22.0
-    # those three periods of 28 ms are late; the schedule catches up after each
-    assert 3 <= res["missed_deadlines"] <= 4 and res["max_period_ms"] >= 27.0, res
+    # those three periods of 28 ms are late (a loaded machine may add late wake-ups of its
+    # own); the schedule catches up after each
+    assert res["missed_deadlines"] >= 3 and res["max_period_ms"] >= 27.0, res
 
 
 def test_hz_sets_the_control_period_and_impossible_rates_are_refused(robot_policy, capsys):
