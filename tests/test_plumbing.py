@@ -264,3 +264,94 @@ def test_a_drive_that_collides_at_the_end_is_no_success():
     env.obstacles = [Obstacle(np.array([end, 0.0]), np.zeros(2), 0.0, env.p.obstacle_radius)]
     *_, term, _, info = env.step(np.zeros(2, np.float32))
     assert term and info["collision"] and not info["success"]
+
+
+def test_the_frame_buffer_keeps_about_one_pooled_frame_per_episode_across_chunks_and_resumes():
+    """A step's next frame is pooled only while it is the newest; once the next chunk
+    arrives (also after a checkpoint was restored) only episode ends stay pooled."""
+    s = VectorSampler([PixelPointEnv], seed=0, env_id="pixels", obs_shape=(96, 96, 3))
+    spec = {"obs": ((96, 96, 3), np.uint8), "action": ((1,), np.float32),
+            "reward": ((), np.float32), "next_obs": ((96, 96, 3), np.uint8),
+            "terminated": ((), np.float32)}
+    straight = FrameReplayBuffer(1000, spec)
+    resumed = FrameReplayBuffer(1000, spec)
+    for chunk in range(40):  # 280 steps in chunks of 7: 7 episode ends
+        data = s.collect(7, lambda obs: np.zeros((len(obs), 1), np.float32))
+        straight.add(data)
+        resumed.add(data)
+        if chunk in (10, 25):  # a checkpoint of the buffer, continued in a new one
+            again = FrameReplayBuffer(1000, spec)
+            again.load_state_dict(resumed.state_dict())
+            resumed = again
+    assert straight.pool_frames <= 280 // 40 + 1  # the episode ends and the newest step
+    assert resumed.pool_frames == straight.pool_frames
+    idx = np.arange(len(straight))
+    np.testing.assert_array_equal(resumed._next_frames(idx), straight._next_frames(idx))
+
+
+class _RecordActions(PointEnv):
+    def __init__(self):
+        super().__init__(low=-np.inf, high=np.inf)
+        self.received = []
+
+    def step(self, action):
+        self.received.append(np.array(action))
+        return super().step(np.clip(action, -1, 1))
+
+
+def test_declared_action_bounds_clip_what_reaches_the_env():
+    from dsact.envs import with_action_bounds
+
+    inner = _RecordActions()
+    env = with_action_bounds(inner, -0.5, 0.25)
+    env.reset(seed=0)
+    for a in (5.0, -5.0, 0.1):
+        env.step(np.array([a], np.float32))
+    assert [float(r[0]) for r in inner.received] == [0.25, -0.5, pytest.approx(0.1)]
+
+
+def test_a_file_declaring_an_array_of_objects_is_refused(tmp_path):
+    """A file is data, never code: an array whose header declares a dtype other than
+    numbers and booleans (objects, which numpy would fill with raw pointers) is refused,
+    even with a valid checksum."""
+    import hashlib
+
+    from dsact.serialization import FORMAT, MAGIC, FileFormatError, load_arrays
+
+    data = bytes(8)
+    header = msgpack.packb({"format": FORMAT, "version": 2, "meta": {},
+                            "arrays": [["a", "object", [1], 8]]}, use_bin_type=True)
+    raw_len = len(header).to_bytes(8, "little")
+    digest = hashlib.sha256(MAGIC + raw_len + header + data).digest()
+    (tmp_path / "obj.msgpack").write_bytes(MAGIC + raw_len + header + data + digest)
+    with pytest.raises(FileFormatError, match="disallowed dtype 'object'"):
+        load_arrays(tmp_path / "obj.msgpack")
+
+
+class _PhaseProbe:
+    """An algorithm whose update also reports its phase (the updates done before it), so a
+    test can tell which updates a logged row averages."""
+
+    def __init__(self, algo):
+        self._algo = algo
+
+    def __getattr__(self, name):
+        return getattr(self._algo, name)
+
+    def step(self, state, batch, donate=False, phase=None):
+        import jax.numpy as jnp
+        state, metrics = self._algo.step(state, batch, donate=donate, phase=phase)
+        return state, {**metrics, "probe": jnp.float32(phase)}
+
+
+def test_each_rows_training_columns_are_the_means_of_the_updates_since_the_last_row(
+        tmp_path, monkeypatch):
+    from dsact import registry
+
+    real = registry.algorithm_for_run
+    monkeypatch.setattr(registry, "algorithm_for_run", lambda c, s: _PhaseProbe(real(c, s)))
+    m = DSACT("dsact-test/Point-v0", run_dir=tmp_path / "run", eval_every=5, **TINY)
+    m.learn(iterations=15)
+    m.close()
+    # rows at 5, 10, 15: the updates 0-4, 5-9 and 10-14
+    assert [r["probe"] for r in m.history] == [2.0, 7.0, 12.0]

@@ -481,8 +481,8 @@ TESTS = {
     SAMPLING: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
                "-k", "not kill and not pickle"],
     ENVS: ["tests/test_images.py", "tests/test_runs.py", "tests/test_user_files.py",
-           "tests/test_plumbing.py", "-k", "repeat or early or stack or gray or unbounded or bounds"
-           " or normalize or wrapper or plumbing"],
+           "tests/test_plumbing.py", "-k", "repeat or without_a_positive or stack or gray or"
+           " unbounded or bounds or normalize or wrapper or plumbing"],
     SERIAL: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
