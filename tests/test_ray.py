@@ -52,6 +52,34 @@ def test_one_ray_sampler_reproduces_the_local_run_and_two_run_alike(tmp_path, lo
     assert t.sampler.env is None  # DSACT.get_env(): the envs live in the Ray actors
 
 
+@pytest.mark.ray
+def test_two_ray_samplers_store_what_two_local_envs_store(local_ray):
+    """Transitions in the local sampler's step-major order, each env's own (its seed, its
+    share of the driver's random numbers), across an episode end; the same counters."""
+    from dsact.envs import env_spec, make_env
+    from dsact.ray_sampling import RaySampler
+    from dsact.sampling import UniformPolicy, VectorSampler
+
+    cfg = build_config(**{**HP, "num_envs": 2, "sampler": "ray", "num_samplers": 2})
+    probe = make_env("Pendulum-v1")
+    spec = env_spec("Pendulum-v1", probe.observation_space, probe.action_space)
+    low, high = np.array(spec.act_low), np.array(spec.act_high)
+    remote = RaySampler(cfg, spec)
+    local = VectorSampler([lambda: make_env("Pendulum-v1")] * 2, cfg.run.seed, "Pendulum-v1")
+    try:
+        for steps in (7, 250):  # Pendulum's episodes end after 200 steps
+            a = remote.collect(steps, UniformPolicy(low, high, np.random.default_rng(steps)))
+            b = local.collect(steps, UniformPolicy(low, high, np.random.default_rng(steps)))
+            assert set(a) == set(b)
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        assert remote.env_steps == local.env_steps == 2 * 257
+        assert remote.pop_episode_returns() == local.pop_episode_returns() != []
+    finally:
+        remote.close()
+        local.close()
+
+
 @pytest.mark.slow
 @pytest.mark.ray
 def test_a_killed_sampler_is_replaced_and_the_run_goes_on(tmp_path, local_ray, capsys):

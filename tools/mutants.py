@@ -71,6 +71,9 @@ OUTPUTS = "outputs.py"
 RUNTIME = "runtime.py"
 EXPORT = "export.py"
 ROBOT = "envs/robot.py"
+RAY = "ray_sampling.py"
+POLICY = "policy.py"
+DEPLOY = "deploy.py"
 
 _RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
                 "        return {k: v[idx] for k, v in self._data.items()}")
@@ -440,6 +443,36 @@ MUTANTS = [
       "layers[0] = (w[:d], b.astype(np.float32))", "RAC-SAC's acting beta dropped at export"),
     M("export-onnx-gelu-half", EXPORT, 'const(f"half{i}", np.float32(0.5))', 'const(f"half{i}", np.float32(1.0))',
       "ONNX GELU without its 1/2"),
+    # --- Ray samplers: the local sampler's order and counters ----------------------------------------
+    M("ray-shares-swapped", RAY, "shares = [tape[:, i * m:(i + 1) * m] for i in range(self.n)]",
+      "shares = [tape[:, (self.n - 1 - i) * m:(self.n - i) * m] for i in range(self.n)]",
+      "a sampler acts with another sampler's random numbers"),
+    M("ray-results-arrival-order", RAY, "            results[i] = ray.get(ready[0])",
+      "            results[sum(r is not None for r in results)] = ray.get(ready[0])",
+      "transitions in the order the samplers finished"),
+    M("ray-sampler-major", RAY, "[p[k].reshape(steps_per_env, m, *p[k].shape[1:]) for p in parts], axis=1",
+      "[p[k].reshape(steps_per_env, m, *p[k].shape[1:]) for p in parts], axis=0",
+      "rows sampler-major instead of step-major"),
+    M("ray-env-steps", RAY, "self.env_steps += steps_per_env * self.num_envs",
+      "self.env_steps += steps_per_env * self.per_sampler", "env steps of one sampler only"),
+    # --- what a user sees of a run and a policy -------------------------------------------------------
+    M("eval-same-start-states", EVAL, "seq = np.random.SeedSequence([self.seed, int(index)])",
+      "seq = np.random.SeedSequence([self.seed, 0])", "every evaluation replays the same start states"),
+    M("failed-start-kept", BASETRAIN,
+      "return (self._lock is not None and self._lock.fresh and not self.history",
+      "return (False and self._lock.fresh and not self.history",
+      "a run that failed in its warm-up leaves a half run behind"),
+    M("wrappers-not-recorded", ENVS, "return tuple(w.name for w in env.spec.additional_wrappers)",
+      "return ()", "a run on a wrapped env instance does not record its wrappers"),
+    M("run-names-collide", RUNDIR, "if key not in _handed_out and not (Path(out) / name).exists():",
+      "if True:", "two default run names are the same"),
+    M("policy-nan-accepted", POLICY, "    if not np.isfinite(a).all():\n        raise ObservationError(non_finite_message(a))\n",
+      "", "the JAX policy acts on NaN observations"),
+    M("deploy-late-wakeup-uncounted", DEPLOY,
+      "missed = int(np.sum(np.diff(starts) * 1e3 > late_after)) + int(last_overran)",
+      "missed = int(last_overran)", "a late wake-up is not a missed deadline"),
+    M("deploy-hz-not-the-period", DEPLOY, "env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))",
+      "env = MobileRobotEnv(path=path, params=params)", "the plant steps 20 ms whatever --hz says"),
     # --- the robot: reward and collision terms --------------------------------------------------------
     M("robot-speed-not-along", ROBOT, "v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress",
       "v_along = self.state[3]", "the speed cost on |v|: circling counts as progress"),
@@ -476,7 +509,8 @@ TESTS = {
              "replay or frame or buffer"],
     METRICS: ["tests/test_metrics.py", "tests/test_suite.py", "-k",
               "final or bias or confidence or soft or metric or iqm or bootstrap or cost or aligned"],
-    EVAL: ["tests/test_metrics.py", "tests/test_suite.py", "-k", "bias or soft"],
+    EVAL: ["tests/test_metrics.py", "tests/test_suite.py", "tests/test_training.py", "-k",
+           "bias or soft or start_states"],
     # the plumbing: the behaviour tests of each part (pytest -k matches file names too)
     SAMPLING: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
                "-k", "not kill and not pickle"],
@@ -487,15 +521,19 @@ TESTS = {
     CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
               "-k", "not kill and not pickle"],
-    BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py"],
+    BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py",
+                "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
     COMPONENTS: ["tests/test_user_files.py", "tests/test_plumbing.py", "-k",
                  "warm or budget or banner or plumbing"],
     RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",
-             "overwrite or refused or lock or folder or locked or user_files"],
+             "overwrite or refused or lock or folder or locked or user_files or unique"],
     OUTPUTS: ["tests/test_user_files.py", "-k", "export or output or video or unwritable"],
     RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "-k", "export or nan or numpy"],
     EXPORT: ["tests/test_export.py"],
     ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
+    RAY: ["tests/test_ray.py", "-k", "store_what or reproduces"],
+    POLICY: ["tests/test_user_files.py", "tests/test_api.py", "-k", "nan or predict"],
+    DEPLOY: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
 }
 
 
