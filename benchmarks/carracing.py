@@ -31,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 from dsact import logger
 from dsact.bench import machine
-from dsact.config import Config
+from dsact.config import Config, config_from_dict
 from dsact.envs import make_run_env
 from dsact.evaluate import Evaluator
 from dsact.sampling import UniformPolicy
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
                    "--checkpoint-every", str(max(args.eval_every, args.iterations // 4)),
                    "--out", str(run_dir.parent), "--run-name", run_dir.name, "--no-progress"]
         subprocess.run(command, check=True)
-    cfg = Config.from_dict(json.loads((run_dir / "config.json").read_text()))
+    cfg = config_from_dict(json.loads((run_dir / "config.json").read_text()))
     rows = read_progress(run_dir)
     if not rows:
         print(f"{run_dir}: no evaluation yet", file=sys.stderr)

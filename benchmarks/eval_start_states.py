@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from dsact.api import load_policy
-from dsact.config import Config
+from dsact.config import config_from_dict
 from dsact.envs import make_env
 from dsact.evaluate import Evaluator
 
@@ -25,7 +25,7 @@ def main():
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--random", type=int, default=100)
     args = ap.parse_args()
-    cfg = Config.from_dict(json.loads((args.run_dir / "config.json").read_text()))
+    cfg = config_from_dict(json.loads((args.run_dir / "config.json").read_text()))
     rc = cfg.run
     act, _ = load_policy(args.run_dir / "policy_final.msgpack")
     env = make_env(rc.env_id)

@@ -26,7 +26,7 @@ import numpy as np
 from dsact import networks as nets
 from dsact.algos import Batch
 from dsact.checkpoint import list_checkpoints, load_checkpoint
-from dsact.config import Config
+from dsact.config import config_from_dict
 from dsact.training import Trainer
 
 
@@ -37,7 +37,7 @@ def main() -> None:
     args = ap.parse_args()
     ckpt = list_checkpoints(args.run_dir)[-1]
     # read the run without claiming its directory: a trainer of its config in a scratch one
-    cfg = Config.from_dict(json.loads((args.run_dir / "config.json").read_text()))
+    cfg = config_from_dict(json.loads((args.run_dir / "config.json").read_text()))
     trainer = Trainer(cfg, Path(tempfile.mkdtemp()) / "probe")
     load_checkpoint(trainer, ckpt)
     data = trainer.buffer.state_dict()

@@ -153,7 +153,8 @@ def test_train_help_shows_every_flag_with_its_docstring(capsys):
     assert info.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "algorithm settings (the DSAC family (dsac-t, dsacv1" in text
-    assert "on-policy run settings (ppo, trpo)" in text
+    assert "on-policy run: how the on-policy algorithms collect their batches (ppo, trpo)" in text
+    assert "off-policy run: sampling and evaluation on Ray actors (dsac-t," in text
     for cls in [RunConfig, *algo_config_classes()]:
         for f in dataclasses.fields(cls):
             if f.name in ("progress", "tensorboard", "algo"):

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from dsact.bench import flops_per_iteration
-from dsact.config import Config, ConfigError, build_config
+from dsact.config import ConfigError, build_config, config_from_dict, with_settings
 
 
 def test_presets_set_the_switches():
@@ -75,12 +75,12 @@ def test_invalid_values_are_rejected(kw, msg):
 
 def test_json_round_trip_and_unknown_keys():
     c = build_config(algo="dsacv1", seed=7, hidden_sizes=(64, 64))
-    again = Config.from_dict(json.loads(c.to_json()))
+    again = config_from_dict(json.loads(c.to_json()))
     assert again == c
     bad = json.loads(c.to_json())
     bad["algo"]["nonsense"] = 1
     with pytest.raises(ConfigError, match="nonsense"):
-        Config.from_dict(bad)
+        config_from_dict(bad)
 
 
 def test_flop_count_by_hand_for_a_tiny_net():
@@ -142,14 +142,14 @@ def test_each_family_has_its_own_config_class():
 
 def test_with_settings_follows_the_same_rules():
     c = build_config(algo="dsac-t", seed=3)
-    d = c.with_settings(seed=4, gamma=0.9)
+    d = with_settings(c, seed=4, gamma=0.9)
     assert (d.run.seed, d.algo.gamma, c.run.seed, c.algo.gamma) == (4, 0.9, 3, 0.99)
     with pytest.raises(ConfigError, match="does not read --gae-lambda"):
-        c.with_settings(gae_lambda=0.9)
+        with_settings(c, gae_lambda=0.9)
     with pytest.raises(ConfigError, match="cannot be changed"):
-        c.with_settings(algo="sac")
+        with_settings(c, algo="sac")
     with pytest.raises(ConfigError, match="gamma must be in"):
-        c.with_settings(gamma=2.0)
+        with_settings(c, gamma=2.0)
 
 
 # --- config files of older versions -----------------------------------------------------------
@@ -165,7 +165,7 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     algorithm section with every family's fields, no config_version)."""
     old = json.loads((DATA / f"config_{algo}.json").read_text())
     assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
-    cfg = Config.from_dict(old)
+    cfg = config_from_dict(old)
     # a file from before the switch describes a run whose alpha started at 1 at any scale
     before = ({"init_alpha_scaling": "fixed"}
               if hasattr(cfg.algo, "init_alpha_scaling") else {})
@@ -181,7 +181,7 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
             assert value == "fixed" and defaults.init_alpha_scaling == "down"
             continue
         assert old["algo"][name] == (list(value) if isinstance(value, tuple) else value)
-    again = Config.from_dict(json.loads(cfg.to_json()))
+    again = config_from_dict(json.loads(cfg.to_json()))
     assert again == cfg and json.loads(cfg.to_json())["config_version"] == 2
 
 
@@ -189,11 +189,11 @@ def test_new_config_files_are_strict():
     c = json.loads(build_config(algo="td3").to_json())
     c["algo"]["xi"] = 3.0  # a field of another family: only old files may carry those
     with pytest.raises(ConfigError, match="unknown key.*xi"):
-        Config.from_dict(c)
+        config_from_dict(c)
     c = json.loads(build_config(algo="td3").to_json())
     c["config_version"] = 99
     with pytest.raises(ConfigError, match="newer dsact"):
-        Config.from_dict(c)
+        config_from_dict(c)
 
 
 def test_model_and_policy_files_written_before_the_change_still_load(tmp_path):
@@ -249,9 +249,9 @@ def test_config_files_of_the_boolean_switch_load_as_they_ran(old, now):
     del d["algo"]["init_alpha_scaling"]
     if old is not None:
         d["algo"]["alpha_follows_reward_scale"] = old
-    cfg = Config.from_dict(d)
+    cfg = config_from_dict(d)
     assert cfg.algo.init_alpha_scaling == now
-    assert Config.from_dict(json.loads(cfg.to_json())) == cfg
+    assert config_from_dict(json.loads(cfg.to_json())) == cfg
 
 
 @pytest.mark.parametrize("flag, value", [("--no-alpha-follows-reward-scale", "fixed"),

@@ -16,6 +16,7 @@ from dsact.algos.onpolicy import Rollout, Samples
 from dsact.algos.protocol import OffPolicyLearner, OnPolicyLearner, members
 from dsact.config import (OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, TRAINER_READ_ALGO_FIELDS,
                           ConfigError, RunConfig, build_config)
+from dsact.config import unread as config_unread
 
 OBS, ACT, B = 3, 2, 8
 
@@ -143,7 +144,7 @@ def test_each_algorithm_reads_exactly_the_settings_it_accepts(name, settings):
     # fields the trainer reads for the algorithm are tested where it reads them
     # (test_algorithm.py::test_initial_alpha_scales_with_the_reward_scale)
     fields = {f.name for f in dataclasses.fields(cfg)} - set(TRAINER_READ_ALGO_FIELDS)
-    unread = set(cfg.unread())
+    unread = set(config_unread(cfg))
     assert rec.seen == fields - unread, (
         f"read but refused: {sorted(rec.seen & unread)}; accepted but never read:"
         f" {sorted(fields - unread - rec.seen)}")
@@ -207,8 +208,8 @@ def test_a_trainer_refuses_the_other_kind_of_algorithm(tmp_path, tiny_hparams):
 
 
 def test_reading_a_config_does_not_import_jax():
-    code = ("import sys, json; from dsact.config import build_config, Config;"
-            " c = build_config(algo='td3'); Config.from_dict(json.loads(c.to_json()));"
+    code = ("import sys, json; from dsact.config import build_config, config_from_dict;"
+            " c = build_config(algo='td3'); config_from_dict(json.loads(c.to_json()));"
             " from dsact.cli import build_parser; build_parser().format_help();"
             " print('jax' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

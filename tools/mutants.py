@@ -62,6 +62,7 @@ EVAL = "evaluate.py"
 SAMPLING = "sampling.py"
 ENVS = "envs/__init__.py"
 SERIAL = "serialization.py"
+MIGRATE = "migrate.py"
 CKPT = "checkpoint.py"
 EVALLOG = "training/evaluation.py"
 BASETRAIN = "training/base.py"
@@ -390,7 +391,7 @@ MUTANTS = [
     # --- files: the two formats' integrity checks, atomic writes --------------------------------------
     M("serial-v2-checksum", SERIAL, "    if f.read(32) != digest.digest():", "    if False:",
       "a tampered file of the current format loads"),
-    M("serial-v1-checksum", SERIAL,
+    M("serial-v1-checksum", MIGRATE,
       'if not isinstance(payload, bytes) or hashlib.sha256(payload).hexdigest() != outer.get("sha256"):',
       "if not isinstance(payload, bytes):", "a tampered file of the older format loads"),
     M("serial-v2-length", SERIAL, "    if size != expected:", "    if size < expected:",
@@ -518,6 +519,7 @@ TESTS = {
            "tests/test_plumbing.py", "-k", "repeat or without_a_positive or stack or gray or"
            " unbounded or bounds or normalize or wrapper or plumbing"],
     SERIAL: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
+    MIGRATE: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
               "-k", "not kill and not pickle"],

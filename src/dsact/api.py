@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from . import registry, rundir, serialization
-from .config import Config, ConfigError, build_config
+from .config import Config, ConfigError, build_config, config_from_dict, with_settings
 from .envs import EnvError, EnvSpec, env_spec, make_env
 from .policy import Policy, load_policy
 from .serialization import FileFormatError
@@ -244,7 +244,7 @@ class DSACT:
         if meta.get("kind") != "model":
             raise FileFormatError(f"{path}: not a dsact model file (kind={meta.get('kind')!r});"
                                   " policies from a run directory are loaded with load_policy()")
-        saved = Config.from_dict(meta["config"])
+        saved = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         if env is not None:
             _check_same_spaces(spec, env, path)
@@ -255,7 +255,7 @@ class DSACT:
                 " env= the same wrapped env")
         model = cls.__new__(cls)
         env_id = model._take_env(env if env is not None else spec.env_id)
-        config = saved.with_settings(**{"env_id": env_id, "run_name": None, **settings})
+        config = with_settings(saved, **{"env_id": env_id, "run_name": None, **settings})
         model._setup(config, eval_env, run_dir, overwrite)
         model.spec = spec
         model._algo = registry.algorithm_for_run(model.config, spec)

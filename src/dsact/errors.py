@@ -7,6 +7,10 @@ class ConfigError(ValueError):
     do instead. The command line prints it as one line and exits with code 2."""
 
 
+class FileFormatError(ValueError):
+    """A file that is not a valid dsact file (truncated, corrupted, tampered or foreign)."""
+
+
 class TrainingDivergedError(RuntimeError):
     """Non-finite losses or parameters: training stopped, files already written are kept."""
 

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from . import registry, serialization
-from .config import Config
+from .config import Config, config_from_dict
 from .envs import EnvSpec
 from .runtime import ObservationError, non_finite_message
 from .serialization import FileFormatError
@@ -43,7 +43,7 @@ class Policy:
 
     @property
     def config(self) -> Config:
-        return Config.from_dict(self.meta["config"])
+        return config_from_dict(self.meta["config"])
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
         obs = check_obs(obs, self.spec)
@@ -69,7 +69,7 @@ class Policy:
         arrays, meta = serialization.load_arrays(path)
         if meta.get("kind") != "policy":
             raise FileFormatError(f"{path}: not a dsact policy file (kind={meta.get('kind')!r})")
-        cfg = Config.from_dict(meta["config"])
+        cfg = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         algo = registry.algorithm_for_run(cfg, spec)
         template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).actor

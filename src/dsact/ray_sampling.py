@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from . import registry
-from .config import Config, ConfigError
+from .config import Config, ConfigError, config_from_dict
 from .sampling import EpisodeCounters, HostPolicy, UniformPolicy
 
 #: replacements in a row of one sampler before the run stops
@@ -126,7 +126,7 @@ class SamplerWorker(_Worker):
         from .envs import EnvSpec, make_run_env
         from .sampling import VectorSampler
 
-        cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
+        cfg, spec = config_from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
         self.algo = registry.algorithm_for_run(cfg, spec)
         self.first_env = first_env
@@ -282,7 +282,7 @@ class EvalWorker(_Worker):
         from .envs import EnvSpec, make_run_env
         from .evaluate import make_evaluator
 
-        cfg, spec = Config.from_dict(config), EnvSpec.from_dict(spec)
+        cfg, spec = config_from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
         self.algo = registry.algorithm_for_run(cfg, spec)
         self.act = self.algo.make_act_fn(deterministic=True)

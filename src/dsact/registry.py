@@ -65,7 +65,7 @@ class AlgoSpec:
 
 
 def _dsac(name: str, evs: bool, twin: bool, va: bool, summary: str) -> AlgoSpec:
-    return AlgoSpec(name, "dsact.algos.dsac:DSAC", "dsact.config:DSACConfig",
+    return AlgoSpec(name, "dsact.algos.dsac:DSAC", "dsact.config.schema:DSACConfig",
                     dict(expected_value_substitution=evs, twin_critics=twin,
                          variance_adjustment=va), summary=summary)
 
@@ -82,19 +82,19 @@ ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
     _dsac("dsac-t-no-twin", True, False, True, "ablation: DSAC-T without twin value distributions"),
     _dsac("dsac-t-no-va", True, True, False, "ablation: DSAC-T without the variance-based adjustment"),
     # Baselines: the same networks and shared hyperparameters (spec section 6).
-    AlgoSpec("sac", "dsact.algos.sac:SAC", "dsact.config:SACConfig", dict(twin_critics=True),
+    AlgoSpec("sac", "dsact.algos.sac:SAC", "dsact.config.schema:SACConfig", dict(twin_critics=True),
              summary="SAC: twin Q, automatic temperature"),
-    AlgoSpec("rac-sac", "dsact.algos.sac:SAC", "dsact.config:SACConfig", dict(ensemble_size=10),
+    AlgoSpec("rac-sac", "dsact.algos.sac:SAC", "dsact.config.schema:SACConfig", dict(ensemble_size=10),
              summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std", images=False),
-    AlgoSpec("td3", "dsact.algos.td3:TD3", "dsact.config:TD3Config",
+    AlgoSpec("td3", "dsact.algos.td3:TD3", "dsact.config.schema:TD3Config",
              dict(twin_critics=True, target_policy_smoothing=True, policy_delay=2),
              summary="TD3: clipped double Q, target smoothing, delayed actor"),
-    AlgoSpec("ddpg", "dsact.algos.td3:TD3", "dsact.config:TD3Config",
+    AlgoSpec("ddpg", "dsact.algos.td3:TD3", "dsact.config.schema:TD3Config",
              dict(twin_critics=False, target_policy_smoothing=False, policy_delay=1),
              summary="DDPG: one critic, deterministic policy"),
-    AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", "dsact.config:PPOConfig", _ON_POLICY_BATCH, on_policy=True,
+    AlgoSpec("ppo", "dsact.algos.onpolicy:PPO", "dsact.config.schema:PPOConfig", _ON_POLICY_BATCH, on_policy=True,
              trainer=ON_POLICY_TRAINER, summary="PPO: clipped surrogate, GAE", images=False),
-    AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", "dsact.config:TRPOConfig", _ON_POLICY_BATCH, on_policy=True,
+    AlgoSpec("trpo", "dsact.algos.onpolicy:TRPO", "dsact.config.schema:TRPOConfig", _ON_POLICY_BATCH, on_policy=True,
              trainer=ON_POLICY_TRAINER, summary="TRPO: natural gradient, KL line search, GAE",
              images=False),
 ]}

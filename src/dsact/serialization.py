@@ -14,7 +14,7 @@ Loading checks the magic, the exact file size the header implies (a truncated fi
 as such), the checksum, every dtype against an allow list and every shape against its byte
 count; a bad file raises :class:`FileFormatError` that names the file and the problem.
 Nothing in the file can run code. Version 1 files (one msgpack map with a sha256 and the
-payload) are still read.
+payload) are still read (:mod:`dsact.migrate`).
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ import jax
 import msgpack
 import numpy as np
 
+from .errors import FileFormatError
+from .migrate import leaf_from_stacked, read_v1_file
+
+
 FORMAT = "dsact"
-VERSION = 2  # the version this module writes; version 1 files are still read
+VERSION = 2  # the version this module writes; version 1 files are read by dsact.migrate
 _ALLOWED_DTYPES = {"float32", "float64", "int32", "int64", "uint32", "uint8", "bool", "float16"}
-
-
-class FileFormatError(ValueError):
-    """A file that is not a valid dsact file (truncated, corrupted, tampered or foreign)."""
 
 
 @contextlib.contextmanager
@@ -158,7 +158,7 @@ def load_arrays(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     with f:
         if f.read(len(MAGIC)) != MAGIC:
             f.seek(0)
-            return _load_v1(path, f.read())
+            return read_v1_file(path, f.read(), FORMAT, _ALLOWED_DTYPES)
         return _load_v2(path, f)
 
 
@@ -228,39 +228,6 @@ def _load_v2(path: Path, f) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return arrays, meta
 
 
-def _load_v1(path: Path, raw: bytes) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    try:
-        outer = msgpack.unpackb(raw, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several types for bad bytes
-        raise FileFormatError(f"{path}: not a dsact file (unreadable: {type(exc).__name__}); it may"
-                              " be truncated or of another format") from None
-    if not isinstance(outer, dict) or outer.get("format") != FORMAT:
-        raise FileFormatError(f"{path}: not a dsact file (missing the dsact format marker)")
-    if outer.get("version") != 1:
-        raise FileFormatError(f"{path}: unsupported dsact file version {outer.get('version')!r}")
-    payload = outer.get("payload")
-    if not isinstance(payload, bytes) or hashlib.sha256(payload).hexdigest() != outer.get("sha256"):
-        raise FileFormatError(f"{path}: checksum mismatch; the file is corrupted or was modified")
-    try:
-        inner = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-        arrays = {}
-        for name, rec in inner["arrays"].items():
-            dtype = rec["dtype"]
-            if dtype not in _ALLOWED_DTYPES:
-                raise FileFormatError(f"{path}: array {name!r} has disallowed dtype {dtype!r}")
-            shape = tuple(int(s) for s in rec["shape"])
-            a = np.frombuffer(rec["data"], dtype=np.dtype(dtype))
-            if a.size != int(np.prod(shape, dtype=np.int64)):
-                raise FileFormatError(f"{path}: array {name!r} has {a.size} values for shape {shape}")
-            arrays[name] = a.reshape(shape)
-        meta = inner["meta"]
-    except FileFormatError:
-        raise
-    except Exception as exc:
-        raise FileFormatError(f"{path}: malformed dsact payload ({type(exc).__name__})") from None
-    return arrays, meta
-
-
 # --- pytrees ----------------------------------------------------------------------------------
 
 def flatten_pytree(tree, prefix: str = "") -> dict[str, np.ndarray]:
@@ -276,7 +243,7 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
     out = []
     for p, ref in leaves:
         name = prefix + _path_name(p)
-        a = arrays[name] if name in arrays else _from_stacked(arrays, prefix, p)
+        a = arrays[name] if name in arrays else leaf_from_stacked(arrays, prefix, p, _path_name)
         if a is None:
             raise FileFormatError(f"{source}: missing array {name!r}")
         # an array or a jax.ShapeDtypeStruct (jax.eval_shape's template: no values needed)
@@ -289,18 +256,6 @@ def unflatten_like(template, arrays: Mapping[str, np.ndarray], prefix: str = "",
             )
         out.append(a)
     return jax.tree_util.tree_unflatten(treedef, out)
-
-
-def _from_stacked(arrays, prefix: str, path):
-    """Older files kept twin critics as one tree stacked on a leading
-    axis (``critic/0/w`` of shape (2, in, out)); now they are a tuple of trees
-    (``critic/1/0/w``). Find such a leaf as the slice of its stacked ancestor, or None."""
-    for j, k in enumerate(path):
-        if isinstance(getattr(k, "idx", None), int):
-            stacked = prefix + _path_name(path[:j] + path[j + 1:])
-            if stacked in arrays and arrays[stacked].ndim and arrays[stacked].shape[0] > k.idx:
-                return arrays[stacked][k.idx]
-    return None
 
 
 def _path_name(path) -> str:

@@ -10,8 +10,9 @@ import time
 from pathlib import Path
 
 from .. import registry
-from ..config import (OFF_POLICY_RUN_FIELDS, OLD_ALPHA_SWITCH, ON_POLICY_RUN_FIELDS,
-                      PROTOCOL_PRESETS, ConfigError, RunConfig, algo_config_classes, field_docs)
+from ..config import (OFF_POLICY_GROUPS, ON_POLICY_GROUPS, PROTOCOL_PRESETS, RUN_GROUPS,
+                      ConfigError, RunConfig, algo_config_classes, field_docs, field_kinds)
+from ..migrate import OLD_ALPHA_SWITCH
 from .common import Parser
 
 
@@ -65,18 +66,19 @@ def _readers_label(classes: tuple[type, ...]) -> str:
 
 
 def _flag_groups() -> list[tuple[str, list[dataclasses.Field], type]]:
-    """(title, fields, class each is taken from): run settings, then algorithm settings by
-    the set of algorithms that read them."""
-    run_fields = [f for f in dataclasses.fields(RunConfig) if f.name not in ("progress", "tensorboard")]
-    groups = [
-        ("run settings (every algorithm)",
-         [f for f in run_fields if f.name not in OFF_POLICY_RUN_FIELDS + ON_POLICY_RUN_FIELDS],
-         RunConfig),
-        (f"off-policy run settings ({', '.join(registry.names(on_policy=False))})",
-         [f for f in run_fields if f.name in OFF_POLICY_RUN_FIELDS], RunConfig),
-        (f"on-policy run settings ({', '.join(registry.names(on_policy=True))})",
-         [f for f in run_fields if f.name in ON_POLICY_RUN_FIELDS], RunConfig),
-    ]
+    """(title, fields, class each is taken from): the run's groups (dsact.config.RUN_GROUPS),
+    then algorithm settings by the set of algorithms that read them."""
+    readers = {**dict.fromkeys(OFF_POLICY_GROUPS, ", ".join(registry.names(on_policy=False))),
+               **dict.fromkeys(ON_POLICY_GROUPS, ", ".join(registry.names(on_policy=True)))}
+    groups = []
+    for group in RUN_GROUPS:
+        flds = [f for f in dataclasses.fields(group) if f.name not in ("progress", "tensorboard")]
+        what = group.__doc__.rstrip(".")  # one sentence
+        what = what[0].lower() + what[1:]
+        kind = ("off-policy " if group in OFF_POLICY_GROUPS else
+                "on-policy " if group in ON_POLICY_GROUPS else "")
+        title = f"{kind}run: {what} ({readers.get(group, 'every algorithm')})"
+        groups.append((title, flds, RunConfig))
     classes = algo_config_classes()
     by_readers: dict[tuple, list] = {}
     owner: dict[str, type] = {}
@@ -100,20 +102,20 @@ def _algo_help() -> str:
 def _add_config_flags(p: argparse.ArgumentParser) -> None:
     for title, flds, cls in _flag_groups():
         group = p.add_argument_group(title)
-        docs = field_docs(cls)
+        docs, kinds = field_docs(cls), field_kinds(cls)
         for f in flds:
             names = [f"--{f.name.replace('_', '-')}"] + (["--env"] if f.name == "env_id" else [])
-            kind = str(f.type).replace(" | None", "")
+            kind = kinds[f.name][0]
             default = f.default if f.default is not dataclasses.MISSING else None
             doc = _algo_help() if f.name == "algo" else docs.get(f.name, "")
             help_ = f"{doc} (default: {default}{_preset_defaults(f.name, default)})".strip()
             kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_.replace("%", "%%"))
-            if kind == "bool":
+            if kind is bool:
                 group.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
-            elif kind.startswith("tuple"):
+            elif kind is tuple:
                 group.add_argument(*names, type=int, nargs="+", metavar="N", **kw)
             else:
-                group.add_argument(*names, type={"int": int, "float": float, "str": str}[kind], **kw)
+                group.add_argument(*names, type=kind, **kw)
     # the boolean flags that init_alpha_scaling replaced, in the meaning they had
     for on in (True, False):
         p.add_argument(f"--{'' if on else 'no-'}alpha-follows-reward-scale",

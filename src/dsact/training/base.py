@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from .. import compile_cache, registry, rundir, serialization
-from ..config import Config
+from ..config import Config, config_from_dict, validate
 from ..envs import env_spec, instance_wrappers, make_run_env
 from ..errors import (CheckpointWriteError, ConfigError, TrainingDivergedError,
                       TrainingInterrupted)
@@ -361,7 +361,7 @@ class TrainerBase:
             data = json.loads((run_dir / "config.json").read_text())
         except ValueError as exc:
             raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
-        config = Config.from_dict(data)
+        config = config_from_dict(data)
         if iterations is not None:
             done = int(serialization.read_meta(ckpts[-1]).get("iteration", 0))
             if iterations < done:
@@ -369,7 +369,7 @@ class TrainerBase:
                     f"{run_dir} is at iteration {done} (checkpoint {ckpts[-1].name});"
                     f" --iterations is the run's total and cannot be {iterations}: give"
                     f" {done} or more")
-            config = replace(config, run=replace(config.run, iterations=iterations).validate())
+            config = validate(replace(config, run=replace(config.run, iterations=iterations)))
         trainer = make_trainer(config, run_dir, mode="resume")
         load_checkpoint(trainer, ckpts[-1])
         trainer.resumed_from = ckpts[-1]

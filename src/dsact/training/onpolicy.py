@@ -19,7 +19,6 @@ import jax
 import numpy as np
 
 from ..algos.onpolicy import Rollout, Samples
-from ..errors import ConfigError
 from .base import TrainerBase
 from .session import Callback, stop_requested
 
@@ -30,10 +29,6 @@ class OnPolicyTrainer(TrainerBase):
     on_policy = True
 
     def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new"):
-        rc = config.run
-        if rc.rollout_steps % rc.num_envs:
-            raise ConfigError(f"rollout_steps ({rc.rollout_steps}) must be a multiple of"
-                              f" num_envs ({rc.num_envs})")
         super().__init__(config, run_dir, env, eval_env, mode)
         self._sample = self.algo.make_sample_fn()
 
