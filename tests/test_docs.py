@@ -3,6 +3,7 @@ nothing defined beforehand, in a folder that has what a checkout has (`policies/
 nothing else."""
 
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -32,3 +33,73 @@ def test_a_python_block_runs_as_printed(code, tmp_path):
                        timeout=600, env={"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
                                          "MPLBACKEND": "Agg", "HOME": str(tmp_path)})
     assert p.returncode == 0, p.stderr[-3000:]
+
+
+# --- the README's commands ----------------------------------------------------------------------
+
+BASH = re.compile(r"^```bash\n(.*?)^```", re.S | re.M)
+
+#: Flags appended to a README command so that it ends in seconds; every printed flag is kept
+#: (argparse takes the last of a repeated flag, and these only cut the budget), so the
+#: command still parses, validates and runs end to end as printed.
+BUDGET = {
+    ("train", "--env"): ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1",
+                         "--checkpoint-every", "15", "--warmup", "300", "--no-progress"],
+    ("train", "--resume"): ["--iterations", "45"],
+    ("eval",): ["--episodes", "1"],
+    ("suite",): ["--dry-run"],
+    ("deploy", "run"): ["--seconds", "2"],
+    ("robot",): ["--scenarios", "2"],
+}
+
+
+def readme_commands() -> list[list[str]]:
+    """The ``dsact`` commands of the README's bash blocks, in order, comments removed."""
+    out = []
+    for block in BASH.findall((ROOT / "README.md").read_text()):
+        for line in block.splitlines():
+            words = shlex.split(line, comments=True)
+            if words[:1] == ["dsact"]:
+                out.append(words[1:])
+    return out
+
+
+def _budget(args: list[str]) -> list[str]:
+    for key, extra in BUDGET.items():
+        if tuple(args[:len(key)]) == key:
+            return extra
+    return []
+
+
+def test_the_readme_shows_commands_of_every_kind():
+    kinds = {args[0] for args in readme_commands()}
+    assert {"train", "eval", "export", "deploy", "robot", "suite"} <= kinds
+
+
+@pytest.mark.slow
+def test_the_readme_commands_run_as_printed(tmp_path):
+    """Each command in turn, from a folder like a checkout (``policies/`` only); a run
+    directory printed as ``..._<time>`` is the one the train command before it made."""
+    (tmp_path / "policies").symlink_to(ROOT / "policies")
+    env = {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
+           "MPLBACKEND": "Agg", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
+    made: dict[str, str] = {}  # printed run name -> the directory a train command made
+    for args in readme_commands():
+        args = [made.get(a, a) for a in args]
+        for a in args:
+            assert "<time>" not in a, f"no earlier command made {a}"
+        before = set((tmp_path / "runs").glob("*")) if (tmp_path / "runs").exists() else set()
+        p = subprocess.run(["dsact", *args, *_budget(args)], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, f"dsact {' '.join(args)}:\n{p.stderr[-3000:]}"
+        if args[0] == "train" and "--resume" not in args:
+            (new,) = set((tmp_path / "runs").glob("*")) - before
+            env_id, algo = args[args.index("--env") + 1], _flag(args, "--algo", "dsac-t")
+            seed = _flag(args, "--seed", "0")
+            made[f"runs/{env_id}_{algo}_s{seed}_<time>"] = str(new.relative_to(tmp_path))
+    assert (tmp_path / "drive.gif").stat().st_size > 0  # eval --render-video wrote it
+    assert (tmp_path / "robot.npz").is_file()
+
+
+def _flag(args: list[str], name: str, default: str) -> str:
+    return args[args.index(name) + 1] if name in args else default

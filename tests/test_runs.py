@@ -158,11 +158,10 @@ def test_guard_ignores_a_non_finite_diagnostic_but_not_a_used_metric(tmp_path, t
     t = Trainer(build_config(iterations=10, **tiny_hparams), tmp_path / "run")
     try:
         good = {"critic_loss": np.float32(np.inf), "td_error": np.float32(1.0)}
-        t._pending = [good, good]
-        assert t._check_finite()["td_error"] == 1.0  # the NLL diagnostic alone never stops a run
-        t._pending = [good, {**good, "td_error": np.float32(np.nan)}]
+        # the NLL diagnostic alone never stops a run
+        assert t.guard.check(t.state, [good, good], t.iteration)["td_error"] == 1.0
         with pytest.raises(TrainingDivergedError, match="non-finite td_error"):
-            t._check_finite()
+            t.guard.check(t.state, [good, {**good, "td_error": np.float32(np.nan)}], t.iteration)
     finally:
         t.close()
 

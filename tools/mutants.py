@@ -66,6 +66,7 @@ MIGRATE = "migrate.py"
 CKPT = "checkpoint.py"
 EVALLOG = "training/evaluation.py"
 BASETRAIN = "training/base.py"
+HOOKS = "training/hooks.py"
 COMPONENTS = "training/components.py"
 RUNDIR = "rundir.py"
 OUTPUTS = "outputs.py"
@@ -414,7 +415,7 @@ MUTANTS = [
       "the logged training return is the best episode's"),
     M("eval-history-not-restored", EVALLOG, '        self.history = list(meta["history"])',
       "        self.history = []", "a resumed run's progress.csv loses the rows before the checkpoint"),
-    M("base-pending-kept", BASETRAIN, "            self._pending = []\n", "",
+    M("base-pending-kept", HOOKS, "            run.pending_metrics = []\n", "",
       "the logged training metrics average over the whole run"),
     M("warmup-below-batch", COMPONENTS,
       "need = (max(rc.warmup, rc.batch_size) if random_warmup else rc.batch_size) - held",
@@ -525,6 +526,7 @@ TESTS = {
               "-k", "not kill and not pickle"],
     BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py",
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
+    HOOKS: ["tests/test_training.py", "tests/test_plumbing.py"],
     COMPONENTS: ["tests/test_user_files.py", "tests/test_plumbing.py", "-k",
                  "warm or budget or banner or plumbing"],
     RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",

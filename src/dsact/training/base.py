@@ -1,6 +1,7 @@
 """What the two trainers share: a run directory claimed for the run's life, the envs and the
-sampler, the evaluation log, the run's state (``state_dict`` / checkpoints / resume), the
-divergence guard, stopping signals and the safe points between iterations. The loops
+sampler, the run's state (``state_dict`` / checkpoints / resume), stopping signals, and
+:meth:`TrainerBase.run`, which hands each iteration to the side jobs of
+:mod:`dsact.training.hooks` (evaluation and the log, progress, checkpoints). The loops
 themselves are :mod:`dsact.training.offpolicy` and :mod:`dsact.training.onpolicy`."""
 
 from __future__ import annotations
@@ -17,14 +18,14 @@ import numpy as np
 from .. import compile_cache, registry, rundir, serialization
 from ..config import Config, config_from_dict, validate
 from ..envs import env_spec, instance_wrappers, make_run_env
-from ..errors import (CheckpointWriteError, ConfigError, TrainingDivergedError,
-                      TrainingInterrupted)
+from ..errors import CheckpointWriteError, ConfigError, TrainingInterrupted
 from ..evaluate import BiasEstimator, make_evaluator
 from ..logger import plot_learning_curve
 from ..sampling import VectorSampler
 from .components import env_factories
 from .evaluation import EvaluationLog
-from .guard import all_finite, mean_metrics
+from .guard import DivergenceGuard
+from .hooks import Checkpoints, Evaluate, Hook, Progress
 from .session import Callback, Signals, progress_bar
 
 
@@ -119,7 +120,10 @@ class TrainerBase:
         self.iteration = 0
         self.act_calls = 0
         self.wall_s = 0.0
-        self._pending: list[dict] = []
+        #: the update metrics since the last logged row (its training columns are their means)
+        self.pending_metrics: list[dict] = []
+        self.guard = DivergenceGuard(self.run_dir, self.algo.diagnostic_metrics,
+                                     self._newest_checkpoint)
         self.signals = Signals()
         self.resumed_from: Path | None = None
 
@@ -158,9 +162,11 @@ class TrainerBase:
             rc = self.config.run
             bar = progress_bar(rc.progress, total=iterations, initial=self.iteration,
                                desc=f"{rc.algo} {rc.env_id}")
-            t0 = time.perf_counter() - self.wall_s  # the run's wall time, earlier parts included
-            self._loop(iterations, callback, bar, t0)
-            self.wall_s = time.perf_counter() - t0
+            hooks = [Evaluate(self.log, self.guard, iterations), Progress(bar),
+                     Checkpoints(self.signals)]
+            self._t0 = time.perf_counter() - self.wall_s  # earlier parts of the run included
+            self._loop(iterations, callback, hooks)
+            self.wall_s = time.perf_counter() - self._t0
             self.log.finished(self, wait=True)
         except Exception as exc:
             if not isinstance(exc, TrainingInterrupted) and self._nothing_to_keep():
@@ -172,7 +178,9 @@ class TrainerBase:
             self.signals.restore()
         self.save_policy(self.run_dir / "policy_final.msgpack")
 
-    def _loop(self, iterations: int, callback: Callback | None, bar, t0: float) -> None:
+    def _loop(self, iterations: int, callback: Callback | None, hooks: list[Hook]) -> None:
+        """Iterate up to ``iterations``, calling :meth:`_after_iteration` after each iteration
+        and :meth:`_safe_point` where a checkpoint continues the run exactly."""
         raise NotImplementedError
 
     def _metric_names(self) -> list[str]:
@@ -185,40 +193,24 @@ class TrainerBase:
             raise ConfigError(f"the run is already at iteration {self.iteration}; iterations"
                               f" ({iterations}) is the run's total and cannot be smaller")
 
-    def _after_update(self, iterations: int, bar, t0: float) -> dict:
-        """Count the iteration; evaluate and log when due. Returns the callback's info."""
+    def _after_iteration(self, hooks: list[Hook]) -> dict:
+        """Count the iteration and run the hooks; returns the callback's ``info``."""
         self.iteration += 1
-        bar.update(1)
+        self.wall_s = time.perf_counter() - self._t0
         info = {"iteration": self.iteration, "env_steps": self.env_steps}
-        if self.log.due(self.iteration, iterations):
-            self.wall_s = time.perf_counter() - t0
-            metrics = self._check_finite()
-            self._pending = []
-            row = self.log.evaluate(self, metrics)
-            if row is not None:
-                info.update(row)
-                bar.set_postfix(eval_return=f"{row['eval_return_mean']:.1f}")
-        rows = self.log.finished(self)
-        if rows:  # an earlier iteration's evaluation, back from the Ray evaluator
-            info.update({k: v for k, v in rows[-1].items() if k not in info},
-                        eval_iteration=rows[-1]["iteration"])
-            bar.set_postfix(eval_return=f"{rows[-1]['eval_return_mean']:.1f}")
+        for hook in hooks:
+            hook.after_iteration(self, info)
         return info
 
-    def _safe_point(self, info: dict, t0: float, due: bool) -> None:
-        """Between iterations: write a checkpoint when one is ``due`` or a stopping signal
-        arrived (then stop with :class:`TrainingInterrupted`); the checkpoint's figures go
-        into the callback's ``info``."""
-        if not (due or self.signals.received is not None):
-            return
-        self.wall_s = time.perf_counter() - t0
-        path, size, secs = self.checkpoint()
-        info["checkpoint"] = {"path": str(path), "bytes": size, "seconds": secs,
-                              "buffer_transitions": self._buffered_in_checkpoint()}
-        if self.signals.received is not None:
-            raise TrainingInterrupted(self.signals.received, path)
+    def _safe_point(self, hooks: list[Hook], info: dict, due: bool) -> None:
+        """Between iterations, where the run may stop: the hooks' ``safe_point`` (a
+        checkpoint when ``due``); its figures go into the callback's ``info``."""
+        self.wall_s = time.perf_counter() - self._t0
+        for hook in hooks:
+            hook.safe_point(self, info, due)
 
-    def _buffered_in_checkpoint(self) -> int:
+    def buffered_in_checkpoint(self) -> int:
+        """Replay transitions a checkpoint of this run holds."""
         return 0
 
     def _nothing_to_keep(self) -> bool:
@@ -233,29 +225,6 @@ class TrainerBase:
         fails before the directory is claimed leaves nothing: the same command can run again."""
         self.log.close_log()
         self._lock.discard()
-
-    # --- the divergence guard -----------------------------------------------------------------
-    def _check_finite(self) -> dict[str, float]:
-        """The state (networks, targets, optimisers, alpha, b, omega) and the metrics the
-        update uses must be finite. Diagnostics the update does not use
-        (``algo.diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run.
-        Returns the pending metrics' means (the row's training columns)."""
-        metrics, bad = mean_metrics(jax.device_get(self._pending))
-        bad = [k for k in bad if k not in self.algo.diagnostic_metrics]
-        if bad or not all_finite(self.state):
-            self._diverged(f"non-finite {', '.join(bad) or 'parameters'}")
-        return metrics
-
-    def _diverged(self, what: str):
-        """Stop with :class:`TrainingDivergedError` naming the iteration, the cause and the
-        last checkpoint (all checkpoints are written from finite states)."""
-        newest = self._newest_checkpoint()
-        last = (f"the last good checkpoint is {newest}" if newest else
-                "no checkpoint had been written yet")
-        raise TrainingDivergedError(
-            f"training diverged at iteration {self.iteration}: {what}; {last}, and the other"
-            f" files written so far in {self.run_dir} are kept. Try a smaller learning rate or"
-            " reward scale.")
 
     # --- the run's state ------------------------------------------------------------------------
     def state_dict(self, include_buffer: bool | None = None) -> tuple[dict[str, np.ndarray], dict]:
@@ -272,7 +241,7 @@ class TrainerBase:
         if include_buffer:
             for k, v in self.buffer.state_dict().items():
                 arrays[f"buffer/{k}"] = v
-        pending = jax.device_get(self._pending)
+        pending = jax.device_get(self.pending_metrics)
         for k in (pending[0] if pending else {}):
             arrays[f"pending/{k}"] = np.array([np.asarray(p[k]) for p in pending])
         meta = {
@@ -297,7 +266,7 @@ class TrainerBase:
         self._load_buffer(arrays, meta)
         n = int(meta["n_pending"])
         names = [k[len("pending/"):] for k in arrays if k.startswith("pending/")]
-        self._pending = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]
+        self.pending_metrics = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]
         self.iteration = int(meta["iteration"])
         self.sampler.load_state_dict(meta)
         self.act_calls = int(meta["act_calls"])
@@ -322,8 +291,7 @@ class TrainerBase:
         from ..checkpoint import save_checkpoint
 
         rc = self.config.run
-        if not all_finite(self.state):  # a checkpoint is always a state worth resuming
-            self._diverged("non-finite parameters")
+        self.guard.require_finite(self.state, self.iteration)  # always a state worth resuming
         t = time.perf_counter()
         try:
             path, size = save_checkpoint(self, rc.keep_checkpoints)

@@ -4,10 +4,14 @@ the state or a metric its update uses is no longer finite."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Callable, NoReturn
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ..errors import TrainingDivergedError
 
 #: Metrics that are NaN on iterations without an actor update (policy delay): their means
 #: count only the updated iterations.
@@ -38,3 +42,38 @@ def all_finite(tree) -> bool:
 @jax.jit
 def _finite(leaves):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+class DivergenceGuard:
+    """Stops a run whose state, or a metric its update uses, is no longer finite, with a
+    :class:`TrainingDivergedError` that names the iteration, the cause and the last good
+    checkpoint (every checkpoint is written from a finite state). Diagnostics the update
+    does not use (``diagnostic_metrics``, e.g. DSAC's NLL) are logged but never stop a run.
+    ``newest_checkpoint()``: the run's newest checkpoint file, or None."""
+
+    def __init__(self, run_dir: Path, diagnostic_metrics, newest_checkpoint: Callable[[], Path | None]):
+        self.run_dir, self.diagnostic = Path(run_dir), tuple(diagnostic_metrics)
+        self.newest_checkpoint = newest_checkpoint
+
+    def check(self, state, pending: list[dict], iteration: int) -> dict[str, float]:
+        """The means of the ``pending`` update metrics (a row's training columns), after
+        checking them and ``state`` (networks, targets, optimisers, alpha, b, omega)."""
+        metrics, bad = mean_metrics(jax.device_get(pending))
+        bad = [k for k in bad if k not in self.diagnostic]
+        if bad or not all_finite(state):
+            self.stop(f"non-finite {', '.join(bad) or 'parameters'}", iteration)
+        return metrics
+
+    def require_finite(self, state, iteration: int) -> None:
+        """Stop unless every floating leaf of ``state`` is finite (before a checkpoint)."""
+        if not all_finite(state):
+            self.stop("non-finite parameters", iteration)
+
+    def stop(self, what: str, iteration: int) -> NoReturn:
+        newest = self.newest_checkpoint()
+        last = (f"the last good checkpoint is {newest}" if newest else
+                "no checkpoint had been written yet")
+        raise TrainingDivergedError(
+            f"training diverged at iteration {iteration}: {what}; {last}, and the other"
+            f" files written so far in {self.run_dir} are kept. Try a smaller learning rate or"
+            " reward scale.")

@@ -25,6 +25,7 @@ from ..errors import TrainingInterrupted
 from ..sampling import HostPolicy, NonFiniteActionError, UniformPolicy
 from .base import TrainerBase
 from .components import check_env_step_budget, make_replay_buffer, warmup_env_steps
+from .hooks import Hook
 from .session import Callback, stop_requested
 
 _WARMUP_CHUNK = 500  # env steps per env between two looks at the signal flag in the warm-up
@@ -49,7 +50,7 @@ class Trainer(TrainerBase):
         self.random_warmup = True  # False after adopt(): a trained policy collects instead
 
     # --- the loop --------------------------------------------------------------------------
-    def _loop(self, iterations: int, callback: Callback | None, bar, t0: float) -> None:
+    def _loop(self, iterations: int, callback: Callback | None, hooks: list[Hook]) -> None:
         rc = self.config.run
         steps_per_env = rc.samples_per_iteration // rc.num_envs
         k = rc.updates_per_iteration
@@ -64,11 +65,11 @@ class Trainer(TrainerBase):
             policy = self._policy(self.state.actor)
             self.state, metrics = self._update(self.state, self._minibatch(k), updates)
             updates += k
-            self._pending.append(metrics)
+            self.pending_metrics.append(metrics)
             self.buffer.add(self._collect(steps_per_env, policy))
-            info = self._after_update(iterations, bar, t0)
+            info = self._after_iteration(hooks)
             every = rc.checkpoint_every
-            self._safe_point(info, t0, due=bool(every and self.iteration % every == 0)
+            self._safe_point(hooks, info, due=bool(every and self.iteration % every == 0)
                              or self.iteration == iterations)
             stop = stop_requested(callback, info)
 
@@ -122,7 +123,7 @@ class Trainer(TrainerBase):
         try:
             return self.sampler.collect(steps_per_env, policy)
         except NonFiniteActionError as exc:
-            self._diverged(f"the policy's actions became non-finite ({exc})")
+            self.guard.stop(f"the policy's actions became non-finite ({exc})", self.iteration)
 
     # --- the warm-up ----------------------------------------------------------------------
     def adopt(self, state, iteration: int, env_steps: int, random_warmup: bool = False) -> None:
@@ -166,7 +167,7 @@ class Trainer(TrainerBase):
         return max(1, math.ceil((env_steps - warm) / self.config.run.samples_per_iteration))
 
     # --- what a checkpoint adds -------------------------------------------------------------
-    def _buffered_in_checkpoint(self) -> int:
+    def buffered_in_checkpoint(self) -> int:
         return len(self.buffer) if self.config.run.checkpoint_buffer else 0
 
     def _rng_state(self) -> dict:

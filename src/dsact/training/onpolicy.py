@@ -20,6 +20,7 @@ import numpy as np
 
 from ..algos.onpolicy import Rollout, Samples
 from .base import TrainerBase
+from .hooks import Hook
 from .session import Callback, stop_requested
 
 
@@ -73,7 +74,7 @@ class OnPolicyTrainer(TrainerBase):
             idx = order[(j % per_epoch) * size:(j % per_epoch + 1) * size]
             yield Samples(*(x[idx] for x in samples))
 
-    def _loop(self, iterations: int, callback: Callback | None, bar, t0: float) -> None:
+    def _loop(self, iterations: int, callback: Callback | None, hooks: list[Hook]) -> None:
         every = self.config.run.checkpoint_every
         stop = False
         while self.iteration < iterations and not stop:
@@ -87,11 +88,11 @@ class OnPolicyTrainer(TrainerBase):
                 if self.iteration >= iterations or stop:
                     break
                 self.state, metrics = self.algo.step(self.state, mb)
-                self._pending.append(metrics)
-                info = self._after_update(iterations, bar, t0)
+                self.pending_metrics.append(metrics)
+                info = self._after_iteration(hooks)
             # Checkpoints only at batch boundaries, so a resumed run continues exactly.
             crossed = bool(every and (self.iteration // every) > (start // every))
-            self._safe_point(info if info is not None else {}, t0,
+            self._safe_point(hooks, info if info is not None else {},
                              due=crossed or self.iteration == iterations)
             if info is not None:
                 stop = stop_requested(callback, info)
