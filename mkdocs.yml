@@ -53,6 +53,8 @@ plugins:
             show_root_heading: true
             members_order: source
             heading_level: 2
+hooks:
+  - tools/docs_roles.py
 validation:
   links:
     anchors: warn

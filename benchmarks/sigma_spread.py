@@ -41,7 +41,7 @@ def main() -> None:
     trainer = Trainer(cfg, Path(tempfile.mkdtemp()) / "probe")
     load_checkpoint(trainer, ckpt)
     data = trainer.buffer.state_dict()
-    obs, act = data["data/obs"], data["data/action"]
+    obs = data["data/obs"]
     eps = cfg.algo.epsilon
     state, algo = trainer.state, trainer.algo
     sig, td = [], []

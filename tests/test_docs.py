@@ -2,6 +2,7 @@
 nothing defined beforehand, in a folder that has what a checkout has (`policies/`) and
 nothing else."""
 
+import importlib.util
 import re
 import shlex
 import subprocess
@@ -103,3 +104,13 @@ def test_the_readme_commands_run_as_printed(tmp_path):
 
 def _flag(args: list[str], name: str, default: str) -> str:
     return args[args.index(name) + 1] if name in args else default
+
+
+def test_the_docs_show_sphinx_roles_as_code():
+    spec = importlib.util.spec_from_file_location("docs_roles", ROOT / "tools" / "docs_roles.py")
+    roles = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(roles)
+    html = ("see :class:<code>dsact.config.RunConfig</code> and :meth:<code>~dsact.api.DSACT.learn</code>;"
+            " :param x: stays")
+    assert roles.on_page_content(html) == ("see <code>dsact.config.RunConfig</code> and"
+                                           " <code>learn</code>; :param x: stays")

@@ -7,7 +7,6 @@ the robot charges what its docstring says."""
 import json
 import math
 
-import gymnasium as gym
 import msgpack
 import numpy as np
 import pytest
