@@ -13,7 +13,7 @@ uncounted process per source fills it first). The child times, with ``time.perf_
   learns the metric names by tracing the update), tracing and compiling (or loading from the
   cache) each update program, the first update, its env steps;
 * ``to_first_update_s`` = warmup + first update: the part of the run's wall clock that
-  ``benchmarks/vs_sb3.py`` counts before the first update is in (its clock starts after
+  ``benchmarks/peers.py`` counts before the first update is in (its clock starts after
   construction);
 * ``policy_load_s``: in another fresh process, ``dsact.Policy.load`` of the policy file the
   run saved after its first update (what ``dsact eval``, export and a deployed policy start

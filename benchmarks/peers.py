@@ -1,10 +1,15 @@
-"""dsact DSAC-T (each protocol preset) against Stable-Baselines3 SAC with its defaults, over seeds.
+"""dsact DSAC-T (each protocol preset) against the libraries users pick today, over seeds:
+Stable-Baselines3's SAC (PyTorch) and SBX's SAC, TQC and CrossQ (JAX), each with its library's
+defaults exactly as a user gets them, and CrossQ with a [256, 256] critic (``sbx-crossq-256``,
+which CrossQ's authors say already works; SBX's default critic is [1024, 1024]).
 
-    pip install -e '.[bench]'          # stable-baselines3 (and torch): benchmarks only
-    python benchmarks/vs_sb3.py --env Pendulum-v1 --minutes 3 --eval-every-steps 1000 \
-        --seeds 1 2 3 --target -200 --runs dsact-sample-efficient sb3-sac
+    pip install -e '.[bench]'          # stable-baselines3, sbx-rl (torch, flax): benchmarks only
+    python benchmarks/peers.py --env Pendulum-v1 --minutes 3 --eval-every-steps 1000 \
+        --seeds 1 2 3 --target -200 --runs dsact-sample-efficient sbx-sac sb3-sac
 
-Runs one process at a time (never side by side, so each has the whole machine), seed by seed.
+Runs one process at a time (never side by side, so each has the whole machine), seed by seed,
+and records the share of the machine's CPU time its hypervisor took during each run
+(``steal_fraction``; the table flags a run above 5%, to be rerun).
 dsact's runs use its compilation cache (dsact.compile_cache), so from the second dsact run of
 the same shapes on a machine the seconds exclude compiling, as for a user's later runs;
 ``--cold-compile`` makes every dsact run compile as a first run does.
@@ -17,10 +22,12 @@ warm-up first; the evaluation points inside the warm-up are played by the initia
 given the warm-up's wall time pro rata. The random policy's return on the same start states
 (the first five evaluations) is stored too, as the baseline of the area under the curve.
 
-Writes ``OUT/vs_sb3_<env>.csv`` (one row per evaluation: run, seed, env_steps,
-train_wall_s, eval_return_mean, eval_return_std; after every run, so an interrupted benchmark
-keeps what it measured), ``.png`` (mean over seeds with the min-max band, against env steps and
-against training seconds) and ``.md`` (the table of :func:`summarise`).
+Writes ``OUT/peers_<env>.csv`` (one row per evaluation: run, seed, env_steps,
+train_wall_s, eval_return_mean, eval_return_std, the run's steal_fraction and package version;
+after every run, so an interrupted benchmark keeps what it measured), ``.png`` (mean over seeds
+with the min-max band, against env steps and against training seconds) and ``.md`` (the tables
+of :func:`summarise` and :func:`versus`). ``--merge`` joins CSVs written elsewhere (another
+session, another budget of the same protocol); a run and seed measured here replace theirs.
 """
 
 from __future__ import annotations
@@ -37,14 +44,27 @@ from pathlib import Path
 
 import numpy as np
 
+from dsact.bench import cpu_ticks, steal_fraction
 from dsact.config import PROTOCOL_PRESETS
 from dsact.experiments.metrics import mean_range
 
 SB3 = "sb3-sac"
 RANDOM = "random-policy"
-RUNS = tuple(f"dsact-{p}" for p in PROTOCOL_PRESETS) + (SB3,)
+#: The peers: run name -> (package, algorithm class, keyword arguments beyond the defaults).
+PEERS = {
+    SB3: ("stable-baselines3", "SAC", {}),
+    "sbx-sac": ("sbx-rl", "SAC", {}),
+    "sbx-tqc": ("sbx-rl", "TQC", {}),
+    "sbx-crossq": ("sbx-rl", "CrossQ", {}),
+    "sbx-crossq-256": ("sbx-rl", "CrossQ",
+                       {"policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}}}),
+}
+DSACT_RUNS = tuple(f"dsact-{p}" for p in PROTOCOL_PRESETS)
+RUNS = DSACT_RUNS + tuple(PEERS)
 EVAL_EPISODES = 10
-FIELDS = ("run", "seed", "env_steps", "train_wall_s", "eval_return_mean", "eval_return_std")
+STEAL_LIMIT = 0.05  # a run whose machine lost more of its CPU time than this is flagged
+FIELDS = ("run", "seed", "env_steps", "train_wall_s", "eval_return_mean", "eval_return_std",
+          "steal_fraction", "package")
 
 
 def _evaluator(env_id: str, seed: int):
@@ -112,13 +132,35 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
     return rows
 
 
-def run_sb3(env_id: str, seed: int, budget_s: float, every: int):
+def package_version(run: str) -> str:
+    """``"<package> <version>"`` of what a run measures (dsact for its presets)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    package = PEERS[run][0] if run in PEERS else "dsact"
+    try:
+        return f"{package} {version(package)}"
+    except PackageNotFoundError:
+        return f"{package} (not installed)"
+
+
+def peer_model(run: str, env, seed: int):
+    """The peer's model on ``env``, with its library's defaults (plus ``PEERS``' keywords)."""
+    import importlib
+
+    package, cls, kwargs = PEERS[run]
+    module = importlib.import_module({"stable-baselines3": "stable_baselines3",
+                                      "sbx-rl": "sbx"}[package])
+    return getattr(module, cls)("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+
+
+def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int):
+    """A peer's run (SB3 or SBX, both on SB3's ``learn`` loop and callbacks), evaluated like
+    dsact's every ``every`` env steps."""
     import gymnasium as gym
-    from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
     evaluator = _evaluator(env_id, seed)
-    model = SAC("MlpPolicy", gym.make(env_id), seed=seed, verbose=0)  # SB3's defaults
+    model = peer_model(run, gym.make(env_id), seed)
     rows = []
 
     class Budget(BaseCallback):
@@ -132,7 +174,7 @@ def run_sb3(env_id: str, seed: int, budget_s: float, every: int):
                                         index=self.num_timesteps)
                 rows.append(_row(self.num_timesteps, t - self.start - self.eval_s, returns))
                 self.eval_s += time.perf_counter() - t
-                print(f"  {SB3} s{seed}: {self.num_timesteps} steps,"
+                print(f"  {run} s{seed}: {self.num_timesteps} steps,"
                       f" {rows[-1]['train_wall_s']:.0f} s, return {returns.mean():.1f}", flush=True)
             return time.perf_counter() - self.start - self.eval_s < budget_s
 
@@ -153,12 +195,12 @@ def random_policy_rows(env_id: str, seed: int, every: int) -> list[dict]:
 def _one(args) -> None:
     """Child process: one run, rows as JSON on the last line of stdout."""
     budget = args.minutes * 60
-    if args.one == SB3:
-        rows = run_sb3(args.env, args.seed, budget, args.eval_every_steps)
+    if args.one in PEERS:
+        rows = run_peer(args.one, args.env, args.seed, budget, args.eval_every_steps)
     else:
         protocol = args.one.removeprefix("dsact-")
         rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps,
-                         Path(args.runs_dir) / f"vs_sb3_{args.env}" / f"{protocol}-s{args.seed}",
+                         Path(args.runs_dir) / f"peers_{args.env}" / f"{protocol}-s{args.seed}",
                          _parse_sets(args.set))
     print("ROWS " + json.dumps(rows), flush=True)
 
@@ -214,12 +256,13 @@ def _standard_error(rows: list[dict]) -> float:
                      / len(rows))
 
 
-def ahead_counts(runs, name: str, upto: int, t0: float, t1: float, n_wall: int = 40):
-    """Evaluation points where ``name``'s mean over seeds is at or above SB3's, at each common
-    env-step point and at ``n_wall`` times in [t0, t1]: each (ahead, total, worst gap,
-    behind by more than twice the standard error of the difference, the evaluation episodes'
-    own noise)."""
-    mine, ref = runs[name], runs[SB3]
+def ahead_counts(runs, name: str, upto: int, t0: float, t1: float, n_wall: int = 40,
+                 reference: str = SB3):
+    """Evaluation points where ``name``'s mean over seeds is at or above ``reference``'s, at
+    each common env-step point and at ``n_wall`` times in [t0, t1]: each (ahead, total, worst
+    gap, behind by more than twice the standard error of the difference, the evaluation
+    episodes' own noise)."""
+    mine, ref = runs[name], runs[reference]
     seeds = sorted(set(mine) & set(ref))
 
     def count(get, points):
@@ -242,28 +285,29 @@ def ahead_counts(runs, name: str, upto: int, t0: float, t1: float, n_wall: int =
             count(row_at_wall, np.linspace(t0, t1, n_wall) if t1 > t0 else []))
 
 
-def summarise(rows: list[dict], target: float | None) -> list[str]:
+def summarise(rows: list[dict], target: float | None, reference: str = SB3) -> list[str]:
     """One line per run, each figure the mean over seeds with [min, max]: the return at the
     env steps all runs reached and at the training seconds all reached, env steps and seconds
-    to ``target``; against SB3 on the same seed: its env steps and seconds to ``target`` over
-    the run's (> 1: the run is faster), the area above the random policy against env steps
-    over SB3's (> 1: ahead; none where SB3's area is not positive on some seed), and at how
-    many evaluation points the run's mean is at or above SB3's, at equal env steps and at
-    equal training seconds (with the worst gap, and how many points are behind by more than
-    twice the standard error the evaluation episodes' spread gives the difference: "beyond
-    noise")."""
+    to ``target``; against ``reference`` on the same seed: its env steps and seconds to
+    ``target`` over the run's (> 1: the run is faster), the area above the random policy
+    against env steps over the reference's (> 1: ahead; none where the reference's area is not
+    positive on some seed), and at how many evaluation points the run's mean is at or above the
+    reference's, at equal env steps and at equal training seconds (with the worst gap, and how
+    many points are behind by more than twice the standard error the evaluation episodes'
+    spread gives the difference: "beyond noise"); the most CPU time the hypervisor took in a
+    seed's run (flagged ``!`` above 5%) and the package measured."""
     runs = by_run(rows)
     base = {s: r[0]["eval_return_mean"] for s, r in runs.pop(RANDOM, {}).items()}
     if not runs:
         return ["no runs"]
     upto, t0, t1 = common_limits(runs)
-    tgt = "--" if target is None else f"{target:g}"
+    tgt, R = ("--" if target is None else f"{target:g}"), reference
     lines = [f"| run | seeds | env steps done | return at {upto} env steps | return at {t1:.0f} s"
-             f" | env steps to {tgt} | seconds to {tgt} | SB3's env steps to {tgt} / run's"
-             f" | SB3's seconds to {tgt} / run's | area above random vs SB3"
-             f" | at or above SB3 (env steps) | at or above SB3 (seconds) |",
-             "|" + "---|" * 12]
-    ref = runs.get(SB3, {})
+             f" | env steps to {tgt} | seconds to {tgt} | {R}'s env steps to {tgt} / run's"
+             f" | {R}'s seconds to {tgt} / run's | area above random vs {R}"
+             f" | at or above {R} (env steps) | at or above {R} (seconds) | stolen | package |",
+             "|" + "---|" * 14]
+    ref = runs.get(reference, {})
     for name, seeds in runs.items():
         ordered = [seeds[s] for s in sorted(seeds)]
         done = mean_range([r[-1]["env_steps"] for r in ordered], "{:.0f}")
@@ -278,7 +322,7 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
         to_t = (mean_range([h["train_wall_s"] for h in reached.values()], "{:.0f}") + note
                 if target is not None else "--")
         ratio_s = ratio_t = area = ahead_s = ahead_t = "--"
-        if name != SB3 and ref:
+        if name != reference and ref:
             paired = [s for s in seeds if s in ref]
             if target is not None:
                 both = [(first_reaching(ref[s], target), reached[s]) for s in paired
@@ -290,18 +334,56 @@ def summarise(rows: list[dict], target: float | None) -> list[str]:
                 ref_area = {s: area_above(ref[s], base[s], upto) for s in paired}
                 below = sum(a <= 0 for a in ref_area.values())
                 # a ratio to an area at or below the random policy's has no meaning
-                area = (f"-- (SB3 not above random on {below}/{len(paired)} seeds)" if below
+                area = (f"-- ({R} not above random on {below}/{len(paired)} seeds)" if below
                         else mean_range([area_above(seeds[s], base[s], upto) / ref_area[s]
                                          for s in paired], "{:.2f}"))
-            (a1, n1, g1, c1), (a2, n2, g2, c2) = ahead_counts(runs, name, upto, t0, t1)
-            ahead_s = f"{a1}/{n1} (worst {g1:+.1f}; {c1} beyond noise)" if n1 else "--"
-            ahead_t = f"{a2}/{n2} (worst {g2:+.1f}; {c2} beyond noise)" if n2 else "--"
+            ahead_s, ahead_t = (_ahead_text(c) for c in
+                                ahead_counts(runs, name, upto, t0, t1, reference=reference))
         lines.append(f"| {name} | {len(seeds)} | {done} | {at_s} | {at_t} | {to_s} | {to_t} |"
-                     f" {ratio_s} | {ratio_t} | {area} | {ahead_s} | {ahead_t} |")
+                     f" {ratio_s} | {ratio_t} | {area} | {ahead_s} | {ahead_t} |"
+                     f" {_stolen_text(ordered)} | {_packages(ordered)} |")
     if base:
         lines.append("")
         lines.append(f"Random policy (same start states): {mean_range(list(base.values()), '{:.1f}')}.")
     return lines
+
+
+def versus(rows: list[dict]) -> list[str]:
+    """Each dsact preset against each peer: at how many evaluation points its mean over the
+    seeds both ran is at or above the peer's, at equal env steps and at equal training
+    seconds (the points all runs cover; worst gap; points behind beyond noise)."""
+    runs = by_run(rows)
+    runs.pop(RANDOM, None)
+    mine = [n for n in runs if n in DSACT_RUNS]
+    peers = [n for n in runs if n not in DSACT_RUNS]
+    if not mine or not peers:
+        return []
+    upto, t0, t1 = common_limits(runs)
+    lines = ["| dsact preset | peer | at or above (env steps) | at or above (seconds) |",
+             "|---|---|---|---|"]
+    for name in mine:
+        for peer in peers:
+            at_s, at_t = ahead_counts(runs, name, upto, t0, t1, reference=peer)
+            lines.append(f"| {name} | {peer} | {_ahead_text(at_s)} | {_ahead_text(at_t)} |")
+    return lines
+
+
+def _ahead_text(counts) -> str:
+    ahead, total, worst, clearly = counts
+    return f"{ahead}/{total} (worst {worst:+.1f}; {clearly} beyond noise)" if total else "--"
+
+
+def _stolen_text(curves: list[list[dict]]) -> str:
+    stolen = [r[0].get("steal_fraction", math.nan) for r in curves]
+    stolen = [x for x in stolen if x is not None and math.isfinite(x)]
+    if not stolen:
+        return "--"
+    worst = max(stolen)
+    return f"{100 * worst:.0f}%" + (" !" if worst > STEAL_LIMIT else "")
+
+
+def _packages(curves: list[list[dict]]) -> str:
+    return ", ".join(sorted({r[0].get("package") or "--" for r in curves}))
 
 
 def plot(rows: list[dict], env_id: str, path: Path, minutes: float, target: float | None) -> None:
@@ -335,22 +417,40 @@ def plot(rows: list[dict], env_id: str, path: Path, minutes: float, target: floa
     axes[0].set_xscale("log")
     axes[1].set_xlabel("training wall-clock seconds (evaluation excluded)")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{env_id}: dsact DSAC-T vs SB3 SAC, {minutes:g} min per run, one process at a"
-                 " time, 2-core CPU (mean over seeds, band: min to max)")
+    fig.suptitle(f"{env_id}: dsact DSAC-T and its peers, {minutes:g} min per run, one process at"
+                 " a time (mean over seeds, band: min to max)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def read_rows(path: Path) -> list[dict]:
-    """The CSV's rows; files written before ``seed`` existed were single-seed runs of seed 1."""
+    """The CSV's rows; files written before ``seed`` existed were single-seed runs of seed 1,
+    and files before ``steal_fraction`` and ``package`` leave those unknown (NaN, empty)."""
     if not path.exists():
         return []
     with open(path, newline="") as f:
         return [{"run": r["run"], "seed": int(r.get("seed") or 1),
                  "env_steps": int(r["env_steps"]), "train_wall_s": float(r["train_wall_s"]),
                  "eval_return_mean": float(r["eval_return_mean"]),
-                 "eval_return_std": float(r["eval_return_std"])} for r in csv.DictReader(f)]
+                 "eval_return_std": float(r["eval_return_std"]),
+                 "steal_fraction": float(r.get("steal_fraction") or "nan"),
+                 "package": r.get("package") or ""} for r in csv.DictReader(f)]
+
+
+def _cell(value):
+    """A CSV cell: an unknown figure (NaN) is written empty."""
+    return "" if isinstance(value, float) and math.isnan(value) else value
+
+
+def merge_rows(rows: list[dict], others: list[list[dict]]) -> list[dict]:
+    """``rows`` with the rows of ``others`` (earlier files first) joined: a (run, seed)
+    present in a later source replaces that run and seed of the earlier ones."""
+    out: list[dict] = []
+    for source in [*others, rows]:
+        mine = {(r["run"], r["seed"]) for r in source}
+        out = [r for r in out if (r["run"], r["seed"]) not in mine] + list(source)
+    return out
 
 
 def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
@@ -362,10 +462,10 @@ def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, FIELDS)
         w.writeheader()
-        w.writerows({k: r[k] for k in FIELDS} for r in rows)
+        w.writerows({k: _cell(r.get(k, "")) for k in FIELDS} for r in rows)
     os.replace(tmp, f"{stem}.csv")
-    text = "\n".join(summarise(rows, target))
-    Path(f"{stem}.md").write_text(text + "\n")
+    text = "\n".join(summarise(rows, target) + [""] + versus(rows))
+    Path(f"{stem}.md").write_text(text.rstrip() + "\n")
     if any(r["run"] != RANDOM for r in rows):
         plot(rows, env_id, Path(f"{stem}.png"), minutes, target)
     return text
@@ -379,12 +479,15 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--out", default="docs/benchmarks", help="where the CSV, PNG and table go")
     p.add_argument("--runs-dir", default="runs",
-                   help="where the dsact runs' directories go (RUNS_DIR/vs_sb3_<env>/<preset>-s<seed>)")
+                   help="where the dsact runs' directories go (RUNS_DIR/peers_<env>/<preset>-s<seed>)")
     p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     p.add_argument("--target", type=float, default=None,
                    help="a return to report env steps / seconds to (e.g. -200 for Pendulum)")
     p.add_argument("--summarise-only", action="store_true",
-                   help="re-read OUT/vs_sb3_<env>.csv and rewrite the table and figure")
+                   help="re-read OUT/peers_<env>.csv and rewrite the table and figure")
+    p.add_argument("--merge", type=Path, nargs="+", default=[], metavar="CSV",
+                   help="CSVs of this benchmark written elsewhere (same env and protocol): their"
+                        " rows join the results; a run and seed of OUT's CSV replaces theirs")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="dsact config overrides for the dsact runs (e.g. warmup=1000)")
     p.add_argument("--fresh", action="store_true",
@@ -399,15 +502,21 @@ def main() -> None:
         p.error("--minutes must be positive and --eval-every-steps at least 20")
     if args.one:
         return _one(args)
-    if SB3 in args.runs and not args.summarise_only:
-        try:
-            import stable_baselines3  # noqa: F401
-        except ImportError:
-            p.error("stable-baselines3 is not installed: pip install -e '.[bench]'")
+    if not args.summarise_only:
+        import importlib.util
+        for package, module in (("stable-baselines3", "stable_baselines3"), ("sbx-rl", "sbx")):
+            needed = [n for n in args.runs if n in PEERS and PEERS[n][0] == package]
+            if needed and importlib.util.find_spec(module) is None:
+                p.error(f"{package} is not installed (for {', '.join(needed)}):"
+                        " pip install -e '.[bench]'")
+    for path in args.merge:
+        if not path.is_file():
+            p.error(f"--merge: {path} is not a file")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"vs_sb3_{args.env}"
+    stem = out / f"peers_{args.env}"
     rows = [] if args.fresh else read_rows(Path(f"{stem}.csv"))
+    rows = merge_rows(rows, [read_rows(path) for path in args.merge])
     todo = [] if args.summarise_only else [(s, n) for s in args.seeds for n in args.runs]
     for seed in sorted({s for s, _ in todo}):
         if not any(r["run"] == RANDOM and r["seed"] == seed for r in rows):
@@ -421,7 +530,9 @@ def main() -> None:
         env = {**os.environ, "MPLBACKEND": "Agg"}
         if args.cold_compile:
             env["DSACT_COMPILATION_CACHE"] = "off"
+        ticks = cpu_ticks()
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, env=env)
+        stolen = steal_fraction(ticks, cpu_ticks())
         lines = proc.stdout.splitlines()
         for line in lines:
             if not line.startswith("ROWS "):
@@ -430,7 +541,12 @@ def main() -> None:
             raise SystemExit(f"{name} seed {seed} failed (exit {proc.returncode}); the rows"
                              f" measured before it are in {stem}.csv")
         rows = [r for r in rows if (r["run"], r["seed"]) != (name, seed)]
-        rows += [{"run": name, "seed": seed, **r} for r in json.loads(lines[-1][5:])]
+        rows += [{"run": name, "seed": seed, **r, "package": package_version(name),
+                  "steal_fraction": math.nan if stolen is None else stolen}
+                 for r in json.loads(lines[-1][5:])]
+        if stolen is not None and stolen > STEAL_LIMIT:
+            print(f"note: the hypervisor took {100 * stolen:.0f}% of the CPU during {name} seed"
+                  f" {seed}; rerun it (--runs {name} --seeds {seed}) on a quieter machine")
         write_outputs(rows, stem, args.env, args.minutes, args.target)
     print(write_outputs(rows, stem, args.env, args.minutes, args.target))
     print(f"wrote {stem}.csv, {stem}.png, {stem}.md")

@@ -1,7 +1,10 @@
-"""benchmarks/vs_sb3.py: the multi-seed summary's figures, and a real (tiny) run that writes
-the CSV, the figure and the table. SB3 itself is not needed: its rows here are synthetic."""
+"""benchmarks/peers.py: the multi-seed summary's figures, merges and flags on made-up rows, a
+real (tiny) run that writes the CSV, the figure and the table, and a tiny run of each peer
+kind (SB3 and SBX; skipped where the bench extra is not installed)."""
 
 import csv
+import json
+import math
 import os
 import subprocess
 import sys
@@ -9,9 +12,11 @@ from pathlib import Path
 
 import pytest
 
+import dsact
+
 from conftest import benchmark_script
 
-MODULE, SCRIPT = benchmark_script("vs_sb3")
+MODULE, SCRIPT = benchmark_script("peers")
 
 
 @pytest.fixture(scope="module")
@@ -67,13 +72,14 @@ def test_summary_table(vs):
     assert row["run"] == "dsact-sample-efficient" and row["seeds"] == "2"
     assert row["return at 300 env steps"] == "115.0 [110.0, 120.0]"
     assert row["env steps to 0"] == "100 [100, 100]"
-    assert row["SB3's env steps to 0 / run's"] == "2.00 [2.00, 2.00]"
-    assert row["SB3's seconds to 0 / run's"] == "1.00 [1.00, 1.00]"
+    assert row["sb3-sac's env steps to 0 / run's"] == "2.00 [2.00, 2.00]"
+    assert row["sb3-sac's seconds to 0 / run's"] == "1.00 [1.00, 1.00]"
     # areas above -100 up to 300 steps: dsact 12500 + (150 + 210|220) * 50, SB3 20000
-    assert row["area above random vs SB3"] == "1.54 [1.52, 1.55]"
-    assert row["at or above SB3 (env steps)"] == "3/3 (worst +50.0; 0 beyond noise)"
+    assert row["area above random vs sb3-sac"] == "1.54 [1.52, 1.55]"
+    assert row["at or above sb3-sac (env steps)"] == "3/3 (worst +50.0; 0 beyond noise)"
+    assert row["stolen"] == "--" and row["package"] == "--"  # rows without them
     sb3 = _table_row(lines, 3)
-    assert sb3["run"] == vs.SB3 and sb3["area above random vs SB3"] == "--"
+    assert sb3["run"] == vs.SB3 and sb3["area above random vs sb3-sac"] == "--"
     assert lines[-1] == "Random policy (same start states): -100.0 [-100.0, -100.0]."
 
 
@@ -82,16 +88,55 @@ def test_no_area_ratio_where_sb3_is_not_above_random(vs):
     rows = [r if not (r["run"] == vs.SB3 and r["seed"] == 2)
             else dict(r, eval_return_mean=r["eval_return_mean"] - 200.0) for r in _rows(vs)]
     row = _table_row(vs.summarise(rows, target=None), 2)
-    assert row["area above random vs SB3"] == "-- (SB3 not above random on 1/2 seeds)"
+    assert row["area above random vs sb3-sac"] == "-- (sb3-sac not above random on 1/2 seeds)"
 
 
 def test_old_single_seed_csv_reads_as_seed_1(vs, tmp_path):
     path = tmp_path / "old.csv"
     path.write_text("run,env_steps,train_wall_s,eval_return_mean,eval_return_std\n"
                     "sb3-sac,2000,10.5,-900.0,12.0\n")
-    assert vs.read_rows(path) == [{"run": "sb3-sac", "seed": 1, "env_steps": 2000,
-                                   "train_wall_s": 10.5, "eval_return_mean": -900.0,
-                                   "eval_return_std": 12.0}]
+    (row,) = vs.read_rows(path)
+    assert math.isnan(row.pop("steal_fraction"))
+    assert row == {"run": "sb3-sac", "seed": 1, "env_steps": 2000, "train_wall_s": 10.5,
+                   "eval_return_mean": -900.0, "eval_return_std": 12.0, "package": ""}
+
+
+def test_any_run_can_be_the_reference_and_versus_compares_each_preset_with_each_peer(vs):
+    rows = _rows(vs) + [dict(r, run="sbx-sac", eval_return_mean=r["eval_return_mean"] + 60)
+                        for r in _rows(vs) if r["run"] == vs.SB3]
+    lines = vs.summarise(rows, target=0.0, reference="sbx-sac")
+    row = _table_row(lines, 2)
+    assert row["run"] == "dsact-sample-efficient"
+    # sbx-sac's curve is SB3's + 60: [10, 60, 110] against dsact's [0, 50, 110|120]
+    assert row["at or above sbx-sac (env steps)"] == "1/3 (worst -10.0; 2 beyond noise)"
+    table = vs.versus(rows)
+    assert table[0].startswith("| dsact preset | peer |")
+    cells = {(r["dsact preset"], r["peer"]): r for r in (_table_row(table, i) for i in (2, 3))}
+    assert cells["dsact-sample-efficient", "sb3-sac"]["at or above (env steps)"].startswith("3/3")
+    assert cells["dsact-sample-efficient", "sbx-sac"]["at or above (env steps)"].startswith("1/3")
+    assert vs.versus([r for r in rows if r["run"] != "dsact-sample-efficient"]) == []
+
+
+def test_a_run_the_hypervisor_slowed_is_flagged(vs):
+    rows = [dict(r, steal_fraction=0.08 if r["seed"] == 2 else 0.01, package="sbx-rl 0.28.0")
+            if r["run"] == vs.SB3 else r for r in _rows(vs)]
+    sb3 = _table_row(vs.summarise(rows, target=None), 3)
+    assert sb3["stolen"] == "8% !" and sb3["package"] == "sbx-rl 0.28.0"
+    calm = [dict(r, steal_fraction=0.01) for r in rows]
+    assert _table_row(vs.summarise(calm, target=None), 3)["stolen"] == "1%"
+
+
+def test_merged_files_join_and_the_newer_run_replaces_the_older(vs, tmp_path):
+    old = _curve(vs.SB3, 1, [1, 2], [1, 2]) + _curve("sbx-tqc", 1, [5], [1])
+    new = _curve(vs.SB3, 1, [7, 8, 9], [1, 2, 3])
+    merged = vs.merge_rows(new, [old])
+    assert [r["eval_return_mean"] for r in merged if r["run"] == vs.SB3] == [7, 8, 9]
+    assert [r["eval_return_mean"] for r in merged if r["run"] == "sbx-tqc"] == [5]
+    # and through the CSV: NaN steal fractions are written empty and read back as NaN
+    vs.write_outputs([dict(r, steal_fraction=math.nan) for r in merged], tmp_path / "peers_X",
+                     "X", 1.0, None)
+    back = vs.read_rows(tmp_path / "peers_X.csv")
+    assert len(back) == 4 and all(math.isnan(r["steal_fraction"]) for r in back)
 
 
 @pytest.mark.slow
@@ -105,7 +150,7 @@ def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600,
                    env={**env, "XDG_CACHE_HOME": str(tmp_path / "xdg")})
     assert not (tmp_path / "xdg" / "dsact").exists()  # --cold-compile: no compilation cache
-    stem = tmp_path / "vs_sb3_Pendulum-v1"
+    stem = tmp_path / "peers_Pendulum-v1"
     with open(f"{stem}.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["run"] for r in rows[:1]] == ["random-policy"]
@@ -116,10 +161,32 @@ def test_a_real_run_writes_csv_figure_and_table(tmp_path):
     walls = [float(r["train_wall_s"]) for r in mine]
     assert walls == sorted(walls) and walls[-1] >= 0.3 * 60 * 0.9
     assert Path(f"{stem}.png").stat().st_size > 10_000
-    assert (tmp_path / "runs" / "vs_sb3_Pendulum-v1" / "sample-efficient-s1" / "config.json").exists()
+    assert (tmp_path / "runs" / "peers_Pendulum-v1" / "sample-efficient-s1" / "config.json").exists()
+    assert {r["package"] for r in mine} == {f"dsact {dsact.__version__}"}
+    assert all(0 <= float(r["steal_fraction"]) < 1 for r in mine)
     table = Path(f"{stem}.md").read_text()
     assert table.startswith("| run | seeds |") and "| dsact-sample-efficient | 1 |" in table
     # --summarise-only rebuilds the same table from the CSV
     subprocess.run([sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--summarise-only",
                     "--out", str(tmp_path)], check=True, capture_output=True, timeout=300)
     assert Path(f"{stem}.md").read_text() == table
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run", list(MODULE.PEERS))
+def test_each_peer_kind_runs_a_few_hundred_steps(run, tmp_path):
+    package = {"stable-baselines3": "stable_baselines3", "sbx-rl": "sbx"}[MODULE.PEERS[run][0]]
+    pytest.importorskip(package)
+    p = subprocess.run([sys.executable, str(SCRIPT), "--one", run, "--env", "Pendulum-v1",
+                        "--minutes", "0.2", "--eval-every-steps", "100", "--seed", "1",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = json.loads(p.stdout.splitlines()[-1].removeprefix("ROWS "))
+    steps = [r["env_steps"] for r in rows]
+    assert steps and steps == list(range(100, 100 * len(steps) + 1, 100))  # every 100 steps
+    walls = [r["train_wall_s"] for r in rows]
+    assert walls == sorted(walls) and all(math.isfinite(r["eval_return_mean"]) for r in rows)
+    if run == "sbx-crossq-256":  # the [256, 256] critic, not SBX's default [1024, 1024]
+        import gymnasium as gym
+        model = MODULE.peer_model(run, gym.make("Pendulum-v1"), 1)
+        assert model.policy.net_arch_qf == [256, 256]

@@ -1,0 +1,244 @@
+"""Where one env step's time goes at one update per env step: dsact's loop, SBX's SAC and
+SB3's SAC side by side, in one process, in interleaved rounds.
+
+    pip install -e '.[bench]'
+    python benchmarks/loop_breakdown.py --envs Pendulum-v1 HalfCheetah-v5 --rounds 4 --steps 500
+
+Runs, each continued round after round (so a machine that drifts over minutes affects all
+alike): ``dsact-se`` (DSAC-T, the ``sample-efficient`` preset with its own 3 x 256 GELU
+networks), ``dsact-se-256relu`` (the same with 2 x 256 ReLU, the peers' default), ``sbx-sac``
+and ``sb3-sac`` (their libraries' defaults: 2 x 256 ReLU, one update per env step, learning
+starts 100). Each run first does ``--warmup-steps`` untimed env steps (start-up, compiling and
+the warm-up cancel, as the time of 3,000 minus 1,000 steps would); then each round times
+``--steps`` env steps from inside the loop (a callback marks the first and last), and the named
+parts of the loop by wrappers around the functions that do them:
+
+* dsact: ``env step`` (the gymnasium env's step), ``acting`` (the numpy policy on the host),
+  ``buffer add``, ``minibatch`` (sampling it), ``update dispatch`` (the jitted update's call,
+  which returns before the update is done), ``update wait`` (fetching the new actor to the
+  host: waiting for the update to finish), ``hooks`` (counting, evaluation due-checks,
+  progress);
+* SBX / SB3 (SB3's ``learn`` loop): ``env step``, ``acting`` (``_sample_action``), ``buffer
+  add``, ``minibatch``, ``update`` (``train`` less its minibatch: SBX's jitted step and its
+  ``.item()`` logging wait for it, so dispatch and compute are not apart).
+
+``other`` is the round's time not in a named part; ``covered`` (named / measured) checks the
+wrappers account for the loop. Prints a table per env (medians over rounds, ms per env step)
+and the env steps per second with their ratios to ``sbx-sac`` measured in the same rounds;
+``--json`` writes every round.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from dsact.bench import cpu_ticks, machine, steal_fraction
+
+RUNS = ("dsact-se", "dsact-se-256relu", "sbx-sac", "sb3-sac")
+PARTS = ("env step", "acting", "buffer add", "minibatch", "update dispatch", "update wait",
+         "update", "hooks")
+REFERENCE = "sbx-sac"
+
+
+class Timers:
+    """Named wall-time totals of wrapped functions, counted only while :attr:`on`."""
+
+    def __init__(self):
+        self.total: dict[str, float] = defaultdict(float)
+        self.on = False
+
+    def wrap(self, name: str, fn):
+        def timed(*args, **kwargs):
+            if not self.on:
+                return fn(*args, **kwargs)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.total[name] += time.perf_counter() - t0
+        return timed
+
+    def reset(self) -> None:
+        self.total = defaultdict(float)
+
+
+class Window:
+    """Marks a round inside the loop: from the callback of its first env step to that of its
+    ``steps``-th (start-up outside the loop is not counted)."""
+
+    def __init__(self, timers: Timers, steps: int):
+        self.timers, self.steps, self.seen, self.t0, self.wall = timers, steps, 0, 0.0, 0.0
+
+    def tick(self) -> bool:
+        """Call once per env step; False when the round is over."""
+        self.seen += 1
+        if self.seen == 1:
+            self.timers.reset()
+            self.timers.on, self.t0 = True, time.perf_counter()
+            return True
+        if self.seen > self.steps:
+            self.wall = time.perf_counter() - self.t0
+            self.timers.on = False
+            return False
+        return True
+
+
+class DsactRun:
+    def __init__(self, env_id: str, seed: int, equal_nets: bool):
+        from dsact import sampling
+        from dsact.config import build_config
+        from dsact.training import Trainer
+
+        nets = dict(hidden_sizes=(256, 256), activation="relu") if equal_nets else {}
+        cfg = build_config(env_id=env_id, protocol="sample-efficient", seed=seed,
+                           iterations=10**9, eval_every=10**9, checkpoint_every=0,
+                           progress=False, tensorboard=False, **nets)
+        self._dir = tempfile.TemporaryDirectory()
+        self.trainer = t = Trainer(cfg, Path(self._dir.name) / "run")
+        self.timers = T = Timers()
+        env = t.sampler.env
+        env.step = T.wrap("env step", env.step)
+        sampling.HostPolicy.__call__ = T.wrap("acting", sampling.HostPolicy.__call__)
+        t.buffer.add = T.wrap("buffer add", t.buffer.add)
+        t._minibatch = T.wrap("minibatch", t._minibatch)
+        t.algo.step = T.wrap("update dispatch", t.algo.step)
+        t._policy = T.wrap("update wait", t._policy)
+        t._after_iteration = T.wrap("hooks", t._after_iteration)
+
+    def steps(self, n: int) -> float:
+        window = Window(self.timers, n)
+        self.trainer.run(10**9, lambda info: window.tick())
+        return window.wall
+
+    def close(self):
+        self.trainer.close()
+        self._dir.cleanup()
+
+
+class PeerRun:
+    def __init__(self, name: str, env_id: str, seed: int):
+        import gymnasium as gym
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        if name == "sbx-sac":
+            from sbx import SAC
+        else:
+            from stable_baselines3 import SAC
+        self.model = m = SAC("MlpPolicy", gym.make(env_id), seed=seed, verbose=0)
+        self.timers = T = Timers()
+        env = m.env.envs[0]
+        env.step = T.wrap("env step", env.step)
+        m._sample_action = T.wrap("acting", m._sample_action)
+        m.replay_buffer.add = T.wrap("buffer add", m.replay_buffer.add)
+        m.replay_buffer.sample = T.wrap("minibatch", m.replay_buffer.sample)
+        m.train = T.wrap("train", m.train)
+        outer = self
+
+        class Tick(BaseCallback):
+            def _on_step(self) -> bool:
+                return outer.window.tick()
+        self._callback = Tick
+
+    def steps(self, n: int) -> float:
+        self.window = Window(self.timers, n)
+        self.model.learn(total_timesteps=10**9, callback=self._callback(),
+                         reset_num_timesteps=False)
+        parts = self.timers.total
+        parts["update"] = parts.pop("train", 0.0) - parts.get("minibatch", 0.0)
+        return self.window.wall
+
+    def close(self):
+        pass
+
+
+def make_run(name: str, env_id: str, seed: int):
+    if name.startswith("dsact"):
+        return DsactRun(env_id, seed, equal_nets=name.endswith("256relu"))
+    return PeerRun(name, env_id, seed)
+
+
+def measure(env_id: str, runs, rounds: int, steps: int, warmup_steps: int, seed: int) -> dict:
+    """Every round's wall time and parts per run; steal_fraction per round."""
+    built = {name: make_run(name, env_id, seed) for name in runs}
+    for name, run in built.items():
+        run.steps(warmup_steps)
+    out = {name: [] for name in runs}
+    stolen = []
+    for _ in range(rounds):
+        ticks = cpu_ticks()
+        for name, run in built.items():
+            wall = run.steps(steps)
+            parts = {k: v for k, v in run.timers.total.items()}
+            out[name].append({"wall_s": wall, "steps": steps, "parts_s": parts})
+        stolen.append(steal_fraction(ticks, cpu_ticks()))
+    for run in built.values():
+        run.close()
+    return {"env": env_id, "rounds": out, "steal_fraction": stolen}
+
+
+def summarise(result: dict) -> list[str]:
+    """The table: per run, median over rounds of each part in ms per env step, other,
+    covered, env steps/s and its ratio to the reference (per round, then the median)."""
+    rounds = result["rounds"]
+    found = {k for r in rounds.values() for x in r for k in x["parts_s"]}
+    names = [k for k in PARTS if k in found] + sorted(found - set(PARTS))
+    lines = [f"| run | {' | '.join(names)} | other | ms per env step | covered"
+             f" | env steps/s | vs {REFERENCE} |", "|" + "---|" * (len(names) + 6)]
+    ref = rounds.get(REFERENCE)
+    for name, rs in rounds.items():
+        per = lambda x, k: 1e3 * x["parts_s"].get(k, 0.0) / x["steps"]  # noqa: E731
+        cells = [f"{np.median([per(x, k) for x in rs]):.2f}" for k in names]
+        total = [1e3 * x["wall_s"] / x["steps"] for x in rs]
+        named = [sum(per(x, k) for k in names) for x in rs]
+        other = np.median([t - n for t, n in zip(total, named)])
+        covered = np.median([n / t for t, n in zip(total, named)])
+        rate = [x["steps"] / x["wall_s"] for x in rs]
+        ratio = ("--" if ref is None or name == REFERENCE else
+                 f"{np.median([a / (b['steps'] / b['wall_s']) for a, b in zip(rate, ref)]):.2f}")
+        lines.append(f"| {name} | {' | '.join(cells)} | {other:.2f} | {np.median(total):.2f} |"
+                     f" {covered:.2f} | {np.median(rate):.1f} | {ratio} |")
+    stolen = [s for s in result["steal_fraction"] if s is not None]
+    if stolen:
+        lines.append("")
+        lines.append(f"steal_fraction per round: {', '.join(f'{s:.3f}' for s in stolen)}")
+    return lines
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--envs", nargs="+", default=["Pendulum-v1", "HalfCheetah-v5"])
+    p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
+    p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--steps", type=int, default=500, help="timed env steps per run and round")
+    p.add_argument("--warmup-steps", type=int, default=1000,
+                   help="untimed env steps per run before the rounds")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", type=Path, default=None, help="also write every round here")
+    args = p.parse_args()
+    if args.rounds < 1 or args.steps < 10 or args.warmup_steps < 300:
+        p.error("--rounds must be >= 1, --steps >= 10 and --warmup-steps >= 300 (past the"
+                " warm-ups, so every timed step updates)")
+    print(f"machine: {machine()}")
+    results = []
+    for env_id in args.envs:
+        res = measure(env_id, args.runs, args.rounds, args.steps, args.warmup_steps, args.seed)
+        results.append(res)
+        print(f"\n{env_id} ({args.rounds} rounds of {args.steps} env steps per run; medians,"
+              " ms per env step):")
+        print("\n".join(summarise(res)))
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), "results": results}, indent=1,
+                                        default=lambda x: None if isinstance(x, float)
+                                        and math.isnan(x) else x))
+
+
+if __name__ == "__main__":
+    main()

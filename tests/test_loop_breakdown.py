@@ -1,0 +1,54 @@
+"""benchmarks/loop_breakdown.py: the table's arithmetic on made-up rounds, and a real tiny
+measurement whose named parts account for the loop's time (within 10%)."""
+
+import importlib.util
+
+import pytest
+
+from conftest import benchmark_script
+
+MODULE, SCRIPT = benchmark_script("loop_breakdown")
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_the_table_gives_ms_per_env_step_other_covered_and_the_ratio():
+    result = {"env": "X", "steal_fraction": [0.01, None], "rounds": {
+        "dsact-se": [{"wall_s": 1.0, "steps": 100, "parts_s": {"env step": 0.2, "update wait": 0.7}},
+                     {"wall_s": 2.0, "steps": 100, "parts_s": {"env step": 0.4, "update wait": 1.4}}],
+        "sbx-sac": [{"wall_s": 2.0, "steps": 100, "parts_s": {"env step": 0.2, "update": 1.6}},
+                    {"wall_s": 2.0, "steps": 100, "parts_s": {"env step": 0.2, "update": 1.6}}],
+    }}
+    lines = MODULE.summarise(result)
+    head = _cells(lines[0])
+    assert head[:4] == ["run", "env step", "update wait", "update"]  # the loop's order
+    row = dict(zip(head, _cells(lines[2])))
+    assert row["env step"] == "3.00" and row["update wait"] == "10.50"  # medians of 2|4, 7|14
+    assert row["ms per env step"] == "15.00" and row["other"] == "1.50"
+    assert row["covered"] == "0.90"
+    # per round 100/1 vs 50 and 50 vs 50, median 1.5
+    assert row["env steps/s"] == "75.0" and row[f"vs {MODULE.REFERENCE}"] == "1.50"
+    ref = dict(zip(head, _cells(lines[3])))
+    assert ref[f"vs {MODULE.REFERENCE}"] == "--" and ref["update"] == "16.00"
+    assert lines[-1] == "steal_fraction per round: 0.010"
+
+
+def test_a_timer_counts_only_while_on():
+    timers = MODULE.Timers()
+    f = timers.wrap("x", lambda v: v + 1)
+    assert f(1) == 2 and timers.total == {}
+    timers.on = True
+    assert f(2) == 3 and timers.total["x"] > 0
+
+
+@pytest.mark.slow
+def test_the_named_parts_account_for_the_measured_time():
+    runs = ["dsact-se-256relu"] + (["sbx-sac"] if importlib.util.find_spec("sbx") else [])
+    res = MODULE.measure("Pendulum-v1", runs, rounds=1, steps=60, warmup_steps=300, seed=1)
+    for name in runs:
+        (r,) = res["rounds"][name]
+        assert r["steps"] == 60 and r["wall_s"] > 0
+        covered = sum(r["parts_s"].values()) / r["wall_s"]
+        assert 0.9 <= covered <= 1.0, (name, covered, r)
