@@ -1,10 +1,11 @@
 """Where one env step's time goes at one update per env step: dsact's loop, SBX's SAC and
-SB3's SAC side by side, in one process, in interleaved rounds.
+SB3's SAC side by side, in interleaved rounds.
 
     pip install -e '.[bench]'
     python benchmarks/loop_breakdown.py --envs Pendulum-v1 HalfCheetah-v5 --rounds 4 --steps 500
 
-Runs, each continued round after round (so a machine that drifts over minutes affects all
+Runs, each in its own worker process (PyTorch's idle threads and JAX's never share a process)
+continued round after round, one at a time (so a machine that drifts over minutes affects all
 alike): ``dsact-se`` (DSAC-T, the ``sample-efficient`` preset with its own 3 x 256 GELU
 networks), ``dsact-se-256relu`` (the same with 2 x 256 ReLU, the peers' default), ``sbx-sac``
 and ``sb3-sac`` (their libraries' defaults: 2 x 256 ReLU, one update per env step, learning
@@ -33,6 +34,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
+import sys
 import tempfile
 import time
 from collections import defaultdict
@@ -165,22 +168,63 @@ def make_run(name: str, env_id: str, seed: int):
     return PeerRun(name, env_id, seed)
 
 
+class Worker:
+    """One run in a child process (this script with ``--worker``): built and warmed up at
+    start, then ``steps(n)`` runs n more env steps there and returns the round's figures."""
+
+    def __init__(self, name: str, env_id: str, seed: int, warmup_steps: int):
+        self.name = name
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, "--worker", name, "--envs", env_id, "--seed", str(seed),
+             "--warmup-steps", str(warmup_steps)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self._reply()  # "ready"
+
+    def _reply(self):
+        line = self.proc.stdout.readline()
+        if not line:
+            raise SystemExit(f"the {self.name} worker ended (exit {self.proc.wait()})")
+        return json.loads(line)
+
+    def steps(self, n: int) -> dict:
+        self.proc.stdin.write(f"{n}\n")
+        self.proc.stdin.flush()
+        return self._reply()
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+
+
+def serve(name: str, env_id: str, seed: int, warmup_steps: int) -> None:
+    """The worker's side: build, warm up, then answer each line ``n`` of stdin with the
+    round's ``{"wall_s", "steps", "parts_s"}`` on stdout."""
+    run = make_run(name, env_id, seed)
+    run.steps(warmup_steps)
+    out = sys.stdout
+    sys.stdout = sys.stderr  # the libraries' prints must not mix with the replies
+    print(json.dumps("ready"), file=out, flush=True)
+    for line in sys.stdin:
+        wall = run.steps(int(line))
+        print(json.dumps({"wall_s": wall, "steps": int(line), "parts_s": dict(run.timers.total)}),
+              file=out, flush=True)
+    run.close()
+
+
 def measure(env_id: str, runs, rounds: int, steps: int, warmup_steps: int, seed: int) -> dict:
     """Every round's wall time and parts per run; steal_fraction per round."""
-    built = {name: make_run(name, env_id, seed) for name in runs}
-    for name, run in built.items():
-        run.steps(warmup_steps)
+    workers = [Worker(name, env_id, seed, warmup_steps) for name in runs]
     out = {name: [] for name in runs}
     stolen = []
-    for _ in range(rounds):
-        ticks = cpu_ticks()
-        for name, run in built.items():
-            wall = run.steps(steps)
-            parts = {k: v for k, v in run.timers.total.items()}
-            out[name].append({"wall_s": wall, "steps": steps, "parts_s": parts})
-        stolen.append(steal_fraction(ticks, cpu_ticks()))
-    for run in built.values():
-        run.close()
+    try:
+        for _ in range(rounds):
+            ticks = cpu_ticks()
+            for w in workers:
+                out[w.name].append(w.steps(steps))
+            stolen.append(steal_fraction(ticks, cpu_ticks()))
+    finally:
+        for w in workers:
+            w.close()
     return {"env": env_id, "rounds": out, "steal_fraction": stolen}
 
 
@@ -222,7 +266,10 @@ def main() -> None:
                    help="untimed env steps per run before the rounds")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--json", type=Path, default=None, help="also write every round here")
+    p.add_argument("--worker", choices=RUNS, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.worker:
+        return serve(args.worker, args.envs[0], args.seed, args.warmup_steps)
     if args.rounds < 1 or args.steps < 10 or args.warmup_steps < 300:
         p.error("--rounds must be >= 1, --steps >= 10 and --warmup-steps >= 300 (past the"
                 " warm-ups, so every timed step updates)")

@@ -129,7 +129,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
 
     trainer.run(10**9, callback)
     trainer.close()
-    return rows
+    return rows or [_unevaluated(trainer.env_steps, budget_s)]
 
 
 def package_version(run: str) -> str:
@@ -179,7 +179,14 @@ def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int):
             return time.perf_counter() - self.start - self.eval_s < budget_s
 
     model.learn(total_timesteps=10**9, callback=Budget())
-    return rows
+    return rows or [_unevaluated(model.num_timesteps, budget_s)]
+
+
+def _unevaluated(env_steps: int, budget_s: float) -> dict:
+    """The one row of a run that reached no evaluation within its budget: the env steps it
+    did, no return (NaN)."""
+    return {"env_steps": int(env_steps), "train_wall_s": round(budget_s, 2),
+            "eval_return_mean": math.nan, "eval_return_std": math.nan}
 
 
 def random_policy_rows(env_id: str, seed: int, every: int) -> list[dict]:
@@ -296,10 +303,11 @@ def summarise(rows: list[dict], target: float | None, reference: str = SB3) -> l
     many points are behind by more than twice the standard error the evaluation episodes'
     spread gives the difference: "beyond noise"); the most CPU time the hypervisor took in a
     seed's run (flagged ``!`` above 5%) and the package measured."""
+    rows, unevaluated = split_unevaluated(rows)
     runs = by_run(rows)
     base = {s: r[0]["eval_return_mean"] for s, r in runs.pop(RANDOM, {}).items()}
     if not runs:
-        return ["no runs"]
+        return ["no runs"] + _unevaluated_lines(unevaluated)
     upto, t0, t1 = common_limits(runs)
     tgt, R = ("--" if target is None else f"{target:g}"), reference
     lines = [f"| run | seeds | env steps done | return at {upto} env steps | return at {t1:.0f} s"
@@ -345,14 +353,35 @@ def summarise(rows: list[dict], target: float | None, reference: str = SB3) -> l
     if base:
         lines.append("")
         lines.append(f"Random policy (same start states): {mean_range(list(base.values()), '{:.1f}')}.")
-    return lines
+    return lines + _unevaluated_lines(unevaluated)
+
+
+def split_unevaluated(rows: list[dict]) -> tuple[list[dict], dict[str, dict[int, int]]]:
+    """``rows`` without the runs that reached no evaluation in their budget (their one row
+    has no return), and those runs' env steps done: ``{run: {seed: env_steps}}``."""
+    empty = {(r["run"], r["seed"]): r["env_steps"] for r in rows
+             if r["run"] != RANDOM and not math.isfinite(r["eval_return_mean"])}
+    out: dict[str, dict[int, int]] = {}
+    for (run, seed), steps in empty.items():
+        out.setdefault(run, {})[seed] = steps
+    return [r for r in rows if (r["run"], r["seed"]) not in empty], out
+
+
+def _unevaluated_lines(unevaluated: dict[str, dict[int, int]]) -> list[str]:
+    if not unevaluated:
+        return []
+    parts = [f"{run} (seeds {', '.join(map(str, sorted(seeds)))}: "
+             f"{mean_range(list(seeds.values()), '{:.0f}')} env steps done)"
+             for run, seeds in unevaluated.items()]
+    return ["", "No evaluation within the budget (the first evaluation point was not reached):"
+            f" {'; '.join(parts)}."]
 
 
 def versus(rows: list[dict]) -> list[str]:
     """Each dsact preset against each peer: at how many evaluation points its mean over the
     seeds both ran is at or above the peer's, at equal env steps and at equal training
     seconds (the points all runs cover; worst gap; points behind beyond noise)."""
-    runs = by_run(rows)
+    runs = by_run(split_unevaluated(rows)[0])
     runs.pop(RANDOM, None)
     mine = [n for n in runs if n in DSACT_RUNS]
     peers = [n for n in runs if n not in DSACT_RUNS]
@@ -391,7 +420,7 @@ def plot(rows: list[dict], env_id: str, path: Path, minutes: float, target: floa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = by_run(rows)
+    runs = by_run(split_unevaluated(rows)[0])
     base = [r[0]["eval_return_mean"] for r in runs.pop(RANDOM, {}).values()]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     for name, seeds in runs.items():
@@ -432,8 +461,8 @@ def read_rows(path: Path) -> list[dict]:
     with open(path, newline="") as f:
         return [{"run": r["run"], "seed": int(r.get("seed") or 1),
                  "env_steps": int(r["env_steps"]), "train_wall_s": float(r["train_wall_s"]),
-                 "eval_return_mean": float(r["eval_return_mean"]),
-                 "eval_return_std": float(r["eval_return_std"]),
+                 "eval_return_mean": float(r["eval_return_mean"] or "nan"),
+                 "eval_return_std": float(r["eval_return_std"] or "nan"),
                  "steal_fraction": float(r.get("steal_fraction") or "nan"),
                  "package": r.get("package") or ""} for r in csv.DictReader(f)]
 
@@ -454,7 +483,7 @@ def merge_rows(rows: list[dict], others: list[list[dict]]) -> list[dict]:
 
 
 def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
-                  target: float | None) -> str:
+                  target: float | None, reference: str = SB3) -> str:
     order = {name: i for i, name in enumerate((RANDOM,) + RUNS)}
     rows = sorted(rows, key=lambda r: (order.get(r["run"], len(order)), r["run"], r["seed"],
                                        r["env_steps"]))
@@ -464,7 +493,7 @@ def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
         w.writeheader()
         w.writerows({k: _cell(r.get(k, "")) for k in FIELDS} for r in rows)
     os.replace(tmp, f"{stem}.csv")
-    text = "\n".join(summarise(rows, target) + [""] + versus(rows))
+    text = "\n".join(summarise(rows, target, reference) + [""] + versus(rows))
     Path(f"{stem}.md").write_text(text.rstrip() + "\n")
     if any(r["run"] != RANDOM for r in rows):
         plot(rows, env_id, Path(f"{stem}.png"), minutes, target)
@@ -483,6 +512,8 @@ def main() -> None:
     p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
     p.add_argument("--target", type=float, default=None,
                    help="a return to report env steps / seconds to (e.g. -200 for Pendulum)")
+    p.add_argument("--reference", default=SB3, choices=RUNS,
+                   help="the run the table's ratios and counts compare each run with")
     p.add_argument("--summarise-only", action="store_true",
                    help="re-read OUT/peers_<env>.csv and rewrite the table and figure")
     p.add_argument("--merge", type=Path, nargs="+", default=[], metavar="CSV",
@@ -547,8 +578,8 @@ def main() -> None:
         if stolen is not None and stolen > STEAL_LIMIT:
             print(f"note: the hypervisor took {100 * stolen:.0f}% of the CPU during {name} seed"
                   f" {seed}; rerun it (--runs {name} --seeds {seed}) on a quieter machine")
-        write_outputs(rows, stem, args.env, args.minutes, args.target)
-    print(write_outputs(rows, stem, args.env, args.minutes, args.target))
+        write_outputs(rows, stem, args.env, args.minutes, args.target, args.reference)
+    print(write_outputs(rows, stem, args.env, args.minutes, args.target, args.reference))
     print(f"wrote {stem}.csv, {stem}.png, {stem}.md")
 
 

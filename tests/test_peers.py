@@ -190,3 +190,17 @@ def test_each_peer_kind_runs_a_few_hundred_steps(run, tmp_path):
         import gymnasium as gym
         model = MODULE.peer_model(run, gym.make("Pendulum-v1"), 1)
         assert model.policy.net_arch_qf == [256, 256]
+
+
+def test_a_run_without_an_evaluation_is_listed_not_dropped(vs, tmp_path):
+    rows = _rows(vs) + [{"run": "sbx-crossq", "seed": s, "env_steps": steps, "train_wall_s": 90.0,
+                         "eval_return_mean": math.nan, "eval_return_std": math.nan}
+                        for s, steps in ((1, 700), (2, 900))]
+    lines = vs.summarise(rows, target=0.0)
+    assert lines[-1] == ("No evaluation within the budget (the first evaluation point was not"
+                         " reached): sbx-crossq (seeds 1, 2: 800 [700, 900] env steps done).")
+    assert _table_row(lines, 2)["return at 300 env steps"] == "115.0 [110.0, 120.0]"  # unchanged
+    assert all("sbx-crossq" not in line for line in vs.versus(rows))
+    vs.write_outputs(rows, tmp_path / "peers_X", "X", 1.0, 0.0)  # through the CSV and back
+    back = vs.read_rows(tmp_path / "peers_X.csv")
+    assert vs.split_unevaluated(back)[1] == {"sbx-crossq": {1: 700, 2: 900}}
