@@ -199,10 +199,10 @@ class Worker:
 def serve(name: str, env_id: str, seed: int, warmup_steps: int) -> None:
     """The worker's side: build, warm up, then answer each line ``n`` of stdin with the
     round's ``{"wall_s", "steps", "parts_s"}`` on stdout."""
+    out = sys.stdout
+    sys.stdout = sys.stderr  # the libraries' prints (from the start) must not mix with the replies
     run = make_run(name, env_id, seed)
     run.steps(warmup_steps)
-    out = sys.stdout
-    sys.stdout = sys.stderr  # the libraries' prints must not mix with the replies
     print(json.dumps("ready"), file=out, flush=True)
     for line in sys.stdin:
         wall = run.steps(int(line))
