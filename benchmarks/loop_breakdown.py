@@ -131,11 +131,11 @@ class PeerRun:
         import gymnasium as gym
         from stable_baselines3.common.callbacks import BaseCallback
 
-        if name == "sbx-sac":
-            from sbx import SAC
-        else:
-            from stable_baselines3 import SAC
-        self.model = m = SAC("MlpPolicy", gym.make(env_id), seed=seed, verbose=0)
+        # the peers exactly as benchmarks/peers.py builds them (this script's folder is on
+        # the path of the worker processes, where peers run)
+        from peers import peer_model
+
+        self.model = m = peer_model(name, gym.make(env_id), seed)
         self.timers = T = Timers()
         env = m.env.envs[0]
         env.step = T.wrap("env step", env.step)
