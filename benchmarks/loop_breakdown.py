@@ -26,7 +26,10 @@ parts of the loop by wrappers around the functions that do them:
 ``other`` is the round's time not in a named part; ``covered`` (named / measured) checks the
 wrappers account for the loop. Prints a table per env (medians over rounds, ms per env step)
 and the env steps per second with their ratios to ``sbx-sac`` measured in the same rounds;
-``--json`` writes every round.
+then the update against the roofline: its dense-layer GFLOP per update (from the networks'
+shapes), the GFLOP/s it reached as a fraction of the matmul peak measured in the same run, and
+the env steps/s the loop would reach with the update at that peak -- the ceiling no loop
+engineering passes at these networks. ``--json`` writes every round.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsact.bench import cpu_ticks, machine, steal_fraction
+from dsact.bench import cpu_ticks, flops_per_iteration, machine, matmul_peak_gflops, steal_fraction
 
 RUNS = ("dsact-se", "dsact-se-256relu", "sbx-sac", "sb3-sac")
 PARTS = ("env step", "acting", "buffer add", "minibatch", "update dispatch", "update wait",
@@ -211,11 +214,31 @@ def serve(name: str, env_id: str, seed: int, warmup_steps: int) -> None:
     run.close()
 
 
+def update_gflop(name: str, env_id: str) -> float:
+    """Dense-layer GFLOP of one update of ``name`` (:func:`dsact.bench.flops_per_iteration`
+    from its networks' shapes, minibatch 256): DSAC-T's with the preset's networks or 2 x 256
+    ReLU; SBX's and SB3's SAC as dsact's SAC at their defaults (2 x 256 ReLU, twin critics,
+    the actor every update)."""
+    import gymnasium as gym
+    from dsact.config import build_config
+
+    space = gym.make(env_id)
+    obs_dim, act_dim = int(np.prod(space.observation_space.shape)), int(space.action_space.shape[0])
+    algo = "dsac-t" if name.startswith("dsact") else "sac"
+    nets = {} if name == "dsact-se" else dict(hidden_sizes=(256, 256), activation="relu")
+    cfg = build_config(algo=algo, env_id=env_id, protocol="sample-efficient", **nets)
+    return flops_per_iteration(cfg.algo, obs_dim, act_dim, cfg.run.batch_size,
+                               algo)["per_iteration"] / 1e9
+
+
 def measure(env_id: str, runs, rounds: int, steps: int, warmup_steps: int, seed: int) -> dict:
-    """Every round's wall time and parts per run; steal_fraction per round."""
+    """Every round's wall time and parts per run; steal_fraction per round; each run's update
+    GFLOP and the matmul peak, measured here between the warm-ups and the rounds."""
     workers = [Worker(name, env_id, seed, warmup_steps) for name in runs]
     out = {name: [] for name in runs}
     stolen = []
+    gflop = {name: update_gflop(name, env_id) for name in runs}
+    peak = matmul_peak_gflops()[0]
     try:
         for _ in range(rounds):
             ticks = cpu_ticks()
@@ -225,7 +248,41 @@ def measure(env_id: str, runs, rounds: int, steps: int, warmup_steps: int, seed:
     finally:
         for w in workers:
             w.close()
-    return {"env": env_id, "rounds": out, "steal_fraction": stolen}
+    return {"env": env_id, "rounds": out, "steal_fraction": stolen, "update_gflop": gflop,
+            "matmul_peak_gflops": peak}
+
+
+def update_ms(rnd: dict) -> float:
+    """The update's ms per env step in a round: dsact's dispatch plus its wait (the update
+    starts computing during the dispatch), the peers' ``update``."""
+    parts = rnd["parts_s"]
+    total = sum(parts.get(k, 0.0) for k in ("update", "update dispatch", "update wait"))
+    return 1e3 * total / rnd["steps"]
+
+
+def roofline(result: dict, goal: float = 1.5) -> list[str]:
+    """Whether the update's arithmetic leaves room for a faster loop: per run, the update's
+    ms per env step (median over rounds), its GFLOP, the GFLOP/s it reached as a fraction of
+    the matmul peak, and the env steps/s the loop would reach if the update ran at that peak
+    (the rest of the step unchanged); then what ``goal`` x the reference's env steps/s would
+    need."""
+    peak, rounds = result["matmul_peak_gflops"], result["rounds"]
+    lines = [f"| run | update ms per env step | GFLOP per update | update GFLOP/s | of the"
+             f" {peak:.0f} GFLOP/s matmul peak | env steps/s with the update at the peak |",
+             "|---|---|---|---|---|---|"]
+    for name, rs in rounds.items():
+        gflop = result["update_gflop"][name]
+        upd = float(np.median([update_ms(x) for x in rs]))
+        rest = float(np.median([1e3 * x["wall_s"] / x["steps"] - update_ms(x) for x in rs]))
+        at_peak = 1e3 / (rest + 1e3 * gflop / peak)
+        lines.append(f"| {name} | {upd:.2f} | {gflop:.3f} | {gflop / upd * 1e3:.1f} |"
+                     f" {gflop / upd * 1e3 / peak:.2f} | {at_peak:.1f} |")
+    ref = rounds.get(REFERENCE)
+    if ref:
+        rate = float(np.median([x["steps"] / x["wall_s"] for x in ref]))
+        lines += ["", f"{goal:g}x {REFERENCE}'s {rate:.1f} env steps/s is {1e3 / (goal * rate):.2f}"
+                      f" ms per env step in all."]
+    return lines
 
 
 def summarise(result: dict) -> list[str]:
@@ -281,6 +338,9 @@ def main() -> None:
         print(f"\n{env_id} ({args.rounds} rounds of {args.steps} env steps per run; medians,"
               " ms per env step):")
         print("\n".join(summarise(res)))
+        print("\nThe update against the matmul peak (dense-layer FLOPs; elementwise work, Adam and"
+              " Polyak not counted):")
+        print("\n".join(roofline(res)))
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "results": results}, indent=1,
                                         default=lambda x: None if isinstance(x, float)

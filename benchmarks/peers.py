@@ -67,6 +67,18 @@ FIELDS = ("run", "seed", "env_steps", "train_wall_s", "eval_return_mean", "eval_
           "steal_fraction", "package")
 
 
+def env_id_of(name: str) -> str:
+    """The env id of a task of the suite (``Ant`` -> its registered id); an env id as given."""
+    from dsact.envs.tasks import TASKS
+    return TASKS[name].env_id if name in TASKS else name
+
+
+def file_name(env_id: str) -> str:
+    """``env_id`` as a file name: a namespaced id (``dsact/Ant-v4-contact``) without its
+    namespace."""
+    return env_id.split("/")[-1]
+
+
 def _evaluator(env_id: str, seed: int):
     from dsact.envs import make_env
     from dsact.evaluate import Evaluator
@@ -206,8 +218,8 @@ def _one(args) -> None:
         rows = run_peer(args.one, args.env, args.seed, budget, args.eval_every_steps)
     else:
         protocol = args.one.removeprefix("dsact-")
-        rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps,
-                         Path(args.runs_dir) / f"peers_{args.env}" / f"{protocol}-s{args.seed}",
+        run_dir = Path(args.runs_dir) / f"peers_{file_name(args.env)}" / f"{protocol}-s{args.seed}"
+        rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps, run_dir,
                          _parse_sets(args.set))
     print("ROWS " + json.dumps(rows), flush=True)
 
@@ -502,7 +514,8 @@ def write_outputs(rows: list[dict], stem: Path, env_id: str, minutes: float,
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="Pendulum-v1")
+    p.add_argument("--env", default="Pendulum-v1",
+                   help="a gymnasium env id or a task of the suite (e.g. Ant: its env id)")
     p.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
     p.add_argument("--eval-every-steps", type=int, default=2000)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
@@ -529,6 +542,7 @@ def main() -> None:
     p.add_argument("--one", choices=RUNS, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)  # the child's
     args = p.parse_args()
+    args.env = env_id_of(args.env)
     if args.minutes <= 0 or args.eval_every_steps < 20:
         p.error("--minutes must be positive and --eval-every-steps at least 20")
     if args.one:
@@ -545,7 +559,7 @@ def main() -> None:
             p.error(f"--merge: {path} is not a file")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"peers_{args.env}"
+    stem = out / f"peers_{file_name(args.env)}"
     rows = [] if args.fresh else read_rows(Path(f"{stem}.csv"))
     rows = merge_rows(rows, [read_rows(path) for path in args.merge])
     todo = [] if args.summarise_only else [(s, n) for s in args.seeds for n in args.runs]

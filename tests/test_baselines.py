@@ -15,7 +15,7 @@ from dsact.algos import Batch
 from dsact.algos.onpolicy import (Rollout, conjugate_gradient, gae, gaussian_kl,
                                   line_search)
 from dsact.api import load_policy
-from dsact.config import build_config
+from dsact.config import ConfigError, build_config
 from dsact.training import Trainer, make_trainer
 
 from conftest import progress_rows
@@ -343,3 +343,59 @@ def test_td3_actor_maximises_the_first_critic():
         np.testing.assert_array_equal(np.sign(step[big]), -np.sign(g[big]))  # descent on -Q1
         checked += int(big.sum())
     assert checked > 100
+
+
+# --- CAPS smoothness terms (every actor-based algorithm) ------------------------------------
+
+def _caps_by_hand(mu, obs, next_obs, key, half, temporal, spatial, sigma, obs_dim=OBS):
+    """lambda_T E||mu(s) - mu(s')|| + lambda_S E||mu(s) - mu(s + n)||, actions in units of
+    the half-range, n ~ N(0, sigma^2) from the CAPS stream of the actor step's key."""
+    from dsact.algos.base import CAPS_EPS, CAPS_STREAM
+    dist = lambda a, b: np.mean(np.sqrt(np.sum(((a - b) / half) ** 2, -1) + CAPS_EPS))  # noqa: E731
+    noise = sigma * np.asarray(jax.random.normal(jax.random.fold_in(key, CAPS_STREAM),
+                                                 (obs.shape[0], obs_dim)))
+    noisy = np.asarray(obs).copy()
+    noisy[:, :obs_dim] += noise
+    here = np.asarray(mu(obs))
+    return (temporal * dist(here, np.asarray(mu(next_obs)))
+            + spatial * dist(here, np.asarray(mu(jnp.asarray(noisy)))))
+
+
+@pytest.mark.parametrize("name", ["dsac-t", "sac", "td3", "rac-sac"])
+def test_caps_adds_the_temporal_and_spatial_terms_to_the_actor_loss(name):
+    caps = dict(caps_temporal=0.7, caps_spatial=0.4, caps_sigma=0.3)
+    extra = dict(ensemble_size=3) if name == "rac-sac" else {}
+    algo, plain = _make(name, **caps, **extra), _make(name, **extra)
+    state = algo.init(jax.random.PRNGKey(3))
+    batch, key = _batch(), jax.random.PRNGKey(4)
+    half = algo.bounds[1]
+    if name == "td3":
+        mu = lambda o: nets.deterministic_policy(state.actor, o, algo.bounds, "gelu")  # noqa: E731
+        loss = lambda a: float(a._actor_update(state, batch.obs, batch.next_obs, key)[1]["actor_loss"])  # noqa: E731
+        obs, next_obs = batch.obs, batch.next_obs
+    elif name == "dsac-t":
+        mu = lambda o: nets.deterministic_action(state.actor, o, **algo._policy_kw())  # noqa: E731
+        loss = lambda a: float(a._actor_update(state, state.critic, batch.obs, key,  # noqa: E731
+                                               batch.next_obs)[1]["actor_loss"])
+        obs, next_obs = batch.obs, batch.next_obs
+    else:
+        beta = jnp.full((B,), 0.25) if name == "rac-sac" else None
+        obs, next_obs = algo.with_beta(batch.obs, beta), algo.with_beta(batch.next_obs, beta)
+        mu = lambda o: nets.deterministic_action(state.actor, o, **algo._policy_kw())  # noqa: E731
+        loss = lambda a: float(a._actor_update(state, obs, beta, key, next_obs)[1]["actor_loss"])  # noqa: E731
+    ref = _caps_by_hand(mu, obs, next_obs, key, half, **{k.removeprefix("caps_"): v
+                                                         for k, v in caps.items()})
+    assert ref > 0.05
+    assert loss(algo) - loss(plain) == pytest.approx(ref, rel=1e-4)
+    if name == "rac-sac":  # the noise perturbs the observation, never beta
+        assert obs.shape[1] == OBS + 1
+
+
+def test_caps_off_compiles_nothing_in_and_spatial_needs_flat_observations():
+    algo = _make("sac")
+    assert algo.smoothness_penalty(None, None, None, None) == 0.0
+    with pytest.raises(ConfigError, match="caps_spatial perturbs flat observations"):
+        registry.make_algorithm("sac", build_config(algo="sac", caps_spatial=0.1).algo,
+                                (96, 96, 3), LOW, HIGH)
+    with pytest.raises(ConfigError, match="does not read --caps-sigma"):
+        build_config(algo="sac", caps_sigma=0.2)  # without the spatial term

@@ -66,6 +66,8 @@ def test_protocol_presets():
     (dict(bias_every=7, eval_every=5), "multiple of eval_every"),
     (dict(algo="ppo", bias_every=10, eval_every=10), "does not read --bias-every"),
     (dict(algo="ppo", rollout_steps=0), "rollout_steps"),
+    (dict(bias_tail="complete"), "bias_tail must be rollout or truncated"),
+    (dict(bias_every=10, eval_every=10, env_backend="envpool"), "bias_tail=truncated"),
     (dict(algo="ppo", rollout_steps=300, num_envs=7), "multiple of num_envs"),
 ])
 def test_invalid_values_are_rejected(kw, msg):
@@ -174,7 +176,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
     defaults = type(cfg.algo)()
     for name, value in dataclasses.asdict(cfg.algo).items():
-        if name in ("encoder", "conv_channels"):  # added after that layout: their defaults
+        if name in ("encoder", "conv_channels", "critic_norm", "risk_lambda", "caps_temporal",
+                    "caps_spatial", "caps_sigma"):  # added after that layout: their defaults
             assert value == getattr(defaults, name)
             continue
         if name == "init_alpha_scaling":
@@ -239,6 +242,27 @@ def test_the_default_alpha_scaling_is_down():
     with pytest.raises(ConfigError, match="alpha_follows_reward_scale was replaced by"
                                           " init_alpha_scaling"):
         build_config(algo="dsac-t", alpha_follows_reward_scale=False)
+
+
+def test_a_run_section_from_before_the_rollout_estimate_keeps_the_truncated_one():
+    """New runs complete the value-bias returns past the time limit; a config.json written
+    before that setting existed describes a run whose estimate was truncated, and a resumed
+    run goes on with it."""
+    assert build_config().run.bias_tail == "rollout"
+    d = json.loads(build_config(bias_every=10, eval_every=10).to_json())
+    del d["run"]["bias_tail"]
+    cfg = config_from_dict(d)
+    assert cfg.run.bias_tail == "truncated"
+    assert config_from_dict(json.loads(cfg.to_json())) == cfg
+    d["run"]["bias_tail"] = "rollout"
+    assert config_from_dict(d).run.bias_tail == "rollout"
+    # a run that estimated no bias keeps the default: the setting has no effect on it
+    d = json.loads(build_config().to_json())
+    del d["run"]["bias_tail"]
+    assert config_from_dict(d).run.bias_tail == "rollout"
+    # truncated with EnvPool is fine: only the rollout steps past the limit
+    assert build_config(bias_every=10, eval_every=10, env_backend="envpool",
+                        bias_tail="truncated").run.bias_tail == "truncated"
 
 
 @pytest.mark.parametrize("old, now", [(True, "follow"), (False, "fixed"), (None, "fixed")])

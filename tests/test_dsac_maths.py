@@ -201,3 +201,46 @@ def test_initial_temperature_and_adam_are_the_configured_ones():
         u_o, s_o = other.update(2 * x_o * jnp.array([1.0, 3.0]), s_o)
         x_o = x_o + u_o
     assert np.max(np.abs(np.asarray(x_o) - np.asarray(x))) > 1e-4  # the betas matter here
+
+
+@pytest.mark.parametrize("risk", [0.8, -0.5])
+def test_the_risk_sensitive_actor_maximises_q_minus_lambda_sigma(risk):
+    """With risk_lambda L the actor's objective is E[alpha log pi(a|s) - min_i (Q_i(s, a) - L
+    sigma_i(s, a))], each critic's risk measure first, then the twin minimum; its gradient
+    flows through sigma too."""
+    algo = _algo(algo="dsac-t", init_log_alpha=0.5, risk_lambda=risk)
+    plain = _algo(algo="dsac-t", init_log_alpha=0.5)
+    state = algo.init(jax.random.PRNGKey(2))
+    obs, key = _batch(3).obs, jax.random.PRNGKey(9)
+    alpha = float(np.exp(0.5))
+
+    def objective(actor, lam):
+        a, logp = nets.sample_action(actor, obs, key, **algo._policy_kw())
+        outs = [nets.critic_apply(c, obs, a) for c in state.critic]
+        risk_q = jnp.stack([q - lam * sigma for q, sigma in outs])
+        return jnp.mean(alpha * logp - jnp.minimum(risk_q[0], risk_q[1]))
+
+    (actor, _, _, _), m = algo._actor_update(state, state.critic, obs, key)
+    assert float(m["actor_loss"]) == pytest.approx(float(objective(state.actor, risk)), rel=1e-5)
+    (_, _, _, _), m0 = plain._actor_update(state, state.critic, obs, key)
+    assert float(m0["actor_loss"]) == pytest.approx(float(objective(state.actor, 0.0)), rel=1e-5)
+    assert abs(float(m["actor_loss"]) - float(m0["actor_loss"])) > 1e-3  # sigma matters
+    grads = jax.grad(objective)(state.actor, risk)
+    for g, new, old in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(actor),
+                           jax.tree_util.tree_leaves(state.actor)):
+        g, step = np.asarray(g), np.asarray(new) - np.asarray(old)
+        big = np.abs(g) > 1e-4
+        np.testing.assert_allclose(step[big], _adam_first_step(g[big], 1e-4), rtol=1e-3, atol=1e-9)
+
+
+def test_cvar_lambda_is_the_gaussian_lower_tail_mean():
+    from dsact.algos.dsac import cvar_lambda
+    rng = np.random.default_rng(0)
+    z = np.sort(rng.standard_normal(2_000_000))
+    for beta in (0.05, 0.1, 0.5):
+        tail = z[: int(beta * z.size)].mean()  # E[Z | Z below its beta-quantile]
+        assert -cvar_lambda(beta) == pytest.approx(tail, abs=5e-3)
+    assert cvar_lambda(0.1) == pytest.approx(1.7550, abs=1e-4)
+    assert cvar_lambda(1.0) == 0.0
+    with pytest.raises(ValueError, match="beta"):
+        cvar_lambda(0.0)

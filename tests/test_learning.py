@@ -38,11 +38,13 @@ def test_the_threshold_is_out_of_reach_without_learning():
 
 CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", dict(host_acting=False, updates_per_iteration=2)),  # device acting, k = 2
+    ("dsac-t", dict(critic_norm="layernorm")), ("sac", dict(critic_norm="layernorm")),
 ]
+IDS = [n + ("-layernorm" if e.get("critic_norm") else "-device-k2" if e else "") for n, e in CASES]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,extra", CASES, ids=[n + ("-device-k2" if e else "") for n, e in CASES])
+@pytest.mark.parametrize("name,extra", CASES, ids=IDS)
 def test_each_algorithm_learns_the_point_task(tmp_path, name, extra):
     spec = registry.get(name)
     hp = dict(hidden_sizes=(64, 64), critic_lr=1e-3, eval_episodes=10, progress=False,

@@ -52,3 +52,22 @@ def test_the_named_parts_account_for_the_measured_time():
         assert r["steps"] == 60 and r["wall_s"] > 0
         covered = sum(r["parts_s"].values()) / r["wall_s"]
         assert 0.9 <= covered <= 1.0, (name, covered, r)
+
+
+def test_the_roofline_table_takes_the_update_and_the_rest_of_the_step_apart():
+    result = {"env": "X", "steal_fraction": [], "matmul_peak_gflops": 50.0,
+              "update_gflop": {"dsact-se": 0.5, "sbx-sac": 0.4}, "rounds": {
+                  "dsact-se": [{"wall_s": 2.0, "steps": 100,
+                                "parts_s": {"update dispatch": 0.2, "update wait": 1.3}}],
+                  "sbx-sac": [{"wall_s": 2.5, "steps": 100, "parts_s": {"update": 2.0}}]}}
+    lines = MODULE.roofline(result)
+    head = _cells(lines[0])
+    mine = dict(zip(head, _cells(lines[2])))
+    # 15 ms of update for 0.5 GFLOP = 33.3 GFLOP/s, 0.67 of 50; at the peak the update takes
+    # 10 ms, plus the 5 ms of the rest of the step: 66.7 env steps/s
+    assert mine["update ms per env step"] == "15.00" and mine["update GFLOP/s"] == "33.3"
+    assert mine[head[4]] == "0.67" and mine[head[5]] == "66.7"
+    ref = dict(zip(head, _cells(lines[3])))
+    assert ref["update ms per env step"] == "20.00" and ref[head[5]] == "76.9"  # 1000 / (5 + 8)
+    assert lines[-1] == f"1.5x {MODULE.REFERENCE}'s 40.0 env steps/s is 16.67 ms per env step in all."
+    assert MODULE.update_ms(result["rounds"]["dsact-se"][0]) == pytest.approx(15.0)

@@ -17,6 +17,17 @@ def test_final_bias_is_the_mean_over_the_final_window_skipping_unlogged_rows():
                 "value_bias": [9.0, 9.0, 1.0, math.nan, 4.0]}
     assert metrics.final_bias(progress, 1000) == pytest.approx(2.5)  # rows 910 and 1000
     assert math.isnan(metrics.final_bias({"iteration": [1000]}, 1000))  # never logged
+    # a run with bias_tail truncated has no rollout figure
+    assert math.isnan(metrics.final_bias(progress, 1000, "rollout"))
+
+
+def test_final_bias_reads_each_estimator_from_a_rollout_run():
+    progress = {"iteration": [950, 1000], "value_bias": [0.5, 1.5],
+                "value_bias_truncated": [4.0, 6.0]}
+    assert metrics.final_bias(progress, 1000) == pytest.approx(5.0)  # the authors' estimator
+    assert metrics.final_bias(progress, 1000, "rollout") == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="estimator"):
+        metrics.final_bias(progress, 1000, "complete")
 
 
 def test_seconds_per_1000_iterations_excludes_evaluation_time():
@@ -59,19 +70,21 @@ def test_aligned_curves_keep_only_the_iterations_every_run_logged():
 
 # --- the report's bias, cost and aggregate tables ------------------------------------------------
 
-def _fake_run(root, name, env_id, algo, seed, returns, bias, wall, evals):
+def _fake_run(root, name, env_id, algo, seed, returns, bias, wall, evals, truncated=None):
     run = root / "runs" / name
     run.mkdir(parents=True)
     (root / "sweep.json").write_text('{"experiment": "benchmark", "runs": []}\n')
     cfg = {"run": {"env_id": env_id, "algo": algo, "seed": seed, "reward_scale": 1.0,
                    "iterations": 1000}, "algo": {}}
     (run / "config.json").write_text(json.dumps(cfg))
-    cols = BASE_COLUMNS + ["value_bias"]
+    cols = BASE_COLUMNS + ["value_bias"] + (["value_bias_truncated"] if truncated else [])
     lines = [",".join(cols)]
-    for it, r, b, w, e in zip((500, 950, 1000), returns, bias, wall, evals):
+    for it, r, b, w, e, bt in zip((500, 950, 1000), returns, bias, wall, evals,
+                                  truncated or [None] * 3):
         row = {"iteration": it, "env_steps": 20 * it, "wall_s": w, "eval_s": e,
                "eval_return_mean": r, "eval_return_std": 0.0, "eval_return_min": r,
-               "eval_return_max": r, "train_return_mean": r, "value_bias": b}
+               "eval_return_max": r, "train_return_mean": r, "value_bias": b,
+               "value_bias_truncated": bt}
         lines.append(",".join(str(row[c]) for c in cols))
     (run / "progress.csv").write_text("\n".join(lines) + "\n")
 
@@ -107,3 +120,19 @@ def test_report_bias_cost_and_aggregate_tables(tmp_path):
     assert float(row[0]) == pytest.approx(metrics.iqm([h, w]), abs=1e-3)
     lo, hi = (float(x) for x in row[1].strip("[]").split(","))
     assert lo <= float(row[0]) <= hi and int(row[2]) == 2
+    assert not (rep / "table_bias_rollout.md").exists()  # these runs logged the truncated one
+
+
+def test_report_shows_both_value_bias_estimators_of_rollout_runs(tmp_path):
+    env_id = TASKS["Hopper"].env_id
+    for seed in (1, 2):
+        _fake_run(tmp_path, f"Hopper_s{seed}", env_id, "dsac-t", seed, returns=[1.0, 2.0, 3.0],
+                  bias=[9.0, 0.5 * seed, 0.5 * seed], wall=[1.0, 2.0, 3.0], evals=[0.0] * 3,
+                  truncated=[9.0, 10.0 + seed, 10.0 + seed])
+    write_report(tmp_path)
+    rep = tmp_path / "report"
+    # the authors' estimator beside the paper's column; the completed one in its own table
+    cells = _cells(rep / "table_bias.md", "Hopper")
+    assert cells[0] == "**11.50 ± 0.50**" and float(cells[1]) == TASKS["Hopper"].paper_bias
+    assert _cells(rep / "table_bias_rollout.md", "Hopper") == ["**0.75 ± 0.25**"]
+    assert "completed past the time limit" in (rep / "table_bias_rollout.md").read_text()

@@ -118,3 +118,57 @@ def test_gelu_and_its_closed_form_derivative_match_float64_references():
         np.testing.assert_allclose(np.asarray(nets.gelu(jnp.asarray(x64))), x64 * cdf,
                                    rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(g64, cdf + x64 * phi, rtol=1e-12, atol=1e-14)
+
+
+def test_layer_norm_normalises_each_row_then_scales_and_shifts():
+    rng = np.random.default_rng(0)
+    h = rng.normal(3.0, 5.0, (8, 16)).astype(np.float32)
+    out = np.asarray(nets.layer_norm(jnp.asarray(h), jnp.ones(16), jnp.zeros(16)))
+    np.testing.assert_allclose(out.mean(axis=-1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(out.var(axis=-1), 25.0 / (25.0 + nets.LAYER_NORM_EPS), rtol=2e-2)
+    scale, shift = rng.normal(size=16).astype(np.float32), rng.normal(size=16).astype(np.float32)
+    ref = (h - h.mean(-1, keepdims=True)) / np.sqrt(h.var(-1, keepdims=True) + 1e-5) * scale + shift
+    got = np.asarray(nets.layer_norm(jnp.asarray(h), jnp.asarray(scale), jnp.asarray(shift)))
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
+
+
+def test_a_layer_normed_mlp_keeps_the_plain_weights_and_agrees_with_numpy():
+    key = jax.random.PRNGKey(3)
+    plain, normed = nets.init_mlp(key, [5, 32, 32, 2]), nets.init_mlp(key, [5, 32, 32, 2], True)
+    assert [sorted(layer) for layer in plain] == [["b", "w"]] * 3
+    assert [sorted(layer) for layer in normed] == [["b", "ln_bias", "ln_scale", "w"]] * 2 + [["b", "w"]]
+    for a, b in zip(plain, normed):  # the same draws: switching it on changes nothing else
+        np.testing.assert_array_equal(a["w"], b["w"])
+        np.testing.assert_array_equal(a["b"], b["b"])
+    x = np.random.default_rng(1).normal(size=(64, 5)).astype(np.float32) * 10
+    # the first hidden layer's pre-activations, normalised: mean 0 and unit variance per row
+    h = nets.layer_norm(jnp.asarray(x) @ normed[0]["w"] + normed[0]["b"],
+                        normed[0]["ln_scale"], normed[0]["ln_bias"])
+    np.testing.assert_allclose(np.asarray(h).std(axis=-1), 1.0, rtol=1e-3)
+    out = np.asarray(nets.mlp(normed, jnp.asarray(x), "relu"))
+    assert not np.allclose(out, np.asarray(nets.mlp(plain, jnp.asarray(x), "relu")))
+    host = nets.mlp_numpy(jax.tree_util.tree_map(np.asarray, normed), x, "relu")
+    np.testing.assert_allclose(host, out, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3"])
+def test_critic_norm_puts_layer_norm_in_the_critics_only_and_the_update_runs(algo):
+    from dsact import registry
+    from dsact.algos import Batch
+    from dsact.config import build_config
+
+    cfg = build_config(algo=algo, critic_norm="layernorm", hidden_sizes=(16, 16)).algo
+    learner = registry.make_algorithm(algo, cfg, 3, -np.ones(2), np.ones(2))
+    state = learner.init(jax.random.PRNGKey(0))
+    critics = state.critic if isinstance(state.critic, tuple) else (state.critic,)
+    for critic in critics:
+        assert "ln_scale" in critic[0] and "ln_scale" not in critic[-1]
+    assert all("ln_scale" not in layer for layer in state.actor)
+    rng = np.random.default_rng(0)
+    batch = Batch(*(np.asarray(x, np.float32) for x in (
+        rng.normal(size=(32, 3)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=32),
+        rng.normal(size=(32, 3)), np.zeros(32))))
+    new, metrics = learner.step(state, batch)
+    assert all(np.isfinite(v) for v in jax.device_get(metrics).values() if not np.isnan(v))
+    # the scale and shift are trained like the weights
+    assert not np.array_equal(new.critic[0][0]["ln_scale"], critics[0][0]["ln_scale"])

@@ -204,3 +204,11 @@ def test_a_run_without_an_evaluation_is_listed_not_dropped(vs, tmp_path):
     vs.write_outputs(rows, tmp_path / "peers_X", "X", 1.0, 0.0)  # through the CSV and back
     back = vs.read_rows(tmp_path / "peers_X.csv")
     assert vs.split_unevaluated(back)[1] == {"sbx-crossq": {1: 700, 2: 900}}
+
+
+def test_a_task_of_the_suite_names_its_env_and_a_namespaced_id_makes_a_file_name(vs):
+    from dsact.envs.tasks import TASKS
+    assert vs.env_id_of("Ant") == TASKS["Ant"].env_id == "dsact/Ant-v4-contact"
+    assert vs.env_id_of("HalfCheetah-v5") == "HalfCheetah-v5"
+    assert vs.file_name(vs.env_id_of("Ant")) == "Ant-v4-contact"
+    assert vs.file_name("Pendulum-v1") == "Pendulum-v1"

@@ -223,7 +223,9 @@ def test_the_classical_controller_and_robot_eval(tmp_path, capsys):
                  "--out", str(tmp_path / "r.json")]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert {"success_rate", "collision_rate", "mean_lateral_error_m", "max_lateral_error_m",
-            "mean_free_speed_error_m_s", "mean_time_to_complete_s"} <= set(printed)
+            "mean_free_speed_error_m_s", "mean_time_to_complete_s", "accel_rate_m_s3",
+            "angular_accel_rate_rad_s3", "at_bound_share"} <= set(printed)
+    assert still["accel_rate_m_s3"] == 0.0 and still["at_bound_share"] == 0.0
     assert json.loads((tmp_path / "r.json").read_text()) == printed
     assert main(["robot", "eval", "--scenarios", "3"]) == 2  # dsac needs a policy
     assert "needs a POLICY" in capsys.readouterr().err
@@ -285,3 +287,105 @@ def test_the_shipped_policy_keeps_its_measured_success_rate():
     assert policy.spec.env_id == "dsact/MobileRobot-v0"
     res = evaluate(lambda obs, env: policy(obs), 20)
     assert res["success_rate"] >= 0.85 and res["collision_rate"] <= 0.05, res
+
+
+def test_smoothness_by_hand():
+    from dsact.experiments.robot import smoothness
+    low, high, dt = np.array([-1.0, -3.0]), np.array([1.0, 3.0]), 0.02
+    # acceleration chatters between its bounds; the angular one ramps by 0.06 a step
+    actions = np.array([[1.0, 0.0], [-1.0, 0.06], [1.0, 0.12], [-1.0, 0.18]])
+    s = smoothness(actions, low, high, dt)
+    np.testing.assert_allclose(s["action_rate"], [2.0 / dt, 0.06 / dt])
+    np.testing.assert_allclose(s["at_bound_share"], [1.0, 0.0])
+    # within 1% of the half-range of a bound counts; clipped actions count as at the bound
+    s = smoothness(np.array([[0.995, -2.98], [5.0, 2.9]]), low, high, dt)
+    np.testing.assert_allclose(s["at_bound_share"], [1.0, 0.5])
+    assert smoothness(np.array([[0.3, 0.1]]), low, high, dt)["action_rate"].tolist() == [0.0, 0.0]
+
+
+# --- the sim-to-real gap, simulated ----------------------------------------------------------
+
+def _drive(env, actions, seed=3):
+    env.reset(seed=seed)
+    states = []
+    for a in actions:
+        env.step(np.asarray(a, np.float32))
+        states.append(env.state.copy())
+    return np.array(states)
+
+
+def test_the_action_delay_applies_each_command_that_many_steps_later():
+    actions = [[1.0, 0.5], [0.2, -1.0], [-0.5, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    nominal = _drive(MobileRobotEnv(), actions)
+    delayed = _drive(MobileRobotEnv(perturb={"action_delay": 2}), actions)
+    # the first two steps apply zero; from then on the speeds are the nominal ones shifted
+    np.testing.assert_allclose(delayed[:2, 3:], 0.0)
+    np.testing.assert_allclose(delayed[2:, 3:], nominal[:3, 3:], atol=1e-12)
+
+
+def test_accel_scale_and_speed_gain_change_what_the_drive_delivers():
+    p = RobotParams()
+    env = MobileRobotEnv(perturb={"accel_scale": 0.5, "speed_gain": 0.8})
+    v = _drive(env, [[1.0, -3.0]])[0]
+    # clipped to half the bounds, then 80% of it delivered, for one control period
+    assert v[3] == pytest.approx(0.5 * p.a_max * 0.8 * p.dt)
+    assert v[4] == pytest.approx(-0.5 * p.alpha_max * 0.8 * p.dt)
+
+
+def test_observation_noise_is_seeded_and_leaves_the_scenario_alone():
+    clean, noisy = MobileRobotEnv(), MobileRobotEnv(perturb={"obs_noise": 0.05})
+    o1, _ = clean.reset(seed=7)
+    o2, _ = noisy.reset(seed=7)
+    assert 0.005 < np.std(o2 - o1) < 0.2
+    again, _ = MobileRobotEnv(perturb={"obs_noise": 0.05}).reset(seed=7)
+    np.testing.assert_array_equal(o2, again)
+    assert [o.start.tolist() for o in clean.obstacles] == [o.start.tolist() for o in noisy.obstacles]
+
+
+def test_an_obstacle_changes_speed_once_and_keeps_its_heading():
+    env = MobileRobotEnv(perturb={"obstacle_speed_change": 0.9})
+    env.reset(seed=1)
+    (o,) = env.obstacles
+    v0, (when, factor) = o.velocity.copy(), env._speed_changes[0]
+    assert o.t_appear <= when <= o.t_appear + 6.0 and 0.1 <= factor <= 1.9
+    while env.t < when + 0.1:
+        env.step(np.zeros(2, np.float32))
+    np.testing.assert_allclose(o.velocity, v0 * factor)
+    here = o.position(env.t)
+    env.step(np.zeros(2, np.float32))
+    np.testing.assert_allclose(o.position(env.t) - here, v0 * factor * env.p.dt, atol=1e-12)
+
+
+def test_domain_randomization_draws_within_its_ranges_from_the_seed():
+    from dsact.envs import make_env
+    from dsact.envs.robot import RANDOMIZATION, RANDOMIZED_ENV_ID
+    env = make_env(RANDOMIZED_ENV_ID).unwrapped
+    draws = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        draws.append(env.perturb)
+    for name, (lo, hi) in RANDOMIZATION.items():
+        values = [getattr(d, name) for d in draws]
+        assert lo <= min(values) and max(values) <= hi and len(set(values)) > 1, name
+    env.reset(seed=4)
+    assert env.perturb == draws[4]  # reproducible from the seed
+
+
+def test_bad_perturbations_are_one_line_errors(capsys):
+    with pytest.raises(ValueError, match="unknown perturbation wind"):
+        MobileRobotEnv(perturb={"wind": 1.0})
+    with pytest.raises(ValueError, match="action_delay must be an integer"):
+        MobileRobotEnv(perturb={"action_delay": 1.5})
+    assert main(["robot", "eval", "--controller", "classical", "--scenarios", "1",
+                 "--perturb", "accel_scale=2"]) == 2
+    assert "accel_scale must be a number in [0.001, 1]" in capsys.readouterr().err
+    assert main(["robot", "eval", "--controller", "classical", "--scenarios", "1",
+                 "--perturb", "delay"]) == 2
+    assert "expected NAME=VALUE" in capsys.readouterr().err
+
+
+def test_robot_eval_under_a_perturbation(capsys):
+    assert main(["robot", "eval", "--controller", "classical", "--scenarios", "2", "--json",
+                 "--perturb", "action_delay=3", "obs_noise=0.01"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["perturb"] == {"action_delay": 3, "obs_noise": 0.01}

@@ -1,6 +1,7 @@
 """The experiment suite: task registry, wrappers, metrics, the sweep runner, reports."""
 
 import csv
+import math
 import os
 import signal
 import subprocess
@@ -14,7 +15,8 @@ import pytest
 from conftest import progress_rows
 from dsact.envs import make_env
 from dsact.envs.tasks import TASKS, PaperCarRacingActions, ScaleReward
-from dsact.evaluate import BiasEstimator, soft_returns, value_bias
+from dsact.evaluate import (TAIL_TOLERANCE, BiasEstimator, rollout_length, soft_returns,
+                            value_bias)
 from dsact.experiments import metrics
 from dsact.experiments.report import write_report
 from dsact.experiments.suite import plan, run_status, run_sweep
@@ -129,11 +131,56 @@ def test_bias_estimator_returns_the_known_bias():
         return (np.zeros((len(obs), 1), np.float32), np.full(len(obs), c),
                 true[t] + offset, np.float32(alpha))
 
-    est = BiasEstimator([_Countdown for _ in range(3)], 5, 0, "countdown", 1.0, g, first=200)
-    assert est.run(probe, None, None) == pytest.approx(offset, abs=1e-5)
-    est2 = BiasEstimator([_Countdown], 2, 0, "countdown", 2.0, g)  # reward scale 2: true doubles
-    assert est2.run(probe, None, None) == pytest.approx(
+    est = BiasEstimator([_Countdown for _ in range(3)], 5, 0, "countdown", 1.0, g, first=200,
+                        tail="truncated")
+    assert est.run(probe, None, None) == {"value_bias": pytest.approx(offset, abs=1e-5)}
+    est2 = BiasEstimator([_Countdown], 2, 0, "countdown", 2.0, g, tail="truncated")  # scale 2
+    assert est2.run(probe, None, None)["value_bias"] == pytest.approx(
         np.mean(true + offset - soft_returns(2 * np.ones(n), np.full(n, c), alpha, g)), abs=1e-5)
+
+
+class _Endless(_Countdown):
+    """Reward 1 every step, never terminates; its time limit truncates at 40 and it goes on."""
+    observation_space = gym.spaces.Box(0, 10_000, (1,), np.float32)
+
+
+def test_the_rollout_estimate_completes_what_the_time_limit_cuts():
+    g, alpha, c, first, limit = 0.95, 0.3, -0.7, 10, 50
+    # the soft value of the endless episode, the same for every state: what a critic that
+    # bootstraps through the truncation learns, exactly
+    q_true = 1 / (1 - g) + g / (1 - g) * (-alpha * c)
+
+    def probe(state, obs, key, counter):
+        return (np.zeros((len(obs), 1), np.float32), np.full(len(obs), c),
+                np.full(len(obs), q_true), np.float32(alpha))
+
+    rollout = BiasEstimator([_Endless] * 2, 2, 0, "endless", 1.0, g, max_steps=limit,
+                            first=first, tail="rollout")
+    steps = rollout.steps
+    assert steps == rollout_length(g, first, limit)
+    assert steps == first + math.ceil(math.log(1e-3) / math.log(g))
+    out = rollout.run(probe, None, None)
+    # the truncated estimator charges the missing rest to the critic as overestimation ...
+    cut = soft_returns(np.ones(40), np.full(40, c), alpha, g)[:first]
+    assert out["value_bias_truncated"] == pytest.approx(np.mean(q_true - cut), rel=1e-6)
+    assert out["value_bias_truncated"] > 0.5
+    alone = BiasEstimator([_Endless] * 2, 2, 0, "endless", 1.0, g, max_steps=limit, first=first,
+                          tail="truncated").run(probe, None, None)
+    assert alone == {"value_bias": out["value_bias_truncated"]}  # the same episodes
+    # ... the rollout leaves out at most TAIL_TOLERANCE of the discounted weight
+    full = soft_returns(np.ones(steps), np.full(steps, c), alpha, g)[:first]
+    assert out["value_bias"] == pytest.approx(np.mean(q_true - full), rel=1e-4)
+    assert 0 < out["value_bias"] <= TAIL_TOLERANCE * q_true
+
+
+def test_rollout_length_covers_the_discount():
+    assert rollout_length(0.99, 200, 1000) == 1000  # 0.99^800 is already below 0.1%
+    assert rollout_length(0.999, 200, 1000) == 200 + 6905  # ceil(ln 1e-3 / ln 0.999) = 6905
+    assert rollout_length(0.0, 200, 1000) == 1000
+    with pytest.raises(ValueError, match="discount"):
+        rollout_length(1.0, 200, 1000)
+    with pytest.raises(ValueError, match="rollout"):
+        BiasEstimator([_Endless], 1, 0, "endless", 1.0, 0.9, tail="complete")
 
 
 def test_bias_is_logged_during_training(tmp_path, tiny_hparams):
@@ -146,6 +193,9 @@ def test_bias_is_logged_during_training(tmp_path, tiny_hparams):
     t.close()
     rows = list(csv.DictReader(open(tmp_path / "run" / "progress.csv")))
     assert all(np.isfinite(float(r["value_bias"])) for r in rows)
+    # the rollout estimate (the default) and the authors' truncated one, side by side
+    assert cfg.run.bias_tail == "rollout"
+    assert all(np.isfinite(float(r["value_bias_truncated"])) for r in rows)
 
 
 def test_confidence_band_uses_student_t():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Sequence
 
 import gymnasium as gym
@@ -120,21 +121,52 @@ def value_bias(q_estimates, rewards, logps, alpha: float, gamma: float, first: i
     return float(np.mean(np.concatenate(diffs)))
 
 
+#: The discounted weight of an episode's rest that the rollout estimator may leave out.
+TAIL_TOLERANCE = 1e-3
+
+
+def rollout_length(gamma: float, first: int, limit: int, tol: float = TAIL_TOLERANCE) -> int:
+    """Steps to play so that the true values of the first ``first`` states leave out at most
+    ``tol`` of discounted weight (gamma^(L - first) <= tol), and never fewer than ``limit``:
+    with gamma 0.99 and the first 200 states 888 (so 1000-step episodes need nothing more),
+    with Hopper's 0.999 7,105."""
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"the value bias needs a discount in [0, 1); got {gamma}")
+    if gamma == 0.0:
+        return int(limit)
+    return max(int(limit), int(first) + math.ceil(math.log(tol) / math.log(gamma)))
+
+
 class BiasEstimator:
-    """Plays ``episodes`` stochastic episodes (at most ``max_steps`` steps each, side by side)
-    with the behaviour policy and returns :func:`value_bias`. Rewards are multiplied by the
-    run's reward scale, the units the critics learn in."""
+    """Plays ``episodes`` stochastic episodes side by side with the behaviour policy and
+    returns ``{"value_bias": ...}`` (:func:`value_bias`). Rewards are multiplied by the run's
+    reward scale, the units the critics learn in.
+
+    ``tail`` says what the true value of a state near the env's time limit is. The critic
+    bootstraps through a truncation, so it learns the value of the episode going on; the
+    return cut at the limit (``"truncated"``, the authors' estimator, at most ``max_steps``
+    steps) leaves the rest out, up to gamma^(limit - t) of the value of state t (0.999^800 =
+    0.45 for Hopper's first 200 states), and charges that to the critic as overestimation.
+    ``"rollout"`` plays each episode on past the limit (only a termination ends it) until the
+    rest weighs at most :data:`TAIL_TOLERANCE` (:func:`rollout_length`), and also returns the
+    truncated estimate of the same episodes as ``value_bias_truncated``. The envs must go on
+    stepping after they report a truncation (gymnasium's time limit does; EnvPool's automatic
+    reset does not, see :func:`dsact.config.check_run`)."""
 
     def __init__(self, env_fns, episodes: int, seed: int, env_id: str, reward_scale: float,
-                 gamma: float, max_steps: int = 1000, first: int = 200):
+                 gamma: float, max_steps: int = 1000, first: int = 200, tail: str = "rollout"):
+        if tail not in ("rollout", "truncated"):
+            raise ValueError(f"tail must be 'rollout' or 'truncated'; got {tail!r}")
         self.envs = [fn() for fn in env_fns[:episodes]]
         self.episodes, self.seed, self.env_id = int(episodes), int(seed), env_id
         self.scale, self.gamma = float(reward_scale), float(gamma)
-        self.max_steps, self.first = int(max_steps), int(first)
+        self.max_steps, self.first, self.tail = int(max_steps), int(first), tail
+        self.steps = (rollout_length(self.gamma, self.first, self.max_steps) if tail == "rollout"
+                      else self.max_steps)
 
-    def run(self, probe: Callable, key, state) -> float:
+    def run(self, probe: Callable, key, state) -> dict[str, float]:
         """``probe(state, obs_batch, key, counter) -> (action, logp, q, alpha)``."""
-        qs, rs, lps, alpha = [], [], [], 0.0
+        qs, rs, lps, cuts, alpha = [], [], [], [], 0.0
         counter = 0
         for start in range(0, self.episodes, len(self.envs)):
             envs = self.envs[: min(len(self.envs), self.episodes - start)]
@@ -142,8 +174,9 @@ class BiasEstimator:
             obs = np.stack([e.reset(seed=self.seed + start + k)[0] for k, e in enumerate(envs)])
             obs = obs.astype(np.float32)
             rec = [([], [], []) for _ in range(n)]
+            cut = np.full(n, self.max_steps)  # where the truncated estimator's episode ends
             active = np.ones(n, bool)
-            for t in range(self.max_steps):
+            for t in range(self.steps):
                 if not active.any():
                     break
                 counter += 1
@@ -156,13 +189,21 @@ class BiasEstimator:
                     rec[k][2].append(logp[k])
                     obs[k] = o
                     if term or trunc:
+                        cut[k] = min(cut[k], t + 1)
+                    if term or (trunc and self.tail == "truncated"):
                         active[k] = False
                 check_finite_obs(obs, self.env_id, t)
-            for q_k, r_k, lp_k in rec:
+            for (q_k, r_k, lp_k), c in zip(rec, cut):
                 qs.append(np.array(q_k))
                 rs.append(np.array(r_k))
                 lps.append(np.array(lp_k))
-        return value_bias(qs, rs, lps, alpha, self.gamma, self.first)
+                cuts.append(int(c))
+        out = {"value_bias": value_bias(qs, rs, lps, alpha, self.gamma, self.first)}
+        if self.tail == "rollout":
+            out["value_bias_truncated"] = value_bias(
+                [q[:c] for q, c in zip(qs, cuts)], [r[:c] for r, c in zip(rs, cuts)],
+                [lp[:c] for lp, c in zip(lps, cuts)], alpha, self.gamma, self.first)
+        return out
 
     def close(self) -> None:
         for env in self.envs:

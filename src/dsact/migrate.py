@@ -4,6 +4,8 @@
   fields (:func:`upgrade_algo_section` keeps those the run's algorithm reads);
 * the boolean ``alpha_follows_reward_scale``, replaced by ``init_alpha_scaling``
   (:data:`OLD_ALPHA_SWITCH`, :data:`RENAMED_SETTINGS`);
+* run sections from before ``bias_tail``, whose value-bias estimate was the truncated one
+  (:func:`upgrade_run_section`);
 * dsact files of format version 1: one msgpack map holding a payload and its SHA-256
   (:func:`read_v1_file`);
 * twin critics stored as one tree stacked on a leading axis, now a tuple of trees
@@ -52,6 +54,16 @@ def upgrade_algo_section(section: Any, version: int, own: set[str], known: set[s
         old = section.pop("alpha_follows_reward_scale", False)
         section["init_alpha_scaling"] = OLD_ALPHA_SWITCH[old is True]
     return section
+
+
+def upgrade_run_section(section: Any) -> Any:
+    """A config's run section as the current fields read it: one without ``bias_tail`` was
+    written before the estimator that completes returns past the time limit, so a run that
+    estimated its value bias (``bias_every`` > 0) did it the truncated way, and a resumed run
+    goes on with it; for the others the setting has no effect and keeps its default."""
+    if not isinstance(section, Mapping) or "bias_tail" in section or not section.get("bias_every"):
+        return section  # the reader names a bad section
+    return {**section, "bias_tail": "truncated"}
 
 
 def read_v1_file(path: Path, raw: bytes, fmt: str,

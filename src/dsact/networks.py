@@ -88,13 +88,20 @@ def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.nda
     act = _NP_ACTIVATIONS[activation]
     x, params = embed_numpy(params, x)
     for layer in params[:-1]:
-        x = act(x @ layer["w"] + layer["b"])
+        h = x @ layer["w"] + layer["b"]
+        if "ln_scale" in layer:
+            mean = h.mean(axis=-1, keepdims=True)
+            var = ((h - mean) ** 2).mean(axis=-1, keepdims=True)
+            h = (h - mean) / np.sqrt(var + LAYER_NORM_EPS) * layer["ln_scale"] + layer["ln_bias"]
+        x = act(h)
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
-def init_mlp(key: jax.Array, sizes: Sequence[int]) -> Params:
+def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
     """Layers for ``sizes = [in, h1, ..., out]``, initialised as torch.nn.Linear does
-    (weights and biases ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)))."""
+    (weights and biases ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in))). ``layer_norm``: each hidden
+    layer also gets a LayerNorm's scale (ones) and shift (zeros), ``ln_scale``/``ln_bias``;
+    the weights are drawn from the same keys either way."""
     layers = []
     for k, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
         kw, kb = jax.random.split(k)
@@ -103,14 +110,35 @@ def init_mlp(key: jax.Array, sizes: Sequence[int]) -> Params:
             "w": jax.random.uniform(kw, (n_in, n_out), jnp.float32, -bound, bound),
             "b": jax.random.uniform(kb, (n_out,), jnp.float32, -bound, bound),
         })
+    if layer_norm:
+        for layer in layers[:-1]:
+            n = layer["b"].shape[0]
+            layer.update(ln_scale=jnp.ones((n,), jnp.float32), ln_bias=jnp.zeros((n,), jnp.float32))
     return layers
 
 
+#: The variance epsilon of the hidden layers' LayerNorm (torch's and flax's default).
+LAYER_NORM_EPS = 1e-5
+
+
+def layer_norm(h: jax.Array, scale: jax.Array, bias: jax.Array) -> jax.Array:
+    """LayerNorm over the last axis: (h - mean) / sqrt(var + eps) * scale + bias, with the
+    biased variance (as torch and flax)."""
+    mean = jnp.mean(h, axis=-1, keepdims=True)
+    var = jnp.mean(jnp.square(h - mean), axis=-1, keepdims=True)
+    return (h - mean) * jax.lax.rsqrt(var + LAYER_NORM_EPS) * scale + bias
+
+
 def mlp(params: Params, x: jax.Array, activation: str = "gelu") -> jax.Array:
-    """Apply the MLP; no activation after the last layer."""
+    """Apply the MLP; no activation after the last layer. A hidden layer that has
+    ``ln_scale``/``ln_bias`` (:func:`init_mlp` with ``layer_norm``) normalises its affine
+    output before the activation (the critics' ``critic_norm layernorm``)."""
     act = _ACTIVATIONS[activation]
     for layer in params[:-1]:
-        x = act(x @ layer["w"] + layer["b"])
+        h = x @ layer["w"] + layer["b"]
+        if "ln_scale" in layer:
+            h = layer_norm(h, layer["ln_scale"], layer["ln_bias"])
+        x = act(h)
     return x @ params[-1]["w"] + params[-1]["b"]
 
 

@@ -40,6 +40,13 @@ class Batch(NamedTuple):
     terminated: jax.Array   # (B,)
 
 
+#: Folded into the actor step's key for the CAPS spatial noise, so that the switch leaves the
+#: other random draws as they were.
+CAPS_STREAM = 0x0CA95
+#: Inside the square root of the CAPS distances: a finite gradient where two actions are equal.
+CAPS_EPS = 1e-8
+
+
 def polyak(tau: float, target: Any, online: Any) -> Any:
     """target <- (1 - tau) target + tau online, leaf by leaf."""
     return jax.tree_util.tree_map(lambda t, p: (1.0 - tau) * t + tau * p, target, online)
@@ -82,6 +89,9 @@ class OffPolicyAlgorithm:
         self.image = len(self.obs_shape) == 3
         self.act_dim, self.bounds = action_bounds(act_low, act_high)  # (center, half_range)
         self.shared_encoder = self._encoder_setting()
+        if self.image and getattr(cfg, "caps_spatial", 0.0):
+            raise ConfigError("caps_spatial perturbs flat observations; on images use"
+                              " caps_temporal only")
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
@@ -109,18 +119,20 @@ class OffPolicyAlgorithm:
             raise ConfigError(f"{exc}; the paper's encoder takes images of at least 96x96")
         return cfg.encoder == "shared"
 
-    def init_net(self, key, out_size: int, extra_inputs: int = 0):
+    def init_net(self, key, out_size: int, extra_inputs: int = 0, critic: bool = False):
         """A network from the observation (plus ``extra_inputs`` more features, e.g. the
         action) to ``out_size`` outputs: the MLP of ``hidden_sizes``, after the conv encoder
-        on image observations (then ``{"conv", "mlp"}``, see :func:`networks.embed`)."""
+        on image observations (then ``{"conv", "mlp"}``, see :func:`networks.embed`).
+        ``critic``: a critic's MLP, with the hidden-layer normalisation of ``critic_norm``."""
         hidden = list(self.cfg.hidden_sizes)
+        norm = critic and self.cfg.critic_norm == "layernorm"
         if not self.image:
-            return nets.init_mlp(key, [self.obs_dim + extra_inputs, *hidden, out_size])
+            return nets.init_mlp(key, [self.obs_dim + extra_inputs, *hidden, out_size], norm)
         k_conv, k_mlp = jax.random.split(key)
         channels = tuple(self.cfg.conv_channels)
         feats = nets.embedding_size(self.obs_shape, channels)
         return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels),
-                "mlp": nets.init_mlp(k_mlp, [feats + extra_inputs, *hidden, out_size])}
+                "mlp": nets.init_mlp(k_mlp, [feats + extra_inputs, *hidden, out_size], norm)}
 
     def actor_in_loss(self, actor):
         """The actor as its loss sees it: with a shared encoder, the encoder is critic 1's
@@ -141,6 +153,31 @@ class OffPolicyAlgorithm:
         if hasattr(state, "actor_target"):
             new["actor_target"] = {**state.actor_target, "conv": copy(state.critic_target)}
         return state._replace(**new)
+
+    def smoothness_penalty(self, mean_action, obs, next_obs, key):
+        """The CAPS terms of the actor's loss (Mysore et al. 2021), 0.0 when both are off
+        (then nothing is compiled in): caps_temporal * E ||mu(s) - mu(s')|| + caps_spatial *
+        E ||mu(s) - mu(s + n)||, n ~ N(0, caps_sigma^2) on the observation entries (the first
+        ``obs_dim`` features: RAC-SAC's beta is not perturbed). ``mean_action(obs)``: the
+        deterministic action of the actor being trained; distances in units of the action
+        half-range, sqrt(sum d^2 + CAPS_EPS)."""
+        cfg = self.cfg
+        if not (cfg.caps_temporal or cfg.caps_spatial):
+            return 0.0
+        half = self.bounds[1]
+        here = mean_action(obs) / half
+        dist = lambda other: jnp.mean(jnp.sqrt(  # noqa: E731
+            jnp.sum(jnp.square(here - other / half), axis=-1) + CAPS_EPS))
+        total = 0.0
+        if cfg.caps_temporal:
+            total = total + cfg.caps_temporal * dist(mean_action(next_obs))
+        if cfg.caps_spatial:
+            d = self.obs_dim
+            noise = cfg.caps_sigma * jax.random.normal(jax.random.fold_in(key, CAPS_STREAM),
+                                                       obs[..., :d].shape)
+            noisy = jnp.concatenate([obs[..., :d] + noise, obs[..., d:]], axis=-1)
+            total = total + cfg.caps_spatial * dist(mean_action(noisy))
+        return total
 
     # --- to be written by each algorithm ----------------------------------------------------
     def init(self, key: jax.Array):

@@ -10,6 +10,7 @@ when the caller passes the update's phase (see ``OffPolicyAlgorithm.step``).
 
 from __future__ import annotations
 
+from statistics import NormalDist
 from typing import Any, NamedTuple
 
 import jax
@@ -19,6 +20,18 @@ import optax
 from ..config import DSACConfig
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
+
+
+def cvar_lambda(beta: float) -> float:
+    """The ``risk_lambda`` whose Q - lambda sigma is the CVaR at level ``beta`` (the mean of the
+    worst beta fraction of returns) of a Gaussian N(Q, sigma^2): phi(Phi^-1(beta)) / beta,
+    e.g. 1.755 at beta = 0.1; 0 at beta = 1 (the mean)."""
+    if not 0.0 < beta <= 1.0:
+        raise ValueError(f"the CVaR level beta must be in (0, 1]; got {beta}")
+    if beta == 1.0:
+        return 0.0
+    unit = NormalDist()
+    return unit.pdf(unit.inv_cdf(beta)) / beta
 
 
 def huber(x, delta):
@@ -81,7 +94,7 @@ class DSAC(OffPolicyAlgorithm):
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
         actor = self.init_net(k_actor, 2 * self.act_dim)
-        critic = init_critics(k_critic, lambda k: self.init_net(k, 2, self.act_dim),
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 2, self.act_dim, critic=True),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
         state = TrainState(
@@ -205,7 +218,7 @@ class DSAC(OffPolicyAlgorithm):
         actor_critic = critic if cfg.sequential_updates else state.critic
         (actor, actor_opt, log_alpha, alpha_opt), actor_metrics = self.branch(
             do_actor, self._actor_update, self._skip_actor, state, actor_critic, batch.obs,
-            k_actor)
+            k_actor, batch.next_obs)
         # Targets follow the updated networks, on the same iterations.
         actor_target, critic_target = self.branch(
             do_actor,
@@ -231,9 +244,12 @@ class DSAC(OffPolicyAlgorithm):
             metrics[f"omega_{i + 1}"] = weight[i]
         return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
-    def _actor_update(self, state: TrainState, critic, obs, key):
+    def _actor_update(self, state: TrainState, critic, obs, key, next_obs=None):
         """The actor's step (eq. (11), against ``critic``) and alpha's step (eq. (12), through
-        log_alpha)."""
+        log_alpha). With ``risk_lambda`` the actor's value of an action is the risk measure
+        Q_i - risk_lambda * sigma_i of each critic's return distribution (twin minimum over
+        those); its gradient then flows through sigma_i(s, a) too. The CAPS terms
+        (:meth:`smoothness_penalty`, ``next_obs`` for the temporal one) join the loss."""
         cfg = self.cfg
         alpha = jnp.exp(state.log_alpha)
 
@@ -241,9 +257,14 @@ class DSAC(OffPolicyAlgorithm):
             act, logp = nets.sample_action(self.actor_in_loss(actor), obs, key,
                                            **self._policy_kw(),
                                            train_encoder=not self.shared_encoder)
-            q, _ = nets.critics_apply(critic, obs, act, cfg.activation)
+            q, sigma = nets.critics_apply(critic, obs, act, cfg.activation)
+            if cfg.risk_lambda:  # compiled in only when set: the paper's update is unchanged
+                q = q - cfg.risk_lambda * sigma
             q_min = jnp.min(q, axis=0)  # the twin minimum
-            return jnp.mean(alpha * logp - q_min), logp
+            smooth = self.smoothness_penalty(
+                lambda o: nets.deterministic_action(self.actor_in_loss(actor), o,
+                                                    **self._policy_kw()), obs, next_obs, key)
+            return jnp.mean(alpha * logp - q_min) + smooth, logp
 
         (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
@@ -255,6 +276,6 @@ class DSAC(OffPolicyAlgorithm):
         return ((actor, actor_opt, log_alpha, alpha_opt),
                 {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)})
 
-    def _skip_actor(self, state: TrainState, critic, obs, key):
+    def _skip_actor(self, state: TrainState, critic, obs, key, next_obs=None):
         return ((state.actor, state.actor_opt, state.log_alpha, state.alpha_opt),
                 {**self.skipped(("actor_loss", "entropy")), "alpha": jnp.exp(state.log_alpha)})

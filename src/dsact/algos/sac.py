@@ -68,7 +68,8 @@ class SAC(OffPolicyAlgorithm):
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
         actor = self.init_net(k_actor, 2 * self.act_dim, self.extra)
-        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.extra + self.act_dim),
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.extra + self.act_dim,
+                                                                     critic=True),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
         return self.share_encoder(SACState(
@@ -145,12 +146,14 @@ class SAC(OffPolicyAlgorithm):
                                critic_opt=critic_opt, key=key)
         state, actor_metrics = self.branch(
             self.actor_due(state, phase), self._actor_update, self._skip_actor,
-            state, obs, beta, k_actor)
+            state, obs, beta, k_actor, self.with_beta(batch.next_obs, beta))
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}
         return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
-    def _actor_update(self, state: SACState, obs, beta, key):
+    def _actor_update(self, state: SACState, obs, beta, key, next_obs=None):
+        """The actor's and alpha's steps; ``obs``/``next_obs`` carry RAC's beta. The CAPS
+        terms (:meth:`smoothness_penalty`) join the actor's loss."""
         cfg = self.cfg
         alpha = jnp.exp(state.log_alpha)
 
@@ -159,7 +162,10 @@ class SAC(OffPolicyAlgorithm):
                                            **self._policy_kw(),
                                            train_encoder=not self.shared_encoder)
             q = nets.q_values(state.critic, obs, act, cfg.activation)
-            return jnp.mean(alpha * logp - self.aggregate(q, beta)), logp
+            smooth = self.smoothness_penalty(
+                lambda o: nets.deterministic_action(self.actor_in_loss(actor), o,
+                                                    **self._policy_kw()), obs, next_obs, key)
+            return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, logp
 
         (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
@@ -174,5 +180,5 @@ class SAC(OffPolicyAlgorithm):
             actor_steps=state.actor_steps + 1)
         return state, {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)}
 
-    def _skip_actor(self, state: SACState, obs, beta, key):
+    def _skip_actor(self, state: SACState, obs, beta, key, next_obs=None):
         return state, {**self.skipped(("actor_loss", "entropy")), "alpha": jnp.exp(state.log_alpha)}

@@ -52,7 +52,7 @@ class TD3(OffPolicyAlgorithm):
     def init(self, key: jax.Array) -> TD3State:
         k_actor, k_critic, key = jax.random.split(key, 3)
         actor = self.init_net(k_actor, self.act_dim)
-        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.act_dim),
+        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.act_dim, critic=True),
                               self.n_critics)
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)
         return self.share_encoder(TD3State(
@@ -111,19 +111,25 @@ class TD3(OffPolicyAlgorithm):
                                critic_opt=critic_opt, key=key)
         state, actor_metrics = self.branch(
             self.actor_due(state, phase), self._actor_update,
-            lambda s, o: (s, self.skipped(("actor_loss",))), state, batch.obs)
+            lambda s, o, n, k: (s, self.skipped(("actor_loss",))), state, batch.obs,
+            batch.next_obs, k_target)
         metrics = {"critic_loss": loss / self.n_critics, "td_error": jnp.mean(jnp.abs(y - q)),
                    "q_mean": jnp.mean(q), **actor_metrics}
         return self.share_encoder(state._replace(step=state.step + 1)), metrics
 
-    def _actor_update(self, state: TD3State, obs):
+    def _actor_update(self, state: TD3State, obs, next_obs=None, key=None):
+        """The actor's step against Q_1, with the CAPS terms (:meth:`smoothness_penalty`;
+        ``key``: the update's target-noise key, folded for the spatial noise)."""
         cfg = self.cfg
         first = state.critic[:1]  # TD3: Q_1 only
 
         def actor_loss(actor):
-            a = nets.deterministic_policy(self.actor_in_loss(actor), obs, self.bounds,
-                                          cfg.activation, train_encoder=not self.shared_encoder)
-            return -jnp.mean(nets.q_values(first, obs, a, cfg.activation))
+            mu = lambda o: nets.deterministic_policy(  # noqa: E731
+                self.actor_in_loss(actor), o, self.bounds, cfg.activation,
+                train_encoder=not self.shared_encoder)
+            a = mu(obs)
+            smooth = self.smoothness_penalty(mu, obs, next_obs, key)
+            return -jnp.mean(nets.q_values(first, obs, a, cfg.activation)) + smooth
 
         loss, grads = jax.value_and_grad(actor_loss)(state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)

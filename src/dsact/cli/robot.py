@@ -22,6 +22,10 @@ def add_parser(sub) -> None:
     re_.add_argument("--path", default="straight", help="straight, curved or a JSON file of points")
     re_.add_argument("--out", type=Path, default=None, help="also write the results here (JSON)")
     re_.add_argument("--json", action="store_true")
+    perturb_help = ("the plant as a real robot may differ from the simulator, e.g."
+                    " action_delay=2 obs_noise=0.01 accel_scale=0.7 speed_gain=0.9"
+                    " obstacle_speed_change=0.3 (dsact.envs.robot.Perturbation)")
+    re_.add_argument("--perturb", nargs="+", default=[], metavar="NAME=VALUE", help=perturb_help)
     rf = rsub.add_parser("figures", help="the paper's figures of one drive: trajectory, state"
                          " curves, key frames, GIF")
     rf.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY")
@@ -29,6 +33,7 @@ def add_parser(sub) -> None:
     rf.add_argument("--seed", type=int, default=10_000, help="the scenario (as in robot eval)")
     rf.add_argument("--path", default="straight")
     rf.add_argument("--out", type=Path, default=Path("robot_figures"))
+    rf.add_argument("--perturb", nargs="+", default=[], metavar="NAME=VALUE", help=perturb_help)
 
 
 def robot_path(path: str):
@@ -42,6 +47,26 @@ def robot_path(path: str):
     return path
 
 
+def robot_perturbation(pairs: list[str]) -> dict:
+    """``--perturb NAME=VALUE ...`` as the env's ``perturb`` mapping, checked now."""
+    from ..envs.robot import perturbation
+
+    out = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep:
+            raise ConfigError(f"--perturb {pair}: expected NAME=VALUE")
+        try:
+            out[name] = int(text) if name == "action_delay" else float(text)
+        except ValueError:
+            raise ConfigError(f"--perturb {pair}: {text!r} is not a number") from None
+    try:
+        perturbation(out)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"--perturb: {exc}") from None
+    return out
+
+
 def run(args) -> int:
     import json
 
@@ -50,6 +75,7 @@ def run(args) -> int:
     from ..outputs import check_output_file
 
     path = robot_path(args.path)
+    env = {"path": path, "perturb": robot_perturbation(args.perturb)}
     if args.robot == "figures":
         from ..experiments.robot import drive_figures
         check_seed(args.seed, "--seed")
@@ -58,7 +84,7 @@ def run(args) -> int:
                               " figures: give a folder name")
         check_output_file(args.out / "trajectory.png", "--out") if args.out.is_dir() else None
         controller, source = _robot_controller(args)
-        res = drive_figures(controller, args.out, args.seed, title=args.controller, path=path)
+        res = drive_figures(controller, args.out, args.seed, title=args.controller, **env)
         print(f"{source}, scenario {args.seed}: {res['outcome']} at {res['time_s']:.1f} s; wrote"
               f" {res['trajectory']}, {res['states']}, {res['keyframes']}, {res['gif']}", flush=True)
         return 0
@@ -69,18 +95,21 @@ def run(args) -> int:
         check_output_file(args.out, "--out", (".json",))
     controller, source = _robot_controller(args)
     res = {"controller": args.controller, "policy": source, "path": args.path,
-           **evaluate(controller, args.scenarios, args.first_seed, path=path)}
+           "perturb": env["perturb"], **evaluate(controller, args.scenarios, args.first_seed, **env)}
     if args.out is not None:
         args.out.write_text(json.dumps(res, indent=1) + "\n")
     if args.json:
         print(json.dumps(res), flush=True)
     else:
-        print(f"{args.controller} on {args.scenarios} scenarios ({args.path} path): success"
+        under = "".join(f", {k}={v}" for k, v in env["perturb"].items())
+        print(f"{args.controller} on {args.scenarios} scenarios ({args.path} path{under}): success"
               f" {res['success_rate']:.2f}, collision {res['collision_rate']:.2f}, corridor left"
               f" {res['left_corridor_rate']:.2f}, timeout {res['timeout_rate']:.2f}; lateral error"
               f" mean {res['mean_lateral_error_m']:.3f} m, max {res['max_lateral_error_m']:.3f} m;"
               f" speed error on free stretches {res['mean_free_speed_error_m_s']:.3f} m/s; time"
-              f" to complete {res['mean_time_to_complete_s']:.1f} s", flush=True)
+              f" to complete {res['mean_time_to_complete_s']:.1f} s; action rates"
+              f" {res['accel_rate_m_s3']:.2f} m/s^3 and {res['angular_accel_rate_rad_s3']:.2f}"
+              f" rad/s^3, at a bound {res['at_bound_share']:.2f} of the time", flush=True)
     return 0
 
 

@@ -18,8 +18,9 @@ from typing import Any, Callable, Mapping
 
 from .. import migrate, registry
 from ..errors import ConfigError
-from .schema import (ACTIVATIONS, CONFIG_VERSION, CRITIC_LOSSES, EVALUATORS,
-                     INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS,
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, CRITIC_NORMS,
+                     EVALUATORS, INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS,
+                     SAMPLERS,
                      AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
                      field_kinds, field_names)
 
@@ -82,7 +83,7 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     if version not in (1, CONFIG_VERSION):
         raise ConfigError(f"config_version {version!r} is not one this dsact reads (1 or"
                           f" {CONFIG_VERSION}); it was written by a newer dsact")
-    run = _from_mapping(RunConfig, data.get("run", {}), "run")
+    run = _from_mapping(RunConfig, migrate.upgrade_run_section(data.get("run", {})), "run")
     algo_cls = registry.get(run.algo).config
     section = migrate.upgrade_algo_section(data.get("algo", {}), version,
                                            field_names(algo_cls), all_algo_fields())
@@ -171,6 +172,12 @@ def check_run(run: RunConfig) -> RunConfig:
     if run.bias_every and run.bias_every % run.eval_every:
         raise ConfigError(f"bias_every ({run.bias_every}) must be a multiple of eval_every"
                           f" ({run.eval_every}): the bias is computed at evaluations")
+    if run.bias_tail not in BIAS_TAILS:
+        raise ConfigError(f"bias_tail must be {' or '.join(BIAS_TAILS)}; got {run.bias_tail!r}")
+    if run.bias_every and run.bias_tail == "rollout" and run.env_backend == "envpool":
+        raise ConfigError("bias_tail rollout plays episodes past the time limit, which EnvPool's"
+                          " automatic reset does not allow: use bias_tail=truncated or the"
+                          " gymnasium backend")
     if run.bias_every and spec.on_policy:
         raise ConfigError(f"{run.algo} learns no Q function, so it has no value bias;"
                           " use bias_every=0")
@@ -214,10 +221,13 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
     each with the reason: e.g. DSACv1 (variance_adjustment off) reads no ``xi``.
     :func:`validate` refuses these when they are given explicitly; tests/test_registry.py
     proves each against the update's code."""
+    out = {}
+    if hasattr(algo, "caps_sigma") and not algo.caps_spatial:
+        out["caps_sigma"] = "caps_spatial is 0 (no spatial smoothness term)"
     for cls, fields_unread in _UNREAD.items():
         if isinstance(algo, cls):
-            return fields_unread(algo)
-    return {}
+            return {**out, **fields_unread(algo)}
+    return out
 
 
 def check_seed(seed, name: str = "seed") -> int:
@@ -367,6 +377,7 @@ _RULES = {
     "encoder": _one_of(("separate", "shared")),
     "init_alpha_scaling": _one_of(INIT_ALPHA_SCALINGS),
     "critic_loss": _one_of(CRITIC_LOSSES),
+    "critic_norm": _one_of(CRITIC_NORMS),
     "conv_channels": _conv_channels,
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),
@@ -374,7 +385,9 @@ _RULES = {
     "activation": _one_of(ACTIVATIONS),
     **dict.fromkeys(("actor_lr", "critic_lr", "alpha_lr", "xi", "fixed_bound", "huber_delta",
                      "target_sample_clip", "clip_ratio", "max_kl", "cg_damping"), _positive),
-    **dict.fromkeys(("epsilon", "epsilon_omega", "exploration_noise", "target_noise",
+    "caps_sigma": _positive,
+    **dict.fromkeys(("epsilon", "epsilon_omega", "exploration_noise", "target_noise", "caps_temporal",
+                     "caps_spatial",
                      "target_noise_clip", "entropy_coef", "rac_beta_min"), _non_negative),
     **dict.fromkeys(("policy_delay", "ppo_epochs", "cg_iters", "line_search_steps",
                      "value_epochs"), _positive_int),

@@ -31,11 +31,16 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 CRITIC_LOSSES = ("paper", "official", "official-2025")
+#: Normalisation in the critics' hidden layers (``--critic-norm``; see dsact.networks.mlp).
+CRITIC_NORMS = ("none", "layernorm")
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
 #: Where the training envs step (``--sampler``; see dsact.ray_sampling).
 SAMPLERS = ("local", "ray")
 #: Where the evaluation episodes run (``--evaluator``; see dsact.ray_sampling.RayEvaluator).
 EVALUATORS = ("local", "ray")
+#: How the value-bias estimate completes a return cut by the env's time limit (``--bias-tail``;
+#: see dsact.evaluate.BiasEstimator).
+BIAS_TAILS = ("rollout", "truncated")
 
 #: Version of the layout written by :meth:`Config.to_dict`. Version 1 (one flat algorithm
 #: section listing every family's fields) is read through :mod:`dsact.migrate`.
@@ -129,6 +134,8 @@ class ValueBias:
     """estimate the value bias (the paper's bias table) every N iterations, at an evaluation; 0: off"""
     bias_episodes: int = 10
     """stochastic episodes per value-bias estimate"""
+    bias_tail: str = "rollout"
+    """the true value of a state near the env's time limit: rollout (play each episode past the limit until the discounted rest is below 0.1%, as the critic bootstraps through it) or truncated (the return up to the limit, the authors' estimator)"""
 
 
 @dataclass
@@ -232,6 +239,14 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """critic updates per actor (and temperature and target) update"""
     twin_critics: bool = True
     """two critics; targets and the actor use the smaller value"""
+    caps_temporal: float = 0.0
+    """CAPS action smoothness (Mysore et al. 2021): weight of E ||mu(s) - mu(s')|| in the actor's loss, mu the deterministic action in action half-ranges, s' the next observation; 0: off"""
+    caps_spatial: float = 0.0
+    """CAPS: weight of E ||mu(s) - mu(s + noise)|| in the actor's loss, noise ~ N(0, caps_sigma^2) on each observation entry; 0: off"""
+    caps_sigma: float = 0.05
+    """CAPS: standard deviation of the spatial term's observation noise, in observation units"""
+    critic_norm: str = "none"
+    """normalisation in the critics' hidden layers: none (the paper) or layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation)"""
     encoder: str = "separate"
     """image observations: 'separate' conv encoders per network (the authors' code) or
     'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""
@@ -292,6 +307,8 @@ class DSACConfig(_Temperature, _TanhGaussianPolicy, _OffPolicyFields):
     """delta of the Huber terms of critic_loss official-2025"""
     target_sample_clip: float = 3.0
     """the target return sample is Q + clip(noise, -c, c) * sigma"""
+    risk_lambda: float = 0.0
+    """risk-sensitive actor: it maximises min_i (Q_i - risk_lambda * sigma_i) of the learned return distribution; 0 is the mean (the paper), > 0 cautious (the Gaussian CVaR at level beta is risk_lambda = phi(Phi^-1(beta)) / beta, dsact.algos.dsac.cvar_lambda), < 0 seeking"""
 
 
 @dataclass

@@ -90,6 +90,52 @@ class RewardWeights:
     """seconds of the proximity cost's look-ahead (0: the current gap only)"""
 
 
+@dataclass(frozen=True)
+class Perturbation:
+    """What the kinematic simulator leaves out of a real robot, each off by default: a policy
+    is deployed only if it tolerates them (``dsact robot eval --perturb NAME=VALUE``; trained
+    with draws from :data:`RANDOMIZATION` in ``dsact/MobileRobotRandomized-v0``)."""
+
+    action_delay: int = 0
+    """control steps between a command and its effect (the first ones apply zero)"""
+    obs_noise: float = 0.0
+    """standard deviation of Gaussian noise added to every observation entry"""
+    accel_scale: float = 1.0
+    """the plant's acceleration bounds as a multiple of a_max and alpha_max (commands beyond them are clipped)"""
+    speed_gain: float = 1.0
+    """share of the commanded accelerations that the drive delivers (wheel slip, speed-tracking error; the nominal bounds still hold)"""
+    obstacle_speed_change: float = 0.0
+    """each obstacle's velocity is multiplied, once, at a random moment of its crossing, by U(1 - x, 1 + x)"""
+
+    def __post_init__(self):
+        if not (isinstance(self.action_delay, int) and 0 <= self.action_delay <= 50):
+            raise ValueError(f"action_delay must be an integer from 0 to 50 control steps; got"
+                             f" {self.action_delay!r}")
+        for name, lo, hi in (("obs_noise", 0.0, math.inf), ("accel_scale", 1e-3, 1.0),
+                             ("speed_gain", 1e-3, 2.0), ("obstacle_speed_change", 0.0, 1.0)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and lo <= value <= hi):
+                raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}]; got {value!r}")
+
+
+#: The ranges of domain randomisation, drawn per episode from the env's seeded generator:
+#: integers for the delay, uniform for the others.
+RANDOMIZATION = {"action_delay": (0, 2), "obs_noise": (0.0, 0.02), "accel_scale": (0.7, 1.0),
+                 "speed_gain": (0.8, 1.0), "obstacle_speed_change": (0.0, 0.5)}
+
+
+def perturbation(value) -> Perturbation:
+    """A :class:`Perturbation` from one, from a mapping of its fields, or none (nominal)."""
+    if value is None or isinstance(value, Perturbation):
+        return value or Perturbation()
+    names = set(Perturbation.__dataclass_fields__)
+    unknown = sorted(set(value) - names)
+    if unknown:
+        raise ValueError(f"unknown perturbation {', '.join(unknown)}; choose from"
+                         f" {', '.join(sorted(names))}")
+    return Perturbation(**value)
+
+
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
 OBSTACLE_OBS = ("dx", "dy", "dvx", "dvy", "rel_heading", "gap", "present")
 
@@ -192,15 +238,22 @@ class MobileRobotEnv(gym.Env):
     ``path``: see :func:`make_path`. ``n_obstacles``: obstacles per episode, each appearing
     at a random time and crossing the path ahead of where a robot at ``v_ref`` would be, from a
     random direction, at a speed in ``obstacle_speed``. ``n_observed``: nearest obstacles in
-    the observation. ``time_limit``: seconds (default: the path at ``v_ref`` plus 50%)."""
+    the observation. ``time_limit``: seconds (default: the path at ``v_ref`` plus 50%).
+    ``perturb``: a :class:`Perturbation` (or a mapping of its fields) of the plant;
+    ``domain_randomization``: draw one per episode from :data:`RANDOMIZATION` instead. The
+    scenario (path, obstacles) of a seed is the same with and without them; the reward's
+    action costs are on the commanded actions."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(self, path="straight", n_obstacles: int = 1, n_observed: int = 1,
                  obstacle_speed: tuple[float, float] = (0.1, 0.3), time_limit: float | None = None,
                  params: RobotParams = RobotParams(), weights: RewardWeights = RewardWeights(),
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, perturb=None, domain_randomization: bool = False):
         self.p, self.weights = params, weights
+        self.nominal = perturbation(perturb)
+        self.domain_randomization = bool(domain_randomization)
+        self.perturb = self.nominal
         self.path = make_path(path)
         self.n_obstacles, self.n_observed = int(n_obstacles), int(n_observed)
         self.obstacle_speed = tuple(obstacle_speed)
@@ -225,7 +278,26 @@ class MobileRobotEnv(gym.Env):
         self.t = 0.0
         self.obstacles = [self._spawn(rng) for _ in range(self.n_obstacles)]
         self.trace = [self.state.copy()]
-        return self._obs(), self._info()
+        # drawn after the scenario, so a seed's path and obstacles do not depend on them
+        self.perturb = self._randomized(rng) if self.domain_randomization else self.nominal
+        x = self.perturb.obstacle_speed_change
+        self._speed_changes = [
+            (o.t_appear + float(rng.uniform(0.0, 6.0)), 1.0 + float(rng.uniform(-x, x)))
+            if x > 0 else (math.inf, 1.0) for o in self.obstacles]
+        self._queue = [np.zeros(2)] * self.perturb.action_delay
+        return self._noisy(self._obs()), self._info()
+
+    def _randomized(self, rng) -> Perturbation:
+        lo, hi = RANDOMIZATION["action_delay"]
+        draws = {k: float(rng.uniform(a, b)) for k, (a, b) in RANDOMIZATION.items()
+                 if k != "action_delay"}
+        return Perturbation(action_delay=int(rng.integers(lo, hi + 1)), **draws)
+
+    def _noisy(self, obs: np.ndarray) -> np.ndarray:
+        sd = self.perturb.obs_noise
+        if sd == 0:
+            return obs
+        return (obs + sd * self.np_random.standard_normal(obs.shape)).astype(np.float32)
 
     def _spawn(self, rng) -> Obstacle:
         """An obstacle that reaches the path at the point a robot at v_ref would reach at the
@@ -252,8 +324,9 @@ class MobileRobotEnv(gym.Env):
         action = np.asarray(action, np.float64).reshape(2)
         a = float(np.clip(action[0], -p.a_max, p.a_max))
         al = float(np.clip(action[1], -p.alpha_max, p.alpha_max))
-        self.state = unicycle_step(self.state, np.array([a, al]), p)
+        self.state = unicycle_step(self.state, self._plant_action(np.array([a, al])), p)
         self.t += p.dt
+        self._change_obstacle_speeds()
         self.trace.append(self.state.copy())
         s, lat, path_heading = self.path.project(self.state[:2])
         head = float(wrap(self.state[2] - path_heading))
@@ -276,7 +349,29 @@ class MobileRobotEnv(gym.Env):
         info = self._info(s=s, lat=lat)
         info.update(collision=collided, left_corridor=left and not collided,
                     success=done_path and not collided and not left)
-        return self._obs((s, lat, path_heading)), float(reward), terminated, truncated, info
+        return (self._noisy(self._obs((s, lat, path_heading))), float(reward), terminated,
+                truncated, info)
+
+    def _plant_action(self, command: np.ndarray) -> np.ndarray:
+        """What the drive does with a command: delayed, clipped to the perturbed bounds, scaled
+        by the speed gain (the command itself when nothing is perturbed)."""
+        q = self.perturb
+        if q.action_delay:
+            self._queue.append(command)
+            command = self._queue.pop(0)
+        if q.accel_scale != 1.0:
+            bound = q.accel_scale * np.array([self.p.a_max, self.p.alpha_max])
+            command = np.clip(command, -bound, bound)
+        return command * q.speed_gain
+
+    def _change_obstacle_speeds(self) -> None:
+        for k, (when, factor) in enumerate(self._speed_changes):
+            if self.t >= when:
+                o = self.obstacles[k]
+                # rebased at the change, so position() stays one straight segment from here
+                o.start, o.t_appear = o.position(self.t), self.t
+                o.velocity = o.velocity * factor
+                self._speed_changes[k] = (math.inf, 1.0)
 
     # --- observation ----------------------------------------------------------------------------
     def min_gap(self) -> float:
@@ -387,6 +482,13 @@ def render_frame(path: PolylinePath, trace, obstacles, t: float, p: RobotParams,
 ENV_ID = "dsact/MobileRobot-v0"
 
 
+#: The same task with a perturbation drawn per episode from :data:`RANDOMIZATION`.
+RANDOMIZED_ENV_ID = "dsact/MobileRobotRandomized-v0"
+
+
 def register() -> None:
     if ENV_ID not in gym.registry:
         gym.register(ENV_ID, entry_point=MobileRobotEnv, max_episode_steps=None)
+    if RANDOMIZED_ENV_ID not in gym.registry:
+        gym.register(RANDOMIZED_ENV_ID, entry_point=MobileRobotEnv, max_episode_steps=None,
+                     kwargs={"domain_randomization": True})

@@ -68,12 +68,25 @@ def average_final_return(progress: dict[str, list[float]], iterations: int) -> f
     return float(np.max(np.asarray(progress["eval_return_mean"])[idx]))
 
 
-def final_bias(progress: dict[str, list[float]], iterations: int) -> float:
-    """Mean of the logged value bias over the final 10% of iterations (NaN if not logged)."""
-    if "value_bias" not in progress:
+def final_bias(progress: dict[str, list[float]], iterations: int,
+               estimator: str = "truncated") -> float:
+    """Mean of the logged value bias over the final 10% of iterations (NaN if not logged).
+
+    ``estimator``: ``"truncated"``, the authors' (the return cut at the time limit, as the
+    paper's table): a run with ``bias_tail rollout`` logged it as ``value_bias_truncated``, one
+    with ``truncated`` as ``value_bias``; ``"rollout"``, the return completed past the limit
+    (``value_bias`` of the runs that logged both)."""
+    rollout_run = "value_bias_truncated" in progress
+    if estimator == "truncated":
+        column = "value_bias_truncated" if rollout_run else "value_bias"
+    elif estimator == "rollout":
+        column = "value_bias" if rollout_run else None
+    else:
+        raise ValueError(f"estimator must be 'truncated' or 'rollout'; got {estimator!r}")
+    if column not in progress:
         return math.nan
     idx = final_window(progress, iterations)
-    vals = np.asarray(progress["value_bias"])[idx]
+    vals = np.asarray(progress[column])[idx]
     vals = vals[np.isfinite(vals)]
     return float(np.mean(vals)) if vals.size else math.nan
 

@@ -6,8 +6,10 @@
 * ``table_return.md/.tex`` -- Table 2: tasks x algorithms, average final return mean +- std
   over seeds, the best mean per task in bold, and the paper's DSAC-T and SAC numbers in
   adjacent columns;
-* ``table_bias.md/.tex`` -- Table 3: the value-estimation bias, with the paper's DSAC-T column
-  (only when runs logged ``value_bias``);
+* ``table_bias.md/.tex`` -- Table 3: the value-estimation bias by the authors' estimator (the
+  return cut at the time limit), with the paper's DSAC-T column (only when runs logged a value
+  bias); ``table_bias_rollout.md/.tex`` the same with the return completed past the limit
+  (runs with ``bias_tail rollout``, the default);
 * ``table_cost.md`` -- seconds per 1000 iterations per algorithm and task, next to the paper's
   Humanoid figures;
 * ``curves_<task>.png`` (one per task) and ``curves_grid.png`` -- mean evaluation return with a
@@ -130,12 +132,14 @@ def write_report(directory: Path) -> list[Path]:
     algos = _order({r.algo for r in unit})
     budget = _budget(records)
 
-    ret_cells, bias_cells, cost_cells = {}, {}, {}
+    ret_cells, bias_cells, rollout_cells, cost_cells = {}, {}, {}, {}
     for (task, algo, scale), recs in groups.items():
         if scale != 1.0 and any(r.reward_scale == 1.0 for r in unit):
             continue
         ret_cells[(task, algo)] = mean_std(average_final_return(r.progress, r.iterations) for r in recs)
         bias_cells[(task, algo)] = mean_std(final_bias(r.progress, r.iterations) for r in recs)
+        rollout_cells[(task, algo)] = mean_std(final_bias(r.progress, r.iterations, "rollout")
+                                               for r in recs)
         cost_cells[(task, algo)] = mean_std(seconds_per_1000_iterations(r.progress) for r in recs)
 
     paper_ret = {"paper DSAC-T": {t: TASKS[t].paper_dsac_t for t in tasks if t in TASKS},
@@ -144,14 +148,20 @@ def write_report(directory: Path) -> list[Path]:
                      f"Average final return (max evaluation in the final 10% of iterations),"
                      f" mean ± std over seeds; {budget}")
     written += _write(out, "table_return", md, tex)
-    if any(math.isfinite(c[0]) for c in bias_cells.values()):
-        bias_algos = [a for a in algos if any(math.isfinite(bias_cells.get((t, a), (math.nan,))[0])
+    paper_bias = {"paper DSAC-T": {t: TASKS[t].paper_bias for t in tasks if t in TASKS}}
+    for name, cells, paper, what in (
+            ("table_bias", bias_cells, paper_bias,
+             "the true soft return cut at the env's time limit, the authors' estimator"),
+            ("table_bias_rollout", rollout_cells, {},
+             "the true soft return completed past the time limit (bias_tail rollout)")):
+        if not any(math.isfinite(c[0]) for c in cells.values()):
+            continue
+        bias_algos = [a for a in algos if any(math.isfinite(cells.get((t, a), (math.nan,))[0])
                                               for t in tasks)]
-        md, tex = _table(bias_cells, tasks, bias_algos,
-                         {"paper DSAC-T": {t: TASKS[t].paper_bias for t in tasks if t in TASKS}},
-                         None, 2, f"Value-estimation bias (twin-minimum Q minus the true soft"
-                         f" return), mean over the final 10% of iterations, ± std over seeds; {budget}")
-        written += _write(out, "table_bias", md, tex)
+        md, tex = _table(cells, tasks, bias_algos, paper, None, 2,
+                         f"Value-estimation bias (twin-minimum Q minus {what}), mean over the"
+                         f" final 10% of iterations, ± std over seeds; {budget}")
+        written += _write(out, name, md, tex)
     md, _ = _table(cost_cells, tasks, algos, {}, False, 2,
                    f"Seconds per 1000 iterations (training only), mean ± std over runs; {budget}")
     md += "\nPaper (Humanoid, their hardware): " + ", ".join(

@@ -84,6 +84,23 @@ class PurePursuit:
         return np.array([a, al], np.float32)
 
 
+#: An action within this share of its half-range of a bound counts as at the bound.
+AT_BOUND = 0.01
+
+
+def smoothness(actions: np.ndarray, low, high, dt: float) -> dict:
+    """How much a drive's actions chatter: per action dimension, the mean rate of change
+    mean |a_t - a_{t-1}| / dt (action units per second: m/s^2 per s for the acceleration,
+    rad/s^2 per s for the angular one), and the share of steps at which the action is at
+    one of its bounds (within :data:`AT_BOUND` of the half-range), after clipping to them."""
+    a = np.clip(np.asarray(actions, np.float64), low, high)
+    half = (np.asarray(high, np.float64) - np.asarray(low, np.float64)) / 2
+    rate = (np.mean(np.abs(np.diff(a, axis=0)), axis=0) / dt if len(a) > 1
+            else np.zeros(a.shape[1]))
+    at_bound = (np.minimum(a - low, high - a) <= AT_BOUND * half).mean(axis=0)
+    return {"action_rate": rate, "at_bound_share": at_bound}
+
+
 def run_scenario(controller: Callable, seed: int, **env_kwargs) -> dict:
     """One seeded drive; returns its outcome, errors and trace (times in s, lengths in m)."""
     env = MobileRobotEnv(**env_kwargs)
@@ -102,20 +119,25 @@ def run_scenario(controller: Callable, seed: int, **env_kwargs) -> dict:
         if env.min_gap() >= FREE_GAP:
             free_speed_err.append(err)
         done = term or trunc
+    smooth = smoothness(actions, env.action_space.low, env.action_space.high, env.p.dt)
     return {"seed": seed, "success": bool(info["success"]), "collision": bool(info["collision"]),
             "left_corridor": bool(info["left_corridor"]), "timeout": bool(trunc and not term),
             "time_s": env.t, "mean_lateral_error": float(np.mean(lat)),
             "max_lateral_error": float(np.max(lat)),
             "mean_free_speed_error": float(np.mean(free_speed_err)) if free_speed_err else math.nan,
+            "action_rate": smooth["action_rate"], "at_bound_share": smooth["at_bound_share"],
             "trace": np.asarray(env.trace), "actions": np.asarray(actions),
             "obstacles": env.obstacles, "path": env.path}
 
 
 def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **env_kwargs) -> dict:
     """Success rate (no collision, path completed), collision rate, lateral errors, speed error
-    on the free stretches and time to complete, over ``scenarios`` seeded drives."""
+    on the free stretches, time to complete and the actions' smoothness (:func:`smoothness`,
+    means over the drives), over ``scenarios`` seeded drives."""
     runs = [run_scenario(controller, first_seed + k, **env_kwargs) for k in range(scenarios)]
     done = [r["time_s"] for r in runs if r["success"]]
+    rate = np.mean([r["action_rate"] for r in runs], axis=0)
+    at_bound = np.mean([r["at_bound_share"] for r in runs], axis=0)
     return {
         "scenarios": scenarios, "first_seed": first_seed,
         "success_rate": float(np.mean([r["success"] for r in runs])),
@@ -126,6 +148,8 @@ def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **e
         "max_lateral_error_m": float(np.max([r["max_lateral_error"] for r in runs])),
         "mean_free_speed_error_m_s": float(np.nanmean([r["mean_free_speed_error"] for r in runs])),
         "mean_time_to_complete_s": float(np.mean(done)) if done else math.nan,
+        "accel_rate_m_s3": float(rate[0]), "angular_accel_rate_rad_s3": float(rate[1]),
+        "at_bound_share": float(np.mean(at_bound)),
     }
 
 

@@ -109,7 +109,8 @@ class TrainerBase:
             self.log.bias_estimator = BiasEstimator(
                 [lambda: make_run_env(rc) for _ in range(rc.bias_episodes)],
                 rc.bias_episodes,
-                rc.seed + 2_000_003, rc.env_id, rc.reward_scale, config.algo.gamma)
+                rc.seed + 2_000_003, rc.env_id, rc.reward_scale, config.algo.gamma,
+                tail=rc.bias_tail)
             self.log._bias_probe = self.algo.make_bias_probe()
         self.rng = np.random.default_rng(rc.seed)  # warm-up actions and minibatch indices
         self._build_learner()

@@ -41,7 +41,10 @@ class EvaluationLog:
         """Open progress.csv and TensorBoard with these training columns; a resumed run
         writes the rows up to its checkpoint again, exactly."""
         if self._logger is None:
-            names = metric_names + (["value_bias"] if self.config.run.bias_every else [])
+            rc = self.config.run
+            bias = (["value_bias"] + (["value_bias_truncated"] if rc.bias_tail == "rollout" else [])
+                    if rc.bias_every else [])
+            names = metric_names + bias
             self._logger = RunLogger(self.run_dir, names, self.config.run.tensorboard)
             for row in self.history:
                 self._logger.write_csv(row)
@@ -66,7 +69,7 @@ class EvaluationLog:
                                          index=trainer.iteration)
         bias = {}
         if self.bias_estimator is not None and trainer.iteration % self.config.run.bias_every == 0:
-            bias["value_bias"] = self.bias_estimator.run(
+            bias = self.bias_estimator.run(
                 self._bias_probe, jax.random.fold_in(trainer.act_key, trainer.iteration),
                 trainer.state)
         self.eval_s += time.perf_counter() - t_eval
