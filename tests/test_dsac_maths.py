@@ -244,3 +244,20 @@ def test_cvar_lambda_is_the_gaussian_lower_tail_mean():
     assert cvar_lambda(1.0) == 0.0
     with pytest.raises(ValueError, match="beta"):
         cvar_lambda(0.0)
+
+
+def test_the_caps_terms_join_the_dsac_actor_loss():
+    """lambda_T E||mu(s) - mu(s')|| + lambda_S E||mu(s) - mu(s + n)||, mu = tanh(mean) in
+    half-ranges (here 1), n ~ N(0, sigma^2) from the CAPS stream of the actor's key."""
+    from dsact.algos.base import CAPS_EPS, CAPS_STREAM
+    caps = _algo(algo="dsac-t", caps_temporal=0.6, caps_spatial=0.3, caps_sigma=0.5)
+    plain = _algo(algo="dsac-t")
+    state = caps.init(jax.random.PRNGKey(2))
+    batch, key = _batch(3), jax.random.PRNGKey(9)
+    mu = lambda o: np.asarray(nets.deterministic_action(state.actor, o, **caps._policy_kw()))  # noqa: E731
+    dist = lambda a, b: np.mean(np.sqrt(np.sum((a - b) ** 2, -1) + CAPS_EPS))  # noqa: E731
+    noisy = batch.obs + 0.5 * jax.random.normal(jax.random.fold_in(key, CAPS_STREAM), batch.obs.shape)
+    ref = 0.6 * dist(mu(batch.obs), mu(batch.next_obs)) + 0.3 * dist(mu(batch.obs), mu(noisy))
+    loss = lambda a: float(a._actor_update(state, state.critic, batch.obs, key,  # noqa: E731
+                                           batch.next_obs)[1]["actor_loss"])
+    assert ref > 0.01 and loss(caps) - loss(plain) == pytest.approx(ref, rel=1e-4)
