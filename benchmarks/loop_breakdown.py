@@ -238,7 +238,7 @@ def measure(env_id: str, runs, rounds: int, steps: int, warmup_steps: int, seed:
     out = {name: [] for name in runs}
     stolen = []
     gflop = {name: update_gflop(name, env_id) for name in runs}
-    peak = matmul_peak_gflops()[0]
+    peak = matmul_peak_gflops()
     try:
         for _ in range(rounds):
             ticks = cpu_ticks()
