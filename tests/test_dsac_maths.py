@@ -41,6 +41,15 @@ def _with_policy_log_std(state, value):
     return state._replace(actor=[*state.actor[:-1], last])
 
 
+def _assert_adam_first_step(grads, new_tree, old_tree, lr=1e-4):
+    """Each parameter moved by Adam's first step on its gradient (where the gradient is not
+    negligible): the step has the sign of -grad."""
+    for g, new, old in zip(*(jax.tree_util.tree_leaves(t) for t in (grads, new_tree, old_tree))):
+        g, step = np.asarray(g), np.asarray(new) - np.asarray(old)
+        big = np.abs(g) > 1e-4
+        np.testing.assert_allclose(step[big], _adam_first_step(g[big], lr), rtol=1e-3, atol=1e-9)
+
+
 def _adam_first_step(g, lr):
     """Adam's first step from zero moments: -lr * g / (|g| + 1e-8) (bias-corrected)."""
     g = np.asarray(g, np.float64)
@@ -113,11 +122,7 @@ def test_actor_objective_and_its_gradient_are_the_papers():
     (actor, _, _, _), m = algo._actor_update(state, state.critic, obs, key)
     assert float(m["actor_loss"]) == pytest.approx(float(objective(state.actor)), rel=1e-4)
     grads = jax.grad(objective)(state.actor)
-    for g, new, old in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(actor),
-                           jax.tree_util.tree_leaves(state.actor)):
-        g, step = np.asarray(g), np.asarray(new) - np.asarray(old)
-        big = np.abs(g) > 1e-4
-        np.testing.assert_allclose(step[big], _adam_first_step(g[big], 1e-4), rtol=1e-3, atol=1e-9)
+    _assert_adam_first_step(grads, actor, state.actor)
 
 
 def test_targets_come_from_the_target_networks():
@@ -226,11 +231,7 @@ def test_the_risk_sensitive_actor_maximises_q_minus_lambda_sigma(risk):
     assert float(m0["actor_loss"]) == pytest.approx(float(objective(state.actor, 0.0)), rel=1e-5)
     assert abs(float(m["actor_loss"]) - float(m0["actor_loss"])) > 1e-3  # sigma matters
     grads = jax.grad(objective)(state.actor, risk)
-    for g, new, old in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(actor),
-                           jax.tree_util.tree_leaves(state.actor)):
-        g, step = np.asarray(g), np.asarray(new) - np.asarray(old)
-        big = np.abs(g) > 1e-4
-        np.testing.assert_allclose(step[big], _adam_first_step(g[big], 1e-4), rtol=1e-3, atol=1e-9)
+    _assert_adam_first_step(grads, actor, state.actor)
 
 
 def test_cvar_lambda_is_the_gaussian_lower_tail_mean():
