@@ -154,6 +154,12 @@ class OffPolicyAlgorithm:
             new["actor_target"] = {**state.actor_target, "conv": copy(state.critic_target)}
         return state._replace(**new)
 
+    def mean_action(self, actor):
+        """``obs -> tanh(mean)`` in the action box: the deterministic action of the
+        tanh-Gaussian ``actor`` being trained (as its loss sees it), for the CAPS terms."""
+        return lambda obs: nets.deterministic_action(self.actor_in_loss(actor), obs,
+                                                     **self._policy_kw())
+
     def smoothness_penalty(self, mean_action, obs, next_obs, key):
         """The CAPS terms of the actor's loss (Mysore et al. 2021), 0.0 when both are off
         (then nothing is compiled in): caps_temporal * E ||mu(s) - mu(s')|| + caps_spatial *

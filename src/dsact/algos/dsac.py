@@ -261,9 +261,7 @@ class DSAC(OffPolicyAlgorithm):
             if cfg.risk_lambda:  # compiled in only when set: the paper's update is unchanged
                 q = q - cfg.risk_lambda * sigma
             q_min = jnp.min(q, axis=0)  # the twin minimum
-            smooth = self.smoothness_penalty(
-                lambda o: nets.deterministic_action(self.actor_in_loss(actor), o,
-                                                    **self._policy_kw()), obs, next_obs, key)
+            smooth = self.smoothness_penalty(self.mean_action(actor), obs, next_obs, key)
             return jnp.mean(alpha * logp - q_min) + smooth, logp
 
         (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)

@@ -162,9 +162,7 @@ class SAC(OffPolicyAlgorithm):
                                            **self._policy_kw(),
                                            train_encoder=not self.shared_encoder)
             q = nets.q_values(state.critic, obs, act, cfg.activation)
-            smooth = self.smoothness_penalty(
-                lambda o: nets.deterministic_action(self.actor_in_loss(actor), o,
-                                                    **self._policy_kw()), obs, next_obs, key)
+            smooth = self.smoothness_penalty(self.mean_action(actor), obs, next_obs, key)
             return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, logp
 
         (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
