@@ -39,8 +39,10 @@ def test_the_threshold_is_out_of_reach_without_learning():
 CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", dict(host_acting=False, updates_per_iteration=2)),  # device acting, k = 2
     ("dsac-t", dict(critic_norm="layernorm")), ("sac", dict(critic_norm="layernorm")),
+    ("dsac-t", dict(critic_network="simba", critic_width=64, critic_blocks=1)),
 ]
-IDS = [n + ("-layernorm" if e.get("critic_norm") else "-device-k2" if e else "") for n, e in CASES]
+IDS = [n + ("-layernorm" if e.get("critic_norm") else "-simba" if e.get("critic_network")
+            else "-device-k2" if e else "") for n, e in CASES]
 
 
 @pytest.mark.slow

@@ -151,10 +151,22 @@ def test_a_layer_normed_mlp_keeps_the_plain_weights_and_agrees_with_numpy():
     np.testing.assert_allclose(host, out, rtol=1e-4, atol=1e-5)
 
 
+def _one_finite_update(learner, state):
+    """One update on a random batch (3 observations, 2 actions); its metrics are finite."""
+    from dsact.algos import Batch
+
+    rng = np.random.default_rng(0)
+    batch = Batch(*(np.asarray(x, np.float32) for x in (
+        rng.normal(size=(32, 3)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=32),
+        rng.normal(size=(32, 3)), np.zeros(32))))
+    new, metrics = learner.step(state, batch)
+    assert all(np.isfinite(v) for v in jax.device_get(metrics).values() if not np.isnan(v))
+    return new
+
+
 @pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3"])
 def test_critic_norm_puts_layer_norm_in_the_critics_only_and_the_update_runs(algo):
     from dsact import registry
-    from dsact.algos import Batch
     from dsact.config import build_config
 
     cfg = build_config(algo=algo, critic_norm="layernorm", hidden_sizes=(16, 16)).algo
@@ -164,11 +176,60 @@ def test_critic_norm_puts_layer_norm_in_the_critics_only_and_the_update_runs(alg
     for critic in critics:
         assert "ln_scale" in critic[0] and "ln_scale" not in critic[-1]
     assert all("ln_scale" not in layer for layer in state.actor)
-    rng = np.random.default_rng(0)
-    batch = Batch(*(np.asarray(x, np.float32) for x in (
-        rng.normal(size=(32, 3)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=32),
-        rng.normal(size=(32, 3)), np.zeros(32))))
-    new, metrics = learner.step(state, batch)
-    assert all(np.isfinite(v) for v in jax.device_get(metrics).values() if not np.isnan(v))
+    new = _one_finite_update(learner, state)
     # the scale and shift are trained like the weights
     assert not np.array_equal(new.critic[0][0]["ln_scale"], critics[0][0]["ln_scale"])
+
+
+# --- SimBa's residual critic (--critic-network simba) --------------------------------------------
+
+def _residual_by_hand(layers, x, act):
+    """SimBa's network written out in numpy from its description."""
+    def ln(h, scale, bias):
+        mean = h.mean(-1, keepdims=True)
+        return (h - mean) / np.sqrt(h.var(-1, keepdims=True) + 1e-5) * scale + bias
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), layers)
+    h = x @ p[0]["w"] + p[0]["b"]
+    for blk in p[1:-2]:
+        inner = act(ln(h, blk["ln_scale"], blk["ln_bias"]) @ blk["w1"] + blk["b1"])
+        h = h + inner @ blk["w2"] + blk["b2"]
+    h = ln(h, p[-2]["ln_scale"], p[-2]["ln_bias"])
+    return h @ p[-1]["w"] + p[-1]["b"]
+
+
+def test_the_residual_network_has_simbas_shapes_and_computes_its_formula():
+    layers = nets.init_residual(jax.random.PRNGKey(0), 5, 8, 3, 2)
+    assert len(layers) == 1 + 3 + 2 and nets.is_residual(layers)
+    assert layers[0]["w"].shape == (5, 8) and layers[-1]["w"].shape == (8, 2)
+    for blk in layers[1:4]:
+        assert blk["w1"].shape == (8, 32) and blk["w2"].shape == (32, 8)  # 4x inner width
+        assert blk["ln_scale"].shape == (8,)
+    assert set(layers[-2]) == {"ln_scale", "ln_bias"}
+    assert not nets.is_residual(nets.init_mlp(jax.random.PRNGKey(0), [5, 8, 8, 2]))
+    # a trained-looking network: non-trivial scales and shifts
+    rng = np.random.default_rng(3)
+    layers = jax.tree_util.tree_map(lambda a: a + 0.3 * rng.normal(size=a.shape).astype(np.float32),
+                                    layers)
+    x = rng.normal(size=(16, 5)).astype(np.float32) * 4
+    relu = lambda h: np.maximum(h, 0)  # noqa: E731
+    np.testing.assert_allclose(np.asarray(nets.mlp(layers, jnp.asarray(x), "relu")),
+                               _residual_by_hand(layers, x.astype(np.float64), relu),
+                               rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3"])
+def test_critic_network_simba_builds_the_critics_only_and_the_update_trains_them(algo):
+    from dsact import registry
+    from dsact.config import build_config
+
+    cfg = build_config(algo=algo, critic_network="simba", critic_width=16, critic_blocks=2,
+                       hidden_sizes=(8, 8)).algo
+    learner = registry.make_algorithm(algo, cfg, 3, -np.ones(2), np.ones(2))
+    state = learner.init(jax.random.PRNGKey(0))
+    critics = state.critic if isinstance(state.critic, tuple) else (state.critic,)
+    for critic in critics:
+        assert nets.is_residual(critic) and critic[0]["w"].shape == (3 + 2, 16)
+    assert not nets.is_residual(state.actor) and state.actor[0]["w"].shape == (3, 8)
+    new = _one_finite_update(learner, state)
+    for k in ("w1", "ln_scale"):  # the blocks' weights and norms are trained
+        assert not np.array_equal(new.critic[0][1][k], critics[0][1][k])

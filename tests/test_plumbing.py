@@ -354,3 +354,27 @@ def test_each_rows_training_columns_are_the_means_of_the_updates_since_the_last_
     m.close()
     # rows at 5, 10, 15: the updates 0-4, 5-9 and 10-14
     assert [r["probe"] for r in m.history] == [2.0, 7.0, 12.0]
+
+
+# --- the slow env of the scaling benchmark -----------------------------------------------------
+
+def test_slow_pendulum_is_pendulum_whose_steps_last_10_ms():
+    """Each step lasts at least its 10 ms (spent sleeping) and returns Pendulum's own step."""
+    import time
+
+    import gymnasium as gym
+
+    from dsact.envs import make_env
+
+    slow, plain = make_env("dsact/SlowPendulum-v1"), gym.make("Pendulum-v1")
+    a, _ = slow.reset(seed=4)
+    b, _ = plain.reset(seed=4)
+    np.testing.assert_array_equal(a, b)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for k in range(20):
+        action = np.array([np.sin(k)], np.float32)
+        out_a, out_b = slow.step(action), plain.step(action)
+        np.testing.assert_array_equal(out_a[0], out_b[0])
+        assert out_a[1:4] == out_b[1:4]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    assert wall >= 20 * 0.01 and cpu < 0.5 * wall  # the time is spent asleep

@@ -1,5 +1,7 @@
 """Ray samplers (``--sampler ray``): the same transitions as the local sampler, a killed
 sampler replaced, errors from the samplers raised in the driver, checkpoints and resume.
+Asynchronous samplers (``--sampler ray-async``): the ratio held, the lag and restarts logged,
+a killed sampler replaced, checkpoints that hold everything collected, and resume.
 The Ray evaluator (``--evaluator ray``): the local run's rows, a killed evaluator replaced.
 
 Marked ``ray`` (a local Ray with 2 CPUs starts once for the module, ~10 s): ``pytest -m "not
@@ -145,7 +147,7 @@ def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
     (dict(sampler="ray", host_acting=False), "needs --host-acting"),
     (dict(num_samplers=2), "read only with --sampler ray"),
     (dict(ray_address="auto"), "read only with --sampler ray or --evaluator ray"),
-    (dict(sampler="dask"), "sampler must be local or ray"),
+    (dict(sampler="dask"), "sampler must be local, ray, ray-async"),
     (dict(evaluator="dask"), "evaluator must be local or ray"),
     (dict(algo="ppo", evaluator="ray"), "evaluator"),
 ])
@@ -216,3 +218,102 @@ def test_an_env_the_samplers_cannot_make_is_a_clear_error(tmp_path, local_ray):
         Trainer(build_config(**{**HP, "env_id": "dsact-test/Point-v0", "sampler": "ray"}),
                 tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+# --- asynchronous samplers ----------------------------------------------------------------------
+
+ASYNC = dict(sampler="ray-async", num_envs=2, num_samplers=2)  # 20 env steps per update
+
+
+def _ratio_held(row, limiter):
+    """The row's updates per env step is 1/20 within the tolerance's 2 iterations over the
+    env steps inserted after the warm-up, and so is the limiter's at the end of the run."""
+    n, e = int(row["iteration"]), int(row["env_steps"]) - 200  # the warm-up's 200 first
+    assert float(row["updates_per_env_step"]) == pytest.approx(n / e)
+    assert abs(n / e - 1 / 20) <= 2 / e + 1e-12
+    assert limiter.updates == n and abs(n / limiter.inserted - 1 / 20) <= 2 / limiter.inserted
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_async_samplers_hold_the_ratio_and_log_the_policy_lag(tmp_path, local_ray):
+    t, rows = _train(tmp_path / "run", iterations=60, **ASYNC)
+    assert [int(r["iteration"]) for r in rows] == [10, 20, 30, 40, 50, 60]
+    _ratio_held(rows[-1], t.sampler.limiter)
+    assert t.sampler.limiter.updates == 60
+    for r in rows:
+        lag, worst = float(r["policy_lag_mean"]), float(r["policy_lag_max"])
+        assert 0 <= lag <= worst and worst == int(worst)
+        assert float(r["sampler_restarts"]) == 0
+    assert np.isfinite(float(rows[-1]["eval_return_mean"]))
+    # weights by version: at most one put per learner version handed out
+    assert 1 <= t.sampler.published <= 60
+    assert len(t.buffer) == t.env_steps == 200 + t.sampler.limiter.inserted  # none left out
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_async_samplers_with_the_ray_evaluator(tmp_path, local_ray):
+    """Neither envs nor evaluations hold the learner: one async sampler of two envs and the
+    evaluator on the module's 2 CPUs; every row is logged, the ratio held, and each chunk
+    counted with both envs' steps."""
+    t, rows = _train(tmp_path / "run", iterations=30, sampler="ray-async", num_samplers=1,
+                     num_envs=2, evaluator="ray")
+    assert [int(r["iteration"]) for r in rows] == [10, 20, 30]
+    assert t.evaluator.restarts == 0 and len(t.evaluator) == 0
+    _ratio_held(rows[-1], t.sampler.limiter)
+    assert t.sampler.chunk == 20
+    assert t.env_steps == 200 + t.sampler.limiter.inserted == len(t.buffer)
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_a_killed_async_sampler_is_replaced_and_the_ratio_holds(tmp_path, local_ray, capsys):
+    def kill_one(info):
+        if info["iteration"] == 25:
+            local_ray.kill(trainer.sampler.workers[1], no_restart=True)
+
+    trainer = Trainer(build_config(iterations=60, **{**HP, **ASYNC}), tmp_path / "run")
+    try:
+        trainer.run(60, callback=kill_one)
+        assert trainer.sampler.restarts == [0, 1]
+        limiter = trainer.sampler.limiter
+    finally:
+        trainer.close()
+    rows = progress_rows(tmp_path / "run" / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == [10, 20, 30, 40, 50, 60]
+    assert [float(r["sampler_restarts"]) for r in rows] == [0, 0, 1, 1, 1, 1]
+    _ratio_held(rows[-1], limiter)
+    assert "Ray sampler 1 died" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_an_async_checkpoint_holds_everything_collected_and_resumes(tmp_path, local_ray):
+    from dsact import serialization
+
+    run = tmp_path / "run"
+    t, _ = _train(run, iterations=40, callback=lambda info: info["iteration"] < 25,
+                  checkpoint_every=10, **ASYNC)
+    ckpt = list_checkpoints(run)[-1]
+    meta = serialization.read_meta(ckpt)
+    assert ckpt.name == "ckpt_000000020.msgpack" and meta["iteration"] == 20
+    # the chunks in flight were waited for: buffer, counters and limiter agree
+    assert meta["env_steps"] == 200 + meta["limiter_inserted"] and meta["limiter_updates"] == 20
+    resumed = Trainer.resume(run)
+    try:
+        assert resumed.iteration == 20 and len(resumed.buffer) == meta["env_steps"]
+        assert resumed.sampler.limiter.inserted == meta["limiter_inserted"]
+        assert resumed.sampler.limiter.updates == 20
+        saved = serialization.load_arrays(ckpt)[0]
+        got = serialization.flatten_pytree(jax.device_get(resumed.state), "state/")
+        for k, v in got.items():
+            np.testing.assert_array_equal(v, saved[k], err_msg=k)
+        resumed.run(40)
+        limiter = resumed.sampler.limiter
+    finally:
+        resumed.close()
+    rows = progress_rows(run / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == [10, 20, 30, 40]
+    assert limiter.updates == 40
+    _ratio_held(rows[-1], limiter)

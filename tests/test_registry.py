@@ -129,6 +129,8 @@ def _exercise_on_policy(algo):
 CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", {"critic_loss": "official"}), ("dsac-t", {"critic_loss": "official-2025"}),
     ("dsacv1", {"variance_adjustment": True}), ("td3", {"target_policy_smoothing": False}),
+    ("dsac-t", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
+    ("sac", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
 ]
 
 

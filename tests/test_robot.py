@@ -224,8 +224,11 @@ def test_the_classical_controller_and_robot_eval(tmp_path, capsys):
     printed = json.loads(capsys.readouterr().out)
     assert {"success_rate", "collision_rate", "mean_lateral_error_m", "max_lateral_error_m",
             "mean_free_speed_error_m_s", "mean_time_to_complete_s", "accel_rate_m_s3",
-            "angular_accel_rate_rad_s3", "at_bound_share"} <= set(printed)
+            "angular_accel_rate_rad_s3", "at_bound_share", "rejoined_rate"} <= set(printed)
     assert still["accel_rate_m_s3"] == 0.0 and still["at_bound_share"] == 0.0
+    assert still["rejoined_rate"] == 0.0  # a drive that never ends is not back on the path
+    # the classical controller ends its successful drives on the path (measured 1.00 here)
+    assert 0.5 * res["success_rate"] <= res["rejoined_rate"] <= res["success_rate"]
     assert json.loads((tmp_path / "r.json").read_text()) == printed
     assert main(["robot", "eval", "--scenarios", "3"]) == 2  # dsac needs a policy
     assert "needs a POLICY" in capsys.readouterr().err

@@ -74,6 +74,7 @@ RUNTIME = "runtime.py"
 EXPORT = "export.py"
 ROBOT = "envs/robot.py"
 RAY = "ray_sampling.py"
+LIMITER = "rate_limiter.py"
 POLICY = "policy.py"
 DEPLOY = "deploy.py"
 
@@ -465,6 +466,35 @@ MUTANTS = [
       "rows sampler-major instead of step-major"),
     M("ray-env-steps", RAY, "self.env_steps += steps_per_env * self.num_envs",
       "self.env_steps += steps_per_env * self.per_sampler", "env steps of one sampler only"),
+    # --- SimBa's residual critic ----------------------------------------------------------------------
+    M("residual-no-skip", NETS, "        h = h + inner @ block[\"w2\"] + block[\"b2\"]",
+      "        h = inner @ block[\"w2\"] + block[\"b2\"]", "residual blocks without their skip"),
+    M("residual-no-final-norm", NETS,
+      "    h = layer_norm(h, params[-2][\"ln_scale\"], params[-2][\"ln_bias\"])\n",
+      "", "the final LayerNorm dropped"),
+    M("residual-no-block-norm", NETS,
+      "inner = act(layer_norm(h, block[\"ln_scale\"], block[\"ln_bias\"]) @ block[\"w1\"] + block[\"b1\"])",
+      "inner = act(h @ block[\"w1\"] + block[\"b1\"])", "the blocks without their LayerNorm"),
+    # --- the rate limiter and the asynchronous samplers ----------------------------------------------
+    M("limiter-in-flight-ignored", LIMITER,
+      "return -self._gap(self.updates, self.inserted + in_flight + steps) <=",
+      "return -self._gap(self.updates, self.inserted + steps) <=",
+      "samplers handed chunks without counting those in flight"),
+    M("limiter-update-unchecked", LIMITER, "return self._gap(self.updates + k, self.inserted) <=",
+      "return self._gap(self.updates, self.inserted) <=",
+      "the learner's next updates not counted before it runs them"),
+    M("limiter-units-swapped", LIMITER, "return self.s * updates - self.u * inserted",
+      "return self.u * updates - self.s * inserted", "updates and env steps weighed the wrong way"),
+    M("async-weights-every-chunk", RAY,
+      "if self._weights is None or self._weights[0] < version:",
+      "if True:", "the actor put in the object store for every chunk, not once per version"),
+    M("async-lag-sign", RAY, "self._lags.append(version - used)",
+      "self._lags.append(used - version)", "policy lag with its sign flipped"),
+    M("async-env-steps-per-env", RAY, "            self.env_steps += self.chunk",
+      "            self.env_steps += self.steps_per_env", "a chunk counted as one env's steps"),
+    M("async-no-drain", RAY, "        while self._in_flight:\n            out += self._take(version, timeout=None)",
+      "        while False:\n            out += self._take(version, timeout=None)",
+      "a checkpoint taken with chunks still in flight"),
     # --- what a user sees of a run and a policy -------------------------------------------------------
     M("eval-same-start-states", EVAL, "seq = np.random.SeedSequence([self.seed, int(index)])",
       "seq = np.random.SeedSequence([self.seed, 0])", "every evaluation replays the same start states"),
@@ -543,7 +573,8 @@ TESTS = {
     RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "-k", "export or nan or numpy"],
     EXPORT: ["tests/test_export.py"],
     ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
-    RAY: ["tests/test_ray.py", "-k", "store_what or reproduces"],
+    RAY: ["tests/test_ray.py", "-k", "store_what or reproduces or async"],
+    LIMITER: ["tests/test_rate_limiter.py"],
     POLICY: ["tests/test_user_files.py", "tests/test_api.py", "-k", "nan or predict"],
     DEPLOY: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
 }

@@ -175,8 +175,8 @@ class DSACT:
     def get_env(self) -> gym.Env | gym.vector.VectorEnv | None:
         """The env the model trains on: the instance given to the constructor, else (once
         training has started) the one the trainer made -- one gymnasium env, or its vector
-        env when ``num_envs > 1``; None before that, and with ``sampler="ray"`` (the envs
-        live in the Ray actors)."""
+        env when ``num_envs > 1``; None before that, and with ``sampler="ray"`` or
+        ``"ray-async"`` (the envs live in the Ray actors)."""
         if self._env is not None:
             return self._env
         return None if self._trainer is None else self._trainer.sampler.env

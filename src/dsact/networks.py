@@ -129,11 +129,49 @@ def layer_norm(h: jax.Array, scale: jax.Array, bias: jax.Array) -> jax.Array:
     return (h - mean) * jax.lax.rsqrt(var + LAYER_NORM_EPS) * scale + bias
 
 
+def init_residual(key: jax.Array, n_in: int, width: int, blocks: int, n_out: int) -> Params:
+    """SimBa's network (Lee et al., ICLR 2025) as a list of layers: a linear embedding
+    ``n_in -> width``; ``blocks`` pre-LayerNorm residual blocks, each ``h + W2 act(W1 LN(h)
+    + b1) + b2`` with an inner width of ``4 * width`` (``ln_scale``, ``ln_bias``, ``w1``,
+    ``b1``, ``w2``, ``b2``); a final LayerNorm (``ln_scale``, ``ln_bias`` only); the output
+    layer ``width -> n_out``. Weights as :func:`init_mlp` draws them (torch.nn.Linear's);
+    :func:`mlp` applies it (it knows the blocks by their ``w1``)."""
+    k_in, k_blocks, k_out = jax.random.split(key, 3)
+    layers = [init_mlp(k_in, [n_in, width])[0]]
+    for k in jax.random.split(k_blocks, blocks):
+        (l1, l2) = init_mlp(k, [width, 4 * width, width])
+        layers.append({"ln_scale": jnp.ones((width,), jnp.float32),
+                       "ln_bias": jnp.zeros((width,), jnp.float32),
+                       "w1": l1["w"], "b1": l1["b"], "w2": l2["w"], "b2": l2["b"]})
+    layers.append({"ln_scale": jnp.ones((width,), jnp.float32),
+                   "ln_bias": jnp.zeros((width,), jnp.float32)})
+    layers.append(init_mlp(k_out, [width, n_out])[0])
+    return layers
+
+
+def is_residual(params: Params) -> bool:
+    """Whether a list of layers is :func:`init_residual`'s network (else an MLP)."""
+    return len(params) > 2 and "w1" in params[1]
+
+
+def _residual(params: Params, x: jax.Array, act) -> jax.Array:
+    h = x @ params[0]["w"] + params[0]["b"]
+    for block in params[1:-2]:
+        inner = act(layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"] + block["b1"])
+        h = h + inner @ block["w2"] + block["b2"]
+    h = layer_norm(h, params[-2]["ln_scale"], params[-2]["ln_bias"])
+    return h @ params[-1]["w"] + params[-1]["b"]
+
+
 def mlp(params: Params, x: jax.Array, activation: str = "gelu") -> jax.Array:
     """Apply the MLP; no activation after the last layer. A hidden layer that has
     ``ln_scale``/``ln_bias`` (:func:`init_mlp` with ``layer_norm``) normalises its affine
-    output before the activation (the critics' ``critic_norm layernorm``)."""
+    output before the activation (the critics' ``critic_norm layernorm``). The layers of
+    :func:`init_residual` are applied as SimBa's residual network (the critics'
+    ``critic_network simba``)."""
     act = _ACTIVATIONS[activation]
+    if is_residual(params):
+        return _residual(params, x, act)
     for layer in params[:-1]:
         h = x @ layer["w"] + layer["b"]
         if "ln_scale" in layer:

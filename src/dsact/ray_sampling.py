@@ -22,6 +22,20 @@ share; its envs start new episodes from a fresh seed (the only departure from th
 mode), the steps it owed are collected again and the run goes on. Three deaths in a row of
 the same sampler stop the run with :class:`SamplerFailedError`.
 
+**Asynchronous mode** (``--sampler ray-async``, :class:`AsyncRaySampler`). The samplers step
+their envs continuously, each with the newest actor it has received, in chunks of its share of
+one iteration's env steps (two chunks queued per sampler, so it starts the next as soon as it
+returns one); the learner updates as fast as the :class:`~dsact.rate_limiter.RateLimiter`
+lets it, which holds updates per inserted env step at ``updates_per_iteration /
+samples_per_iteration`` within ``--ratio-tolerance`` iterations, blocking whichever side is
+faster. Weights travel by version: the driver puts the actor in the object store only when
+a sampler is about to get a chunk and lacks the newest version. Each row logs the policy lag
+(the learner's updates at insertion minus the updates of the actor that collected the chunk),
+the measured updates per env step and the sampler replacements. Not bit-reproducible (which
+sampler returns first depends on timing, and the samplers draw their own exploration noise);
+a checkpoint waits for every chunk in flight, so its buffer, counters, limiter and weights
+are exact, and a resumed run goes on from them.
+
 **Evaluation on a Ray actor** (:class:`RayEvaluator`). At an evaluation the driver sends the
 actor's parameters to one :class:`EvalWorker` and goes on training; the worker plays the
 evaluation episodes with the same jitted deterministic policy, envs and start states as the
@@ -40,6 +54,7 @@ import numpy as np
 
 from . import registry
 from .config import Config, ConfigError, config_from_dict
+from .rate_limiter import RateLimiter
 from .sampling import EpisodeCounters, HostPolicy, UniformPolicy
 
 #: replacements in a row of one sampler before the run stops
@@ -130,6 +145,9 @@ class SamplerWorker(_Worker):
         rc = cfg.run
         self.algo = registry.algorithm_for_run(cfg, spec)
         self.first_env = first_env
+        # the asynchronous mode's actor and exploration noise (drawn here, not by the driver)
+        self.params, self.version = None, -1
+        self.rng = np.random.default_rng([seed, first_env, 1])
         self.sampler = VectorSampler(
             [lambda: make_run_env(rc) for _ in range(num_envs)],
             seed + first_env, rc.env_id, rc.reward_scale, obs_shape=spec.obs_shape)
@@ -146,8 +164,24 @@ class SamplerWorker(_Worker):
         out = self.sampler.collect(steps_per_env, policy)
         return out, self.sampler.pop_episode_returns()
 
+    def run(self, steps_per_env: int, version: int, params: Any = None):
+        """The asynchronous mode's chunk: ``steps_per_env`` steps of every env with the actor
+        of ``version`` (``params``, or the one kept from an earlier call when None). Returns
+        (transitions, finished episode returns, the actor's version)."""
+        if params is not None:
+            self.params, self.version = params, version
+        act, rng = self.algo.host_act, self.rng
+        out = self.sampler.collect(
+            steps_per_env, lambda obs: act(self.params, np.asarray(obs, np.float32), rng))
+        return out, self.sampler.pop_episode_returns(), self.version
+
     def restart(self, seed: int) -> None:
         self.sampler.restart(seed + self.first_env)
+
+    def node_id(self) -> str:
+        """The Ray node this actor runs on (hex)."""
+        import ray
+        return ray.get_runtime_context().get_node_id()
 
 
 class _NoiseTape:
@@ -186,8 +220,10 @@ class RaySampler(EpisodeCounters):
                     f"{self.n} samplers" + (" and the evaluator" if evaluators else ""), self.close)
         self._config, self._spec = config.to_dict(), spec.to_dict()
         self._seed = rc.seed
-        self._actor_class = ray.remote(num_cpus=1)(SamplerWorker)
+        placement = {"resources": {rc.sampler_resource: 1}} if rc.sampler_resource else {}
+        self._actor_class = ray.remote(num_cpus=1, **placement)(SamplerWorker)
         self.restarts = [0] * self.n
+        self._consecutive = [0] * self.n
         self.workers = [self._start(i, rc.seed) for i in range(self.n)]
         _started(ray, [w.pid.remote() for w in self.workers], self.close)
         self.env_steps = 0
@@ -256,6 +292,10 @@ class RaySampler(EpisodeCounters):
                 raise exc.as_instanceof_cause() from None  # the env's or policy's own error
         return results
 
+    def node_ids(self) -> list[str]:
+        """The Ray node of each sampler (hex), in order."""
+        return self.ray.get([w.node_id.remote() for w in self.workers])
+
     def restart(self, seed: int) -> None:
         """Reset every env from ``seed + i`` (env i of the run), as the local sampler does."""
         self._seed = seed
@@ -270,6 +310,131 @@ class RaySampler(EpisodeCounters):
         self.workers = []
         if self._owns_ray and self.ray.is_initialized():
             self.ray.shutdown()
+
+
+class AsyncRaySampler(RaySampler):
+    """``--sampler ray-async``: the samplers of :class:`RaySampler` stepping continuously,
+    the learner held to the replay ratio by :attr:`limiter` (see the module's docstring).
+    The warm-up (and any :meth:`collect`) runs as in the exact mode; after it the trainer
+    calls :meth:`exchange` once per iteration and :meth:`drain` before a checkpoint."""
+
+    #: chunks queued per sampler: it starts the next as soon as it has returned one
+    DEPTH = 2
+    row_metric_names = ("policy_lag_mean", "policy_lag_max", "updates_per_env_step",
+                        "sampler_restarts")
+
+    def __init__(self, config: Config, spec):
+        super().__init__(config, spec)
+        rc = config.run
+        self.steps_per_env = rc.samples_per_iteration // rc.num_envs
+        self.chunk = self.steps_per_env * self.per_sampler  # env steps of one sampler's chunk
+        self.limiter = RateLimiter(rc.updates_per_iteration, rc.samples_per_iteration,
+                                   rc.ratio_tolerance)
+        self._in_flight: dict = {}  # ObjectRef -> sampler index
+        self._has = [-1] * self.n  # the actor version each sampler holds (or has been sent)
+        self._weights: tuple[int, Any] | None = None  # (version, ObjectRef) last put
+        self._lags: list[int] = []
+        self.published = 0  # actors put in the object store
+
+    # --- the loop's calls ------------------------------------------------------------------
+    def exchange(self, version: int, actor, until=None) -> list[dict]:
+        """Insert the chunks that are back and hand out new ones where the limiter allows
+        (with the actor of ``version``, the learner's updates so far: ``actor()`` gives its
+        numpy parameters and is called only when a sampler lacks that version); with
+        ``until``, wait for chunks until ``until()`` holds. Returns the chunks' transitions."""
+        out = self._take(version, timeout=0)
+        self._hand_out(version, actor)
+        while until is not None and not until():
+            if not self._in_flight:  # cannot happen with tolerance >= 1 (rate_limiter)
+                raise RuntimeError("the learner waits for env steps and no sampler has a chunk")
+            out += self._take(version, timeout=None)
+            self._hand_out(version, actor)
+        return out
+
+    def drain(self, version: int) -> list[dict]:
+        """Wait for every chunk in flight and insert it (before a checkpoint: its buffer and
+        counters then hold everything collected)."""
+        out = []
+        while self._in_flight:
+            out += self._take(version, timeout=None)
+        return out
+
+    def pop_row_metrics(self) -> dict[str, float]:
+        """The row's figures since the last call: policy lag (mean, max over the chunks
+        inserted), updates per env step since the warm-up, sampler replacements so far."""
+        lags, self._lags = self._lags, []
+        return {"policy_lag_mean": float(np.mean(lags)) if lags else float("nan"),
+                "policy_lag_max": float(max(lags)) if lags else float("nan"),
+                "updates_per_env_step": self.limiter.measured_ratio(),
+                "sampler_restarts": float(sum(self.restarts))}
+
+    # --- the parts ---------------------------------------------------------------------------
+    def _hand_out(self, version: int, actor) -> None:
+        """Give each sampler chunks up to DEPTH queued, while the limiter allows them."""
+        queued = [0] * self.n
+        for i in self._in_flight.values():
+            queued[i] += 1
+        for i in range(self.n):
+            while queued[i] < self.DEPTH and self.limiter.can_insert(
+                    self.chunk, len(self._in_flight) * self.chunk):
+                params = None
+                if self._has[i] < version:
+                    if self._weights is None or self._weights[0] < version:
+                        self._weights = (version, self.ray.put(actor()))
+                        self.published += 1
+                    params, self._has[i] = self._weights[1], version
+                ref = self.workers[i].run.remote(self.steps_per_env, version, params)
+                self._in_flight[ref] = i
+                queued[i] += 1
+
+    def _take(self, version: int, timeout: float | None) -> list[dict]:
+        """The chunks back within ``timeout`` seconds (None: at least one, waiting for it)."""
+        ray = self.ray
+        if not self._in_flight:
+            return []
+        refs = list(self._in_flight)
+        ready, _ = ray.wait(refs, num_returns=len(refs) if timeout == 0 else 1, timeout=timeout)
+        if timeout is None:  # one is back: take the others that are, too
+            ready = ray.wait(refs, num_returns=len(refs), timeout=0)[0] or ready
+        out = []
+        for ref in ready:
+            i = self._in_flight.pop(ref, None)
+            if i is None:  # its sampler died and took it along (see _lost)
+                continue
+            try:
+                transitions, finished, used = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:
+                self._lost(i, exc)
+                continue
+            except ray.exceptions.RayTaskError as exc:
+                raise exc.as_instanceof_cause() from None  # the env's or policy's own error
+            self._consecutive[i] = 0
+            self._finished.extend(finished)
+            self.env_steps += self.chunk
+            self.limiter.insert(self.chunk)
+            self._lags.append(version - used)
+            out.append(transitions)
+        return out
+
+    def _lost(self, i: int, exc: BaseException) -> None:
+        """Sampler i died: its other chunks are lost with it (they were never inserted, so
+        the limiter's count is untouched); a new actor takes its place."""
+        for ref in [r for r, j in self._in_flight.items() if j == i]:
+            del self._in_flight[ref]
+        self._replace(i, exc)  # its first chunk waits in the new actor's queue while it starts
+        self._has[i] = -1
+
+    def restart(self, seed: int) -> None:
+        if self._in_flight:
+            raise RuntimeError("restart() with chunks in flight: drain() first")
+        super().restart(seed)
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), **self.limiter.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.limiter.load_state_dict(state)
 
 
 class EvalWorker(_Worker):
@@ -309,7 +474,7 @@ class RayEvaluator:
         ray = self.ray = _ray()
         rc = config.run
         self._owns_ray = _connect(ray, rc.ray_address)
-        if rc.sampler != "ray":  # a Ray sampler counted the evaluator's CPU with its own
+        if rc.sampler == "local":  # a Ray sampler counted the evaluator's CPU with its own
             _check_cpus(ray, 1, "the evaluator", self.close)
         self._args = (config.to_dict(), spec.to_dict())
         self._actor_class = ray.remote(num_cpus=1)(EvalWorker)

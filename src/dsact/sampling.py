@@ -93,6 +93,12 @@ class EpisodeCounters:
 
     env_steps: int = 0
     _finished: list[float]
+    #: the sampler's own columns in each logged row (:meth:`pop_row_metrics`)
+    row_metric_names: tuple[str, ...] = ()
+
+    def pop_row_metrics(self) -> dict[str, float]:
+        """The sampler's figures for the row being logged (none for a local sampler)."""
+        return {}
 
     def state_dict(self) -> dict:
         """The counters a checkpoint keeps (JSON-able): env steps done and the returns of

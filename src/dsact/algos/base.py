@@ -123,16 +123,23 @@ class OffPolicyAlgorithm:
         """A network from the observation (plus ``extra_inputs`` more features, e.g. the
         action) to ``out_size`` outputs: the MLP of ``hidden_sizes``, after the conv encoder
         on image observations (then ``{"conv", "mlp"}``, see :func:`networks.embed`).
-        ``critic``: a critic's MLP, with the hidden-layer normalisation of ``critic_norm``."""
-        hidden = list(self.cfg.hidden_sizes)
-        norm = critic and self.cfg.critic_norm == "layernorm"
+        ``critic``: a critic's network: ``critic_network`` (the MLP, with the hidden-layer
+        normalisation of ``critic_norm``, or SimBa's residual network)."""
+        cfg = self.cfg
+
+        def head(k, n_in):
+            if critic and cfg.critic_network == "simba":
+                return nets.init_residual(k, n_in, cfg.critic_width, cfg.critic_blocks, out_size)
+            norm = critic and cfg.critic_norm == "layernorm"
+            return nets.init_mlp(k, [n_in, *cfg.hidden_sizes, out_size], norm)
+
         if not self.image:
-            return nets.init_mlp(key, [self.obs_dim + extra_inputs, *hidden, out_size], norm)
+            return head(key, self.obs_dim + extra_inputs)
         k_conv, k_mlp = jax.random.split(key)
-        channels = tuple(self.cfg.conv_channels)
+        channels = tuple(cfg.conv_channels)
         feats = nets.embedding_size(self.obs_shape, channels)
         return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels),
-                "mlp": nets.init_mlp(k_mlp, [feats + extra_inputs, *hidden, out_size], norm)}
+                "mlp": head(k_mlp, feats + extra_inputs)}
 
     def actor_in_loss(self, actor):
         """The actor as its loss sees it: with a shared encoder, the encoder is critic 1's

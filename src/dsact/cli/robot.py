@@ -107,7 +107,8 @@ def run(args) -> int:
               f" {res['left_corridor_rate']:.2f}, timeout {res['timeout_rate']:.2f}; lateral error"
               f" mean {res['mean_lateral_error_m']:.3f} m, max {res['max_lateral_error_m']:.3f} m;"
               f" speed error on free stretches {res['mean_free_speed_error_m_s']:.3f} m/s; time"
-              f" to complete {res['mean_time_to_complete_s']:.1f} s; action rates"
+              f" to complete {res['mean_time_to_complete_s']:.1f} s; back on the path (within"
+              f" 0.1 m) at the end {res['rejoined_rate']:.2f}; action rates"
               f" {res['accel_rate_m_s3']:.2f} m/s^3 and {res['angular_accel_rate_rad_s3']:.2f}"
               f" rad/s^3, at a bound {res['at_bound_share']:.2f} of the time", flush=True)
     return 0

@@ -18,9 +18,9 @@ from typing import Any, Callable, Mapping
 
 from .. import migrate, registry
 from ..errors import ConfigError
-from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, CRITIC_NORMS,
-                     EVALUATORS, INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS,
-                     SAMPLERS,
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, CRITIC_NETWORKS,
+                     CRITIC_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS,
+                     ON_POLICY_RUN_FIELDS, SAMPLERS,
                      AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
                      field_kinds, field_names)
 
@@ -66,7 +66,7 @@ def build_config(**settings: Any) -> Config:
     task = task_overrides(settings.get("env_id", RunConfig.env_id))
     resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
     resolved.update(settings)
-    if resolved.get("sampler") == "ray" and "num_envs" not in settings:
+    if resolved.get("sampler") in ("ray", "ray-async") and "num_envs" not in settings:
         resolved["num_envs"] = resolved.get("num_samplers", 1)  # one env per Ray sampler
     resolved = _tuples(resolved)
     run = RunConfig(**{k: v for k, v in resolved.items() if k in run_names})
@@ -186,7 +186,7 @@ def check_run(run: RunConfig) -> RunConfig:
     per_env = "rollout_steps" if spec.on_policy else "samples_per_iteration"
     if getattr(run, per_env) % run.num_envs:
         fix = (f"; try {_ray_envs_suggestion(run.samples_per_iteration, run.num_samplers)}"
-               if run.sampler == "ray" else "")
+               if run.sampler != "local" else "")
         raise ConfigError(
             f"{per_env} ({getattr(run, per_env)}) must be a multiple of num_envs"
             f" ({run.num_envs}): each env steps {per_env}/num_envs times{fix}")
@@ -224,6 +224,11 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
     out = {}
     if hasattr(algo, "caps_sigma") and not algo.caps_spatial:
         out["caps_sigma"] = "caps_spatial is 0 (no spatial smoothness term)"
+    if getattr(algo, "critic_network", "simba") == "mlp":
+        out.update(dict.fromkeys(("critic_width", "critic_blocks"),
+                                 "critic_network is mlp (hidden_sizes sets the critics)"))
+    elif hasattr(algo, "critic_network"):
+        out["critic_norm"] = "critic_network is simba (its blocks have their own LayerNorms)"
     for cls, fields_unread in _UNREAD.items():
         if isinstance(algo, cls):
             return {**out, **fields_unread(algo)}
@@ -249,12 +254,16 @@ def _check_protocol(protocol) -> str:
 
 def _check_sampler(run: RunConfig, spec) -> None:
     if run.sampler not in SAMPLERS:
-        raise ConfigError(f"sampler must be {' or '.join(SAMPLERS)}; got {run.sampler!r}")
+        raise ConfigError(f"sampler must be {', '.join(SAMPLERS)}; got {run.sampler!r}")
     if run.evaluator not in EVALUATORS:
         raise ConfigError(f"evaluator must be {' or '.join(EVALUATORS)}; got {run.evaluator!r}")
+    if run.sampler != "ray-async" and run.ratio_tolerance != 2:
+        raise ConfigError("ratio_tolerance is read only with --sampler ray-async")
     if run.sampler == "local":
         if run.num_samplers != 1:
-            raise ConfigError("num_samplers is read only with --sampler ray")
+            raise ConfigError("num_samplers is read only with --sampler ray or ray-async")
+        if run.sampler_resource is not None:
+            raise ConfigError("sampler_resource is read only with --sampler ray or ray-async")
         if run.ray_address is not None and run.evaluator != "ray":
             raise ConfigError("ray_address is read only with --sampler ray or --evaluator ray")
         return
@@ -262,14 +271,18 @@ def _check_sampler(run: RunConfig, spec) -> None:
         raise ConfigError(f"{run.algo} is on-policy; --sampler ray runs the off-policy"
                           " trainer's sampling only")
     _positive_int(run, "num_samplers")
+    if run.ratio_tolerance < 1:
+        raise ConfigError(f"ratio_tolerance must be at least 1 (iteration); got"
+                          f" {run.ratio_tolerance}: below it the learner and the samplers could"
+                          " wait for each other for good")
     if run.num_envs % run.num_samplers:
         raise ConfigError(
             f"num_envs ({run.num_envs}) must be a multiple of num_samplers"
             f" ({run.num_samplers}): each Ray sampler steps num_envs/num_samplers envs;"
             f" try {_ray_envs_suggestion(run.samples_per_iteration, run.num_samplers)}")
     if not run.host_acting:
-        raise ConfigError("--sampler ray acts with the numpy policy on each sampler: it needs"
-                          " --host-acting")
+        raise ConfigError(f"--sampler {run.sampler} acts with the numpy policy on each sampler:"
+                          " it needs --host-acting")
 
 
 def _ray_envs_suggestion(samples: int, samplers: int) -> str:
@@ -378,6 +391,8 @@ _RULES = {
     "init_alpha_scaling": _one_of(INIT_ALPHA_SCALINGS),
     "critic_loss": _one_of(CRITIC_LOSSES),
     "critic_norm": _one_of(CRITIC_NORMS),
+    "critic_network": _one_of(CRITIC_NETWORKS),
+    **dict.fromkeys(("critic_width", "critic_blocks"), _positive),
     "conv_channels": _conv_channels,
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),

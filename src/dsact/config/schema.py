@@ -33,9 +33,11 @@ from typing import Any
 CRITIC_LOSSES = ("paper", "official", "official-2025")
 #: Normalisation in the critics' hidden layers (``--critic-norm``; see dsact.networks.mlp).
 CRITIC_NORMS = ("none", "layernorm")
+#: The critics' network (``--critic-network``; see dsact.networks.init_residual).
+CRITIC_NETWORKS = ("mlp", "simba")
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
 #: Where the training envs step (``--sampler``; see dsact.ray_sampling).
-SAMPLERS = ("local", "ray")
+SAMPLERS = ("local", "ray", "ray-async")
 #: Where the evaluation episodes run (``--evaluator``; see dsact.ray_sampling.RayEvaluator).
 EVALUATORS = ("local", "ray")
 #: How the value-bias estimate completes a return cut by the env's time limit (``--bias-tail``;
@@ -167,9 +169,13 @@ class RaySettings:
     """Sampling and evaluation on Ray actors."""
 
     sampler: str = "local"
-    """where the training envs step: local (this process) or ray (Ray actors, pip install 'dsact[ray]'; the learner stays here)"""
+    """where the training envs step: local (this process), ray (Ray actors in step with the learner, exact; pip install 'dsact[ray]') or ray-async (Ray actors stepping continuously, the learner held to the replay ratio by a rate limiter)"""
     num_samplers: int = 1
-    """Ray sampler actors (--sampler ray), num_envs split evenly over them, one CPU each"""
+    """Ray sampler actors (--sampler ray or ray-async), num_envs split evenly over them, one CPU each"""
+    ratio_tolerance: int = 2
+    """--sampler ray-async: how far, in iterations, the learner's updates and the inserted env steps may drift apart; updates per env step stay updates_per_iteration / samples_per_iteration within it (at least 1)"""
+    sampler_resource: str | None = None
+    """a custom Ray resource each sampler actor asks one unit of, to place the samplers on the nodes that offer it (ray start --resources='{"NAME": 8}')"""
     ray_address: str | None = None
     """Ray cluster of --sampler ray / --evaluator ray: unset starts a local one (or uses the running one), 'auto' joins this machine's, HOST:PORT a head node"""
     evaluator: str = "local"
@@ -247,6 +253,12 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """CAPS: standard deviation of the spatial term's observation noise, in observation units"""
     critic_norm: str = "none"
     """normalisation in the critics' hidden layers: none (the paper) or layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation)"""
+    critic_network: str = "mlp"
+    """the critics' network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network, Lee et al. 2025: a linear embedding to critic_width, critic_blocks pre-LayerNorm residual blocks with a 4x inner layer, a final LayerNorm; the actor keeps hidden_sizes)"""
+    critic_width: int = 512
+    """--critic-network simba: the residual stream's width (SimBa's critic: 512)"""
+    critic_blocks: int = 2
+    """--critic-network simba: residual blocks (SimBa's critic: 2)"""
     encoder: str = "separate"
     """image observations: 'separate' conv encoders per network (the authors' code) or
     'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""

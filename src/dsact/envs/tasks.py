@@ -62,6 +62,28 @@ class ScaleReward(gym.RewardWrapper):
         return self.scale * reward
 
 
+class SlowSteps(gym.Wrapper):
+    """Each step lasts at least ``seconds`` of wall time, spent sleeping (no CPU): a stand-in
+    for a slow simulator or a robot's control period, so that sampling at scale can be shown
+    on a machine with few cores (benchmarks/ray_async_scaling.py). ``dsact/SlowPendulum-v1``
+    is Pendulum-v1 at 10 ms per step."""
+
+    def __init__(self, env: gym.Env, seconds: float):
+        super().__init__(env)
+        self.seconds = float(seconds)
+
+    def step(self, action):
+        import time
+        t0 = time.perf_counter()
+        out = self.env.step(action)
+        time.sleep(max(self.seconds - (time.perf_counter() - t0), 0.0))
+        return out
+
+
+def _make_slow_pendulum(step_seconds: float = 0.01, **kwargs):
+    return SlowSteps(gym.make("Pendulum-v1", **kwargs), step_seconds)
+
+
 def _make_car_racing(**kwargs):
     return PaperCarRacingActions(gym.make("CarRacing-v3", **kwargs))
 
@@ -80,6 +102,8 @@ def register_tasks() -> None:
         return
     if "dsact/Ant-v4-contact" not in gym.registry:
         gym.register("dsact/Ant-v4-contact", entry_point=_make_ant_contact)
+    if "dsact/SlowPendulum-v1" not in gym.registry:
+        gym.register("dsact/SlowPendulum-v1", entry_point=_make_slow_pendulum)
     if "dsact/CarRacing-2action-v3" not in gym.registry:
         gym.register("dsact/CarRacing-2action-v3", entry_point=_make_car_racing)
     from .robot import register as register_robot

@@ -19,6 +19,7 @@ import numpy as np
 from ..envs.robot import MobileRobotEnv, wrap
 
 FREE_GAP = 1.0  # m: "free stretches" are the steps with every obstacle this far away or more
+REJOINED = 0.1  # m: a drive ends back on the path when its last lateral error is this or less
 
 
 class PurePursuit:
@@ -123,7 +124,7 @@ def run_scenario(controller: Callable, seed: int, **env_kwargs) -> dict:
     return {"seed": seed, "success": bool(info["success"]), "collision": bool(info["collision"]),
             "left_corridor": bool(info["left_corridor"]), "timeout": bool(trunc and not term),
             "time_s": env.t, "mean_lateral_error": float(np.mean(lat)),
-            "max_lateral_error": float(np.max(lat)),
+            "max_lateral_error": float(np.max(lat)), "final_lateral_error": float(lat[-1]),
             "mean_free_speed_error": float(np.mean(free_speed_err)) if free_speed_err else math.nan,
             "action_rate": smooth["action_rate"], "at_bound_share": smooth["at_bound_share"],
             "trace": np.asarray(env.trace), "actions": np.asarray(actions),
@@ -132,10 +133,12 @@ def run_scenario(controller: Callable, seed: int, **env_kwargs) -> dict:
 
 def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **env_kwargs) -> dict:
     """Success rate (no collision, path completed), collision rate, lateral errors, speed error
-    on the free stretches, time to complete and the actions' smoothness (:func:`smoothness`,
-    means over the drives), over ``scenarios`` seeded drives."""
+    on the free stretches, time to complete, the share of drives that succeed back on the
+    path (within :data:`REJOINED` of it at the end: ``rejoined_rate``) and the actions'
+    smoothness (:func:`smoothness`, means over the drives), over ``scenarios`` seeded drives."""
     runs = [run_scenario(controller, first_seed + k, **env_kwargs) for k in range(scenarios)]
     done = [r["time_s"] for r in runs if r["success"]]
+    rejoined = [r["final_lateral_error"] <= REJOINED for r in runs if r["success"]]
     rate = np.mean([r["action_rate"] for r in runs], axis=0)
     at_bound = np.mean([r["at_bound_share"] for r in runs], axis=0)
     return {
@@ -148,6 +151,7 @@ def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **e
         "max_lateral_error_m": float(np.max([r["max_lateral_error"] for r in runs])),
         "mean_free_speed_error_m_s": float(np.nanmean([r["mean_free_speed_error"] for r in runs])),
         "mean_time_to_complete_s": float(np.mean(done)) if done else math.nan,
+        "rejoined_rate": float(np.sum(rejoined) / scenarios),
         "accel_rate_m_s3": float(rate[0]), "angular_accel_rate_rad_s3": float(rate[1]),
         "at_bound_share": float(np.mean(at_bound)),
     }

@@ -85,12 +85,13 @@ class TrainerBase:
         if not (env is not None and probe is env):
             probe.close()
         self.algo = registry.algorithm_for_run(config, self.spec)
-        if rc.sampler == "ray":
+        if rc.sampler != "local":
             if env is not None:
-                raise ConfigError("--sampler ray makes its envs from the env id on each Ray"
-                                  " actor; it cannot use an env instance")
-            from ..ray_sampling import RaySampler
-            self.sampler = RaySampler(config, self.spec)
+                raise ConfigError(f"--sampler {rc.sampler} makes its envs from the env id on each"
+                                  " Ray actor; it cannot use an env instance")
+            from ..ray_sampling import AsyncRaySampler, RaySampler
+            cls = AsyncRaySampler if rc.sampler == "ray-async" else RaySampler
+            self.sampler = cls(config, self.spec)
         else:
             self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
                                          obs_shape=self.spec.obs_shape)

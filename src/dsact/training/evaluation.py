@@ -20,8 +20,9 @@ from .session import say
 class EvaluationLog:
     """The run's evaluations and its log. What it reads of the trainer when it evaluates:
     ``iteration``, ``env_steps``, ``wall_s``, ``state`` (the actor; the whole state for the
-    bias probe), ``act_key``, ``act_deterministic``, ``sampler.pop_episode_returns()`` and
-    ``save_policy``. Its ``history``, ``best_return`` and ``eval_s`` are part of a checkpoint."""
+    bias probe), ``act_key``, ``act_deterministic``, ``sampler.pop_episode_returns()``,
+    ``sampler.pop_row_metrics()`` and ``save_policy``. Its ``history``, ``best_return`` and
+    ``eval_s`` are part of a checkpoint."""
 
     def __init__(self, config, run_dir: Path, evaluator, bias_estimator=None, bias_probe=None):
         self.config, self.run_dir = config, Path(run_dir)
@@ -75,7 +76,7 @@ class EvaluationLog:
         self.eval_s += time.perf_counter() - t_eval
         train_returns = trainer.sampler.pop_episode_returns()
         tail = {"train_return_mean": float(np.mean(train_returns)) if train_returns else math.nan,
-                **bias, **metrics}
+                **bias, **metrics, **trainer.sampler.pop_row_metrics()}
         if self.remote:
             payload["tail"] = tail
             return None

@@ -10,6 +10,11 @@ from the policy after the previous update); the only difference is that an updat
 minibatch is drawn before the same iteration's new samples are added. It lets env stepping
 and learning run at the same time (1.15-1.25x a loop that waits for the update first,
 docs/measurements.md) and keeps everything deterministic.
+
+With ``--sampler ray-async`` the loop is the same list of steps without the lockstep: the
+samplers step continuously (:class:`~dsact.ray_sampling.AsyncRaySampler`), each iteration
+takes the chunks that are back, waiting only when the rate limiter says the next update would
+run ahead of the data, and hands the samplers the actor from before its update.
 """
 
 from __future__ import annotations
@@ -58,6 +63,8 @@ class Trainer(TrainerBase):
         updates = int(jax.device_get(self.state.step))
         stop = False
         self.warmup()
+        if rc.sampler == "ray-async":
+            return self._loop_async(iterations, callback, hooks, updates)
         while self.iteration < iterations and not stop:
             # The policy that collects while this update runs: the one from before it.
             # With host acting its parameters are on the host before the update is
@@ -67,11 +74,53 @@ class Trainer(TrainerBase):
             updates += k
             self.pending_metrics.append(metrics)
             self.buffer.add(self._collect(steps_per_env, policy))
-            info = self._after_iteration(hooks)
-            every = rc.checkpoint_every
-            self._safe_point(hooks, info, due=bool(every and self.iteration % every == 0)
-                             or self.iteration == iterations)
-            stop = stop_requested(callback, info)
+            stop = self._end_iteration(iterations, callback, hooks)
+
+    def _loop_async(self, iterations: int, callback, hooks: list[Hook], updates: int) -> None:
+        """The loop with asynchronous samplers: an iteration is the same k updates, on the
+        transitions that are back; the limiter decides when it may start."""
+        k, sampler = self.config.run.updates_per_iteration, self.sampler
+        limiter = sampler.limiter
+        stop = False
+        while self.iteration < iterations and not stop:
+            version = updates  # the actor the samplers get now: the one before this update
+            actor = lambda: jax.device_get(self.state.actor)  # noqa: E731
+            chunks = self._collect_async(
+                lambda: sampler.exchange(version, actor, until=lambda: limiter.can_update(k)))
+            for chunk in chunks:
+                self.buffer.add(chunk)
+            self.state, metrics = self._update(self.state, self._minibatch(k), updates)
+            updates += k
+            limiter.updated(k)
+            self.pending_metrics.append(metrics)
+            stop = self._end_iteration(iterations, callback, hooks)
+
+    def _end_iteration(self, iterations: int, callback, hooks: list[Hook]) -> bool:
+        """The hooks after an iteration, then its safe point (a checkpoint every
+        ``checkpoint_every`` iterations and at the last); whether the callback stops the run."""
+        info = self._after_iteration(hooks)
+        every = self.config.run.checkpoint_every
+        self._safe_point(hooks, info, due=bool(every and self.iteration % every == 0)
+                         or self.iteration == iterations)
+        return stop_requested(callback, info)
+
+    def _collect_async(self, exchange) -> list[dict]:
+        try:
+            return exchange()
+        except NonFiniteActionError as exc:
+            self.guard.stop(f"the policy's actions became non-finite ({exc})", self.iteration)
+
+    def _settle(self) -> None:
+        """Before the run's state is read (a checkpoint): the asynchronous samplers' chunks
+        in flight are waited for and stored, so the buffer and counters hold all of them."""
+        if self.config.run.sampler == "ray-async":
+            version = int(jax.device_get(self.state.step))
+            for chunk in self._collect_async(lambda: self.sampler.drain(version)):
+                self.buffer.add(chunk)
+
+    def state_dict(self, include_buffer: bool | None = None):
+        self._settle()
+        return super().state_dict(include_buffer)
 
     def _minibatch(self, k: int) -> Batch:
         """One minibatch from the buffer, or k of them stacked for ``multi_step``."""
@@ -101,7 +150,8 @@ class Trainer(TrainerBase):
                          for f, (shape, dtype) in self.buffer.spec.items()})
         phase = int(jax.device_get(self.state.step))
         update = lambda state, batch: self._update(state, batch, phase)  # noqa: E731
-        return list(jax.eval_shape(update, self.state, batch)[1])
+        names = list(jax.eval_shape(update, self.state, batch)[1])
+        return names + list(self.sampler.row_metric_names)  # the sampler's own columns
 
     # --- acting and collecting --------------------------------------------------------------
     def _policy(self, actor_params):
