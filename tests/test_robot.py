@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from dsact.cli import main
+from dsact.envs import make_env
 from dsact.envs.robot import (OBS_NAMES, OBSTACLE_OBS, MobileRobotEnv, Obstacle, PolylinePath,
-                              RobotParams, make_path, unicycle_step, wrap)
+                              RewardWeights, RobotParams, make_path, unicycle_step, wrap)
 
 P = RobotParams()
 
@@ -125,6 +126,24 @@ def test_reward_terms_have_their_signs_and_values():
     far = Obstacle(np.array([end_x + 0.65 + w.safe_gap + 0.01, 0.0]), np.zeros(2), 0.0, 0.3)
     assert _env_at(obstacle=far, weights=replace(w, horizon=0.0)).step(np.zeros(2))[1] == \
         pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_v1_rejoin_cost_is_the_smoothed_absolute_lateral_error():
+    from dsact.envs.robot import ENV_ID_V1, REJOIN_WEIGHTS
+    w = REJOIN_WEIGHTS
+    assert replace(w, lateral_l1=0.0) == RewardWeights()  # v0's weights otherwise
+    for y in (0.0, 0.02, 0.3, -1.0):
+        r0 = _env_at(y=y).step(np.zeros(2))[1]
+        r1 = _env_at(y=y, weights=w).step(np.zeros(2))[1]
+        cost = w.lateral_l1 * (np.sqrt(y**2 + w.l1_width**2) - w.l1_width)  # by hand
+        assert r1 == pytest.approx(r0 - cost, abs=1e-12)
+    # at 0.3 m off the path it charges about 3x the squared cost, as its docstring says
+    assert w.lateral_l1 * (np.hypot(0.3, w.l1_width) - w.l1_width) > 2.5 * w.lateral * 0.3**2
+    env = make_env(ENV_ID_V1).unwrapped
+    assert env.weights == w and not env.domain_randomization
+    from dsact.envs.robot import RANDOMIZED_ENV_ID_V1
+    env = make_env(RANDOMIZED_ENV_ID_V1).unwrapped
+    assert env.weights == w and env.domain_randomization
 
 
 def test_the_proximity_cost_looks_ahead_along_both_velocities():
@@ -360,7 +379,6 @@ def test_an_obstacle_changes_speed_once_and_keeps_its_heading():
 
 
 def test_domain_randomization_draws_within_its_ranges_from_the_seed():
-    from dsact.envs import make_env
     from dsact.envs.robot import RANDOMIZATION, RANDOMIZED_ENV_ID
     env = make_env(RANDOMIZED_ENV_ID).unwrapped
     draws = []

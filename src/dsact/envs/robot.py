@@ -11,7 +11,8 @@ for the nearest obstacle(s) its position and velocity in the robot's frame, its 
 relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet).
 
 Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v cos e_head - v_ref)^2 + w_acc (a/a_max)^2
-+ w_alpha (alpha/alpha_max)^2 + w_prox clip(1 - gap_pred/safe_gap, 0, 1)^2), where gap_pred is the
++ w_alpha (alpha/alpha_max)^2 + w_prox clip(1 - gap_pred/safe_gap, 0, 1)^2
++ w_l1 (sqrt(e_lat^2 + l1_width^2) - l1_width)), where gap_pred is the
 smallest gap between the circles within ``horizon`` seconds if robot and obstacles kept their
 velocities (the current gap when they move apart); a collision (circle overlap) or leaving the corridor around the
 path ends the episode with ``-collision_penalty`` / ``-corridor_penalty``; reaching the end of
@@ -88,6 +89,10 @@ class RewardWeights:
     safe_gap: float = 0.5
     horizon: float = 3.0
     """seconds of the proximity cost's look-ahead (0: the current gap only)"""
+    lateral_l1: float = 0.0
+    """weight of a smoothed absolute lateral cost, sqrt(e^2 + l1_width^2) - l1_width: near the path it pulls back where the squared cost has gone flat (0.3 x 0.3^2 = 0.027 per step at 0.3 m, which the policy shipped for the v0 task never paid to remove: it rejoined within 0.1 m on 6% of drives); :data:`REJOIN_WEIGHTS`"""
+    l1_width: float = 0.05
+    """m; below it the absolute cost turns quadratic, so it has no kink on the path to chatter about"""
 
 
 @dataclass(frozen=True)
@@ -337,6 +342,8 @@ class MobileRobotEnv(gym.Env):
         reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
+        if wts.lateral_l1:
+            reward -= wts.lateral_l1 * (math.hypot(lat, wts.l1_width) - wts.l1_width)
         collided = gap < 0.0
         left = abs(lat) > p.corridor
         done_path = s >= self.path.length - 0.05
@@ -485,10 +492,19 @@ ENV_ID = "dsact/MobileRobot-v0"
 #: The same task with a perturbation drawn per episode from :data:`RANDOMIZATION`.
 RANDOMIZED_ENV_ID = "dsact/MobileRobotRandomized-v0"
 
+#: The v1 reward: the v0 weights plus the absolute lateral cost (``lateral_l1`` 0.3, equal to
+#: the squared cost's weight, so it doubles the cost of a 1 m detour and quadruples that of
+#: staying 0.3 m off the path). The scenarios and the plant are v0's.
+REJOIN_WEIGHTS = RewardWeights(lateral_l1=0.3)
+ENV_ID_V1 = "dsact/MobileRobot-v1"
+RANDOMIZED_ENV_ID_V1 = "dsact/MobileRobotRandomized-v1"
+
 
 def register() -> None:
-    if ENV_ID not in gym.registry:
-        gym.register(ENV_ID, entry_point=MobileRobotEnv, max_episode_steps=None)
-    if RANDOMIZED_ENV_ID not in gym.registry:
-        gym.register(RANDOMIZED_ENV_ID, entry_point=MobileRobotEnv, max_episode_steps=None,
-                     kwargs={"domain_randomization": True})
+    for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
+                           (ENV_ID_V1, {"weights": REJOIN_WEIGHTS}),
+                           (RANDOMIZED_ENV_ID_V1, {"weights": REJOIN_WEIGHTS,
+                                                   "domain_randomization": True})):
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
+                         kwargs=kwargs)
