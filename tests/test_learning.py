@@ -40,9 +40,11 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", dict(host_acting=False, updates_per_iteration=2)),  # device acting, k = 2
     ("dsac-t", dict(critic_norm="layernorm")), ("sac", dict(critic_norm="layernorm")),
     ("dsac-t", dict(critic_network="simba", critic_width=64, critic_blocks=1)),
+    ("dsac-t", dict(obs_norm=True)),
 ]
 IDS = [n + ("-layernorm" if e.get("critic_norm") else "-simba" if e.get("critic_network")
-            else "-device-k2" if e else "") for n, e in CASES]
+            else "-obsnorm" if e.get("obs_norm") else "-device-k2" if e else "")
+       for n, e in CASES]
 
 
 @pytest.mark.slow

@@ -42,9 +42,11 @@ def test_each_entry_is_complete_and_its_preset_names_real_fields():
 
 def test_the_protocols_list_what_the_trainers_call():
     assert members(OffPolicyLearner) == ("diagnostic_metrics", "host_act", "init",
-                                         "make_act_fn", "make_bias_probe", "multi_step", "step")
-    assert members(OnPolicyLearner) == ("diagnostic_metrics", "init", "make_act_fn", "make_sample_fn", "prepare",
-                                        "step", "updates_per_batch")
+                                         "make_act_fn", "make_bias_probe", "multi_step",
+                                         "policy_actor", "step")
+    assert members(OnPolicyLearner) == ("diagnostic_metrics", "init", "make_act_fn",
+                                        "make_sample_fn", "policy_actor", "prepare", "step",
+                                        "updates_per_batch")
 
 
 def test_cli_api_bench_and_suite_read_the_registry(monkeypatch, capsys):
@@ -106,11 +108,13 @@ def _exercise_off_policy(algo):
     key = jax.random.PRNGKey(1)
     obs = np.zeros((B, OBS), np.float32)
     for phase in (0, 1, None):
-        jax.eval_shape(lambda s, b, p=phase: algo._step(s, b, phase=p), state, _batch())
+        jax.eval_shape(lambda s, b, p=phase: algo._train_step(s, b, phase=p), state, _batch())
     for det in (True, False):
         jax.eval_shape(lambda p, o, k, d=det: algo.act(p, o, k, d), state.actor, obs, key)
     algo.host_act(jax.device_get(state.actor), obs, np.random.default_rng(0))
     jax.eval_shape(algo.bias_probe, state, obs, key)
+    jax.eval_shape(algo.make_bias_probe(), state, obs, key, 0)
+    jax.eval_shape(algo.policy_actor, state)
 
 
 def _exercise_on_policy(algo):
@@ -131,6 +135,7 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsacv1", {"variance_adjustment": True}), ("td3", {"target_policy_smoothing": False}),
     ("dsac-t", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
     ("sac", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
+    ("dsac-t", {"obs_norm": True}), ("sac", {"obs_norm": True}), ("td3", {"obs_norm": True}),
 ]
 
 

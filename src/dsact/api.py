@@ -195,7 +195,7 @@ class DSACT:
             raise RuntimeError("the model has no parameters yet: call learn() or load() first")
         if self._policy is None:
             meta = {"config": self.config.to_dict(), "env": self.spec.to_dict()}
-            self._policy = Policy(self._algo, lambda: self._current_state().actor, self.spec,
+            self._policy = Policy(self._algo, lambda: self._algo.policy_actor(self._current_state()), self.spec,
                                   meta, key=self._current_state().key)
         return self._policy
 

@@ -5,6 +5,10 @@ An algorithm subclasses :class:`OffPolicyAlgorithm` and writes three things: ``i
 phase=None)`` (one pure update returning ``(state, metrics)``; it asks :meth:`actor_due`
 whether the delayed actor step is due and branches with :meth:`branch`) and
 ``act(params, obs, key, deterministic)``.
+With ``obs_norm`` the state also holds :class:`ObsStats`; the update normalises its batch
+with them before ``_step`` sees it, and :meth:`OffPolicyAlgorithm.policy_actor` folds them
+into the actor's first layer, so whatever acts, saves or exports a policy reads raw
+observations and needs no statistics of its own.
 Metrics that are only computed on some iterations (the delayed actor update) are NaN on the
 others; the loop and the trainer average them over the iterations that computed them.
 """
@@ -45,6 +49,49 @@ class Batch(NamedTuple):
 CAPS_STREAM = 0x0CA95
 #: Inside the square root of the CAPS distances: a finite gradient where two actions are equal.
 CAPS_EPS = 1e-8
+
+
+class ObsStats(NamedTuple):
+    """Running mean and (population) variance of the observations in the update's batches,
+    over every batch so far (``obs_norm``); count 0 (mean 0, variance 1) before the first."""
+    count: jax.Array  # () float32
+    mean: jax.Array   # (obs_dim,)
+    var: jax.Array    # (obs_dim,)
+
+
+#: Inside the square root of the observation normaliser's variance (SimBa's RSNorm: 1e-8).
+OBS_NORM_EPS = 1e-8
+
+
+def merge_obs_stats(stats: ObsStats, obs: jax.Array) -> ObsStats:
+    """``stats`` updated with a batch ``obs`` (B, obs_dim) by the pairwise formulas (Chan,
+    Golub and LeVeque 1979): exact for any split into batches, no sum of squares to lose."""
+    n_b = jnp.asarray(obs.shape[0], jnp.float32)
+    mean_b, var_b = jnp.mean(obs, axis=0), jnp.var(obs, axis=0)
+    n = stats.count + n_b
+    delta = mean_b - stats.mean
+    mean = stats.mean + delta * (n_b / n)
+    m2 = stats.var * stats.count + var_b * n_b + jnp.square(delta) * (stats.count * n_b / n)
+    return ObsStats(n, mean, m2 / n)
+
+
+def normalize_obs(stats: ObsStats, obs: jax.Array) -> jax.Array:
+    """(obs - mean) / sqrt(var + OBS_NORM_EPS) on the observation's entries; not clipped, so
+    that :func:`fold_obs_stats` is exact."""
+    return (obs - stats.mean) / jnp.sqrt(stats.var + OBS_NORM_EPS)
+
+
+def fold_obs_stats(net, stats: ObsStats):
+    """The network whose first layer reads raw observations as ``net`` reads normalised
+    ones: x W + b with x = (o - m) / s is o (W / s) + (b - (m / s) W), on the first
+    ``obs_dim`` input rows (inputs after them, e.g. RAC-SAC's beta, are not normalised)."""
+    scale = 1.0 / jnp.sqrt(stats.var + OBS_NORM_EPS)
+    first = net[0]
+    d = stats.mean.shape[0]
+    w_obs = first["w"][:d] * scale[:, None]
+    b = first["b"] - (stats.mean * scale) @ first["w"][:d]
+    return [{**first, "w": jnp.concatenate([w_obs, first["w"][d:]], axis=0), "b": b},
+            *net[1:]]
 
 
 def polyak(tau: float, target: Any, online: Any) -> Any:
@@ -92,6 +139,10 @@ class OffPolicyAlgorithm:
         if self.image and getattr(cfg, "caps_spatial", 0.0):
             raise ConfigError("caps_spatial perturbs flat observations; on images use"
                               " caps_temporal only")
+        if self.image and cfg.obs_norm:
+            raise ConfigError("obs_norm normalises flat observations; image pixels are"
+                              " scaled to [0, 1] by the encoder (leave obs_norm off)")
+        self._fold = jax.jit(lambda state: fold_obs_stats(state.actor, state.obs_stats))
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
@@ -171,7 +222,8 @@ class OffPolicyAlgorithm:
         """The CAPS terms of the actor's loss (Mysore et al. 2021), 0.0 when both are off
         (then nothing is compiled in): caps_temporal * E ||mu(s) - mu(s')|| + caps_spatial *
         E ||mu(s) - mu(s + n)||, n ~ N(0, caps_sigma^2) on the observation entries (the first
-        ``obs_dim`` features: RAC-SAC's beta is not perturbed). ``mean_action(obs)``: the
+        ``obs_dim`` features: RAC-SAC's beta is not perturbed; with ``obs_norm`` in normalised
+        units, as the actor reads them). ``mean_action(obs)``: the
         deterministic action of the actor being trained; distances in units of the action
         half-range, sqrt(sum d^2 + CAPS_EPS)."""
         cfg = self.cfg
@@ -192,11 +244,41 @@ class OffPolicyAlgorithm:
             total = total + cfg.caps_spatial * dist(mean_action(noisy))
         return total
 
+    # --- observation normalisation (obs_norm) -----------------------------------------------
+    def start_obs_stats(self, state):
+        """``state`` with empty :class:`ObsStats` when ``obs_norm`` is on (unchanged, its
+        ``obs_stats`` None, otherwise: the paper's state and checkpoints)."""
+        if not self.cfg.obs_norm:
+            return state
+        d = self.obs_dim
+        return state._replace(obs_stats=ObsStats(jnp.zeros((), jnp.float32),
+                                                 jnp.zeros((d,), jnp.float32),
+                                                 jnp.ones((d,), jnp.float32)))
+
+    def _train_step(self, state, batch: Batch, phase: int | None = None):
+        """``_step`` on the batch as the networks read it: with ``obs_norm``, the statistics
+        first take in this batch's observations, then obs and next_obs are normalised."""
+        if self.cfg.obs_norm:
+            stats = merge_obs_stats(state.obs_stats, batch.obs)
+            state = state._replace(obs_stats=stats)
+            batch = batch._replace(obs=normalize_obs(stats, batch.obs),
+                                   next_obs=normalize_obs(stats, batch.next_obs))
+        return self._step(state, batch, phase)
+
+    def policy_actor(self, state):
+        """The actor's parameters as a policy that reads raw observations: ``state.actor``,
+        or with ``obs_norm`` the actor with the statistics folded into its first layer
+        (:func:`fold_obs_stats`). Everything that acts, evaluates, saves or exports a policy
+        takes its parameters from here."""
+        if not self.cfg.obs_norm:
+            return state.actor
+        return self._fold(state)
+
     # --- to be written by each algorithm ----------------------------------------------------
     def init(self, key: jax.Array):
         raise NotImplementedError
 
-    def _step(self, state, batch: Batch):
+    def _step(self, state, batch: Batch, phase: int | None = None):
         raise NotImplementedError
 
     def act(self, actor_params, obs, key, deterministic: bool):
@@ -218,7 +300,7 @@ class OffPolicyAlgorithm:
             return self._single[donate](state, batch, self._one)
         slot = (bool(donate), int(phase) % self.cfg.policy_delay)
         if slot not in self._phased:
-            fn = lambda state, batch, p=slot[1]: self._step(  # noqa: E731
+            fn = lambda state, batch, p=slot[1]: self._train_step(  # noqa: E731
                 state, Batch(*(jnp.asarray(x, jnp.float32) for x in batch)), phase=p)
             self._phased[slot] = jax.jit(fn, donate_argnums=0 if donate else ())
         return self._phased[slot](state, batch)
@@ -238,14 +320,14 @@ class OffPolicyAlgorithm:
         (NaN if there were none)."""
         batches = Batch(*(jnp.asarray(x, jnp.float32) for x in batches))
         first = jax.tree_util.tree_map(lambda x: x[0], batches)
-        names = jax.eval_shape(self._step, state, first)[1]
+        names = jax.eval_shape(self._train_step, state, first)[1]
         zeros = {k: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32)) for k in names}
 
         def body(i, carry):
             state, sums = carry
             batch = jax.tree_util.tree_map(
                 lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), batches)
-            state, metrics = self._step(state, batch)
+            state, metrics = self._train_step(state, batch)
             sums = {k: (sums[k][0] + jnp.where(jnp.isnan(v), 0.0, v),
                         sums[k][1] + jnp.where(jnp.isnan(v), 0.0, 1.0))
                     for k, v in metrics.items()}
@@ -304,8 +386,10 @@ class OffPolicyAlgorithm:
 
     def make_bias_probe(self):
         def probe(state, obs, key, counter):
-            return self.bias_probe(state, jnp.asarray(obs, jnp.float32),
-                                   jax.random.fold_in(key, counter))
+            obs = jnp.asarray(obs, jnp.float32)
+            if self.cfg.obs_norm:
+                obs = normalize_obs(state.obs_stats, obs)
+            return self.bias_probe(state, obs, jax.random.fold_in(key, counter))
         return jax.jit(probe)
 
     def _policy_kw(self):

@@ -66,6 +66,7 @@ class TrainState(NamedTuple):
     step: jax.Array          # critic updates done (= iterations' updates)
     actor_steps: jax.Array   # actor / alpha / target updates done
     key: jax.Array
+    obs_stats: Any = None  # ObsStats with obs_norm (see base.py)
 
 
 class DSAC(OffPolicyAlgorithm):
@@ -107,7 +108,7 @@ class DSAC(OffPolicyAlgorithm):
             sigma_sq_mean=jnp.zeros((self.n_critics,), jnp.float32),
             step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key,
         )
-        return self.share_encoder(state)
+        return self.start_obs_stats(self.share_encoder(state))
 
     # --- acting ----------------------------------------------------------------------------
     def act(self, actor_params, obs, key, deterministic: bool):

@@ -153,6 +153,10 @@ class OnPolicyAlgorithm:
         c = self.cfg
         return dict(activation=c.activation, log_std_min=c.log_std_min, log_std_max=c.log_std_max)
 
+    def policy_actor(self, state):
+        """The actor's parameters as a policy (the trainer's one accessor for them)."""
+        return state.actor
+
     def act(self, actor_params, obs, key, deterministic: bool):
         kw = dict(bounds=self.bounds, **self._policy_kw())
         if deterministic:

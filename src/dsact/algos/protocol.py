@@ -38,6 +38,9 @@ class OffPolicyLearner(Protocol):
     def make_bias_probe(self) -> Callable:
         """Jitted ``(state, obs, key, counter) -> (action, log_prob, q, alpha)`` (value bias)."""
 
+    def policy_actor(self, state) -> Any:
+        """The actor's parameters as a policy on raw observations (obs_norm folded in)."""
+
 
 @runtime_checkable
 class OnPolicyLearner(Protocol):
@@ -60,6 +63,9 @@ class OnPolicyLearner(Protocol):
 
     def make_act_fn(self, deterministic: bool) -> Callable:
         """Jitted ``(actor_params, obs, key, counter) -> actions``."""
+
+    def policy_actor(self, state) -> Any:
+        """The actor's parameters as a policy (``state.actor``)."""
 
     def updates_per_batch(self, batch_samples: int, minibatch: int) -> int:
         """Iterations (updates) one batch of ``batch_samples`` feeds."""

@@ -44,6 +44,7 @@ class SACState(NamedTuple):
     step: jax.Array
     actor_steps: jax.Array
     key: jax.Array
+    obs_stats: Any = None  # ObsStats with obs_norm (see base.py)
 
 
 class SAC(OffPolicyAlgorithm):
@@ -72,11 +73,11 @@ class SAC(OffPolicyAlgorithm):
                                                                      critic=True),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
-        return self.share_encoder(SACState(
+        return self.start_obs_stats(self.share_encoder(SACState(
             actor=actor, critic=critic, critic_target=jax.tree_util.tree_map(jnp.copy, critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
             log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
-            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key))
+            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key)))
 
     # --- RAC's beta input and the aggregation of the critics --------------------------------
     def with_beta(self, obs, beta):

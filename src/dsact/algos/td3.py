@@ -35,6 +35,7 @@ class TD3State(NamedTuple):
     step: jax.Array
     actor_steps: jax.Array
     key: jax.Array
+    obs_stats: Any = None  # ObsStats with obs_norm (see base.py)
 
 
 class TD3(OffPolicyAlgorithm):
@@ -55,10 +56,10 @@ class TD3(OffPolicyAlgorithm):
         critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.act_dim, critic=True),
                               self.n_critics)
         copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)
-        return self.share_encoder(TD3State(
+        return self.start_obs_stats(self.share_encoder(TD3State(
             actor=actor, critic=critic, actor_target=copy(actor), critic_target=copy(critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
-            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key))
+            step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key)))
 
     def act(self, actor_params, obs, key, deterministic: bool):
         a = nets.deterministic_policy(actor_params, obs, self.bounds, self.cfg.activation)

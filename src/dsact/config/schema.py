@@ -250,7 +250,7 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     caps_spatial: float = 0.0
     """CAPS: weight of E ||mu(s) - mu(s + noise)|| in the actor's loss, noise ~ N(0, caps_sigma^2) on each observation entry; 0: off"""
     caps_sigma: float = 0.05
-    """CAPS: standard deviation of the spatial term's observation noise, in observation units"""
+    """CAPS: standard deviation of the spatial term's observation noise, in observation units (with obs_norm: in standard deviations of each entry, as the networks read them)"""
     critic_norm: str = "none"
     """normalisation in the critics' hidden layers: none (the paper) or layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation)"""
     critic_network: str = "mlp"
@@ -259,6 +259,8 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """--critic-network simba: the residual stream's width (SimBa's critic: 512)"""
     critic_blocks: int = 2
     """--critic-network simba: residual blocks (SimBa's critic: 2)"""
+    obs_norm: bool = False
+    """normalise flat observations by their running mean and variance (over every update's batch, in the state and the checkpoint) before both networks; saved and exported policies have the statistics folded into the first layer, so they read raw observations"""
     encoder: str = "separate"
     """image observations: 'separate' conv encoders per network (the authors' code) or
     'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""

@@ -148,7 +148,7 @@ class TrainerBase:
         return self.log.history
 
     def predict(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(self.act_deterministic(self.state.actor, obs, self.act_key, 0))
+        return np.asarray(self.act_deterministic(self.algo.policy_actor(self.state), obs, self.act_key, 0))
 
     # --- the run -----------------------------------------------------------------------------
     def run(self, iterations: int, callback: Callback | None = None) -> None:
@@ -357,7 +357,7 @@ class TrainerBase:
         meta = self.policy_meta()
         if actor is not None:
             meta.update(iteration=int(iteration), env_steps=int(env_steps))
-        Policy(self.algo, self.state.actor if actor is None else actor, self.spec, meta).save(path)
+        Policy(self.algo, self.algo.policy_actor(self.state) if actor is None else actor, self.spec, meta).save(path)
 
     def plot(self) -> Path | None:
         """Draw learning_curve.png from progress.csv; returns its path."""

@@ -56,7 +56,7 @@ class EvaluationLog:
     def evaluate(self, trainer, metrics: dict[str, float]) -> dict[str, float] | None:
         """Evaluate the trainer's current policy; ``metrics``: the training columns of the
         row. Returns the row logged now (None when the Ray evaluator will bring it later)."""
-        actor = trainer.state.actor
+        actor = trainer.algo.policy_actor(trainer.state)
         head = {"iteration": trainer.iteration, "env_steps": trainer.env_steps,
                 "wall_s": round(trainer.wall_s, 3), "eval_s": round(self.eval_s, 3)}
         t_eval = time.perf_counter()

@@ -69,7 +69,7 @@ class Trainer(TrainerBase):
             # The policy that collects while this update runs: the one from before it.
             # With host acting its parameters are on the host before the update is
             # dispatched, so the update may take over the state's buffers (donate).
-            policy = self._policy(self.state.actor)
+            policy = self._policy(self.algo.policy_actor(self.state))
             self.state, metrics = self._update(self.state, self._minibatch(k), updates)
             updates += k
             self.pending_metrics.append(metrics)
@@ -84,7 +84,7 @@ class Trainer(TrainerBase):
         stop = False
         while self.iteration < iterations and not stop:
             version = updates  # the actor the samplers get now: the one before this update
-            actor = lambda: jax.device_get(self.state.actor)  # noqa: E731
+            actor = lambda: jax.device_get(self.algo.policy_actor(self.state))  # noqa: E731
             chunks = self._collect_async(
                 lambda: sampler.exchange(version, actor, until=lambda: limiter.can_update(k)))
             for chunk in chunks:
@@ -197,7 +197,7 @@ class Trainer(TrainerBase):
         """Fill the buffer before the first update (:meth:`warmup_steps_left`), in chunks so
         that a stopping signal is honoured within a second or so."""
         rc = self.config.run
-        policy = self._random_policy if self.random_warmup else self._policy(self.state.actor)
+        policy = self._random_policy if self.random_warmup else self._policy(self.algo.policy_actor(self.state))
         steps = self.warmup_steps_left() // rc.num_envs
         while steps > 0:
             chunk = min(steps, _WARMUP_CHUNK)
