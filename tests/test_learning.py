@@ -41,8 +41,13 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", dict(critic_norm="layernorm")), ("sac", dict(critic_norm="layernorm")),
     ("dsac-t", dict(critic_network="simba", critic_width=64, critic_blocks=1)),
     ("dsac-t", dict(obs_norm=True)),
+    # CrossQ's form: batch renormalisation (corrections on after 300 of the 600 updates),
+    # no target networks, Adam beta1 0.5
+    *((n, dict(critic_norm="batchrenorm", renorm_warmup=300, target_networks=False,
+               adam_beta1=0.5)) for n in ("dsac-t", "sac")),
 ]
-IDS = [n + ("-layernorm" if e.get("critic_norm") else "-simba" if e.get("critic_network")
+IDS = [n + ("-crossq" if e.get("critic_norm") == "batchrenorm" else "-layernorm"
+            if e.get("critic_norm") else "-simba" if e.get("critic_network")
             else "-obsnorm" if e.get("obs_norm") else "-device-k2" if e else "")
        for n, e in CASES]
 

@@ -136,6 +136,9 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
     ("sac", {"critic_network": "simba", "critic_width": 8, "critic_blocks": 1}),
     ("dsac-t", {"obs_norm": True}), ("sac", {"obs_norm": True}), ("td3", {"obs_norm": True}),
+    *((n, {"critic_norm": "batchrenorm", "renorm_momentum": 0.9, "renorm_warmup": 5,
+           "target_networks": False, "adam_beta1": 0.5}) for n in ("dsac-t", "sac")),
+    ("rac-sac", {"critic_norm": "batchrenorm"}), ("dsac-t", {"critic_norm": "batchrenorm"}),
 ]
 
 

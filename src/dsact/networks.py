@@ -17,7 +17,7 @@ lists, so their parameters and checkpoints are unchanged.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -97,11 +97,14 @@ def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.nda
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
-def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
+def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
+             batch_renorm: bool = False) -> Params:
     """Layers for ``sizes = [in, h1, ..., out]``, initialised as torch.nn.Linear does
     (weights and biases ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in))). ``layer_norm``: each hidden
     layer also gets a LayerNorm's scale (ones) and shift (zeros), ``ln_scale``/``ln_bias``;
-    the weights are drawn from the same keys either way."""
+    ``batch_renorm``: CrossQ's batch renormalisation of the input (``in_*`` on the first
+    layer) and of each hidden layer's activation (``bn_*``), see :func:`batch_renorm`. The
+    weights are drawn from the same keys either way."""
     layers = []
     for k, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
         kw, kb = jax.random.split(k)
@@ -114,7 +117,74 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> 
         for layer in layers[:-1]:
             n = layer["b"].shape[0]
             layer.update(ln_scale=jnp.ones((n,), jnp.float32), ln_bias=jnp.zeros((n,), jnp.float32))
+    if batch_renorm:
+        layers[0].update(_renorm_init("in_", sizes[0]))
+        for layer in layers[:-1]:
+            layer.update(_renorm_init("bn_", layer["b"].shape[0]))
     return layers
+
+
+# --- batch renormalisation (the critics' critic_norm batchrenorm) ---------------------------
+
+#: CrossQ's batch renormalisation (Ioffe 2017, as Bhatt et al. 2024 use it): the variance
+#: epsilon and the bounds of the correction factors r and d after the warm-up.
+RENORM_EPS = 1e-3
+RENORM_R_MAX = 3.0
+RENORM_D_MAX = 5.0
+
+
+class RenormTrain(NamedTuple):
+    """Batch renormalisation in train mode: normalise by the batch's statistics, corrected
+    towards the running ones by r and d once ``step >= warmup`` (before that, plain batch
+    normalisation); the running statistics move by ``momentum``. Without it (eval mode) a
+    layer normalises by its running statistics."""
+    step: jax.Array
+    momentum: float
+    warmup: int
+
+
+def _renorm_init(prefix: str, n: int) -> dict:
+    # four arrays, never one shared by two leaves (a donated state may hold no alias)
+    one, zero = (lambda: jnp.ones((n,), jnp.float32)), (lambda: jnp.zeros((n,), jnp.float32))
+    return {prefix + "scale": one(), prefix + "bias": zero(), prefix + "mean": zero(),
+            prefix + "var": one()}
+
+
+def batch_renorm(x: jax.Array, layer: dict, prefix: str, mode: RenormTrain | None):
+    """``(y, running)``: ``layer``'s batch renormalisation of ``x`` (B, n) and, in train mode,
+    its new running ``{mean, var}`` (empty in eval mode).
+
+    Train: y = scale ((x - mu_B) / s_B r + d) + bias with s_B = sqrt(var_B + eps),
+    r = clip(s_B / s, 1/3, 3), d = clip((mu_B - mu) / s, -5, 5), s = sqrt(var + eps) of the
+    running statistics; r and d are constants to the gradient (stop-gradient), mu_B and s_B
+    are not (as in batch normalisation). Eval: y = scale (x - mu) / s + bias. Running
+    statistics: mu <- m mu + (1 - m) mu_B, var <- m var + (1 - m) var_B (the biased batch
+    variance). The running statistics ride in the parameter tree, so the twin tuple, the
+    ensembles' vmap, Polyak targets and checkpoints carry them with no code of their own;
+    the loss reads them only through stop-gradient, so their gradients are zero and Adam
+    leaves them exactly as they are (tests/test_batch_renorm.py); the update then writes the
+    new ones."""
+    sg = jax.lax.stop_gradient
+    mean, var = layer[prefix + "mean"], layer[prefix + "var"]
+    scale, bias = layer[prefix + "scale"], layer[prefix + "bias"]
+    if mode is None:
+        return (x - sg(mean)) * jax.lax.rsqrt(sg(var) + RENORM_EPS) * scale + bias, {}
+    axes = tuple(range(x.ndim - 1))
+    mu_b, var_b = jnp.mean(x, axis=axes), jnp.var(x, axis=axes)
+    s_b = jnp.sqrt(var_b + RENORM_EPS)
+    s = jnp.sqrt(sg(var) + RENORM_EPS)
+    warm = mode.step >= mode.warmup
+    r = jnp.where(warm, jnp.clip(sg(s_b) / s, 1.0 / RENORM_R_MAX, RENORM_R_MAX), 1.0)
+    d = jnp.where(warm, jnp.clip((sg(mu_b) - sg(mean)) / s, -RENORM_D_MAX, RENORM_D_MAX), 0.0)
+    y = ((x - mu_b) / s_b * sg(r) + sg(d)) * scale + bias
+    m = mode.momentum
+    return y, {prefix + "mean": m * sg(mean) + (1.0 - m) * sg(mu_b),
+               prefix + "var": m * sg(var) + (1.0 - m) * sg(var_b)}
+
+
+def with_running_stats(params: Params, running: Sequence[dict]) -> Params:
+    """``params`` with the running statistics :func:`mlp` returned in train mode."""
+    return [{**layer, **new} for layer, new in zip(params, running)]
 
 
 #: The variance epsilon of the hidden layers' LayerNorm (torch's and flax's default).
@@ -163,21 +233,32 @@ def _residual(params: Params, x: jax.Array, act) -> jax.Array:
     return h @ params[-1]["w"] + params[-1]["b"]
 
 
-def mlp(params: Params, x: jax.Array, activation: str = "gelu") -> jax.Array:
+def mlp(params: Params, x: jax.Array, activation: str = "gelu",
+        renorm: RenormTrain | None = None):
     """Apply the MLP; no activation after the last layer. A hidden layer that has
     ``ln_scale``/``ln_bias`` (:func:`init_mlp` with ``layer_norm``) normalises its affine
-    output before the activation (the critics' ``critic_norm layernorm``). The layers of
-    :func:`init_residual` are applied as SimBa's residual network (the critics'
-    ``critic_network simba``)."""
+    output before the activation (the critics' ``critic_norm layernorm``); one with ``bn_*``
+    renormalises its activation, and ``in_*`` on the first layer its input (CrossQ's layout,
+    ``critic_norm batchrenorm``, :func:`batch_renorm`). The layers of :func:`init_residual`
+    are applied as SimBa's residual network (the critics' ``critic_network simba``).
+    ``renorm``: batch renormalisation in train mode; then the result is ``(out, running)``,
+    the new running statistics per layer for :func:`with_running_stats`."""
     act = _ACTIVATIONS[activation]
     if is_residual(params):
         return _residual(params, x, act)
-    for layer in params[:-1]:
+    running = [{} for _ in params]
+    if "in_mean" in params[0]:
+        x, running[0] = batch_renorm(x, params[0], "in_", renorm)
+    for i, layer in enumerate(params[:-1]):
         h = x @ layer["w"] + layer["b"]
         if "ln_scale" in layer:
             h = layer_norm(h, layer["ln_scale"], layer["ln_bias"])
         x = act(h)
-    return x @ params[-1]["w"] + params[-1]["b"]
+        if "bn_mean" in layer:
+            x, new = batch_renorm(x, layer, "bn_", renorm)
+            running[i] = {**running[i], **new}
+    out = x @ params[-1]["w"] + params[-1]["b"]
+    return out if renorm is None else (out, running)
 
 
 # --- the conv encoder for image observations ------------------------------------------------
@@ -295,6 +376,17 @@ def critics_apply(critics, obs, act, activation: str = "gelu", train_encoder: bo
     return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
 
+def critics_apply_train(critics, obs, act, activation: str, renorm: RenormTrain):
+    """:func:`critics_apply` with batch renormalisation in train mode (flat observations):
+    ``((Q, sigma), running)``, ``running`` a tuple of each critic's new statistics
+    (:func:`with_running_stats`)."""
+    x = jnp.concatenate([obs, act], axis=-1)
+    outs = [mlp(p, x, activation, renorm) for p in critics]
+    q = jnp.stack([o[..., 0] for o, _ in outs])
+    sigma = jnp.stack([jax.nn.softplus(o[..., 1]) for o, _ in outs])
+    return (q, sigma), tuple(r for _, r in outs)
+
+
 # --- tanh-Gaussian policy --------------------------------------------------------------------
 
 def policy_apply(params: Params, obs, activation: str, log_std_min: float, log_std_max: float,
@@ -352,6 +444,17 @@ def q_values(critics, obs, act, activation: str = "gelu", train_encoder: bool = 
         return mlp(layers, jnp.concatenate([x, act], axis=-1), activation)[..., 0]
     if isinstance(critics, tuple):
         return jnp.stack([one(p) for p in critics])
+    return jax.vmap(one)(critics)
+
+
+def q_values_train(critics, obs, act, activation: str, renorm: RenormTrain):
+    """:func:`q_values` with batch renormalisation in train mode (flat observations):
+    ``(Q, running)``, ``running`` each critic's new statistics (stacked for ensembles)."""
+    x = jnp.concatenate([obs, act], axis=-1)
+    one = lambda p: (lambda out: (out[0][..., 0], out[1]))(mlp(p, x, activation, renorm))  # noqa: E731
+    if isinstance(critics, tuple):
+        outs = [one(p) for p in critics]
+        return jnp.stack([q for q, _ in outs]), tuple(r for _, r in outs)
     return jax.vmap(one)(critics)
 
 

@@ -99,8 +99,9 @@ def polyak(tau: float, target: Any, online: Any) -> Any:
     return jax.tree_util.tree_map(lambda t, p: (1.0 - tau) * t + tau * p, target, online)
 
 
-def adam(lr: float) -> optax.GradientTransformation:
-    return optax.adam(lr, b1=0.9, b2=0.999)  # the paper: Adam (0.9, 0.999) everywhere (eq. (13))
+def adam(lr: float, b1: float = 0.9) -> optax.GradientTransformation:
+    """The paper's Adam (0.9, 0.999) everywhere (eq. (13)); ``b1``: adam_beta1 (CrossQ: 0.5)."""
+    return optax.adam(lr, b1=b1, b2=0.999)
 
 
 def action_bounds(act_low, act_high):
@@ -143,6 +144,12 @@ class OffPolicyAlgorithm:
             raise ConfigError("obs_norm normalises flat observations; image pixels are"
                               " scaled to [0, 1] by the encoder (leave obs_norm off)")
         self._fold = jax.jit(lambda state: fold_obs_stats(state.actor, state.obs_stats))
+        # CrossQ's pieces (read in this order, so a simba critic never reads critic_norm)
+        self.batch_renorm = cfg.critic_network == "mlp" and cfg.critic_norm == "batchrenorm"
+        self.target_networks = bool(cfg.target_networks)
+        if self.image and (self.batch_renorm or not self.target_networks):
+            raise ConfigError("critic_norm batchrenorm and target_networks off take flat"
+                              " observations only")
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
@@ -182,7 +189,8 @@ class OffPolicyAlgorithm:
             if critic and cfg.critic_network == "simba":
                 return nets.init_residual(k, n_in, cfg.critic_width, cfg.critic_blocks, out_size)
             norm = critic and cfg.critic_norm == "layernorm"
-            return nets.init_mlp(k, [n_in, *cfg.hidden_sizes, out_size], norm)
+            renorm = critic and self.batch_renorm
+            return nets.init_mlp(k, [n_in, *cfg.hidden_sizes, out_size], norm, renorm)
 
         if not self.image:
             return head(key, self.obs_dim + extra_inputs)
@@ -264,6 +272,27 @@ class OffPolicyAlgorithm:
             batch = batch._replace(obs=normalize_obs(stats, batch.obs),
                                    next_obs=normalize_obs(stats, batch.next_obs))
         return self._step(state, batch, phase)
+
+    # --- CrossQ's pieces: batch renormalisation, no target networks ------------------------
+    def renorm_mode(self, state):
+        """Batch renormalisation's train mode for this update (None without it)."""
+        if not self.batch_renorm:
+            return None
+        return nets.RenormTrain(state.step, self.cfg.renorm_momentum, self.cfg.renorm_warmup)
+
+    @staticmethod
+    def with_running_stats(critic, running):
+        """The trained critics with the running statistics of their train-mode pass (a tuple
+        of trees, or one stacked tree for ensembles); unchanged when ``running`` is None."""
+        if running is None:
+            return critic
+        if isinstance(critic, tuple):
+            return tuple(nets.with_running_stats(c, r) for c, r in zip(critic, running))
+        return nets.with_running_stats(critic, running)
+
+    def target_copy(self, net):
+        """A target network's first value: a copy of ``net``, or None without target networks."""
+        return jax.tree_util.tree_map(jnp.copy, net) if self.target_networks else None
 
     def policy_actor(self, state):
         """The actor's parameters as a policy that reads raw observations: ``state.actor``,

@@ -87,7 +87,8 @@ class DSAC(OffPolicyAlgorithm):
         self.target_entropy = (
             -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
         )
-        self.actor_tx, self.critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+        self.actor_tx = adam(cfg.actor_lr, cfg.adam_beta1)
+        self.critic_tx = adam(cfg.critic_lr, cfg.adam_beta1)
         self.alpha_tx = adam(cfg.alpha_lr)
 
     # --- construction ----------------------------------------------------------------------
@@ -100,8 +101,7 @@ class DSAC(OffPolicyAlgorithm):
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
         state = TrainState(
             actor=actor, critic=critic,
-            actor_target=jax.tree_util.tree_map(jnp.copy, actor),
-            critic_target=jax.tree_util.tree_map(jnp.copy, critic),
+            actor_target=self.target_copy(actor), critic_target=self.target_copy(critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
             log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
             sigma_mean=jnp.zeros((self.n_critics,), jnp.float32),
@@ -195,21 +195,51 @@ class DSAC(OffPolicyAlgorithm):
         return jnp.sum(weight[:, 0] * jnp.mean(per_sample, axis=-1))
 
     # --- one update --------------------------------------------------------------------------
+    def critic_values(self, state: TrainState, critic, batch: Batch, key):
+        """``(q, sigma, y_q, y_z, running)`` of the critic's loss: ``critic``'s values at the
+        batch's pairs and the targets, with batch renormalisation's new running statistics
+        (None without it). With target networks the targets are :meth:`targets`; without,
+        CrossQ's form: the next pairs, next actions from the online actor, go through
+        ``critic`` in one forward pass with the current ones (one set of batch statistics
+        for both), and the targets are built from that pass's second half."""
+        cfg, renorm = self.cfg, self.renorm_mode(state)
+        obs, act = batch.obs, batch.action
+        if not self.target_networks:
+            k_act, k_z = jax.random.split(key)
+            next_act, next_logp = nets.sample_action(state.actor, batch.next_obs, k_act,
+                                                     **self._policy_kw())
+            obs = jnp.concatenate([obs, batch.next_obs])
+            act = jnp.concatenate([act, jax.lax.stop_gradient(next_act)])
+        if renorm is None:
+            (q, sigma), running = nets.critics_apply(critic, obs, act, cfg.activation,
+                                                     train_encoder=True), None
+        else:
+            (q, sigma), running = nets.critics_apply_train(critic, obs, act, cfg.activation,
+                                                           renorm)
+        if self.target_networks:
+            y_q, y_z = self.targets(state, batch, key)
+            return q, sigma, y_q, y_z, running
+        n = batch.reward.shape[0]
+        noise = jax.random.normal(k_z, batch.reward.shape)
+        y_q, y_z = self.soft_targets(q[:, n:], sigma[:, n:], next_logp, batch.reward,
+                                     batch.terminated, jnp.exp(state.log_alpha), noise)
+        return q[:, :n], sigma[:, :n], y_q, y_z, running
+
     def _step(self, state: TrainState, batch: Batch, phase: int | None = None):
         cfg = self.cfg
         key, k_target, k_actor = jax.random.split(state.key, 3)
-        y_q, y_z = self.targets(state, batch, k_target)
 
         def critic_loss(critic):
-            q, sigma = nets.critics_apply(critic, batch.obs, batch.action, cfg.activation,
-                                          train_encoder=True)
+            q, sigma, y_q, y_z, running = self.critic_values(state, critic, batch, k_target)
             m, m2 = self.update_sigma_averages(state, jax.lax.stop_gradient(sigma))
             b, weight = self.bound_and_weight(m, m2)
-            return self.critic_surrogate(q, sigma, y_q, y_z, b, weight), (q, sigma, m, m2, b, weight)
+            loss = self.critic_surrogate(q, sigma, y_q, y_z, b, weight)
+            return loss, (q, sigma, y_q, m, m2, b, weight, running)
 
-        grads, (q, sigma, m, m2, b, weight) = jax.grad(critic_loss, has_aux=True)(state.critic)
+        grads, (q, sigma, y_q, m, m2, b, weight, running) = jax.grad(
+            critic_loss, has_aux=True)(state.critic)
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
-        critic = optax.apply_updates(state.critic, updates)
+        critic = self.with_running_stats(optax.apply_updates(state.critic, updates), running)
 
         # Actor and temperature only every policy_delay-th iteration. By default their
         # gradients use the critics from before this iteration's critic step, as the authors'
@@ -225,7 +255,8 @@ class DSAC(OffPolicyAlgorithm):
             do_actor,
             lambda: (polyak(cfg.tau, state.actor_target, actor),
                      polyak(cfg.tau, state.critic_target, critic)),
-            lambda: (state.actor_target, state.critic_target))
+            lambda: (state.actor_target, state.critic_target)
+        ) if self.target_networks else (None, None)
         state = state._replace(
             critic=critic, critic_opt=critic_opt, sigma_mean=m, sigma_sq_mean=m2, key=key,
             actor=actor, actor_opt=actor_opt, log_alpha=log_alpha, alpha_opt=alpha_opt,

@@ -62,7 +62,8 @@ class SAC(OffPolicyAlgorithm):
                               " observations only; for images use sac, dsac-t, td3 or ddpg")
         self.target_entropy = (
             -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy))
-        self.actor_tx, self.critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+        self.actor_tx = adam(cfg.actor_lr, cfg.adam_beta1)
+        self.critic_tx = adam(cfg.critic_lr, cfg.adam_beta1)
         self.alpha_tx = adam(cfg.alpha_lr)
 
     def init(self, key: jax.Array) -> SACState:
@@ -74,7 +75,7 @@ class SAC(OffPolicyAlgorithm):
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
         return self.start_obs_stats(self.share_encoder(SACState(
-            actor=actor, critic=critic, critic_target=jax.tree_util.tree_map(jnp.copy, critic),
+            actor=actor, critic=critic, critic_target=self.target_copy(critic),
             actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
             log_alpha=log_alpha, alpha_opt=self.alpha_tx.init(log_alpha),
             step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key)))
@@ -130,21 +131,46 @@ class SAC(OffPolicyAlgorithm):
         return jax.lax.stop_gradient(
             batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * soft)
 
+    def critic_values(self, state: SACState, critic, batch: Batch, beta, key):
+        """``(q, y, running)``: ``critic``'s values at the batch's pairs, the TD target and
+        batch renormalisation's new running statistics (None without it). Without target
+        networks, CrossQ's form: the next pairs (next actions from the online actor) go
+        through ``critic`` in one forward pass with the current ones, and the target is built
+        from its second half (see DSAC.critic_values)."""
+        cfg, renorm = self.cfg, self.renorm_mode(state)
+        obs, act = self.with_beta(batch.obs, beta), batch.action
+        if not self.target_networks:
+            next_obs = self.with_beta(batch.next_obs, beta)
+            next_act, next_logp = nets.sample_action(state.actor, next_obs, key,
+                                                     **self._policy_kw())
+            obs = jnp.concatenate([obs, next_obs])
+            act = jnp.concatenate([act, jax.lax.stop_gradient(next_act)])
+        if renorm is None:
+            q, running = nets.q_values(critic, obs, act, cfg.activation, train_encoder=True), None
+        else:
+            q, running = nets.q_values_train(critic, obs, act, cfg.activation, renorm)
+        if self.target_networks:
+            return q, self.td_target(state, batch, beta, key), running
+        n = batch.reward.shape[0]
+        soft = self.aggregate(q[:, n:], beta) - jnp.exp(state.log_alpha) * next_logp
+        y = jax.lax.stop_gradient(batch.reward + cfg.gamma * (1.0 - batch.terminated) * soft)
+        return q[:, :n], y, running
+
     def _step(self, state: SACState, batch: Batch, phase: int | None = None):
-        cfg = self.cfg
         key, k_next, k_actor, k_beta = jax.random.split(state.key, 4)
         beta = self._sample_beta(k_beta, batch.reward.shape[0])
-        y = self.td_target(state, batch, beta, k_next)
         obs = self.with_beta(batch.obs, beta)
 
         def critic_loss(critic):
-            q = nets.q_values(critic, obs, batch.action, cfg.activation, train_encoder=True)
-            return jnp.sum(0.5 * jnp.mean((q - y) ** 2, axis=-1)), q
+            q, y, running = self.critic_values(state, critic, batch, beta, k_next)
+            return jnp.sum(0.5 * jnp.mean((q - y) ** 2, axis=-1)), (q, y, running)
 
-        (loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
+        (loss, (q, y, running)), grads = jax.value_and_grad(critic_loss, has_aux=True)(
+            state.critic)
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
-        state = state._replace(critic=jax.tree_util.tree_map(jnp.add, state.critic, updates),
-                               critic_opt=critic_opt, key=key)
+        critic = self.with_running_stats(
+            jax.tree_util.tree_map(jnp.add, state.critic, updates), running)
+        state = state._replace(critic=critic, critic_opt=critic_opt, key=key)
         state, actor_metrics = self.branch(
             self.actor_due(state, phase), self._actor_update, self._skip_actor,
             state, obs, beta, k_actor, self.with_beta(batch.next_obs, beta))
@@ -175,7 +201,8 @@ class SAC(OffPolicyAlgorithm):
         state = state._replace(
             actor=jax.tree_util.tree_map(jnp.add, state.actor, updates), actor_opt=actor_opt,
             log_alpha=log_alpha, alpha_opt=alpha_opt,
-            critic_target=polyak(cfg.tau, state.critic_target, state.critic),
+            critic_target=(polyak(cfg.tau, state.critic_target, state.critic)
+                           if self.target_networks else None),
             actor_steps=state.actor_steps + 1)
         return state, {"actor_loss": loss, "entropy": -jnp.mean(logp), "alpha": jnp.exp(log_alpha)}
 

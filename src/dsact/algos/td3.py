@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import TD3Config
+from ..config import ConfigError, TD3Config
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -46,9 +46,14 @@ class TD3(OffPolicyAlgorithm):
     def __init__(self, cfg: TD3Config, obs_dim: int, act_low, act_high):
         super().__init__(cfg, obs_dim, act_low, act_high)
         self.n_critics = 2 if cfg.twin_critics else 1
-        self.actor_tx, self.critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+        self.actor_tx = adam(cfg.actor_lr, cfg.adam_beta1)
+        self.critic_tx = adam(cfg.critic_lr, cfg.adam_beta1)
         center, half = self.bounds
         self.low, self.high = center - half, center + half
+        if self.batch_renorm or not self.target_networks:
+            raise ConfigError("critic_norm batchrenorm and target_networks off (CrossQ's"
+                              " form) are for the DSAC family, sac and rac-sac; td3/ddpg keep"
+                              " their target networks")
 
     def init(self, key: jax.Array) -> TD3State:
         k_actor, k_critic, key = jax.random.split(key, 3)

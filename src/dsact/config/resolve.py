@@ -229,6 +229,10 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
                                  "critic_network is mlp (hidden_sizes sets the critics)"))
     elif hasattr(algo, "critic_network"):
         out["critic_norm"] = "critic_network is simba (its blocks have their own LayerNorms)"
+    if hasattr(algo, "renorm_momentum") and (algo.critic_network != "mlp"
+                                             or algo.critic_norm != "batchrenorm"):
+        out.update(dict.fromkeys(("renorm_momentum", "renorm_warmup"),
+                                 "critic_norm is not batchrenorm"))
     for cls, fields_unread in _UNREAD.items():
         if isinstance(algo, cls):
             return {**out, **fields_unread(algo)}
@@ -329,10 +333,11 @@ def _unread_dsac(c: DSACConfig) -> dict[str, str]:
 
 
 def _unread_sac(c: SACConfig) -> dict[str, str]:
+    out = {} if c.target_networks else {"tau": "target_networks is off (no Polyak averages)"}
     if c.ensemble_size:
-        return {"twin_critics": f"ensemble_size ({c.ensemble_size}) sets the critics"}
+        return {**out, "twin_critics": f"ensemble_size ({c.ensemble_size}) sets the critics"}
     why = "ensemble_size is 0 (plain SAC; rac-sac uses 10)"
-    return dict.fromkeys(("rac_beta_min", "rac_beta_max", "rac_act_beta"), why)
+    return {**out, **dict.fromkeys(("rac_beta_min", "rac_beta_max", "rac_act_beta"), why)}
 
 
 def _unread_td3(c: TD3Config) -> dict[str, str]:
@@ -392,7 +397,9 @@ _RULES = {
     "critic_loss": _one_of(CRITIC_LOSSES),
     "critic_norm": _one_of(CRITIC_NORMS),
     "critic_network": _one_of(CRITIC_NETWORKS),
-    **dict.fromkeys(("critic_width", "critic_blocks"), _positive),
+    **dict.fromkeys(("critic_width", "critic_blocks", "renorm_warmup"), _positive),
+    **dict.fromkeys(("renorm_momentum", "adam_beta1"),
+                    _in_range(0.0, 1.0, lo_open=False, hi_open=True)),
     "conv_channels": _conv_channels,
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),

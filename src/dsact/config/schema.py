@@ -32,7 +32,7 @@ from typing import Any
 
 CRITIC_LOSSES = ("paper", "official", "official-2025")
 #: Normalisation in the critics' hidden layers (``--critic-norm``; see dsact.networks.mlp).
-CRITIC_NORMS = ("none", "layernorm")
+CRITIC_NORMS = ("none", "layernorm", "batchrenorm")
 #: The critics' network (``--critic-network``; see dsact.networks.init_residual).
 CRITIC_NETWORKS = ("mlp", "simba")
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
@@ -252,7 +252,15 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     caps_sigma: float = 0.05
     """CAPS: standard deviation of the spatial term's observation noise, in observation units (with obs_norm: in standard deviations of each entry, as the networks read them)"""
     critic_norm: str = "none"
-    """normalisation in the critics' hidden layers: none (the paper) or layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation)"""
+    """normalisation in the critics' hidden layers: none (the paper), layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation) or batchrenorm (CrossQ's batch renormalisation of the critic's input and of each hidden activation; train mode in the critic's loss, running statistics elsewhere)"""
+    renorm_momentum: float = 0.99
+    """--critic-norm batchrenorm: momentum of the running statistics (CrossQ: 0.99)"""
+    renorm_warmup: int = 100_000
+    """--critic-norm batchrenorm: critic updates of plain batch normalisation before the renormalisation's corrections r, d start (CrossQ: 100,000)"""
+    target_networks: bool = True
+    """target networks (Polyak averages) for the bootstrap; off (--no-target-networks): CrossQ's form, the next state-action pairs go through the online critic in one forward pass with the current ones (so batch renormalisation sees both), next actions from the online actor"""
+    adam_beta1: float = 0.9
+    """Adam's beta1 for the actor and critic optimisers (the temperature's stays 0.9; CrossQ: 0.5)"""
     critic_network: str = "mlp"
     """the critics' network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network, Lee et al. 2025: a linear embedding to critic_width, critic_blocks pre-LayerNorm residual blocks with a 4x inner layer, a final LayerNorm; the actor keeps hidden_sizes)"""
     critic_width: int = 512
