@@ -67,6 +67,12 @@ FIELDS = ("run", "seed", "env_steps", "train_wall_s", "eval_return_mean", "eval_
           "steal_fraction", "package")
 
 
+def is_dsact(run: str) -> bool:
+    """Whether ``run`` names a dsact run: a preset (``dsact-paper``) or a ``--label``'s
+    variant of one (``dsact-sample-efficient+layernorm``)."""
+    return run.startswith("dsact-")
+
+
 def env_id_of(name: str) -> str:
     """The env id of a task of the suite (``Ant`` -> its registered id); an env id as given."""
     from dsact.envs.tasks import TASKS
@@ -218,7 +224,8 @@ def _one(args) -> None:
         rows = run_peer(args.one, args.env, args.seed, budget, args.eval_every_steps)
     else:
         protocol = args.one.removeprefix("dsact-")
-        run_dir = Path(args.runs_dir) / f"peers_{file_name(args.env)}" / f"{protocol}-s{args.seed}"
+        label = (args.label or args.one).removeprefix("dsact-")
+        run_dir = Path(args.runs_dir) / f"peers_{file_name(args.env)}" / f"{label}-s{args.seed}"
         rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps, run_dir,
                          _parse_sets(args.set))
     print("ROWS " + json.dumps(rows), flush=True)
@@ -395,8 +402,8 @@ def versus(rows: list[dict]) -> list[str]:
     seconds (the points all runs cover; worst gap; points behind beyond noise)."""
     runs = by_run(split_unevaluated(rows)[0])
     runs.pop(RANDOM, None)
-    mine = [n for n in runs if n in DSACT_RUNS]
-    peers = [n for n in runs if n not in DSACT_RUNS]
+    mine = [n for n in runs if is_dsact(n)]
+    peers = [n for n in runs if not is_dsact(n)]
     if not mine or not peers:
         return []
     upto, t0, t1 = common_limits(runs)
@@ -534,6 +541,10 @@ def main() -> None:
                         " rows join the results; a run and seed of OUT's CSV replaces theirs")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="dsact config overrides for the dsact runs (e.g. warmup=1000)")
+    p.add_argument("--label", default=None, metavar="NAME",
+                   help="the name the dsact run goes by in the CSV and tables, for a variant"
+                        " that --set makes of a preset (dsact-sample-efficient+layernorm);"
+                        " with one dsact run in --runs")
     p.add_argument("--fresh", action="store_true",
                    help="start a new CSV (default: keep the rows of the runs and seeds not rerun)")
     p.add_argument("--cold-compile", action="store_true",
@@ -547,6 +558,11 @@ def main() -> None:
         p.error("--minutes must be positive and --eval-every-steps at least 20")
     if args.one:
         return _one(args)
+    labelled = [n for n in args.runs if is_dsact(n)]
+    if args.label is not None and (len(labelled) != 1 or not args.label.startswith(
+            labelled[0] + "+")):
+        p.error("--label needs exactly one dsact run in --runs and must read"
+                " <that run>+<variant>, e.g. dsact-sample-efficient+layernorm")
     if not args.summarise_only:
         import importlib.util
         for package, module in (("stable-baselines3", "stable_baselines3"), ("sbx-rl", "sbx")):
@@ -566,12 +582,13 @@ def main() -> None:
     for seed in sorted({s for s, _ in todo}):
         if not any(r["run"] == RANDOM and r["seed"] == seed for r in rows):
             rows += random_policy_rows(args.env, seed, args.eval_every_steps)
-    for seed, name in todo:
+    for seed, one in todo:
+        name = args.label if args.label and is_dsact(one) else one
         print(f"{name} seed {seed} on {args.env}, {args.minutes:g} min", flush=True)
-        cmd = [sys.executable, __file__, "--one", name, "--env", args.env, "--minutes",
+        cmd = [sys.executable, __file__, "--one", one, "--env", args.env, "--minutes",
                str(args.minutes), "--eval-every-steps", str(args.eval_every_steps),
                "--seed", str(seed), "--out", str(out), "--runs-dir", args.runs_dir,
-               "--set", *args.set]
+               "--label", name, "--set", *args.set]
         env = {**os.environ, "MPLBACKEND": "Agg"}
         if args.cold_compile:
             env["DSACT_COMPILATION_CACHE"] = "off"
@@ -591,7 +608,7 @@ def main() -> None:
                  for r in json.loads(lines[-1][5:])]
         if stolen is not None and stolen > STEAL_LIMIT:
             print(f"note: the hypervisor took {100 * stolen:.0f}% of the CPU during {name} seed"
-                  f" {seed}; rerun it (--runs {name} --seeds {seed}) on a quieter machine")
+                  f" {seed}; rerun it (--runs {one} --seeds {seed}) on a quieter machine")
         write_outputs(rows, stem, args.env, args.minutes, args.target, args.reference)
     print(write_outputs(rows, stem, args.env, args.minutes, args.target, args.reference))
     print(f"wrote {stem}.csv, {stem}.png, {stem}.md")

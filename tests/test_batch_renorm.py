@@ -180,3 +180,13 @@ def test_crossq_pieces_are_refused_where_they_do_not_apply():
             registry.make_algorithm("dsac-t", cfg, (96, 96, 3), LOW, HIGH)
     with pytest.raises(ConfigError, match="renorm_momentum"):
         build_config(algo="dsac-t", renorm_momentum=0.9)  # without batchrenorm: not read
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3"])
+def test_critic_hidden_sizes_shape_the_critics_only(algo):
+    cfg = build_config(algo=algo, hidden_sizes=(8, 8), critic_hidden_sizes=(32, 16)).algo
+    state = registry.make_algorithm(algo, cfg, OBS, LOW, HIGH).init(jax.random.PRNGKey(0))
+    assert [l["w"].shape[1] for l in state.critic[0]][:-1] == [32, 16]
+    assert [l["w"].shape[1] for l in state.actor][:-1] == [8, 8]
+    with pytest.raises(ConfigError, match="critic_hidden_sizes must be positive"):
+        build_config(algo=algo, critic_hidden_sizes=(0,))

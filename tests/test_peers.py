@@ -212,3 +212,18 @@ def test_a_task_of_the_suite_names_its_env_and_a_namespaced_id_makes_a_file_name
     assert vs.env_id_of("HalfCheetah-v5") == "HalfCheetah-v5"
     assert vs.file_name(vs.env_id_of("Ant")) == "Ant-v4-contact"
     assert vs.file_name("Pendulum-v1") == "Pendulum-v1"
+
+
+def test_a_labelled_variant_is_compared_as_a_dsact_run_and_a_bad_label_is_refused(vs):
+    variant = "dsact-sample-efficient+relu256"
+    rows = [dict(r, run=variant) if r["run"] == "dsact-sample-efficient" else r
+            for r in _rows(vs)]
+    table = vs.versus(rows)
+    assert _table_row(table, 2)["dsact preset"] == variant
+    assert vs.package_version(variant).startswith("dsact ")
+    for runs, label in ((["dsact-sample-efficient", "dsact-paper"], variant),
+                        (["dsact-paper"], variant), (["dsact-sample-efficient"], "relu256")):
+        p = subprocess.run([sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--runs", *runs,
+                            "--label", label, "--summarise-only"], capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2 and "--label needs exactly one dsact run" in p.stderr

@@ -139,6 +139,7 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     *((n, {"critic_norm": "batchrenorm", "renorm_momentum": 0.9, "renorm_warmup": 5,
            "target_networks": False, "adam_beta1": 0.5}) for n in ("dsac-t", "sac")),
     ("rac-sac", {"critic_norm": "batchrenorm"}), ("dsac-t", {"critic_norm": "batchrenorm"}),
+    ("dsac-t", {"critic_hidden_sizes": (8,)}), ("td3", {"critic_hidden_sizes": (8,)}),
 ]
 
 

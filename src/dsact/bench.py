@@ -80,7 +80,8 @@ def flops_per_iteration(cfg: AlgoConfig, obs_dim, act_dim: int, batch: int,
     else:
         raise ConfigError(f"the learner benchmark times off-policy updates; {algo!r} is on-policy")
     m = n if m is None else m
-    critic = [obs_dim + extra + act_dim, *hidden, critic_out]
+    critic = [obs_dim + extra + act_dim, *(getattr(cfg, "critic_hidden_sizes", ()) or hidden),
+              critic_out]
     actor = [obs_dim + extra, *hidden, actor_out]
     c_f, a_f = _mlp_fwd(batch, critic), _mlp_fwd(batch, actor)
     c_first, a_first = 2 * batch * critic[0] * critic[1], 2 * batch * actor[0] * actor[1]

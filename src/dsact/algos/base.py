@@ -190,7 +190,8 @@ class OffPolicyAlgorithm:
                 return nets.init_residual(k, n_in, cfg.critic_width, cfg.critic_blocks, out_size)
             norm = critic and cfg.critic_norm == "layernorm"
             renorm = critic and self.batch_renorm
-            return nets.init_mlp(k, [n_in, *cfg.hidden_sizes, out_size], norm, renorm)
+            hidden = (critic and cfg.critic_hidden_sizes) or cfg.hidden_sizes
+            return nets.init_mlp(k, [n_in, *hidden, out_size], norm, renorm)
 
         if not self.image:
             return head(key, self.obs_dim + extra_inputs)

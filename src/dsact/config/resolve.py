@@ -208,6 +208,9 @@ def check_algo(algo: AlgoConfig) -> AlgoConfig:
         _RULES[name](algo, name)
     if not algo.hidden_sizes or any(h < 1 for h in algo.hidden_sizes):
         raise ConfigError(f"hidden_sizes must be positive integers; got {algo.hidden_sizes}")
+    if any(h < 1 for h in getattr(algo, "critic_hidden_sizes", ())):
+        raise ConfigError(f"critic_hidden_sizes must be positive integers; got"
+                          f" {algo.critic_hidden_sizes}")
     if "log_std_min" in names and algo.log_std_min >= algo.log_std_max:
         raise ConfigError("log_std_min must be smaller than log_std_max")
     for cls, check in _FAMILY_CHECKS.items():
@@ -229,6 +232,7 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
                                  "critic_network is mlp (hidden_sizes sets the critics)"))
     elif hasattr(algo, "critic_network"):
         out["critic_norm"] = "critic_network is simba (its blocks have their own LayerNorms)"
+        out["critic_hidden_sizes"] = "critic_network is simba (critic_width, critic_blocks)"
     if hasattr(algo, "renorm_momentum") and (algo.critic_network != "mlp"
                                              or algo.critic_norm != "batchrenorm"):
         out.update(dict.fromkeys(("renorm_momentum", "renorm_warmup"),
@@ -488,4 +492,4 @@ def _tuples(values: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-_TUPLE_FIELDS = ("hidden_sizes", "conv_channels")
+_TUPLE_FIELDS = ("hidden_sizes", "critic_hidden_sizes", "conv_channels")

@@ -263,6 +263,8 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """Adam's beta1 for the actor and critic optimisers (the temperature's stays 0.9; CrossQ: 0.5)"""
     critic_network: str = "mlp"
     """the critics' network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network, Lee et al. 2025: a linear embedding to critic_width, critic_blocks pre-LayerNorm residual blocks with a 4x inner layer, a final LayerNorm; the actor keeps hidden_sizes)"""
+    critic_hidden_sizes: tuple[int, ...] = ()
+    """hidden layer widths of the critics' MLP; empty: hidden_sizes (the paper). CrossQ's critics: 2048 2048"""
     critic_width: int = 512
     """--critic-network simba: the residual stream's width (SimBa's critic: 512)"""
     critic_blocks: int = 2
