@@ -110,7 +110,7 @@ def _parse_sets(pairs: list[str]) -> dict:
 
 
 def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int,
-              run_dir: Path, overrides: dict | None = None):
+              run_dir: Path, overrides: dict | None = None, name: str | None = None):
     from dsact.config import build_config
     from dsact.training import Trainer
 
@@ -130,7 +130,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
         t = time.perf_counter()
         rows.append(_row(env_steps, train_wall, evaluator.run(trainer.predict, index=env_steps)))
         eval_s += time.perf_counter() - t
-        print(f"  dsact-{protocol} s{seed}: {env_steps} steps, {train_wall:.0f} s,"
+        print(f"  {name or 'dsact-' + protocol} s{seed}: {env_steps} steps, {train_wall:.0f} s,"
               f" return {rows[-1]['eval_return_mean']:.1f}", flush=True)
 
     start = time.perf_counter()
@@ -227,7 +227,7 @@ def _one(args) -> None:
         label = (args.label or args.one).removeprefix("dsact-")
         run_dir = Path(args.runs_dir) / f"peers_{file_name(args.env)}" / f"{label}-s{args.seed}"
         rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps, run_dir,
-                         _parse_sets(args.set))
+                         _parse_sets(args.set), args.label)
     print("ROWS " + json.dumps(rows), flush=True)
 
 

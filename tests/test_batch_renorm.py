@@ -2,6 +2,8 @@
 formulas written out in numpy), running statistics that only the update's formula moves, and
 the form without target networks (one forward pass for the current and the next pairs)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -172,7 +174,9 @@ def test_adam_beta1_reaches_the_actor_and_critic_optimisers_only():
 
 def test_crossq_pieces_are_refused_where_they_do_not_apply():
     for kw in ({"critic_norm": "batchrenorm"}, {"target_networks": False}):
-        cfg = build_config(algo="td3", **kw).algo
+        with pytest.raises(ConfigError, match="td3/ddpg keep their target networks"):
+            build_config(algo="td3", **kw)
+        cfg = dataclasses.replace(build_config(algo="td3").algo, **kw)  # past the config's check
         with pytest.raises(ConfigError, match="td3/ddpg keep their target networks"):
             registry.make_algorithm("td3", cfg, OBS, LOW, HIGH)
         cfg = build_config(algo="dsac-t", **kw).algo

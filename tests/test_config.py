@@ -53,6 +53,29 @@ def test_protocol_presets():
     assert build_config(protocol="sample-efficient", warmup=5000, critic_lr=1e-3).algo.critic_lr == 1e-3
 
 
+@pytest.mark.parametrize("algo", ["dsac-t", "dsacv1", "sac", "rac-sac"])
+def test_the_fast_protocol_is_sample_efficients_loop_with_crossqs_critic(algo):
+    fast, se = build_config(algo=algo, protocol="fast"), build_config(algo=algo,
+                                                                     protocol="sample-efficient")
+    assert (fast.run.samples_per_iteration, fast.run.updates_per_iteration, fast.run.warmup) == (
+        1, 1, 256)
+    crossq = dict(hidden_sizes=(256, 256), activation="relu", critic_norm="batchrenorm",
+                  target_networks=False, adam_beta1=0.5, critic_lr=1e-3, actor_lr=1e-3,
+                  policy_delay=3)
+    assert dataclasses.replace(se.algo, **crossq) == fast.algo  # nothing else differs
+    assert dataclasses.replace(se.run, protocol="fast") == fast.run
+    assert build_config(algo=algo, protocol="fast", hidden_sizes=(64, 64)).algo.hidden_sizes == (
+        64, 64)  # explicit settings win
+
+
+@pytest.mark.parametrize("settings", [dict(protocol="fast"), dict(critic_norm="batchrenorm"),
+                                      dict(target_networks=False)])
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_td3_and_ddpg_refuse_crossqs_critic_when_configured(algo, settings):
+    with pytest.raises(ConfigError, match="td3/ddpg keep their target networks"):
+        build_config(algo=algo, **settings)
+
+
 @pytest.mark.parametrize("kw,msg", [
     (dict(bogus=1), "unknown option"), (dict(gamma=1.5), "gamma"), (dict(tau=0.0), "tau"),
     (dict(critic_loss="x"), "critic_loss"), (dict(iterations=-1), "iterations"),

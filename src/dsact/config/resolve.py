@@ -31,11 +31,20 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, CRI
 #: update per env step after a warm-up of one minibatch (256), learning rates 3e-4, the actor and
 #: temperature updated with every critic update; one setting for every task, chosen by
 #: measurement (docs/benchmarks/README.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
+#: ``fast`` is sample-efficient's loop with CrossQ's critic (Bhatt et al., 2024) and its
+#: settings: 2 x 256 ReLU networks, batch renormalisation in the critics, no target networks,
+#: Adam beta1 0.5, learning rates 1e-3, the actor updated every third critic update; chosen by
+#: measurement against the other variants and SBX's CrossQ (docs/benchmarks/README.md, "The fast
+#: preset"), for the DSAC family, SAC and RAC-SAC (TD3/DDPG keep their target networks).
 #: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000),
     "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
                              critic_lr=3e-4, actor_lr=3e-4, policy_delay=1),
+    "fast": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
+                 critic_lr=1e-3, actor_lr=1e-3, policy_delay=3, hidden_sizes=(256, 256),
+                 activation="relu", critic_norm="batchrenorm", target_networks=False,
+                 adam_beta1=0.5),
 }
 
 MAX_SEED = 2**32 - 1
@@ -321,7 +330,15 @@ def _check_sac(c: SACConfig) -> None:
         raise ConfigError("rac_beta_max must be >= rac_beta_min")
 
 
-_FAMILY_CHECKS: dict[type, Callable[[Any], None]] = {DSACConfig: _check_dsac, SACConfig: _check_sac}
+def _check_td3(c: TD3Config) -> None:
+    if c.critic_norm == "batchrenorm" or not c.target_networks:
+        raise ConfigError("critic_norm batchrenorm and target_networks off (CrossQ's form, which"
+                          " --protocol fast sets) are for the DSAC family, sac and rac-sac;"
+                          " td3/ddpg keep their target networks (--protocol sample-efficient)")
+
+
+_FAMILY_CHECKS: dict[type, Callable[[Any], None]] = {
+    DSACConfig: _check_dsac, SACConfig: _check_sac, TD3Config: _check_td3}
 
 
 def _unread_dsac(c: DSACConfig) -> dict[str, str]:
