@@ -399,18 +399,19 @@ def _unevaluated_lines(unevaluated: dict[str, dict[int, int]]) -> list[str]:
 def versus(rows: list[dict]) -> list[str]:
     """Each dsact preset against each peer: at how many evaluation points its mean over the
     seeds both ran is at or above the peer's, at equal env steps and at equal training
-    seconds (the points all runs cover; worst gap; points behind beyond noise)."""
+    seconds (the points both runs cover, so a short run limits only its own pairs; worst gap;
+    points behind beyond noise)."""
     runs = by_run(split_unevaluated(rows)[0])
     runs.pop(RANDOM, None)
     mine = [n for n in runs if is_dsact(n)]
     peers = [n for n in runs if not is_dsact(n)]
     if not mine or not peers:
         return []
-    upto, t0, t1 = common_limits(runs)
     lines = ["| dsact preset | peer | at or above (env steps) | at or above (seconds) |",
              "|---|---|---|---|"]
     for name in mine:
         for peer in peers:
+            upto, t0, t1 = common_limits({name: runs[name], peer: runs[peer]})
             at_s, at_t = ahead_counts(runs, name, upto, t0, t1, reference=peer)
             lines.append(f"| {name} | {peer} | {_ahead_text(at_s)} | {_ahead_text(at_t)} |")
     return lines
@@ -529,7 +530,9 @@ def main() -> None:
     p.add_argument("--out", default="docs/benchmarks", help="where the CSV, PNG and table go")
     p.add_argument("--runs-dir", default="runs",
                    help="where the dsact runs' directories go (RUNS_DIR/peers_<env>/<preset>-s<seed>)")
-    p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
+    p.add_argument("--runs", nargs="+", default=None, choices=RUNS,
+                   help="the runs to measure (default: all); with --summarise-only, the runs"
+                        " the table and figure show (default: every run of the CSV)")
     p.add_argument("--target", type=float, default=None,
                    help="a return to report env steps / seconds to (e.g. -200 for Pendulum)")
     p.add_argument("--reference", default=SB3, choices=RUNS,
@@ -553,6 +556,7 @@ def main() -> None:
     p.add_argument("--one", choices=RUNS, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)  # the child's
     args = p.parse_args()
+    shown, args.runs = args.runs, args.runs or list(RUNS)
     args.env = env_id_of(args.env)
     if args.minutes <= 0 or args.eval_every_steps < 20:
         p.error("--minutes must be positive and --eval-every-steps at least 20")
@@ -578,6 +582,8 @@ def main() -> None:
     stem = out / f"peers_{file_name(args.env)}"
     rows = [] if args.fresh else read_rows(Path(f"{stem}.csv"))
     rows = merge_rows(rows, [read_rows(path) for path in args.merge])
+    if args.summarise_only and shown:
+        rows = [r for r in rows if r["run"] in shown or r["run"] == RANDOM]
     todo = [] if args.summarise_only else [(s, n) for s in args.seeds for n in args.runs]
     for seed in sorted({s for s, _ in todo}):
         if not any(r["run"] == RANDOM and r["seed"] == seed for r in rows):

@@ -227,3 +227,21 @@ def test_a_labelled_variant_is_compared_as_a_dsact_run_and_a_bad_label_is_refuse
                             "--label", label, "--summarise-only"], capture_output=True, text=True,
                            timeout=120)
         assert p.returncode == 2 and "--label needs exactly one dsact run" in p.stderr
+
+
+def test_a_short_peer_limits_only_its_own_pairs_in_the_versus_table(vs):
+    rows = _rows(vs) + _curve("sbx-crossq", 1, [-90], [1]) + _curve("sbx-crossq", 2, [-90], [1])
+    cells = {r["peer"]: r for r in (_table_row(vs.versus(rows), i) for i in (2, 3))}
+    assert cells["sb3-sac"]["at or above (env steps)"].startswith("3/3")  # all three points
+    assert cells["sbx-crossq"]["at or above (env steps)"].startswith("1/1")  # its one point
+
+
+def test_summarise_only_with_runs_shows_those_runs_of_a_merged_csv(vs, tmp_path):
+    vs.write_outputs(_rows(vs), tmp_path / "peers_Pendulum-v1", "Pendulum-v1", 1.0, 0.0)
+    subprocess.run([sys.executable, str(SCRIPT), "--env", "Pendulum-v1", "--summarise-only",
+                    "--fresh", "--merge", str(tmp_path / "peers_Pendulum-v1.csv"), "--runs",
+                    vs.SB3, "--out", str(tmp_path / "only")], check=True, capture_output=True,
+                   timeout=300)
+    back = vs.read_rows(tmp_path / "only" / "peers_Pendulum-v1.csv")
+    assert {r["run"] for r in back} == {vs.RANDOM, vs.SB3}
+    assert "dsact-sample-efficient" not in (tmp_path / "only" / "peers_Pendulum-v1.md").read_text()
