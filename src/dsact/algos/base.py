@@ -272,7 +272,7 @@ class OffPolicyAlgorithm:
             state = state._replace(obs_stats=stats)
             batch = batch._replace(obs=normalize_obs(stats, batch.obs),
                                    next_obs=normalize_obs(stats, batch.next_obs))
-        return self._step(state, batch, phase)
+        return self._step(state, batch, phase=phase)
 
     # --- CrossQ's pieces: batch renormalisation, no target networks ------------------------
     def renorm_mode(self, state):
