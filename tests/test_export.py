@@ -59,6 +59,35 @@ def test_numpy_runtime_and_onnx_act_as_the_jax_policy(tmp_path, algo, kw):
     assert np.all(got >= np.array(LOW) - 1e-6) and np.all(got <= np.array(HIGH) + 1e-6)
 
 
+@pytest.mark.parametrize("algo,kw", [("dsac-t", {}), ("td3", {"activation": "relu"}),
+                                     ("rac-sac", {"rac_act_beta": 0.3}),
+                                     ("sac", {"activation": "tanh"})])
+def test_a_residual_actor_exports_with_its_blocks(tmp_path, algo, kw):
+    policy = _policy(algo, actor_network="simba", actor_width=16, actor_blocks=2, **kw)
+    rng = np.random.default_rng(5)  # trained-looking: the LayerNorms' scales and shifts too
+    policy._params = jax.tree_util.tree_map(
+        lambda a: a + 0.3 * rng.normal(size=a.shape).astype(np.float32), policy.actor)
+    obs = _obs()
+    want = policy(obs)
+    path = export_npz(policy, tmp_path / "p.npz")
+    runtime = NumpyPolicy.load(path)
+    assert runtime.meta["version"] == 3 and len(runtime.residual) == 2 + 1  # + the final LN
+    assert runtime.layers[0][0].shape == (OBS, 16)  # RAC-SAC's beta folded in here too
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5, rtol=0)
+    again = Policy.load(policy.save(tmp_path / "p.msgpack"))
+    np.testing.assert_array_equal(again(obs), want)
+    ort = pytest.importorskip("onnxruntime")
+    for source in (policy, runtime):  # from the policy and from its npz
+        session = ort.InferenceSession(str(export_onnx(source, tmp_path / "p.onnx")),
+                                       providers=["CPUExecutionProvider"])
+        np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5, rtol=0)
+
+
+def test_an_mlp_policy_is_still_written_as_the_first_format(tmp_path):
+    runtime = NumpyPolicy.load(export_npz(_policy("dsac-t"), tmp_path / "p.npz"))
+    assert runtime.meta["version"] == 1 and runtime.residual == []
+
+
 def test_rac_beta_is_folded_into_the_first_layer(tmp_path):
     a, b = _policy("rac-sac", rac_act_beta=0.0), _policy("rac-sac", rac_act_beta=1.0)
     obs = _obs(20)

@@ -40,6 +40,7 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     ("dsac-t", dict(host_acting=False, updates_per_iteration=2)),  # device acting, k = 2
     ("dsac-t", dict(critic_norm="layernorm")), ("sac", dict(critic_norm="layernorm")),
     ("dsac-t", dict(critic_network="simba", critic_width=64, critic_blocks=1)),
+    ("sac", dict(actor_network="simba", actor_width=64, actor_blocks=1)),
     ("dsac-t", dict(obs_norm=True)),
     # CrossQ's form: batch renormalisation (corrections on after 300 of the 600 updates),
     # no target networks, Adam beta1 0.5
@@ -48,6 +49,7 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
 ]
 IDS = [n + ("-crossq" if e.get("critic_norm") == "batchrenorm" else "-layernorm"
             if e.get("critic_norm") else "-simba" if e.get("critic_network")
+            else "-simba-actor" if e.get("actor_network")
             else "-obsnorm" if e.get("obs_norm") else "-device-k2" if e else "")
        for n, e in CASES]
 

@@ -233,3 +233,40 @@ def test_critic_network_simba_builds_the_critics_only_and_the_update_trains_them
     new = _one_finite_update(learner, state)
     for k in ("w1", "ln_scale"):  # the blocks' weights and norms are trained
         assert not np.array_equal(new.critic[0][1][k], critics[0][1][k])
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac", "td3"])
+def test_actor_network_simba_builds_the_actor_only_and_the_update_trains_it(algo):
+    from dsact import registry
+    from dsact.config import build_config
+
+    cfg = build_config(algo=algo, actor_network="simba", actor_width=16, actor_blocks=2,
+                       hidden_sizes=(8, 8)).algo
+    learner = registry.make_algorithm(algo, cfg, 3, -np.ones(2), np.ones(2))
+    state = learner.init(jax.random.PRNGKey(0))
+    out = 2 * 2 if algo != "td3" else 2  # tanh-Gaussian: mean and log std per action
+    assert nets.is_residual(state.actor) and len(state.actor) == 1 + 2 + 2
+    assert state.actor[0]["w"].shape == (3, 16) and state.actor[-1]["w"].shape == (16, out)
+    critics = state.critic if isinstance(state.critic, tuple) else (state.critic,)
+    assert not any(nets.is_residual(c) for c in critics)
+    assert critics[0][0]["w"].shape == (3 + 2, 8)
+    # the host's numpy actor is the same network
+    obs = np.random.default_rng(2).normal(size=(6, 3)).astype(np.float32)
+    actor = jax.device_get(state.actor)
+    np.testing.assert_allclose(nets.mlp_numpy(actor, obs, cfg.activation),
+                               np.asarray(nets.mlp(state.actor, jnp.asarray(obs), cfg.activation)),
+                               atol=1e-5)
+    for _ in range(2 if algo == "td3" else 1):  # TD3's actor steps on every second update
+        new = _one_finite_update(learner, state)
+        state = new
+    for k in ("w1", "ln_scale"):  # the blocks' weights and norms are trained
+        assert not np.array_equal(new.actor[1][k], actor[1][k])
+
+
+def test_actor_network_simba_takes_flat_observations_only():
+    from dsact import registry
+    from dsact.config import ConfigError, build_config
+
+    cfg = build_config(algo="dsac-t", actor_network="simba").algo
+    with pytest.raises(ConfigError, match="actor_network simba takes flat observations"):
+        registry.make_algorithm("dsac-t", cfg, (96, 96, 3), -np.ones(2), np.ones(2))

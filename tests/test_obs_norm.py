@@ -55,7 +55,9 @@ def test_the_statistics_are_the_mean_and_variance_of_every_batch_so_far():
 @pytest.mark.parametrize("algo,kw", [("dsac-t", {}), ("sac", {}), ("rac-sac", {"rac_act_beta": 0.6}),
                                      ("td3", {}), ("dsac-t", {"critic_network": "simba",
                                                               "critic_width": 16,
-                                                              "critic_blocks": 1})])
+                                                              "critic_blocks": 1}),
+                                     ("sac", {"actor_network": "simba", "actor_width": 16,
+                                              "actor_blocks": 1})])
 def test_the_folded_actor_reads_raw_observations_as_the_actor_reads_normalised_ones(algo, kw):
     learner = _learner(algo, **kw)
     state = learner.init(jax.random.PRNGKey(0))
@@ -66,13 +68,15 @@ def test_the_folded_actor_reads_raw_observations_as_the_actor_reads_normalised_o
     assert jax.tree_util.tree_structure(folded) == jax.tree_util.tree_structure(state.actor)
     key = jax.random.PRNGKey(3)
     want = learner.act(state.actor, normalize_obs(state.obs_stats, jnp.asarray(raw)), key, True)
-    np.testing.assert_allclose(learner.act(folded, jnp.asarray(raw), key, True), want, atol=2e-5)
+    # a residual actor's LayerNorms rescale the folded layer's rounding: float32 either way
+    atol = 1e-4 if kw.get("actor_network") else 2e-5
+    np.testing.assert_allclose(learner.act(folded, jnp.asarray(raw), key, True), want, atol=atol)
     # the host's exploration actions too (same draws)
     got = learner.host_act(jax.device_get(folded), raw, np.random.default_rng(5))
     ref = learner.host_act(jax.device_get(state.actor),
                            np.asarray(normalize_obs(state.obs_stats, jnp.asarray(raw))),
                            np.random.default_rng(5))
-    np.testing.assert_allclose(got, ref, atol=2e-5)
+    np.testing.assert_allclose(got, ref, atol=atol)
     # and the statistics matter: unfolded, the actor acts otherwise on raw observations
     assert not np.allclose(learner.act(state.actor, jnp.asarray(raw), key, True), want, atol=1e-2)
 

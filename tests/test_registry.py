@@ -140,6 +140,11 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
            "target_networks": False, "adam_beta1": 0.5}) for n in ("dsac-t", "sac")),
     ("rac-sac", {"critic_norm": "batchrenorm"}), ("dsac-t", {"critic_norm": "batchrenorm"}),
     ("dsac-t", {"critic_hidden_sizes": (8,)}), ("td3", {"critic_hidden_sizes": (8,)}),
+    ("dsac-t", {"actor_network": "simba", "actor_width": 8, "actor_blocks": 1}),
+    ("td3", {"actor_network": "simba", "actor_width": 8, "actor_blocks": 1}),
+    ("sac", {"actor_network": "simba", "critic_network": "simba", "actor_width": 8,
+             "critic_width": 8}),
+    ("rac-sac", {"actor_network": "simba", "critic_hidden_sizes": (8,)}),
 ]
 
 
@@ -148,7 +153,10 @@ def test_each_algorithm_reads_exactly_the_settings_it_accepts(name, settings):
     """Every field build_config accepts explicitly is read by the algorithm's code (init,
     update, acting, bias probe), and none that it refuses is: the refusal is never wrong and
     never missing."""
-    cfg = build_config(algo=name, hidden_sizes=(4,), **settings).algo
+    both_set = settings.get("actor_network") == "simba" and (
+        settings.get("critic_network") == "simba" or settings.get("critic_hidden_sizes"))
+    sizes = {} if both_set else {"hidden_sizes": (4,)}  # else hidden_sizes sets no network
+    cfg = build_config(algo=name, **sizes, **settings).algo
     rec = _Recorder(cfg)
     algo = registry.make_algorithm(name, rec.cfg, OBS, -np.ones(ACT), np.ones(ACT))
     (_exercise_on_policy if registry.get(name).on_policy else _exercise_off_policy)(algo)

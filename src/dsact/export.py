@@ -1,8 +1,8 @@
 """Export a trained policy for deployment: the numpy runtime's npz (:mod:`dsact.runtime`) or ONNX.
 
 Both hold the deterministic policy only: the actor's layers (with any fixed extra input, such
-as RAC-SAC's acting beta, folded into the first layer's bias), the activation and the action
-bounds. ``dsact export RUN_DIR_OR_POLICY --format npz|onnx`` and ``dsact deploy bench`` use
+as RAC-SAC's acting beta, folded into the first layer's bias; for SimBa's residual actor also
+its blocks and final LayerNorm), the activation and the action bounds. ``dsact export RUN_DIR_OR_POLICY --format npz|onnx`` and ``dsact deploy bench`` use
 these functions.
 """
 
@@ -17,9 +17,9 @@ import numpy as np
 from . import serialization
 from .config import ConfigError
 from .policy import Policy
-from .runtime import FORMAT, VERSION, NumpyPolicy
+from .runtime import FORMAT, LAYER_NORM_EPS, NumpyPolicy
 
-ONNX_OPSET = 17  # Erf (opset 13) gives the exact GELU; onnxruntime 1.17+ runs opset 17
+ONNX_OPSET = 17  # Erf (13): the exact GELU; LayerNormalization (17); onnxruntime 1.17+ runs it
 
 
 def policy_file(path: str | Path, which: str = "final") -> Path:
@@ -89,14 +89,18 @@ ENV_SETTINGS = ("env_backend", "action_repeat", "end_without_reward", "frame_sta
 Pair = tuple[np.ndarray, np.ndarray]
 
 
-def deployable(policy: Policy | NumpyPolicy) -> tuple[list[Pair], dict, list[Pair]]:
-    """``(layers, meta, conv)`` of the deterministic policy, extra inputs folded in; ``conv``:
-    the encoder's (HWIO weights, bias) of an image policy, else empty. An exported npz gives
-    back what it holds (so it can be exported to ONNX too)."""
-    from .networks import CONV_STRIDES
+def deployable(policy: Policy | NumpyPolicy
+               ) -> tuple[list[Pair], dict, list[Pair], list[dict[str, np.ndarray]]]:
+    """``(layers, meta, conv, residual)`` of the deterministic policy, extra inputs folded in;
+    ``conv``: the encoder's (HWIO weights, bias) of an image policy, else empty; ``residual``:
+    a residual actor's blocks and final LayerNorm (:func:`dsact.networks.init_residual`'s
+    middle layers, between ``layers``' two), else empty. An exported npz gives back what it
+    holds (so it can be exported to ONNX too)."""
+    from .networks import CONV_STRIDES, is_residual
 
     if isinstance(policy, NumpyPolicy):
-        return list(policy.layers), dict(policy.meta), list(policy.conv)
+        return (list(policy.layers), dict(policy.meta), list(policy.conv),
+                list(policy.residual))
     spec = policy.spec
     actor = jax.device_get(policy.actor)
     conv: list[Pair] = []
@@ -104,6 +108,11 @@ def deployable(policy: Policy | NumpyPolicy) -> tuple[list[Pair], dict, list[Pai
         conv = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32))
                 for l in actor["conv"]]
         actor = actor["mlp"]
+    residual: list[dict[str, np.ndarray]] = []
+    if is_residual(actor):
+        residual = [{k: np.asarray(v, np.float32) for k, v in layer.items()}
+                    for layer in actor[1:-1]]
+        actor = [actor[0], actor[-1]]
     layers = [(np.asarray(l["w"], np.float32), np.asarray(l["b"], np.float32)) for l in actor]
     extra = np.asarray(policy.algo.extra_policy_inputs(), np.float32)
     if extra.size:  # x_ext @ W + b = obs @ W[:d] + (extra @ W[d:] + b)
@@ -118,19 +127,24 @@ def deployable(policy: Policy | NumpyPolicy) -> tuple[list[Pair], dict, list[Pai
             "env_wrappers": list(spec.wrappers)}
     if conv:
         meta.update(obs_shape=list(spec.obs_shape), conv_strides=list(CONV_STRIDES))
-    return layers, meta, conv
+    return layers, meta, conv, residual
 
 
 def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
-    layers, meta, conv = deployable(policy)
-    meta = {**meta, "format": FORMAT, "version": VERSION if conv else 1,
-            "n_layers": len(layers), **({"n_conv": len(conv)} if conv else {})}
+    layers, meta, conv, residual = deployable(policy)
+    version = 3 if residual else 2 if conv else 1  # the oldest format that holds it
+    meta = {**meta, "format": FORMAT, "version": version, "n_layers": len(layers),
+            **({"n_conv": len(conv)} if conv else {}),
+            **({"n_residual": len(residual)} if residual else {})}
     arrays = {"meta_json": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
     for i, (w, b) in enumerate(layers):
         arrays[f"layer_{i}_w"], arrays[f"layer_{i}_b"] = w, b
     for i, (w, b) in enumerate(conv):
         arrays[f"conv_{i}_w"], arrays[f"conv_{i}_b"] = w, b
+    for i, layer in enumerate(residual):
+        for k, v in layer.items():
+            arrays[f"residual_{i}_{k}"] = v
     path = Path(path)
     with serialization.atomic_file(path) as f:
         np.savez(f, **arrays)
@@ -146,7 +160,7 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
         from onnx import TensorProto, helper, numpy_helper
     except ImportError:
         raise ConfigError("ONNX export needs the onnx package: pip install 'dsact[export]'") from None
-    layers, meta, conv = deployable(policy)
+    layers, meta, conv, residual = deployable(policy)
     act_dim = len(meta["act_low"])
     low, high = np.asarray(meta["act_low"], np.float32), np.asarray(meta["act_high"], np.float32)
     inits, nodes = [], []
@@ -170,25 +184,43 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
         x = node("Flatten", [node("Transpose", [x], "to_nhwc", perm=[0, 2, 3, 1])], "features",
                  axis=1)
     activation = meta["activation"]
-    for i, (w, b) in enumerate(layers):
-        x = node("Add", [node("MatMul", [x, const(f"w{i}", w)], f"matmul{i}"), const(f"b{i}", b)],
-                 f"linear{i}")
-        if i == len(layers) - 1:
-            break
+
+    def linear(x, w, b, tag):
+        return node("Add", [node("MatMul", [x, const(f"w{tag}", w)], f"matmul{tag}"),
+                            const(f"b{tag}", b)], f"linear{tag}")
+
+    def activate(x, tag):
         if activation == "gelu":  # 0.5 x (1 + erf(x / sqrt 2)), the exact GELU
-            e = node("Erf", [node("Mul", [x, const(f"inv_sqrt2_{i}", np.float32(1 / np.sqrt(2)))],
-                                  f"scaled{i}")], f"erf{i}")
-            one_plus = node("Add", [e, const(f"one{i}", np.float32(1.0))], f"one_plus{i}")
-            x = node("Mul", [node("Mul", [x, const(f"half{i}", np.float32(0.5))], f"halfx{i}"),
-                             one_plus], f"gelu{i}")
-        elif activation == "relu":
-            x = node("Relu", [x], f"relu{i}")
-        elif activation == "tanh":
-            x = node("Tanh", [x], f"tanh{i}")
-        elif activation == "elu":
-            x = node("Elu", [x], f"elu{i}", alpha=1.0)
-        else:
-            raise ConfigError(f"no ONNX export for activation {activation!r}")
+            e = node("Erf", [node("Mul", [x, const(f"inv_sqrt2_{tag}",
+                                                   np.float32(1 / np.sqrt(2)))],
+                                  f"scaled{tag}")], f"erf{tag}")
+            one_plus = node("Add", [e, const(f"one{tag}", np.float32(1.0))], f"one_plus{tag}")
+            return node("Mul", [node("Mul", [x, const(f"half{tag}", np.float32(0.5))],
+                                     f"halfx{tag}"), one_plus], f"gelu{tag}")
+        if activation in ("relu", "tanh"):
+            return node(activation.capitalize(), [x], f"{activation}{tag}")
+        if activation == "elu":
+            return node("Elu", [x], f"elu{tag}", alpha=1.0)
+        raise ConfigError(f"no ONNX export for activation {activation!r}")
+
+    def layer_norm(x, layer, tag):
+        return node("LayerNormalization", [x, const(f"ln_scale{tag}", layer["ln_scale"]),
+                                           const(f"ln_bias{tag}", layer["ln_bias"])],
+                    f"layer_norm{tag}", axis=-1, epsilon=LAYER_NORM_EPS)
+
+    if residual:  # SimBa: h + W2 act(W1 LN(h) + b1) + b2 per block, a final LayerNorm
+        x = linear(x, *layers[0], "0")
+        for i, block in enumerate(residual[:-1]):
+            inner = activate(linear(layer_norm(x, block, f"_block{i}"), block["w1"],
+                                    block["b1"], f"_block{i}_1"), f"_block{i}")
+            x = node("Add", [x, linear(inner, block["w2"], block["b2"], f"_block{i}_2")],
+                     f"residual{i}")
+        x = linear(layer_norm(x, residual[-1], "_final"), *layers[1], "1")
+    else:
+        for i, (w, b) in enumerate(layers):
+            x = linear(x, w, b, i)
+            if i < len(layers) - 1:
+                x = activate(x, i)
     mean = node("Slice", [x, const("starts", np.array([0], np.int64)),
                           const("ends", np.array([act_dim], np.int64)),
                           const("axes", np.array([1], np.int64))], "mean")

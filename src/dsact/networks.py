@@ -26,7 +26,7 @@ import numpy as np
 # first iteration (benchmarks/startup.py)
 from scipy.special import erf as _np_erf
 
-from .runtime import conv_features
+from .runtime import LAYER_NORM_EPS, conv_features, layer_norm as np_layer_norm
 
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
@@ -87,14 +87,25 @@ def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.nda
     (through the numpy conv encoder for image networks)."""
     act = _NP_ACTIVATIONS[activation]
     x, params = embed_numpy(params, x)
+    if is_residual(params):
+        return residual_numpy(params, x, act)
     for layer in params[:-1]:
         h = x @ layer["w"] + layer["b"]
         if "ln_scale" in layer:
-            mean = h.mean(axis=-1, keepdims=True)
-            var = ((h - mean) ** 2).mean(axis=-1, keepdims=True)
-            h = (h - mean) / np.sqrt(var + LAYER_NORM_EPS) * layer["ln_scale"] + layer["ln_bias"]
+            h = np_layer_norm(h, layer["ln_scale"], layer["ln_bias"])
         x = act(h)
     return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def residual_numpy(params: Params, x: np.ndarray, act) -> np.ndarray:
+    """:func:`init_residual`'s network in numpy (``act`` a numpy activation)."""
+    h = x @ params[0]["w"] + params[0]["b"]
+    for block in params[1:-2]:
+        inner = act(np_layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"]
+                    + block["b1"])
+        h = h + inner @ block["w2"] + block["b2"]
+    h = np_layer_norm(h, params[-2]["ln_scale"], params[-2]["ln_bias"])
+    return h @ params[-1]["w"] + params[-1]["b"]
 
 
 def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
@@ -187,10 +198,6 @@ def with_running_stats(params: Params, running: Sequence[dict]) -> Params:
     return [{**layer, **new} for layer, new in zip(params, running)]
 
 
-#: The variance epsilon of the hidden layers' LayerNorm (torch's and flax's default).
-LAYER_NORM_EPS = 1e-5
-
-
 def layer_norm(h: jax.Array, scale: jax.Array, bias: jax.Array) -> jax.Array:
     """LayerNorm over the last axis: (h - mean) / sqrt(var + eps) * scale + bias, with the
     biased variance (as torch and flax)."""
@@ -240,7 +247,7 @@ def mlp(params: Params, x: jax.Array, activation: str = "gelu",
     output before the activation (the critics' ``critic_norm layernorm``); one with ``bn_*``
     renormalises its activation, and ``in_*`` on the first layer its input (CrossQ's layout,
     ``critic_norm batchrenorm``, :func:`batch_renorm`). The layers of :func:`init_residual`
-    are applied as SimBa's residual network (the critics' ``critic_network simba``).
+    are applied as SimBa's residual network (``critic_network`` / ``actor_network simba``).
     ``renorm``: batch renormalisation in train mode; then the result is ``(out, running)``,
     the new running statistics per layer for :func:`with_running_stats`."""
     act = _ACTIVATIONS[activation]

@@ -8,7 +8,9 @@ where it came from); :class:`NumpyPolicy` loads it and returns the deterministic
 
 (for image policies, ``obs`` -- (H, W, C) pixels, 0-255 -- goes through the conv encoder
 first: ``conv_<i>_w`` (HWIO) / ``conv_<i>_b``, 'valid' padding, strides in the header, ReLU,
-pixels scaled by 1/255), which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
+pixels scaled by 1/255; a residual actor, SimBa's network, has ``residual_<i>_<name>`` arrays:
+its blocks ``h + W2 act(W1 LN(h) + b1) + b2`` and a final LayerNorm between the first and last
+layer), which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
 PPO and TRPO; the deterministic policy for TD3 and DDPG). Inputs an algorithm appends to the
 observation with a fixed value (RAC-SAC's beta) are folded into the first layer's bias at
 export, so the runtime sees the observation only. This module imports numpy and the standard
@@ -33,8 +35,12 @@ class PolicyFileError(ValueError):
 class ObservationError(ValueError):
     """An observation the policy must not act on (wrong shape, NaN or infinite values)."""
 
-VERSION = 2  # 2: optional conv encoder (image policies); version 1 files read unchanged
-READS = (1, 2)
+#: 2: an optional conv encoder (image policies); 3: an optional residual actor. Files of an
+#: older version read unchanged.
+VERSION = 3
+READS = (1, 2, 3)
+#: The variance epsilon of LayerNorm (torch's and flax's default; the networks' too).
+LAYER_NORM_EPS = 1e-5
 
 # Abramowitz & Stegun 7.1.26: |erf error| <= 1.5e-7, enough for actions equal to the JAX
 # policy's (exact erf) to 1e-5; vectorised numpy, unlike math.erf.
@@ -62,6 +68,13 @@ ACTIVATIONS = {
 }
 
 
+def layer_norm(h: np.ndarray, scale: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """LayerNorm over the last axis, with the biased variance (as the networks)."""
+    mean = h.mean(axis=-1, keepdims=True)
+    var = ((h - mean) ** 2).mean(axis=-1, keepdims=True)
+    return (h - mean) / np.sqrt(var + LAYER_NORM_EPS) * scale + bias
+
+
 def conv_features(pixels: np.ndarray, conv, strides) -> np.ndarray:
     """Pixels (n, H, W, C), values 0-255 -> features (n, embedding) through ``conv``, a list
     of (HWIO weights, bias): 'valid' convs with ``strides``, ReLU after each, pixels scaled by
@@ -81,11 +94,17 @@ class NumpyPolicy:
     """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict,
-                 conv: list[tuple[np.ndarray, np.ndarray]] | None = None):
+                 conv: list[tuple[np.ndarray, np.ndarray]] | None = None,
+                 residual: list[dict[str, np.ndarray]] | None = None):
         self.layers = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
                        for w, b in layers]
         self.conv = [(np.ascontiguousarray(w, np.float32), np.ascontiguousarray(b, np.float32))
                      for w, b in (conv or [])]
+        self.residual = [{k: np.ascontiguousarray(v, np.float32) for k, v in layer.items()}
+                         for layer in (residual or [])]
+        if self.residual and len(self.layers) != 2:
+            raise ValueError(f"a residual policy has a first and a last layer; got"
+                             f" {len(self.layers)} layers")
         self.strides = [int(s) for s in meta.get("conv_strides", [])]
         self.obs_shape = tuple(meta.get("obs_shape", [meta["obs_dim"]]))
         if len(self.strides) != len(self.conv):
@@ -120,7 +139,11 @@ class NumpyPolicy:
                           for i in range(meta["n_layers"])]
                 conv = [(data[f"conv_{i}_w"], data[f"conv_{i}_b"])
                         for i in range(meta.get("n_conv", 0))]
-            return cls(layers, meta, conv)
+                names = ("ln_scale", "ln_bias", "w1", "b1", "w2", "b2")
+                residual = [{k: data[f"residual_{i}_{k}"] for k in names
+                             if f"residual_{i}_{k}" in data}
+                            for i in range(meta.get("n_residual", 0))]
+            return cls(layers, meta, conv, residual)
         except PolicyFileError:
             raise
         except Exception as exc:  # zipfile, zlib, json and numpy raise many kinds for bad bytes
@@ -131,6 +154,17 @@ class NumpyPolicy:
     def encode(self, x: np.ndarray) -> np.ndarray:
         """Pixels (n, H, W, C) -> conv features (n, embedding)."""
         return conv_features(x, self.conv, self.strides)
+
+    def residual_stream(self, x: np.ndarray) -> np.ndarray:
+        """A residual policy's input to its last layer: the first layer, each block
+        ``h + W2 act(W1 LN(h) + b1) + b2``, the final LayerNorm."""
+        w, b = self.layers[0]
+        h = x @ w + b
+        for block in self.residual[:-1]:
+            inner = self.act(layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"]
+                             + block["b1"])
+            h = h + inner @ block["w2"] + block["b2"]
+        return layer_norm(h, self.residual[-1]["ln_scale"], self.residual[-1]["ln_bias"])
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, np.float32)
@@ -146,8 +180,11 @@ class NumpyPolicy:
             x = x[None]
         if self.conv:
             x = self.encode(x)
-        for w, b in self.layers[:-1]:
-            x = self.act(x @ w + b)
+        if self.residual:
+            x = self.residual_stream(x)
+        else:
+            for w, b in self.layers[:-1]:
+                x = self.act(x @ w + b)
         w, b = self.layers[-1]
         out = x @ w + b
         a = self.center + self.half * np.tanh(out[:, :self.act_dim])

@@ -140,6 +140,9 @@ class OffPolicyAlgorithm:
         if self.image and getattr(cfg, "caps_spatial", 0.0):
             raise ConfigError("caps_spatial perturbs flat observations; on images use"
                               " caps_temporal only")
+        if self.image and cfg.actor_network != "mlp":
+            raise ConfigError("actor_network simba takes flat observations; on images the actor"
+                              " is the conv encoder and an MLP (leave actor_network mlp)")
         if self.image and cfg.obs_norm:
             raise ConfigError("obs_norm normalises flat observations; image pixels are"
                               " scaled to [0, 1] by the encoder (leave obs_norm off)")
@@ -182,12 +185,15 @@ class OffPolicyAlgorithm:
         action) to ``out_size`` outputs: the MLP of ``hidden_sizes``, after the conv encoder
         on image observations (then ``{"conv", "mlp"}``, see :func:`networks.embed`).
         ``critic``: a critic's network: ``critic_network`` (the MLP, with the hidden-layer
-        normalisation of ``critic_norm``, or SimBa's residual network)."""
+        normalisation of ``critic_norm``, or SimBa's residual network); else the actor's,
+        ``actor_network``."""
         cfg = self.cfg
 
         def head(k, n_in):
             if critic and cfg.critic_network == "simba":
                 return nets.init_residual(k, n_in, cfg.critic_width, cfg.critic_blocks, out_size)
+            if not critic and cfg.actor_network == "simba":
+                return nets.init_residual(k, n_in, cfg.actor_width, cfg.actor_blocks, out_size)
             norm = critic and cfg.critic_norm == "layernorm"
             renorm = critic and self.batch_renorm
             hidden = (critic and cfg.critic_hidden_sizes) or cfg.hidden_sizes

@@ -14,7 +14,7 @@ from .resolve import (MAX_SEED, PROTOCOL_PRESETS, algo_config_classes, all_algo_
                       build_config, check_algo, check_run, check_seed, config_from_dict,
                       task_overrides, unread, validate, with_settings)
 from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRITIC_LOSSES,
-                     CRITIC_NETWORKS, CRITIC_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
+                     NETWORKS, CRITIC_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
                      OFF_POLICY_GROUPS,
                      OFF_POLICY_RUN_FIELDS, ON_POLICY_GROUPS, ON_POLICY_RUN_FIELDS, RUN_GROUPS,
                      SAMPLERS,
@@ -28,7 +28,7 @@ __all__ = [
     "ConfigError", "MAX_SEED", "PROTOCOL_PRESETS", "algo_config_classes", "all_algo_fields",
     "build_config", "check_algo", "check_run", "check_seed", "config_from_dict",
     "task_overrides", "unread", "validate", "with_settings", "ACTIVATIONS", "CONFIG_VERSION",
-    "BIAS_TAILS", "CONV_CHANNELS", "CRITIC_LOSSES", "CRITIC_NETWORKS", "CRITIC_NORMS", "EVALUATORS",
+    "BIAS_TAILS", "CONV_CHANNELS", "CRITIC_LOSSES", "NETWORKS", "CRITIC_NORMS", "EVALUATORS",
     "INIT_ALPHA_SCALINGS",
     "OFF_POLICY_GROUPS", "OFF_POLICY_RUN_FIELDS", "ON_POLICY_GROUPS", "ON_POLICY_RUN_FIELDS",
     "RUN_GROUPS",

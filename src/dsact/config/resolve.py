@@ -18,7 +18,7 @@ from typing import Any, Callable, Mapping
 
 from .. import migrate, registry
 from ..errors import ConfigError
-from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, CRITIC_NETWORKS,
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NETWORKS,
                      CRITIC_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS,
                      ON_POLICY_RUN_FIELDS, SAMPLERS,
                      AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
@@ -242,6 +242,15 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
     elif hasattr(algo, "critic_network"):
         out["critic_norm"] = "critic_network is simba (its blocks have their own LayerNorms)"
         out["critic_hidden_sizes"] = "critic_network is simba (critic_width, critic_blocks)"
+    if getattr(algo, "actor_network", "simba") == "mlp":
+        out.update(dict.fromkeys(("actor_width", "actor_blocks"),
+                                 "actor_network is mlp (hidden_sizes sets the actor)"))
+    elif hasattr(algo, "actor_network") and algo.critic_network == "simba":
+        out["hidden_sizes"] = ("actor_network and critic_network are simba (their widths and"
+                               " blocks set both)")
+    elif hasattr(algo, "actor_network") and algo.critic_hidden_sizes:
+        out["hidden_sizes"] = ("actor_network is simba and critic_hidden_sizes sets the"
+                               " critics")
     if hasattr(algo, "renorm_momentum") and (algo.critic_network != "mlp"
                                              or algo.critic_norm != "batchrenorm"):
         out.update(dict.fromkeys(("renorm_momentum", "renorm_warmup"),
@@ -417,8 +426,9 @@ _RULES = {
     "init_alpha_scaling": _one_of(INIT_ALPHA_SCALINGS),
     "critic_loss": _one_of(CRITIC_LOSSES),
     "critic_norm": _one_of(CRITIC_NORMS),
-    "critic_network": _one_of(CRITIC_NETWORKS),
-    **dict.fromkeys(("critic_width", "critic_blocks", "renorm_warmup"), _positive),
+    "critic_network": _one_of(NETWORKS), "actor_network": _one_of(NETWORKS),
+    **dict.fromkeys(("critic_width", "critic_blocks", "actor_width", "actor_blocks",
+                     "renorm_warmup"), _positive),
     **dict.fromkeys(("renorm_momentum", "adam_beta1"),
                     _in_range(0.0, 1.0, lo_open=False, hi_open=True)),
     "conv_channels": _conv_channels,

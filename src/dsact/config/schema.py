@@ -33,8 +33,9 @@ from typing import Any
 CRITIC_LOSSES = ("paper", "official", "official-2025")
 #: Normalisation in the critics' hidden layers (``--critic-norm``; see dsact.networks.mlp).
 CRITIC_NORMS = ("none", "layernorm", "batchrenorm")
-#: The critics' network (``--critic-network``; see dsact.networks.init_residual).
-CRITIC_NETWORKS = ("mlp", "simba")
+#: The critics' and the actor's networks (``--critic-network``, ``--actor-network``; see
+#: dsact.networks.init_residual).
+NETWORKS = ("mlp", "simba")
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
 #: Where the training envs step (``--sampler``; see dsact.ray_sampling).
 SAMPLERS = ("local", "ray", "ray-async")
@@ -262,13 +263,19 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     adam_beta1: float = 0.9
     """Adam's beta1 for the actor and critic optimisers (the temperature's stays 0.9; CrossQ: 0.5)"""
     critic_network: str = "mlp"
-    """the critics' network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network, Lee et al. 2025: a linear embedding to critic_width, critic_blocks pre-LayerNorm residual blocks with a 4x inner layer, a final LayerNorm; the actor keeps hidden_sizes)"""
+    """the critics' network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network, Lee et al. 2025: a linear embedding to critic_width, critic_blocks pre-LayerNorm residual blocks with a 4x inner layer, a final LayerNorm; the actor's is actor_network)"""
     critic_hidden_sizes: tuple[int, ...] = ()
     """hidden layer widths of the critics' MLP; empty: hidden_sizes (the paper). CrossQ's critics: 2048 2048"""
     critic_width: int = 512
     """--critic-network simba: the residual stream's width (SimBa's critic: 512)"""
     critic_blocks: int = 2
     """--critic-network simba: residual blocks (SimBa's critic: 2)"""
+    actor_network: str = "mlp"
+    """the actor's network: mlp (hidden_sizes; the paper) or simba (SimBa's residual network as critic_network describes it, actor_width wide with actor_blocks blocks; flat observations); saved, exported (npz, ONNX) and numpy-runtime policies carry its blocks"""
+    actor_width: int = 128
+    """--actor-network simba: the residual stream's width (SimBa's actor: 128)"""
+    actor_blocks: int = 1
+    """--actor-network simba: residual blocks (SimBa's actor: 1)"""
     obs_norm: bool = False
     """normalise flat observations by their running mean and variance (over every update's batch, in the state and the checkpoint) before both networks; saved and exported policies have the statistics folded into the first layer, so they read raw observations"""
     encoder: str = "separate"
