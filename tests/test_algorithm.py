@@ -1,5 +1,7 @@
 """The update step: moving averages, targets, policy delay, multi-update calls."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,7 +15,10 @@ OBS, ACT, B = 4, 2, 32
 
 
 def _algo(**kw):
-    return DSAC(build_config(hidden_sizes=(16, 16), **kw).algo, OBS, -np.ones(ACT), np.ones(ACT))
+    cfg = build_config(hidden_sizes=(16, 16), **kw).algo
+    if "critic_loss" not in kw:  # eq. (8) unless named (the paper protocol's is official-2025)
+        cfg = dataclasses.replace(cfg, critic_loss="paper")
+    return DSAC(cfg, OBS, -np.ones(ACT), np.ones(ACT))
 
 
 def _batch(seed, terminated=None):

@@ -41,12 +41,21 @@ def test_protocol_presets():
     assert (se.run.samples_per_iteration, se.run.updates_per_iteration, se.run.warmup) == (1, 1, 256)
     assert (se.algo.critic_lr, se.algo.actor_lr, se.algo.alpha_lr, se.algo.policy_delay) == (
         3e-4, 3e-4, 3e-4, 1)
+    assert (se.algo.critic_loss, se.algo.init_log_alpha) == ("paper", 0.0)
     # the rest of DSAC-T is the paper's: the three refinements and their constants
-    assert dataclasses.replace(se.algo, critic_lr=1e-4, actor_lr=1e-4, policy_delay=2) == \
+    assert dataclasses.replace(se.algo, critic_lr=1e-4, actor_lr=1e-4, policy_delay=2,
+                               critic_loss="official-2025", init_log_alpha=1.0) == \
         build_config().algo
     p = build_config(protocol="paper")
     assert (p.run.samples_per_iteration, p.run.updates_per_iteration, p.run.warmup) == (20, 1, 10_000)
     assert (p.algo.critic_lr, p.algo.actor_lr, p.algo.policy_delay) == (1e-4, 1e-4, 2)
+    # the authors' code's critic loss and initial temperature (DSAC-T's and SAC's alpha = e)
+    assert (p.algo.critic_loss, p.algo.init_log_alpha) == ("official-2025", 1.0)
+    assert build_config(algo="sac", protocol="paper").algo.init_log_alpha == 1.0
+    for algo in ("dsacv1", "dsac-t-no-va"):  # one critic loss without the adjustment
+        assert build_config(algo=algo).algo.critic_loss == "paper"
+    assert build_config(critic_loss="paper", init_log_alpha=0.0).algo == dataclasses.replace(
+        p.algo, critic_loss="paper", init_log_alpha=0.0)  # the paper's text: two flags
     # the algorithm's own preset wins (TD3's delayed actor); explicit settings win over both
     assert build_config(algo="td3", protocol="sample-efficient").algo.policy_delay == 2
     assert build_config(algo="sac", protocol="sample-efficient").algo.policy_delay == 1
@@ -132,7 +141,7 @@ def test_flop_count_by_hand_for_a_tiny_net():
     (dict(algo="ppo", value_epochs=3), "ppo does not read --value-epochs"),
     (dict(algo="dsacv1", xi=5.0), "variance_adjustment is off"),
     (dict(algo="dsac-t", fixed_bound=10.0), "variance_adjustment is on"),
-    (dict(algo="dsac-t", huber_delta=10.0), "not 'official-2025'"),
+    (dict(algo="dsac-t", critic_loss="paper", huber_delta=10.0), "not 'official-2025'"),
     (dict(algo="sac", rac_beta_max=2.0), "ensemble_size is 0"),
     (dict(algo="rac-sac", twin_critics=False), "ensemble_size (10) sets the critics"),
     (dict(algo="ddpg", target_noise=0.3), "target_policy_smoothing is off"),
@@ -192,7 +201,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     assert "config_version" not in old and "gae_lambda" in old["algo"] and "xi" in old["algo"]
     cfg = config_from_dict(old)
     # a file from before the switch describes a run whose alpha started at 1 at any scale
-    before = ({"init_alpha_scaling": "fixed"}
+    # (log alpha 0: the paper protocol's start then)
+    before = ({"init_alpha_scaling": "fixed", "init_log_alpha": 0.0}
               if hasattr(cfg.algo, "init_alpha_scaling") else {})
     fresh = build_config(env_id="Pendulum-v1", algo=algo, seed=3, iterations=100,
                          hidden_sizes=(8, 8), **_V1_SETTINGS.get(algo, {}), **before)

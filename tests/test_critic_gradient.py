@@ -1,6 +1,7 @@
 """The critic surrogate's gradient equals the paper's closed form (eq. (8) of docs/algorithm.md),
 and the authors' code's formulas for the `official` variants, on random inputs."""
 
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +27,8 @@ def _inputs(seed=0):
 
 def _algo(**kw):
     cfg = build_config(**kw).algo
+    if "critic_loss" not in kw:  # eq. (8) unless named (the paper protocol's is official-2025)
+        cfg = dataclasses.replace(cfg, critic_loss="paper")
     return DSAC(cfg, 3, [-1.0], [1.0])
 
 

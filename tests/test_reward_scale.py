@@ -35,7 +35,8 @@ def test_a_tiny_study_trains_each_variant_and_reports(tmp_path, study):
         assert cfg["algo"]["init_alpha_scaling"] == ("follow" if "follows" in name else "fixed")
         # alpha after 10 updates of lr 3e-4 is still within 1% of where it started
         alpha = float(progress_rows(tmp_path / "runs" / name / "progress.csv")[0]["alpha"])
-        start = cfg["run"]["reward_scale"] if "follows" in name else 1.0
+        start = math.exp(cfg["algo"]["init_log_alpha"]) * (
+            cfg["run"]["reward_scale"] if "follows" in name else 1.0)
         assert alpha == pytest.approx(start, rel=0.01)
     with open(tmp_path / "reward_scale.csv") as f:
         rows = list(csv.DictReader(f))

@@ -65,9 +65,11 @@ class AlgoSpec:
 
 
 def _dsac(name: str, evs: bool, twin: bool, va: bool, summary: str) -> AlgoSpec:
+    # without the variance adjustment there is one critic loss, the paper's (eq. (8), eps 0)
     return AlgoSpec(name, "dsact.algos.dsac:DSAC", "dsact.config.schema:DSACConfig",
                     dict(expected_value_substitution=evs, twin_critics=twin,
-                         variance_adjustment=va), summary=summary)
+                         variance_adjustment=va, **({} if va else {"critic_loss": "paper"})),
+                    summary=summary)
 
 
 _ON_POLICY_BATCH = dict(rollout_steps=2000, batch_size=2000)  # spec section 6: "sample batch

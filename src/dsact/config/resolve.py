@@ -27,7 +27,11 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NET
 #: Training protocols of the off-policy algorithms: values they set on the run and on the
 #: algorithm's config (where it has the field). ``paper`` is the authors' protocol: 20
 #: environment steps and one update per iteration after 10,000 uniform-random samples, the
-#: paper's learning rates and policy delay. ``sample-efficient`` learns from few env steps: one
+#: paper's learning rates and policy delay, and the authors' code's critic loss
+#: (``official-2025``) and initial temperature (log alpha 1, as their SAC's): with these
+#: dsact's curve tracks the authors' code's per iteration, where the paper's text (``paper``
+#: loss, log alpha 0) stalled (docs/benchmarks/README.md, "The paper protocol against the
+#: authors' code"). ``sample-efficient`` learns from few env steps: one
 #: update per env step after a warm-up of one minibatch (256), learning rates 3e-4, the actor and
 #: temperature updated with every critic update; one setting for every task, chosen by
 #: measurement (docs/benchmarks/README.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
@@ -38,7 +42,8 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NET
 #: preset"), for the DSAC family, SAC and RAC-SAC (TD3/DDPG keep their target networks).
 #: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000),
+    "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000,
+                  critic_loss="official-2025", init_log_alpha=1.0),
     "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
                              critic_lr=3e-4, actor_lr=3e-4, policy_delay=1),
     "fast": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,

@@ -94,7 +94,7 @@ class OffPolicyCollection:
     """How the off-policy algorithms collect and replay experience."""
 
     protocol: str = "paper"
-    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates) or sample-efficient (1 and 1, warm-up 256, learning rates 3e-4, policy delay 1) or fast (sample-efficient's loop with CrossQ's critic: 2 x 256 ReLU, batch renormalisation, no target networks, Adam beta1 0.5, learning rates 1e-3, policy delay 3; not for td3/ddpg)"""
+    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates, the authors' code's critic_loss official-2025 and init_log_alpha 1) or sample-efficient (1 and 1, warm-up 256, learning rates 3e-4, policy delay 1) or fast (sample-efficient's loop with CrossQ's critic: 2 x 256 ReLU, batch renormalisation, no target networks, Adam beta1 0.5, learning rates 1e-3, policy delay 3; not for td3/ddpg)"""
     warmup: int = 10_000
     """uniform-random env steps collected before the first update"""
     samples_per_iteration: int = 20
@@ -307,7 +307,7 @@ class _Temperature:
     alpha_lr: float = 3e-4
     """learning rate of log(alpha), the entropy temperature; Adam (0.9, 0.999)"""
     init_log_alpha: float = 0.0
-    """initial log(alpha): 0 is alpha = 1, as SB3 and CleanRL start; the authors' code uses 1.0"""
+    """initial log(alpha): 0 is alpha = 1, as SB3 and CleanRL start; the authors' code uses 1.0, which --protocol paper sets"""
     init_alpha_scaling: str = "down"
     """how the initial alpha exp(init_log_alpha) scales with the reward_scale c: down (times min(1, c): small rewards get a small alpha, the scale-1 balance; large ones keep exp(init_log_alpha), which learned better at c = 10), follow (times c), fixed (not at all, as the authors' code); nothing changes at c = 1"""
     target_entropy: float | None = None
@@ -323,7 +323,7 @@ class DSACConfig(_Temperature, _TanhGaussianPolicy, _OffPolicyFields):
     variance_adjustment: bool = True
     """refinement 3: clipping bound b = xi * E[sigma] and gradient weight omega as moving averages (off: b = fixed_bound, no weight)"""
     critic_loss: str = "paper"
-    """variance-adjusted critic gradient: paper (eq. (8) of docs/algorithm.md), official (the authors' code: omega = m^2) or official-2025 (their revision: Huber terms, clamped per-sample weight)"""
+    """variance-adjusted critic gradient: paper (eq. (8) of docs/algorithm.md), official (the authors' earlier code: omega = m^2) or official-2025 (their current code: Huber terms, clamped per-sample weight; --protocol paper sets it)"""
     sequential_updates: bool = False
     """the actor's gradient sees this iteration's updated critics (off: the critics from before it, as the authors' code)"""
     xi: float = 3.0
