@@ -4,6 +4,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,6 +13,14 @@ import pytest
 
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def with_eq8(algo_cfg, settings):
+    """``algo_cfg`` with the paper's critic loss, eq. (8), unless ``settings`` name one (the
+    paper protocol's default is the authors' ``official-2025``)."""
+    if "critic_loss" in settings:
+        return algo_cfg
+    return dataclasses.replace(algo_cfg, critic_loss="paper")
 
 
 def benchmark_script(name: str):

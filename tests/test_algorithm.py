@@ -1,7 +1,5 @@
 """The update step: moving averages, targets, policy delay, multi-update calls."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,13 +9,13 @@ from dsact import networks as nets
 from dsact.algos import DSAC, Batch
 from dsact.config import build_config
 
+from conftest import with_eq8
+
 OBS, ACT, B = 4, 2, 32
 
 
 def _algo(**kw):
-    cfg = build_config(hidden_sizes=(16, 16), **kw).algo
-    if "critic_loss" not in kw:  # eq. (8) unless named (the paper protocol's is official-2025)
-        cfg = dataclasses.replace(cfg, critic_loss="paper")
+    cfg = with_eq8(build_config(hidden_sizes=(16, 16), **kw).algo, kw)
     return DSAC(cfg, OBS, -np.ones(ACT), np.ones(ACT))
 
 

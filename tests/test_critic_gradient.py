@@ -1,8 +1,6 @@
 """The critic surrogate's gradient equals the paper's closed form (eq. (8) of docs/algorithm.md),
 and the authors' code's formulas for the `official` variants, on random inputs."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +8,8 @@ import pytest
 
 from dsact.algos import DSAC
 from dsact.config import build_config
+
+from conftest import with_eq8
 
 N, B = 2, 64
 
@@ -26,9 +26,7 @@ def _inputs(seed=0):
 
 
 def _algo(**kw):
-    cfg = build_config(**kw).algo
-    if "critic_loss" not in kw:  # eq. (8) unless named (the paper protocol's is official-2025)
-        cfg = dataclasses.replace(cfg, critic_loss="paper")
+    cfg = with_eq8(build_config(**kw).algo, kw)
     return DSAC(cfg, 3, [-1.0], [1.0])
 
 

@@ -26,7 +26,8 @@ import numpy as np
 # first iteration (benchmarks/startup.py)
 from scipy.special import erf as _np_erf
 
-from .runtime import LAYER_NORM_EPS, conv_features, layer_norm as np_layer_norm
+from .runtime import LAYER_NORM_EPS, conv_features, residual_stream
+from .runtime import layer_norm as np_layer_norm
 
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
@@ -98,13 +99,9 @@ def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.nda
 
 
 def residual_numpy(params: Params, x: np.ndarray, act) -> np.ndarray:
-    """:func:`init_residual`'s network in numpy (``act`` a numpy activation)."""
-    h = x @ params[0]["w"] + params[0]["b"]
-    for block in params[1:-2]:
-        inner = act(np_layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"]
-                    + block["b1"])
-        h = h + inner @ block["w2"] + block["b2"]
-    h = np_layer_norm(h, params[-2]["ln_scale"], params[-2]["ln_bias"])
+    """:func:`init_residual`'s network in numpy (``act`` a numpy activation), the numpy
+    runtime's blocks between the first and the last layer."""
+    h = residual_stream(x @ params[0]["w"] + params[0]["b"], params[1:-1], act)
     return h @ params[-1]["w"] + params[-1]["b"]
 
 

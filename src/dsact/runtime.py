@@ -75,6 +75,17 @@ def layer_norm(h: np.ndarray, scale: np.ndarray, bias: np.ndarray) -> np.ndarray
     return (h - mean) / np.sqrt(var + LAYER_NORM_EPS) * scale + bias
 
 
+def residual_stream(h: np.ndarray, residual: list[dict[str, np.ndarray]], act) -> np.ndarray:
+    """SimBa's residual blocks and final LayerNorm on the first layer's output ``h``: each
+    block of ``residual[:-1]`` adds ``W2 act(W1 LN(h) + b1) + b2``, then ``residual[-1]``'s
+    LayerNorm (the middle layers of dsact.networks.init_residual)."""
+    for block in residual[:-1]:
+        inner = act(layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"]
+                    + block["b1"])
+        h = h + inner @ block["w2"] + block["b2"]
+    return layer_norm(h, residual[-1]["ln_scale"], residual[-1]["ln_bias"])
+
+
 def conv_features(pixels: np.ndarray, conv, strides) -> np.ndarray:
     """Pixels (n, H, W, C), values 0-255 -> features (n, embedding) through ``conv``, a list
     of (HWIO weights, bias): 'valid' convs with ``strides``, ReLU after each, pixels scaled by
@@ -155,17 +166,6 @@ class NumpyPolicy:
         """Pixels (n, H, W, C) -> conv features (n, embedding)."""
         return conv_features(x, self.conv, self.strides)
 
-    def residual_stream(self, x: np.ndarray) -> np.ndarray:
-        """A residual policy's input to its last layer: the first layer, each block
-        ``h + W2 act(W1 LN(h) + b1) + b2``, the final LayerNorm."""
-        w, b = self.layers[0]
-        h = x @ w + b
-        for block in self.residual[:-1]:
-            inner = self.act(layer_norm(h, block["ln_scale"], block["ln_bias"]) @ block["w1"]
-                             + block["b1"])
-            h = h + inner @ block["w2"] + block["b2"]
-        return layer_norm(h, self.residual[-1]["ln_scale"], self.residual[-1]["ln_bias"])
-
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, np.float32)
         rank = len(self.obs_shape)
@@ -181,7 +181,8 @@ class NumpyPolicy:
         if self.conv:
             x = self.encode(x)
         if self.residual:
-            x = self.residual_stream(x)
+            w, b = self.layers[0]
+            x = residual_stream(x @ w + b, self.residual, self.act)
         else:
             for w, b in self.layers[:-1]:
                 x = self.act(x @ w + b)
