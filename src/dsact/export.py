@@ -2,8 +2,8 @@
 
 Both hold the deterministic policy only: the actor's layers (with any fixed extra input, such
 as RAC-SAC's acting beta, folded into the first layer's bias; for SimBa's residual actor also
-its blocks and final LayerNorm), the activation and the action bounds. ``dsact export RUN_DIR_OR_POLICY --format npz|onnx`` and ``dsact deploy bench`` use
-these functions.
+its blocks and final LayerNorm), the activation and the action bounds. ``dsact export
+RUN_DIR_OR_POLICY --format npz|onnx`` and ``dsact deploy bench`` use these functions.
 """
 
 from __future__ import annotations
