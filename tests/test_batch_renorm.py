@@ -194,3 +194,121 @@ def test_critic_hidden_sizes_shape_the_critics_only(algo):
     assert [l["w"].shape[1] for l in state.actor][:-1] == [8, 8]
     with pytest.raises(ConfigError, match="critic_hidden_sizes must be positive"):
         build_config(algo=algo, critic_hidden_sizes=(0,))
+
+
+# --- the actor's batch renormalisation (actor_norm batchrenorm, as SBX's CrossQ actor) -------
+
+def _stats_layers(rng, sizes):
+    layers = nets.init_mlp(jax.random.PRNGKey(1), sizes, batch_renorm=True)
+    for layer in layers:  # running statistics, scales and shifts away from their start
+        for key in [k for k in layer if k[:3] in ("in_", "bn_")]:
+            n = layer[key].shape[0]
+            value = (rng.uniform(0.3, 3.0, n) if key.endswith(("var", "scale"))
+                     else rng.normal(size=n))
+            layer[key] = jnp.asarray(value, jnp.float32)
+    return layers
+
+
+def test_the_folded_mlp_is_the_eval_mode_network_as_plain_layers():
+    rng = np.random.default_rng(7)
+    layers = _stats_layers(rng, [OBS, 16, 8, 2 * ACT])
+    x = jnp.asarray(rng.normal(size=(B, OBS)) * 2.0, jnp.float32)
+    plain = nets.fold_batch_renorm(layers)
+    assert all(set(layer) == {"w", "b"} for layer in plain)
+    np.testing.assert_allclose(nets.mlp(plain, x, "relu"), nets.mlp(layers, x, "relu"),
+                               rtol=1e-5, atol=1e-5)
+    # eval mode by hand: each renormalisation is (x - mean) / sqrt(var + eps) * scale + bias
+    h = np.asarray(x, np.float64)
+    norm = lambda v, lay, p: ((v - np.asarray(lay[p + "mean"])) /  # noqa: E731
+                              np.sqrt(np.asarray(lay[p + "var"]) + EPS)
+                              * np.asarray(lay[p + "scale"]) + np.asarray(lay[p + "bias"]))
+    h = norm(h, layers[0], "in_")
+    for layer in layers[:-1]:
+        h = norm(np.maximum(h @ np.asarray(layer["w"]) + np.asarray(layer["b"]), 0.0), layer,
+                 "bn_")
+    h = h @ np.asarray(layers[-1]["w"]) + np.asarray(layers[-1]["b"])
+    np.testing.assert_allclose(nets.mlp(plain, x, "relu"), h, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("algo", ["dsac-t", "sac"])
+def test_the_actor_learns_in_train_mode_and_acts_by_its_running_statistics(algo):
+    cfg = build_config(algo=algo, hidden_sizes=(16, 16), actor_norm="batchrenorm",
+                       renorm_momentum=0.9, policy_delay=1).algo
+    learner = registry.make_algorithm(algo, cfg, OBS, LOW, HIGH)
+    state = learner.init(jax.random.PRNGKey(0))
+    assert "bn_mean" not in state.critic[0][0]  # the critics keep their own critic_norm
+    batch = _batch(np.random.default_rng(8))
+    new, _ = learner.step(state, batch, phase=0)
+    old_layer, layer = state.actor[0], new.actor[0]
+    # the actor's loss saw the batch's observations: its input statistics moved by the formula
+    np.testing.assert_allclose(layer["in_mean"], 0.1 * np.asarray(batch.obs).mean(0),
+                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(layer["in_var"], 0.9 + 0.1 * np.asarray(batch.obs).var(0),
+                               rtol=1e-5)
+    assert not np.allclose(layer["w"], old_layer["w"])
+    # the loss normalised by the batch's statistics (train mode): at the start's running
+    # statistics (mean 0, var 1) eval mode gives another mean action
+    kw = learner._policy_kw()
+    obs = batch.obs
+    train = nets.policy_apply(state.actor, obs, cfg.activation, cfg.log_std_min,
+                              cfg.log_std_max, renorm=learner.renorm_mode(state, actor=True))
+    evaluated = nets.policy_apply(state.actor, obs, cfg.activation, cfg.log_std_min,
+                                  cfg.log_std_max)
+    assert not np.allclose(train[0], evaluated[0], atol=1e-3)
+    # every policy that leaves the state is the plain MLP of the eval-mode actor
+    plain = learner.policy_actor(new)
+    assert all(set(p) == {"w", "b"} for p in plain)
+    np.testing.assert_allclose(nets.deterministic_action(plain, obs, **kw),
+                               nets.deterministic_action(new.actor, obs, **kw), atol=1e-5)
+    np.testing.assert_allclose(  # and the host's numpy actor reads it as such
+        nets.mlp_numpy(jax.device_get(plain), np.asarray(obs), cfg.activation),
+        nets.mlp(new.actor, obs, cfg.activation), rtol=1e-5, atol=1e-5)
+
+
+def test_actor_norm_is_refused_where_it_does_not_apply():
+    with pytest.raises(ConfigError, match="td3/ddpg keep their target networks"):
+        build_config(algo="td3", actor_norm="batchrenorm")
+    cfg = build_config(algo="dsac-t", actor_norm="batchrenorm").algo
+    with pytest.raises(ConfigError, match="flat observations only"):
+        registry.make_algorithm("dsac-t", cfg, (96, 96, 3), LOW, HIGH)
+    with pytest.raises(ConfigError, match="actor_norm.*actor_network is simba"):
+        build_config(algo="dsac-t", actor_network="simba", actor_norm="batchrenorm")
+    with pytest.raises(ConfigError, match="renorm_momentum.*neither critic_norm nor actor_norm"):
+        build_config(algo="sac", renorm_momentum=0.9)
+    build_config(algo="sac", actor_norm="batchrenorm", renorm_momentum=0.9)  # now read
+    with pytest.raises(ConfigError, match="actor_norm"):
+        build_config(algo="dsac-t", actor_norm="layernorm")
+
+
+def test_a_renormalised_actor_round_trips_through_save_load_and_export(tmp_path, tiny_hparams):
+    from dsact import DSACT, load_policy
+    from dsact.export import export_npz, export_onnx
+    from dsact.runtime import NumpyPolicy
+
+    m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", actor_norm="batchrenorm",
+              obs_norm=True, **{**tiny_hparams, "checkpoint_every": 0})
+    m.learn(iterations=12)
+    state = m._current_state()
+    assert not np.allclose(state.actor[0]["in_var"], 1.0)  # the actor's statistics moved
+    obs = np.random.default_rng(4).uniform(-1, 1, (30, 2)).astype(np.float32)
+    # the definition: the eval-mode actor on the normalised observation
+    normed = (obs - np.asarray(state.obs_stats.mean)) / np.sqrt(
+        np.asarray(state.obs_stats.var) + 1e-8)
+    want = np.asarray(nets.deterministic_action(state.actor, jnp.asarray(normed),
+                                                **m._algo._policy_kw()))
+    np.testing.assert_allclose(m.predict(obs)[0], want, atol=1e-5)
+    loaded = DSACT.load(m.save(tmp_path / "m.dsact"))
+    for a, b in zip(jax.tree_util.tree_leaves(loaded._state), jax.tree_util.tree_leaves(state)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(loaded.predict(obs)[0], want, atol=1e-5)
+    m.policy.save(tmp_path / "policy.msgpack")
+    policy, _ = load_policy(tmp_path / "policy.msgpack")
+    np.testing.assert_allclose(policy(obs), want, atol=1e-5)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5)
+    m.close()
+    loaded.close()

@@ -46,8 +46,12 @@ CASES = [(name, {}) for name in registry.ALGORITHMS] + [
     # no target networks, Adam beta1 0.5
     *((n, dict(critic_norm="batchrenorm", renorm_warmup=300, target_networks=False,
                adam_beta1=0.5)) for n in ("dsac-t", "sac")),
+    # and SBX's CrossQ actor: batch renormalisation in the actor too
+    ("dsac-t", dict(critic_norm="batchrenorm", actor_norm="batchrenorm", renorm_warmup=300,
+                    target_networks=False, adam_beta1=0.5)),
 ]
-IDS = [n + ("-crossq" if e.get("critic_norm") == "batchrenorm" else "-layernorm"
+IDS = [n + ("-crossq-actor" if e.get("actor_norm") else "-crossq"
+            if e.get("critic_norm") == "batchrenorm" else "-layernorm"
             if e.get("critic_norm") else "-simba" if e.get("critic_network")
             else "-simba-actor" if e.get("actor_network")
             else "-obsnorm" if e.get("obs_norm") else "-device-k2" if e else "")

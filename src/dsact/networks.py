@@ -195,6 +195,28 @@ def with_running_stats(params: Params, running: Sequence[dict]) -> Params:
     return [{**layer, **new} for layer, new in zip(params, running)]
 
 
+def fold_batch_renorm(params: Params) -> Params:
+    """The plain MLP (``w``, ``b`` only) that computes what ``params`` computes in eval mode:
+    eval-mode renormalisation is the affine map x g + c, g = scale / sqrt(var + eps),
+    c = bias - mean g, so the input's (``in_*``) goes into the first layer and each hidden
+    activation's (``bn_*``) into the next one: (x g + c) W + b = x (g W) + (c W + b). Saved,
+    exported and host-acting actors of ``actor_norm batchrenorm`` are this MLP."""
+    def affine(layer, prefix):
+        g = layer[prefix + "scale"] * jax.lax.rsqrt(layer[prefix + "var"] + RENORM_EPS)
+        return g, layer[prefix + "bias"] - layer[prefix + "mean"] * g
+
+    def into(layer, g, c):
+        return {"w": g[:, None] * layer["w"], "b": layer["b"] + c @ layer["w"]}
+
+    out = [{"w": layer["w"], "b": layer["b"]} for layer in params]
+    if "in_mean" in params[0]:
+        out[0] = into(out[0], *affine(params[0], "in_"))
+    for i, layer in enumerate(params[:-1]):
+        if "bn_mean" in layer:
+            out[i + 1] = into(out[i + 1], *affine(layer, "bn_"))
+    return out
+
+
 def layer_norm(h: jax.Array, scale: jax.Array, bias: jax.Array) -> jax.Array:
     """LayerNorm over the last axis: (h - mean) / sqrt(var + eps) * scale + bias, with the
     biased variance (as torch and flax)."""
@@ -394,12 +416,16 @@ def critics_apply_train(critics, obs, act, activation: str, renorm: RenormTrain)
 # --- tanh-Gaussian policy --------------------------------------------------------------------
 
 def policy_apply(params: Params, obs, activation: str, log_std_min: float, log_std_max: float,
-                 train_encoder: bool = False):
-    """``(mean, log_std)`` of the pre-tanh Gaussian; log_std clamped to [min, max]."""
+                 train_encoder: bool = False, renorm: RenormTrain | None = None):
+    """``(mean, log_std)`` of the pre-tanh Gaussian; log_std clamped to [min, max].
+    ``renorm``: the actor's batch renormalisation in train mode (``actor_norm``); then
+    ``(mean, log_std, running)``, as :func:`mlp` returns the running statistics."""
     x, layers = embed(params, obs, train_encoder)
-    out = mlp(layers, x, activation)
+    out, running = (mlp(layers, x, activation), None) if renorm is None else mlp(
+        layers, x, activation, renorm)
     mean, log_std = jnp.split(out, 2, axis=-1)
-    return mean, jnp.clip(log_std, log_std_min, log_std_max)
+    log_std = jnp.clip(log_std, log_std_min, log_std_max)
+    return (mean, log_std) if renorm is None else (mean, log_std, running)
 
 
 def log_one_minus_tanh_sq(u: jax.Array) -> jax.Array:
@@ -422,12 +448,15 @@ def squash(u, center, half_range):
 
 
 def sample_action(params, obs, key, bounds, activation, log_std_min, log_std_max,
-                  train_encoder: bool = False):
-    """Reparameterised sample: returns ``(action, log_prob)``; gradients flow through both."""
+                  train_encoder: bool = False, renorm: RenormTrain | None = None):
+    """Reparameterised sample: returns ``(action, log_prob)``; gradients flow through both.
+    ``renorm`` (train-mode batch renormalisation): ``(action, log_prob, running)``."""
     center, half_range = bounds
-    mean, log_std = policy_apply(params, obs, activation, log_std_min, log_std_max, train_encoder)
+    out = policy_apply(params, obs, activation, log_std_min, log_std_max, train_encoder, renorm)
+    mean, log_std = out[:2]
     u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
-    return squash(u, center, half_range), tanh_gaussian_log_prob(u, mean, log_std, half_range)
+    sample = squash(u, center, half_range), tanh_gaussian_log_prob(u, mean, log_std, half_range)
+    return sample if renorm is None else (*sample, out[2])
 
 
 def deterministic_action(params, obs, bounds, activation, log_std_min, log_std_max):

@@ -72,7 +72,9 @@ class Policy:
         cfg = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         algo = registry.algorithm_for_run(cfg, spec)
-        template = jax.eval_shape(algo.init, jax.random.PRNGKey(0)).actor
+        # the saved actor is the plain one (statistics folded in, see algo.policy_actor)
+        template = jax.eval_shape(lambda k: algo.policy_actor(algo.init(k)),
+                                  jax.random.PRNGKey(0))
         actor = serialization.unflatten_like(template, arrays, "actor/", str(path))
         return cls(algo, actor, spec, meta)
 

@@ -146,13 +146,15 @@ class OffPolicyAlgorithm:
         if self.image and cfg.obs_norm:
             raise ConfigError("obs_norm normalises flat observations; image pixels are"
                               " scaled to [0, 1] by the encoder (leave obs_norm off)")
-        self._fold = jax.jit(lambda state: fold_obs_stats(state.actor, state.obs_stats))
-        # CrossQ's pieces (read in this order, so a simba critic never reads critic_norm)
+        # CrossQ's pieces (read in this order, so a simba network never reads its *_norm)
         self.batch_renorm = cfg.critic_network == "mlp" and cfg.critic_norm == "batchrenorm"
+        self.actor_batch_renorm = cfg.actor_network == "mlp" and cfg.actor_norm == "batchrenorm"
         self.target_networks = bool(cfg.target_networks)
-        if self.image and (self.batch_renorm or not self.target_networks):
-            raise ConfigError("critic_norm batchrenorm and target_networks off take flat"
-                              " observations only")
+        if self.image and (self.batch_renorm or self.actor_batch_renorm
+                           or not self.target_networks):
+            raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off take"
+                              " flat observations only")
+        self._fold = jax.jit(self._plain_actor)
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
             state, jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], batch), n)
         # (plain, donating) pairs: a donating call may write the new state into the old
@@ -195,7 +197,7 @@ class OffPolicyAlgorithm:
             if not critic and cfg.actor_network == "simba":
                 return nets.init_residual(k, n_in, cfg.actor_width, cfg.actor_blocks, out_size)
             norm = critic and cfg.critic_norm == "layernorm"
-            renorm = critic and self.batch_renorm
+            renorm = self.batch_renorm if critic else self.actor_batch_renorm
             hidden = (critic and cfg.critic_hidden_sizes) or cfg.hidden_sizes
             return nets.init_mlp(k, [n_in, *hidden, out_size], norm, renorm)
 
@@ -227,9 +229,19 @@ class OffPolicyAlgorithm:
             new["actor_target"] = {**state.actor_target, "conv": copy(state.critic_target)}
         return state._replace(**new)
 
+    def actor_sample(self, state, actor, obs, key):
+        """``(action, log_prob, running)`` for the actor's loss: the reparameterised sample of
+        ``actor`` (as :meth:`actor_in_loss` sees it), with ``actor_norm batchrenorm`` in batch
+        renormalisation's train mode (``running``: the new statistics; None without it)."""
+        renorm = self.renorm_mode(state, actor=True)
+        out = nets.sample_action(self.actor_in_loss(actor), obs, key, **self._policy_kw(),
+                                 train_encoder=not self.shared_encoder, renorm=renorm)
+        return out if renorm is not None else (*out, None)
+
     def mean_action(self, actor):
         """``obs -> tanh(mean)`` in the action box: the deterministic action of the
-        tanh-Gaussian ``actor`` being trained (as its loss sees it), for the CAPS terms."""
+        tanh-Gaussian ``actor`` being trained (as its loss sees it), for the CAPS terms
+        (batch renormalisation in eval mode: s, s' and s + n see the same statistics)."""
         return lambda obs: nets.deterministic_action(self.actor_in_loss(actor), obs,
                                                      **self._policy_kw())
 
@@ -281,9 +293,10 @@ class OffPolicyAlgorithm:
         return self._step(state, batch, phase=phase)
 
     # --- CrossQ's pieces: batch renormalisation, no target networks ------------------------
-    def renorm_mode(self, state):
-        """Batch renormalisation's train mode for this update (None without it)."""
-        if not self.batch_renorm:
+    def renorm_mode(self, state, actor: bool = False):
+        """Batch renormalisation's train mode for this update of the critics (``actor``: of
+        the actor), None without it. Both count the warm-up in critic updates."""
+        if not (self.actor_batch_renorm if actor else self.batch_renorm):
             return None
         return nets.RenormTrain(state.step, self.cfg.renorm_momentum, self.cfg.renorm_warmup)
 
@@ -302,13 +315,18 @@ class OffPolicyAlgorithm:
         return jax.tree_util.tree_map(jnp.copy, net) if self.target_networks else None
 
     def policy_actor(self, state):
-        """The actor's parameters as a policy that reads raw observations: ``state.actor``,
-        or with ``obs_norm`` the actor with the statistics folded into its first layer
-        (:func:`fold_obs_stats`). Everything that acts, evaluates, saves or exports a policy
-        takes its parameters from here."""
-        if not self.cfg.obs_norm:
+        """The actor's parameters as a plain policy that reads raw observations:
+        ``state.actor``, or with ``actor_norm batchrenorm`` and ``obs_norm`` the actor with its
+        running statistics folded into its layers (:func:`networks.fold_batch_renorm`) and the
+        observation statistics into its first layer (:func:`fold_obs_stats`). Everything that
+        acts, evaluates, saves or exports a policy takes its parameters from here."""
+        if not (self.cfg.obs_norm or self.actor_batch_renorm):
             return state.actor
         return self._fold(state)
+
+    def _plain_actor(self, state):
+        actor = nets.fold_batch_renorm(state.actor) if self.actor_batch_renorm else state.actor
+        return fold_obs_stats(actor, state.obs_stats) if self.cfg.obs_norm else actor
 
     # --- to be written by each algorithm ----------------------------------------------------
     def init(self, key: jax.Array):

@@ -286,19 +286,18 @@ class DSAC(OffPolicyAlgorithm):
         alpha = jnp.exp(state.log_alpha)
 
         def actor_loss(actor):
-            act, logp = nets.sample_action(self.actor_in_loss(actor), obs, key,
-                                           **self._policy_kw(),
-                                           train_encoder=not self.shared_encoder)
+            act, logp, running = self.actor_sample(state, actor, obs, key)
             q, sigma = nets.critics_apply(critic, obs, act, cfg.activation)
             if cfg.risk_lambda:  # compiled in only when set: the paper's update is unchanged
                 q = q - cfg.risk_lambda * sigma
             q_min = jnp.min(q, axis=0)  # the twin minimum
             smooth = self.smoothness_penalty(self.mean_action(actor), obs, next_obs, key)
-            return jnp.mean(alpha * logp - q_min) + smooth, logp
+            return jnp.mean(alpha * logp - q_min) + smooth, (logp, running)
 
-        (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
+        (loss, (logp, running)), grads = jax.value_and_grad(actor_loss, has_aux=True)(
+            state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
-        actor = optax.apply_updates(state.actor, updates)
+        actor = self.with_running_stats(optax.apply_updates(state.actor, updates), running)
         logp = jax.lax.stop_gradient(logp)
         alpha_grad = -jnp.mean(logp + self.target_entropy)
         a_updates, alpha_opt = self.alpha_tx.update(alpha_grad, state.alpha_opt, state.log_alpha)

@@ -185,21 +185,21 @@ class SAC(OffPolicyAlgorithm):
         alpha = jnp.exp(state.log_alpha)
 
         def actor_loss(actor):
-            act, logp = nets.sample_action(self.actor_in_loss(actor), obs, key,
-                                           **self._policy_kw(),
-                                           train_encoder=not self.shared_encoder)
+            act, logp, running = self.actor_sample(state, actor, obs, key)
             q = nets.q_values(state.critic, obs, act, cfg.activation)
             smooth = self.smoothness_penalty(self.mean_action(actor), obs, next_obs, key)
-            return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, logp
+            return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, (logp, running)
 
-        (loss, logp), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
+        (loss, (logp, running)), grads = jax.value_and_grad(actor_loss, has_aux=True)(
+            state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)
         logp = jax.lax.stop_gradient(logp)
         alpha_grad = -jnp.mean(logp + self.target_entropy)  # d/dlog_alpha of the alpha loss
         a_updates, alpha_opt = self.alpha_tx.update(alpha_grad, state.alpha_opt, state.log_alpha)
         log_alpha = state.log_alpha + a_updates
         state = state._replace(
-            actor=jax.tree_util.tree_map(jnp.add, state.actor, updates), actor_opt=actor_opt,
+            actor=self.with_running_stats(jax.tree_util.tree_map(jnp.add, state.actor, updates),
+                                          running), actor_opt=actor_opt,
             log_alpha=log_alpha, alpha_opt=alpha_opt,
             critic_target=(polyak(cfg.tau, state.critic_target, state.critic)
                            if self.target_networks else None),

@@ -50,10 +50,10 @@ class TD3(OffPolicyAlgorithm):
         self.critic_tx = adam(cfg.critic_lr, cfg.adam_beta1)
         center, half = self.bounds
         self.low, self.high = center - half, center + half
-        if self.batch_renorm or not self.target_networks:
-            raise ConfigError("critic_norm batchrenorm and target_networks off (CrossQ's"
-                              " form) are for the DSAC family, sac and rac-sac; td3/ddpg keep"
-                              " their target networks")
+        if self.batch_renorm or self.actor_batch_renorm or not self.target_networks:
+            raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off"
+                              " (CrossQ's form) are for the DSAC family, sac and rac-sac;"
+                              " td3/ddpg keep their target networks")
 
     def init(self, key: jax.Array) -> TD3State:
         k_actor, k_critic, key = jax.random.split(key, 3)

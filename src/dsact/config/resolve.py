@@ -19,8 +19,8 @@ from typing import Any, Callable, Mapping
 from .. import migrate, registry
 from ..errors import ConfigError
 from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NETWORKS,
-                     CRITIC_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS, OFF_POLICY_RUN_FIELDS,
-                     ON_POLICY_RUN_FIELDS, SAMPLERS,
+                     CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
+                     OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS,
                      AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
                      field_kinds, field_names)
 
@@ -256,14 +256,21 @@ def unread(algo: AlgoConfig) -> dict[str, str]:
     elif hasattr(algo, "actor_network") and algo.critic_hidden_sizes:
         out["hidden_sizes"] = ("actor_network is simba and critic_hidden_sizes sets the"
                                " critics")
-    if hasattr(algo, "renorm_momentum") and (algo.critic_network != "mlp"
-                                             or algo.critic_norm != "batchrenorm"):
+    if hasattr(algo, "actor_network") and algo.actor_network != "mlp":
+        out["actor_norm"] = "actor_network is simba (its blocks have their own LayerNorms)"
+    if hasattr(algo, "renorm_momentum") and not renorm_reads(algo):
         out.update(dict.fromkeys(("renorm_momentum", "renorm_warmup"),
-                                 "critic_norm is not batchrenorm"))
+                                 "neither critic_norm nor actor_norm is batchrenorm"))
     for cls, fields_unread in _UNREAD.items():
         if isinstance(algo, cls):
             return {**out, **fields_unread(algo)}
     return out
+
+
+def renorm_reads(algo: AlgoConfig) -> bool:
+    """Whether a network of ``algo`` has batch renormalisation (so renorm_* are read)."""
+    critic = algo.critic_network == "mlp" and algo.critic_norm == "batchrenorm"
+    return critic or (algo.actor_network == "mlp" and algo.actor_norm == "batchrenorm")
 
 
 def check_seed(seed, name: str = "seed") -> int:
@@ -345,9 +352,10 @@ def _check_sac(c: SACConfig) -> None:
 
 
 def _check_td3(c: TD3Config) -> None:
-    if c.critic_norm == "batchrenorm" or not c.target_networks:
-        raise ConfigError("critic_norm batchrenorm and target_networks off (CrossQ's form, which"
-                          " --protocol fast sets) are for the DSAC family, sac and rac-sac;"
+    if c.critic_norm == "batchrenorm" or c.actor_norm == "batchrenorm" or not c.target_networks:
+        raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off"
+                          " (CrossQ's form, which --protocol fast sets) are for the DSAC"
+                          " family, sac and rac-sac;"
                           " td3/ddpg keep their target networks (--protocol sample-efficient)")
 
 
@@ -430,7 +438,7 @@ _RULES = {
     "encoder": _one_of(("separate", "shared")),
     "init_alpha_scaling": _one_of(INIT_ALPHA_SCALINGS),
     "critic_loss": _one_of(CRITIC_LOSSES),
-    "critic_norm": _one_of(CRITIC_NORMS),
+    "critic_norm": _one_of(CRITIC_NORMS), "actor_norm": _one_of(ACTOR_NORMS),
     "critic_network": _one_of(NETWORKS), "actor_network": _one_of(NETWORKS),
     **dict.fromkeys(("critic_width", "critic_blocks", "actor_width", "actor_blocks",
                      "renorm_warmup"), _positive),

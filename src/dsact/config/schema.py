@@ -33,6 +33,7 @@ from typing import Any
 CRITIC_LOSSES = ("paper", "official", "official-2025")
 #: Normalisation in the critics' hidden layers (``--critic-norm``; see dsact.networks.mlp).
 CRITIC_NORMS = ("none", "layernorm", "batchrenorm")
+ACTOR_NORMS = ("none", "batchrenorm")
 #: The critics' and the actor's networks (``--critic-network``, ``--actor-network``; see
 #: dsact.networks.init_residual).
 NETWORKS = ("mlp", "simba")
@@ -254,10 +255,12 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """CAPS: standard deviation of the spatial term's observation noise, in observation units (with obs_norm: in standard deviations of each entry, as the networks read them)"""
     critic_norm: str = "none"
     """normalisation in the critics' hidden layers: none (the paper), layernorm (LayerNorm with a learned scale and shift after each hidden layer's affine map, before its activation) or batchrenorm (CrossQ's batch renormalisation of the critic's input and of each hidden activation; train mode in the critic's loss, running statistics elsewhere)"""
+    actor_norm: str = "none"
+    """normalisation in the actor's MLP: none (the paper) or batchrenorm (as critic_norm batchrenorm, as SBX's CrossQ has its actor: train mode in the actor's loss, running statistics when acting, in the targets' next actions and in the CAPS terms; saved and exported policies have the running statistics folded into the layers, so they are plain MLPs); the DSAC family, sac and rac-sac, flat observations"""
     renorm_momentum: float = 0.99
-    """--critic-norm batchrenorm: momentum of the running statistics (CrossQ: 0.99)"""
+    """--critic-norm / --actor-norm batchrenorm: momentum of the running statistics (CrossQ: 0.99)"""
     renorm_warmup: int = 100_000
-    """--critic-norm batchrenorm: critic updates of plain batch normalisation before the renormalisation's corrections r, d start (CrossQ: 100,000)"""
+    """--critic-norm / --actor-norm batchrenorm: critic updates of plain batch normalisation before the renormalisation's corrections r, d start (CrossQ: 100,000)"""
     target_networks: bool = True
     """target networks (Polyak averages) for the bootstrap; off (--no-target-networks): CrossQ's form, the next state-action pairs go through the online critic in one forward pass with the current ones (so batch renormalisation sees both), next actions from the online actor"""
     adam_beta1: float = 0.9
