@@ -242,3 +242,22 @@ def test_a_shape_only_template_checks_every_array():
         unflatten_like(template, {**good, "actor/0/w": np.ones((4, 3), np.float32)}, "", "p")
     with pytest.raises(FileFormatError, match=r"'step' is float32\[\], expected int32\[\]"):
         unflatten_like(template, {**good, "step": np.array(7, np.float32)}, "", "p")
+
+
+def test_a_checkpoint_loads_as_the_policy_the_run_had_then(tmp_path, tiny_hparams):
+    from dsact import load_policy
+    from dsact.export import load_any
+
+    m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", obs_norm=True,
+              **{**tiny_hparams, "checkpoint_every": 6, "keep_checkpoints": 5})
+    m.learn(iterations=12)
+    m.close()
+    first, last = list_checkpoints(tmp_path / "run")
+    obs = np.random.default_rng(1).uniform(-1, 1, (20, 2)).astype(np.float32)
+    final, _ = load_policy(tmp_path / "run" / "policy_final.msgpack")
+    from_last = load_any(last)
+    assert from_last.meta["iteration"] == 12 and from_last.meta["checkpoint"] == str(last)
+    np.testing.assert_array_equal(from_last(obs), final(obs))
+    assert not np.allclose(load_any(first)(obs), final(obs))  # iteration 6's own actor
+    from_last.save(tmp_path / "p.msgpack")  # and it saves as a policy file
+    np.testing.assert_array_equal(load_policy(tmp_path / "p.msgpack")[0](obs), final(obs))

@@ -66,12 +66,22 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path) -> "Policy":
+        """A policy file, or the policy of a run's full-state checkpoint
+        (``checkpoints/ckpt_*.msgpack``: its actor as the run would have saved it then), so
+        a run's checkpoints can be compared as policies (e.g. ``dsact robot eval CKPT``)."""
         arrays, meta = serialization.load_arrays(path)
-        if meta.get("kind") != "policy":
+        if meta.get("kind") not in ("policy", "checkpoint"):
             raise FileFormatError(f"{path}: not a dsact policy file (kind={meta.get('kind')!r})")
         cfg = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         algo = registry.algorithm_for_run(cfg, spec)
+        if meta["kind"] == "checkpoint":
+            template = jax.eval_shape(algo.init, jax.random.PRNGKey(0))
+            state = serialization.unflatten_like(template, arrays, "state/", str(path))
+            return cls(algo, algo.policy_actor(state), spec,
+                       {"kind": "policy", "config": meta["config"], "env": meta["env"],
+                        "iteration": meta["iteration"], "env_steps": meta.get("env_steps"),
+                        "checkpoint": str(path)})
         # the saved actor is the plain one (statistics folded in, see algo.policy_actor)
         template = jax.eval_shape(lambda k: algo.policy_actor(algo.init(k)),
                                   jax.random.PRNGKey(0))

@@ -16,13 +16,15 @@ def add_parser(sub) -> None:
     dsub = d.add_subparsers(dest="deploy", parser_class=Parser, required=True)
     db = dsub.add_parser("bench", help="per-action latency on one core: numpy runtime and ONNX")
     db.add_argument("source", type=Path, metavar="POLICY",
-                    help="run directory, policy_*.msgpack or exported .npz")
+                    help="run directory, policy_*.msgpack, "
+                         "checkpoints/ckpt_*.msgpack or exported .npz")
     db.add_argument("--which", choices=("final", "best"), default="final")
     db.add_argument("--calls", type=int, default=10_000)
     db.add_argument("--json", action="store_true")
     dr = dsub.add_parser("run", help="drive the robot env in real time with the numpy runtime")
     dr.add_argument("source", type=Path, metavar="POLICY",
-                    help="run directory, policy_*.msgpack or exported .npz")
+                    help="run directory, policy_*.msgpack, "
+                         "checkpoints/ckpt_*.msgpack or exported .npz")
     dr.add_argument("--which", choices=("final", "best"), default="final")
     dr.add_argument("--hz", type=float, default=None,
                     help="control rate: each cycle steps the simulated robot 1/hz s, so"

@@ -11,7 +11,8 @@ from ..config import ConfigError
 def add_parser(sub) -> None:
     e = sub.add_parser("eval", help="evaluate a saved policy on its env")
     e.add_argument("run_dir", type=Path, metavar="POLICY",
-                   help="run directory, policy_*.msgpack or exported .npz")
+                   help="run directory, policy_*.msgpack, "
+                        "checkpoints/ckpt_*.msgpack or exported .npz")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--which", choices=("final", "best"), default="final")
     e.add_argument("--seed", type=int, default=0)

@@ -10,7 +10,8 @@ from ..config import ConfigError
 def add_parser(sub) -> None:
     x = sub.add_parser("export", help="export a policy for deployment (numpy runtime or ONNX)")
     x.add_argument("source", type=Path, metavar="POLICY",
-                   help="run directory, policy_*.msgpack or exported .npz")
+                   help="run directory, policy_*.msgpack, "
+                        "checkpoints/ckpt_*.msgpack or exported .npz")
     x.add_argument("--format", choices=("npz", "onnx"), default=None,
                    help="npz: for dsact.runtime (numpy only); onnx: for onnxruntime and others"
                         " (default: from --out's extension, else npz)")

@@ -13,7 +13,9 @@ def add_parser(sub) -> None:
     rsub = r.add_subparsers(dest="robot", parser_class=Parser, required=True)
     re_ = rsub.add_parser("eval", help="success and collision rates over seeded scenarios")
     re_.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY",
-                     help="run directory, policy_*.msgpack or exported .npz (for --controller dsac)")
+                     help="run directory, policy_*.msgpack, "
+                          "checkpoints/ckpt_*.msgpack or exported .npz"
+                     " (for --controller dsac)")
     re_.add_argument("--controller", choices=("dsac", "classical"), default="dsac",
                      help="dsac: the policy; classical: pure pursuit with a speed loop and"
                           " reactive avoidance")
