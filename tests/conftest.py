@@ -34,6 +34,34 @@ def benchmark_script(name: str):
     return module, path
 
 
+def assert_policy_round_trips(model, obs, want, tmp_path) -> None:
+    """``model`` (a trained DSACT) acts ``want`` on ``obs`` (to 1e-5) as itself, after
+    save/load with an identical state, as a saved policy file, as the exported npz in the numpy
+    runtime and as ONNX in onnxruntime (if installed)."""
+    import jax
+
+    from dsact import DSACT, load_policy
+    from dsact.export import export_npz, export_onnx
+    from dsact.runtime import NumpyPolicy
+
+    np.testing.assert_allclose(model.predict(obs)[0], want, atol=1e-5)
+    loaded = DSACT.load(model.save(tmp_path / "m.dsact"))
+    for a, b in zip(jax.tree_util.tree_leaves(loaded._state),
+                    jax.tree_util.tree_leaves(model._current_state())):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(loaded.predict(obs)[0], want, atol=1e-5)
+    loaded.close()
+    model.policy.save(tmp_path / "policy.msgpack")
+    policy, _ = load_policy(tmp_path / "policy.msgpack")
+    np.testing.assert_allclose(policy(obs), want, atol=1e-5)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5)
+
+
 def progress_rows(path) -> list[dict]:
     """progress.csv of a run directory (or the file itself) as dicts, without the timing
     columns (wall_s, eval_s): what two runs that should agree must write alike."""

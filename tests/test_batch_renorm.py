@@ -14,6 +14,8 @@ from dsact import registry
 from dsact.algos.base import Batch
 from dsact.config import ConfigError, build_config
 
+from conftest import assert_policy_round_trips
+
 OBS, ACT, B = 4, 2, 32
 LOW, HIGH = -np.ones(ACT), np.ones(ACT)
 EPS = nets.RENORM_EPS
@@ -281,9 +283,7 @@ def test_actor_norm_is_refused_where_it_does_not_apply():
 
 
 def test_a_renormalised_actor_round_trips_through_save_load_and_export(tmp_path, tiny_hparams):
-    from dsact import DSACT, load_policy
-    from dsact.export import export_npz, export_onnx
-    from dsact.runtime import NumpyPolicy
+    from dsact import DSACT
 
     m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", actor_norm="batchrenorm",
               obs_norm=True, **{**tiny_hparams, "checkpoint_every": 0})
@@ -296,19 +296,7 @@ def test_a_renormalised_actor_round_trips_through_save_load_and_export(tmp_path,
         np.asarray(state.obs_stats.var) + 1e-8)
     want = np.asarray(nets.deterministic_action(state.actor, jnp.asarray(normed),
                                                 **m._algo._policy_kw()))
-    np.testing.assert_allclose(m.predict(obs)[0], want, atol=1e-5)
-    loaded = DSACT.load(m.save(tmp_path / "m.dsact"))
-    for a, b in zip(jax.tree_util.tree_leaves(loaded._state), jax.tree_util.tree_leaves(state)):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(loaded.predict(obs)[0], want, atol=1e-5)
-    m.policy.save(tmp_path / "policy.msgpack")
-    policy, _ = load_policy(tmp_path / "policy.msgpack")
-    np.testing.assert_allclose(policy(obs), want, atol=1e-5)
-    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
-    np.testing.assert_allclose(runtime(obs), want, atol=1e-5)
-    ort = pytest.importorskip("onnxruntime")
-    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
-                                   providers=["CPUExecutionProvider"])
-    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5)
-    m.close()
-    loaded.close()
+    try:
+        assert_policy_round_trips(m, obs, want, tmp_path)
+    finally:
+        m.close()

@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dsact import DSACT, load_policy
+from dsact import DSACT
 from dsact import registry
 from dsact.algos.base import (OBS_NORM_EPS, Batch, ObsStats, merge_obs_stats, normalize_obs)
 from dsact.config import ConfigError, build_config
-from dsact.export import export_npz, export_onnx
-from dsact.runtime import NumpyPolicy
+
+from conftest import assert_policy_round_trips
 
 OBS, ACT, B = 5, 2, 64
 LOW, HIGH = -np.ones(ACT), np.ones(ACT)
@@ -132,19 +132,7 @@ def test_obs_norm_round_trips_through_save_load_and_export(tmp_path, tiny_hparam
     # the definition: the trained actor on the normalised observation
     want = np.asarray(m._algo.act(state.actor, normalize_obs(state.obs_stats, jnp.asarray(obs)),
                                   key, True))
-    np.testing.assert_allclose(m.predict(obs)[0], want, atol=1e-5)
-    loaded = DSACT.load(m.save(tmp_path / "m.dsact"))
-    for a, b in zip(jax.tree_util.tree_leaves(loaded._state), jax.tree_util.tree_leaves(state)):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(loaded.predict(obs)[0], want, atol=1e-5)
-    m.policy.save(tmp_path / "policy.msgpack")
-    policy, _ = load_policy(tmp_path / "policy.msgpack")
-    np.testing.assert_allclose(policy(obs), want, atol=1e-5)
-    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
-    np.testing.assert_allclose(runtime(obs), want, atol=1e-5)
-    ort = pytest.importorskip("onnxruntime")
-    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
-                                   providers=["CPUExecutionProvider"])
-    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5)
-    m.close()
-    loaded.close()
+    try:
+        assert_policy_round_trips(m, obs, want, tmp_path)
+    finally:
+        m.close()
