@@ -91,13 +91,18 @@ class _Boom:
         return (os.system, ("touch PWNED_BY_PICKLE",))
 
 
-@pytest.mark.slow
-def test_pickle_payload_does_not_execute(tmp_path, monkeypatch):
-    run = tmp_path / "run"
+def _checkpoint_at_10(run):
+    """The checkpoint at iteration 10 of a 10-iteration run of HP in ``run``."""
     t = Trainer(build_config(iterations=10, **HP), run)
     t.run(10)
     t.close()
-    ckpt = list_checkpoints(run)[-1]
+    return list_checkpoints(run)[-1]
+
+
+@pytest.mark.slow
+def test_pickle_payload_does_not_execute(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    ckpt = _checkpoint_at_10(run)
     ckpt.write_bytes(pickle.dumps(_Boom()))
     monkeypatch.chdir(tmp_path)  # where the payload would write; restored after the test
     with pytest.raises(FileFormatError, match="not a dsact file"):
@@ -261,3 +266,53 @@ def test_a_checkpoint_loads_as_the_policy_the_run_had_then(tmp_path, tiny_hparam
     assert not np.allclose(load_any(first)(obs), final(obs))  # iteration 6's own actor
     from_last.save(tmp_path / "p.msgpack")  # and it saves as a policy file
     np.testing.assert_array_equal(load_policy(tmp_path / "p.msgpack")[0](obs), final(obs))
+
+
+def test_a_run_started_from_a_checkpoint_trains_as_the_resumed_run(tmp_path, straight):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    t.run(30, callback=lambda info: info["iteration"] < 15)
+    t.close()
+    ckpt = list_checkpoints(run)[-1]  # iteration 10
+    fork = DSACT.load(ckpt, run_dir=tmp_path / "fork")
+    assert fork.iteration == 10 and fork.warmup_steps_left == 0  # the buffer came along
+    fork.learn(iterations=20)
+    fork.close()
+    assert progress_rows(tmp_path / "fork") == straight[1:]  # its own log: iterations 20, 30
+    assert progress_rows(run) == straight[:1]  # the source run is untouched
+
+
+def test_a_run_from_a_checkpoint_takes_new_settings_and_its_buffer(tmp_path, straight):
+    run = tmp_path / "run"
+    ckpt = _checkpoint_at_10(run)
+    arrays, meta = load_arrays(ckpt)
+    held = len(arrays["buffer/data/obs"])
+    assert meta["buffer_included"] and held >= 200  # the warm-up's at least
+    fork = DSACT.load(ckpt, run_dir=tmp_path / "fork", risk_lambda=0.5, eval_every=5)
+    assert fork.config.algo.risk_lambda == 0.5 and fork.config.run.eval_every == 5
+    fork.learn(iterations=10)
+    assert len(fork._trainer.buffer) == held + 10 * fork.config.run.samples_per_iteration
+    fork.close()
+    rows = progress_rows(tmp_path / "fork")
+    assert [int(r["iteration"]) for r in rows] == [15, 20]
+    assert rows[-1] != straight[1]  # the cautious actor learned something else
+    with pytest.raises(ValueError, match="replay buffer does not fit"):
+        DSACT.load(ckpt, run_dir=tmp_path / "small", buffer_size=held - 1).setup()
+    assert not (tmp_path / "small").exists()  # the failed start left nothing behind
+    with pytest.raises(ValueError, match="no warm-up"):
+        DSACT.load(ckpt, run_dir=tmp_path / "x", random_warmup=True)
+
+
+def test_the_cli_starts_a_run_from_a_checkpoint(tmp_path, capsys):
+    from dsact.cli import main
+
+    run = tmp_path / "run"
+    ckpt = _checkpoint_at_10(run)
+    code = main(["train", "--init-from", str(ckpt), "--iterations", "10", "--out", str(tmp_path),
+                 "--run-name", "fork", "--no-progress", "--no-tensorboard"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert f"from {ckpt} at iteration 10" in out.out and "warm-up 0" in out.out
+    assert [int(r["iteration"]) for r in progress_rows(tmp_path / "fork")] == [20]
+    assert main(["train", "--resume", str(run), "--init-from", str(ckpt)]) == 2
+    assert "--resume takes only --iterations" in capsys.readouterr().err

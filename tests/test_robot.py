@@ -146,6 +146,26 @@ def test_the_v1_rejoin_cost_is_the_smoothed_absolute_lateral_error():
     assert env.weights == w and env.domain_randomization
 
 
+def test_the_v2_end_cost_ramps_up_over_the_last_stretch_of_the_path():
+    from dsact.envs.robot import END_REJOIN_WEIGHTS, ENV_ID_V2, REJOIN_WEIGHTS
+    w = END_REJOIN_WEIGHTS
+    assert replace(w, end_lateral=0.0) == REJOIN_WEIGHTS  # v1's weights otherwise
+    length = MobileRobotEnv().path.length  # the straight path along x from 0
+    for x, share in ((1.0, 0.0), (length - 1.5 - 0.1, 0.0), (length - 0.75, 0.5),
+                     (length - 0.3, 0.8)):
+        for y in (0.0, 0.3, -0.6):
+            r1 = _env_at(x=x, y=y, weights=REJOIN_WEIGHTS).step(np.zeros(2))[1]
+            r2 = _env_at(x=x, y=y, weights=w).step(np.zeros(2))[1]
+            s_after = x + P.v_ref * P.dt  # where the step ends along the path
+            ramp = min(1.0, max(0.0, 1.0 - (length - s_after) / w.end_distance))  # by hand
+            assert ramp == pytest.approx(share, abs=0.01)
+            cost = w.end_lateral * ramp * (np.hypot(y, w.l1_width) - w.l1_width)
+            assert r2 == pytest.approx(r1 - cost, abs=1e-12)
+    assert make_env(ENV_ID_V2).unwrapped.weights == w
+    with pytest.raises(ValueError, match="end_distance must be positive"):
+        RewardWeights(end_distance=0.0)
+
+
 def test_the_proximity_cost_looks_ahead_along_both_velocities():
     w = MobileRobotEnv().weights
     assert w.horizon > 2.0

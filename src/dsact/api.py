@@ -68,6 +68,7 @@ class DSACT:
         self._algo = None
         self._state = None  # the algorithm's state pytree after load()
         self._loaded: dict[str, Any] | None = None  # counters of a loaded model
+        self._checkpoint: tuple[dict, dict, str] | None = None  # a loaded checkpoint's contents
         self.spec: EnvSpec | None = None
         self._policy: Policy | None = None
 
@@ -125,7 +126,17 @@ class DSACT:
         if self._trainer is None:
             self._trainer = make_trainer(self.config, self.run_dir, self._env, self._eval_env,
                                          mode="overwrite" if self._overwrite else "new")
-            if self._loaded is not None:  # continue from loaded parameters and counters
+            if self._checkpoint is not None:  # a new run from another run's checkpoint
+                arrays, meta, where = self._checkpoint
+                self._checkpoint = None  # the buffer's arrays are the trainer's now
+                try:
+                    self._trainer.load_state_dict(arrays, meta, where, fork=True)
+                except BaseException:  # what the start wrote goes: the same call can run again
+                    self._trainer._discard_run()
+                    self._trainer.close()
+                    self._trainer = None
+                    raise
+            elif self._loaded is not None:  # continue from loaded parameters and counters
                 self._trainer.adopt(self._state, **self._loaded)
             self._algo, self.spec = self._trainer.algo, self._trainer.spec
         return self._trainer
@@ -230,20 +241,27 @@ class DSACT:
     def load(cls, path: str | Path, env: str | gym.Env | None = None, *,
              eval_env: gym.Env | None = None, run_dir: str | Path | None = None,
              overwrite: bool = False, random_warmup: bool = False, **settings) -> "DSACT":
-        """Load a model written by :meth:`save`; ``env`` (an id or an instance with the same
-        spaces) defaults to the saved env id. ``settings`` may change run settings (e.g.
-        ``out``, ``run_name``, ``eval_every``) for further learning; the network shapes
-        must stay those of the file.
+        """Load a model written by :meth:`save`, or a run's full-state checkpoint
+        (``RUN/checkpoints/ckpt_*.msgpack``); ``env`` (an id or an instance with the same
+        spaces) defaults to the saved env id. ``settings`` may change any setting the
+        algorithm reads (e.g. ``out``, ``run_name``, ``eval_every``, ``risk_lambda``, or with
+        ``env`` the task's variant) for further learning; the network shapes must stay those
+        of the file.
 
         :meth:`learn` then continues the saved run's iteration and env-step counters (and its
         policy-delay phase) in a **new** run directory (a fresh default name unless
         ``run_name``/``run_dir`` is given; never the saved run's, whose files stay as they
-        are). The file holds no replay buffer; the uniform-random warm-up is skipped and the
-        loaded policy collects the first minibatch, unless ``random_warmup=True``."""
+        are). A model file holds no replay buffer; the uniform-random warm-up is skipped and
+        the loaded policy collects the first minibatch, unless ``random_warmup=True``. A
+        checkpoint carries on everything it holds -- the replay buffer (its transitions keep
+        the rewards of the env that collected them), the random streams, the metrics not yet
+        logged -- but the evaluation log and the wall clock, which are the new run's: with
+        unchanged settings the new run trains as ``dsact train --resume`` would."""
         arrays, meta = serialization.load_arrays(path)
-        if meta.get("kind") != "model":
-            raise FileFormatError(f"{path}: not a dsact model file (kind={meta.get('kind')!r});"
-                                  " policies from a run directory are loaded with load_policy()")
+        if meta.get("kind") not in ("model", "checkpoint"):
+            raise FileFormatError(f"{path}: not a dsact model file or checkpoint"
+                                  f" (kind={meta.get('kind')!r}); policies from a run directory"
+                                  " are loaded with load_policy()")
         saved = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         if env is not None:
@@ -265,6 +283,11 @@ class DSACT:
         model._loaded = {
             "iteration": int(meta.get("iteration", updates // saved.run.updates_per_iteration)),
             "env_steps": int(meta.get("env_steps", 0)), "random_warmup": bool(random_warmup)}
+        if meta["kind"] == "checkpoint":
+            if random_warmup:
+                raise ConfigError(f"{path} is a checkpoint: its replay buffer and counters carry"
+                                  " on, so there is no warm-up to make uniform-random")
+            model._checkpoint = (arrays, meta, str(path))
         return model
 
 

@@ -1,5 +1,6 @@
 """``dsact train``: every config field a flag (its docstring the help, grouped by the
-algorithms that read it), a run directory, progress; ``--resume`` continues one."""
+algorithms that read it), a run directory, progress; ``--resume`` continues a run and
+``--init-from`` starts a new one from its checkpoint."""
 
 from __future__ import annotations
 
@@ -32,6 +33,12 @@ def _add_train_flags(t) -> None:
     t.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue RUN_DIR from its newest complete checkpoint (with --iterations:"
                         " the new total)")
+    t.add_argument("--init-from", type=Path, default=None, metavar="FILE",
+                   help="start a new run from another run's checkpoint (RUN/checkpoints/"
+                        "ckpt_*.msgpack: networks, optimisers, temperature, replay buffer,"
+                        " counters) or a saved model, under the saved run's settings with the"
+                        " flags given here changed (e.g. --env with the same spaces,"
+                        " --risk-lambda); --iterations counts the iterations of this run")
     t.add_argument("--overwrite", action="store_true",
                    help="replace the run the directory holds (only a run's own files are"
                         " removed; a folder holding others is refused)")
@@ -129,7 +136,8 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
 def settings(args) -> dict:
     """The ``train`` flags given, as :func:`dsact.config.build_config` settings."""
     settings = {k: v for k, v in vars(args).items()
-                if k not in ("command", "no_progress", "no_tensorboard", "resume", "overwrite")}
+                if k not in ("command", "no_progress", "no_tensorboard", "resume", "overwrite",
+                             "init_from")}
     settings["progress"] = not args.no_progress
     settings["tensorboard"] = not args.no_tensorboard
     return settings
@@ -141,11 +149,18 @@ def run(args) -> int:
     if args.resume is not None:
         return _resume(args)
     settings_ = settings(args)
-    model = DSACT(settings_.pop("env_id", RunConfig.env_id), overwrite=args.overwrite,
-                  **settings_)
+    if args.init_from is not None:
+        model = DSACT.load(args.init_from, settings_.pop("env_id", None),
+                           overwrite=args.overwrite, **settings_)
+    else:
+        model = DSACT(settings_.pop("env_id", RunConfig.env_id), overwrite=args.overwrite,
+                      **settings_)
     model.setup()  # validates the env and claims the run directory before the banner
     rc = model.config.run
-    if registry.get(rc.algo).on_policy:
+    if args.init_from is not None:
+        protocol = (f"from {args.init_from} at iteration {model.iteration}, env step"
+                    f" {model.num_timesteps}; warm-up {model.warmup_steps_left}")
+    elif registry.get(rc.algo).on_policy:
         protocol = f"batches of {rc.rollout_steps} env steps, minibatch {rc.batch_size}"
     else:
         warm = model.warmup_steps_left
@@ -208,8 +223,9 @@ def _resume(args) -> int:
     from ..api import DSACT
 
     extra = sorted(k for k in vars(args) if k not in (
-        "command", "no_progress", "no_tensorboard", "resume", "iterations", "overwrite")) + (
-        ["overwrite"] if args.overwrite else [])
+        "command", "no_progress", "no_tensorboard", "resume", "iterations", "overwrite",
+        "init_from")) + (["overwrite"] if args.overwrite else []) + (
+        ["init-from"] if args.init_from is not None else [])
     if extra:
         raise ConfigError(f"--resume takes only --iterations; the run's config.json fixes the rest"
                           f" (got {', '.join('--' + k.replace('_', '-') for k in extra)})")

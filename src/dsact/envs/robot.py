@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -93,6 +93,14 @@ class RewardWeights:
     """weight of a smoothed absolute lateral cost, sqrt(e^2 + l1_width^2) - l1_width: near the path it pulls back where the squared cost has gone flat (0.3 x 0.3^2 = 0.027 per step at 0.3 m, which the policy shipped for the v0 task never paid to remove: it rejoined within 0.1 m on 6% of drives); :data:`REJOIN_WEIGHTS`"""
     l1_width: float = 0.05
     """m; below it the absolute cost turns quadratic, so it has no kink on the path to chatter about"""
+    end_lateral: float = 0.0
+    """weight of the same smoothed absolute lateral cost over the last ``end_distance`` m of the path, ramping from 0 to full at its end: where the drive ends the robot must be back on the path (the v1 reward's cost along the whole path left its policy ending 0.3 m beside it); :data:`END_REJOIN_WEIGHTS`"""
+    end_distance: float = 1.5
+    """m of path before its end over which ``end_lateral`` ramps up (the last obstacle crossing is at 80% of the path, 1.2 m before the end of the 6 m one)"""
+
+    def __post_init__(self):
+        if not self.end_distance > 0:
+            raise ValueError(f"end_distance must be positive (m); got {self.end_distance}")
 
 
 @dataclass(frozen=True)
@@ -342,8 +350,11 @@ class MobileRobotEnv(gym.Env):
         reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
-        if wts.lateral_l1:
-            reward -= wts.lateral_l1 * (math.hypot(lat, wts.l1_width) - wts.l1_width)
+        if wts.lateral_l1 or wts.end_lateral:
+            off = math.hypot(lat, wts.l1_width) - wts.l1_width
+            ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
+                    if wts.end_lateral else 0.0)
+            reward -= (wts.lateral_l1 + wts.end_lateral * ramp) * off
         collided = gap < 0.0
         left = abs(lat) > p.corridor
         done_path = s >= self.path.length - 0.05
@@ -499,12 +510,18 @@ REJOIN_WEIGHTS = RewardWeights(lateral_l1=0.3)
 ENV_ID_V1 = "dsact/MobileRobot-v1"
 RANDOMIZED_ENV_ID_V1 = "dsact/MobileRobotRandomized-v1"
 
+#: The v2 reward: v1's plus the end-of-path lateral cost (``end_lateral`` 2.0 over the last
+#: 1.5 m: 0.3 m off the path at its end costs 0.5 per step, 18x v1's lateral costs there).
+END_REJOIN_WEIGHTS = replace(REJOIN_WEIGHTS, end_lateral=2.0)
+ENV_ID_V2 = "dsact/MobileRobot-v2"
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
                            (ENV_ID_V1, {"weights": REJOIN_WEIGHTS}),
                            (RANDOMIZED_ENV_ID_V1, {"weights": REJOIN_WEIGHTS,
-                                                   "domain_randomization": True})):
+                                                   "domain_randomization": True}),
+                           (ENV_ID_V2, {"weights": END_REJOIN_WEIGHTS})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
                          kwargs=kwargs)

@@ -259,26 +259,30 @@ class TrainerBase:
     def _rng_state(self) -> dict:
         return {}
 
-    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict, where: str = "state") -> None:
+    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict, where: str = "state",
+                        fork: bool = False) -> None:
         """Continue from :meth:`state_dict`'s output (this trainer built from the same
         config); the training episodes restart as after a checkpoint. ``where`` names the
-        source in error messages."""
+        source in error messages. ``fork``: this is a new run starting from another run's
+        checkpoint (``DSACT.load`` of a checkpoint): everything carries on but the evaluation
+        log and the wall clock, which are this run's own."""
         self.state = jax.device_put(
             serialization.unflatten_like(self.state, arrays, "state/", where))
-        self._load_buffer(arrays, meta)
+        self._load_buffer(arrays, meta, where)
         n = int(meta["n_pending"])
         names = [k[len("pending/"):] for k in arrays if k.startswith("pending/")]
         self.pending_metrics = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]
         self.iteration = int(meta["iteration"])
         self.sampler.load_state_dict(meta)
         self.act_calls = int(meta["act_calls"])
-        self.wall_s = float(meta["wall_s"])
-        self.log.load_state_dict(meta)
+        if not fork:
+            self.wall_s = float(meta["wall_s"])
+            self.log.load_state_dict(meta)
         self.rng.bit_generator.state = json.loads(meta["numpy_rng"])
         self._load_rng_state(meta)
         self.restart_episodes()
 
-    def _load_buffer(self, arrays, meta) -> None:
+    def _load_buffer(self, arrays, meta, where: str = "state") -> None:
         pass
 
     def _load_rng_state(self, meta) -> None:

@@ -26,7 +26,7 @@ import jax
 import numpy as np
 
 from ..algos import Batch
-from ..errors import TrainingInterrupted
+from ..errors import ConfigError, TrainingInterrupted
 from ..sampling import HostPolicy, NonFiniteActionError, UniformPolicy
 from .base import TrainerBase
 from .components import check_env_step_budget, make_replay_buffer, warmup_env_steps
@@ -227,9 +227,13 @@ class Trainer(TrainerBase):
         if "act_rng" in meta:
             self.act_rng.bit_generator.state = json.loads(meta["act_rng"])
 
-    def _load_buffer(self, arrays, meta) -> None:
+    def _load_buffer(self, arrays, meta, where: str = "state") -> None:
         if meta["buffer_included"]:
-            self.buffer.load_state_dict(
-                {k[len("buffer/"):]: v for k, v in arrays.items() if k.startswith("buffer/")})
+            try:
+                self.buffer.load_state_dict(
+                    {k[len("buffer/"):]: v for k, v in arrays.items() if k.startswith("buffer/")})
+            except (KeyError, ValueError) as exc:  # another task's spaces, a smaller buffer
+                raise ConfigError(f"{where}: its replay buffer does not fit this run's"
+                                  f" ({exc})") from None
         elif int(meta["iteration"]) > 0:
             self.random_warmup = False  # no buffer: the trained policy refills a minibatch
