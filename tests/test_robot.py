@@ -430,3 +430,12 @@ def test_robot_eval_under_a_perturbation(capsys):
                  "--perturb", "action_delay=3", "obs_noise=0.01"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["perturb"] == {"action_delay": 3, "obs_noise": 0.01}
+
+
+def test_the_task_versions_are_variants_not_out_of_date():
+    import warnings
+    for env_id in ("dsact/MobileRobot-v0", "dsact/MobileRobot-v1"):
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            make_env(env_id).close()
+        assert not [w for w in seen if "out of date" in str(w.message)], env_id

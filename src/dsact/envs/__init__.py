@@ -7,6 +7,7 @@ names the env and the problem.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -237,7 +238,11 @@ def _make_env(env_id: str, backend: str, **kwargs) -> gym.Env:
     if backend != "gymnasium":
         raise EnvError(f"unknown env backend {backend!r}; choose one of {', '.join(ENV_BACKENDS)}")
     try:
-        return gym.make(env_id, **kwargs)
+        with warnings.catch_warnings():
+            if env_id.startswith("dsact/"):  # our versions are variants side by side, none old
+                warnings.filterwarnings("ignore", message=".*is out of date",
+                                        category=DeprecationWarning)
+            return gym.make(env_id, **kwargs)
     except gym.error.Error as exc:
         raise EnvError(f"cannot make env {env_id!r}: {exc}") from None
     except (ImportError, ModuleNotFoundError) as exc:
