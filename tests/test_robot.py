@@ -315,11 +315,13 @@ def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_shipped_policy_keeps_its_measured_success_rate():
-    """policies/MobileRobot-v0_dsac-t.msgpack (DSAC-T, seed 1, paper protocol,
+def test_the_v0_policy_keeps_its_measured_success_rate():
+    """policies/MobileRobot-v0_dsac-t.msgpack (shipped before the v2 one; DSAC-T, seed
+    1, paper protocol,
     the checkpoint at 200,000 iterations) succeeded in all of the first 20 scenarios with no
-    collision, and in 0.95 of 100 (the anchor: 0.86); the test allows three scenarios of drift
-    across machines."""
+    collision, and in 0.95 of 100 (the anchor: 0.86), its actions changing at 0.82 m/s^3 and
+    1.93 rad/s^3 on the 20 (the anchor: 1.24 and 6.48 on 50); the test allows three scenarios
+    of drift across machines, and a quarter more on the rates."""
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
@@ -329,6 +331,44 @@ def test_the_shipped_policy_keeps_its_measured_success_rate():
     assert policy.spec.env_id == "dsact/MobileRobot-v0"
     res = evaluate(lambda obs, env: policy(obs), 20)
     assert res["success_rate"] >= 0.85 and res["collision_rate"] <= 0.05, res
+    assert res["accel_rate_m_s3"] <= 1.03 and res["angular_accel_rate_rad_s3"] <= 2.4, res
+
+
+@pytest.mark.slow
+def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path):
+    """policies/MobileRobot-v2_dsac-t.msgpack (DSAC-T, seed 1, trained on the v2 reward from
+    the v1 run's 200,000-iteration checkpoint, 250,000 iterations) succeeded in all of the first
+    20 scenarios with no collision, its actions changing at 0.140 m/s^3 and 0.435 rad/s^3 (the
+    v0 policy 0.82 and 1.93); three scenarios and a quarter on the rates of drift across
+    machines allowed. Its npz and ONNX exports act as it does on a drive's observations."""
+    from pathlib import Path
+
+    from dsact.experiments.robot import evaluate
+    from dsact.export import export_npz, export_onnx
+    from dsact.policy import Policy
+    from dsact.runtime import NumpyPolicy
+
+    policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack")
+    assert policy.spec.env_id == "dsact/MobileRobot-v2"
+    res = evaluate(lambda obs, env: policy(obs), 20)
+    assert res["success_rate"] >= 0.85 and res["collision_rate"] <= 0.05, res
+    assert res["accel_rate_m_s3"] <= 0.175 and res["angular_accel_rate_rad_s3"] <= 0.545, res
+    env = MobileRobotEnv()
+    obs, _ = env.reset(seed=10_000)
+    seen = []
+    for _ in range(400):
+        seen.append(obs)
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        if terminated or truncated:
+            break
+    seen = np.array(seen, np.float32)
+    want = policy(seen)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "robot.npz"))
+    np.testing.assert_allclose(runtime(seen), want, atol=1e-5, rtol=0)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "robot.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(None, {"obs": seen})[0], want, atol=1e-5, rtol=0)
 
 
 def test_smoothness_by_hand():
