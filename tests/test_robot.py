@@ -166,6 +166,22 @@ def test_the_v2_end_cost_ramps_up_over_the_last_stretch_of_the_path():
         RewardWeights(end_distance=0.0)
 
 
+def test_the_v3_action_rate_cost_charges_each_change_of_the_command():
+    from dsact.envs.robot import END_REJOIN_WEIGHTS, ENV_ID_V3, SMOOTH_WEIGHTS
+    w = SMOOTH_WEIGHTS
+    assert replace(w, action_rate=0.0) == END_REJOIN_WEIGHTS  # v2's weights otherwise
+    commands = [[0.5, -1.0], [0.5, -1.0], [-1.0, 3.0], [2.0, -9.0]]  # the last one is clipped
+    envs = [_env_at(weights=END_REJOIN_WEIGHTS), _env_at(weights=w)]
+    previous = np.zeros(2)
+    for c in commands:
+        r2, r3 = (e.step(np.array(c))[1] for e in envs)
+        applied = np.clip(c, [-P.a_max, -P.alpha_max], [P.a_max, P.alpha_max])
+        change = (applied - previous) / [P.a_max, P.alpha_max]  # by hand
+        assert r3 == pytest.approx(r2 - w.action_rate * np.sum(change**2), abs=1e-12)
+        previous = applied
+    assert make_env(ENV_ID_V3).unwrapped.weights == w
+
+
 def test_the_proximity_cost_looks_ahead_along_both_velocities():
     w = MobileRobotEnv().weights
     assert w.horizon > 2.0

@@ -98,6 +98,9 @@ class RewardWeights:
     end_distance: float = 1.5
     """m of path before its end over which ``end_lateral`` ramps up (the last obstacle crossing is at 80% of the path, 1.2 m before the end of the 6 m one)"""
 
+    action_rate: float = 0.0
+    """weight of the squared change of each action since the previous step, in units of its bound (((a_t - a_{t-1}) / a_max)^2 + the same for alpha): a cost on chatter itself, which the magnitude costs ``acc`` and ``alpha`` leave cheap when the mean action is small; the first step's previous action is zero (at rest); :data:`SMOOTH_WEIGHTS`"""
+
     def __post_init__(self):
         if not self.end_distance > 0:
             raise ValueError(f"end_distance must be positive (m); got {self.end_distance}")
@@ -278,6 +281,7 @@ class MobileRobotEnv(gym.Env):
             np.array([-params.a_max, -params.alpha_max], np.float32),
             np.array([params.a_max, params.alpha_max], np.float32))
         self.state = np.zeros(5)
+        self._previous_command = np.zeros(2)
         self.t = 0.0
         self.obstacles: list[Obstacle] = []
         self.trace: list[np.ndarray] = []
@@ -298,6 +302,7 @@ class MobileRobotEnv(gym.Env):
             (o.t_appear + float(rng.uniform(0.0, 6.0)), 1.0 + float(rng.uniform(-x, x)))
             if x > 0 else (math.inf, 1.0) for o in self.obstacles]
         self._queue = [np.zeros(2)] * self.perturb.action_delay
+        self._previous_command = np.zeros(2)
         return self._noisy(self._obs()), self._info()
 
     def _randomized(self, rng) -> Perturbation:
@@ -350,6 +355,10 @@ class MobileRobotEnv(gym.Env):
         reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
+        if wts.action_rate:
+            change = (np.array([a, al]) - self._previous_command) / [p.a_max, p.alpha_max]
+            reward -= wts.action_rate * float(change @ change)
+        self._previous_command = np.array([a, al])
         if wts.lateral_l1 or wts.end_lateral:
             off = math.hypot(lat, wts.l1_width) - wts.l1_width
             ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
@@ -515,13 +524,19 @@ RANDOMIZED_ENV_ID_V1 = "dsact/MobileRobotRandomized-v1"
 END_REJOIN_WEIGHTS = replace(REJOIN_WEIGHTS, end_lateral=2.0)
 ENV_ID_V2 = "dsact/MobileRobot-v2"
 
+#: The v3 reward: v2's plus the action-rate cost (``action_rate`` 0.05: a jump from one bound
+#: to the other costs 0.2 in that step, a smooth drive's changes almost nothing).
+SMOOTH_WEIGHTS = replace(END_REJOIN_WEIGHTS, action_rate=0.05)
+ENV_ID_V3 = "dsact/MobileRobot-v3"
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
                            (ENV_ID_V1, {"weights": REJOIN_WEIGHTS}),
                            (RANDOMIZED_ENV_ID_V1, {"weights": REJOIN_WEIGHTS,
                                                    "domain_randomization": True}),
-                           (ENV_ID_V2, {"weights": END_REJOIN_WEIGHTS})):
+                           (ENV_ID_V2, {"weights": END_REJOIN_WEIGHTS}),
+                           (ENV_ID_V3, {"weights": SMOOTH_WEIGHTS})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
                          kwargs=kwargs)
