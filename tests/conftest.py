@@ -41,8 +41,6 @@ def assert_policy_round_trips(model, obs, want, tmp_path) -> None:
     import jax
 
     from dsact import DSACT, load_policy
-    from dsact.export import export_npz, export_onnx
-    from dsact.runtime import NumpyPolicy
 
     np.testing.assert_allclose(model.predict(obs)[0], want, atol=1e-5)
     loaded = DSACT.load(model.save(tmp_path / "m.dsact"))
@@ -54,12 +52,21 @@ def assert_policy_round_trips(model, obs, want, tmp_path) -> None:
     model.policy.save(tmp_path / "policy.msgpack")
     policy, _ = load_policy(tmp_path / "policy.msgpack")
     np.testing.assert_allclose(policy(obs), want, atol=1e-5)
+    assert_exports_act_alike(policy, obs, want, tmp_path)
+
+
+def assert_exports_act_alike(policy, obs, want, tmp_path) -> None:
+    """``policy``'s npz export in the numpy runtime and its ONNX export in onnxruntime (if
+    installed) act ``want`` on ``obs``, to 1e-5."""
+    from dsact.export import export_npz, export_onnx
+    from dsact.runtime import NumpyPolicy
+
     runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
-    np.testing.assert_allclose(runtime(obs), want, atol=1e-5)
+    np.testing.assert_allclose(runtime(obs), want, atol=1e-5, rtol=0)
     ort = pytest.importorskip("onnxruntime")
     session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")),
                                    providers=["CPUExecutionProvider"])
-    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5)
+    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5, rtol=0)
 
 
 def progress_rows(path) -> list[dict]:

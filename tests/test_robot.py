@@ -16,6 +16,8 @@ from dsact.envs import make_env
 from dsact.envs.robot import (OBS_NAMES, OBSTACLE_OBS, MobileRobotEnv, Obstacle, PolylinePath,
                               RewardWeights, RobotParams, make_path, unicycle_step, wrap)
 
+from conftest import assert_exports_act_alike
+
 P = RobotParams()
 
 
@@ -360,9 +362,7 @@ def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
-    from dsact.export import export_npz, export_onnx
     from dsact.policy import Policy
-    from dsact.runtime import NumpyPolicy
 
     policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack")
     assert policy.spec.env_id == "dsact/MobileRobot-v2"
@@ -378,13 +378,7 @@ def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path
         if terminated or truncated:
             break
     seen = np.array(seen, np.float32)
-    want = policy(seen)
-    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "robot.npz"))
-    np.testing.assert_allclose(runtime(seen), want, atol=1e-5, rtol=0)
-    ort = pytest.importorskip("onnxruntime")
-    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "robot.onnx")),
-                                   providers=["CPUExecutionProvider"])
-    np.testing.assert_allclose(session.run(None, {"obs": seen})[0], want, atol=1e-5, rtol=0)
+    assert_exports_act_alike(policy, seen, policy(seen), tmp_path)
 
 
 def test_smoothness_by_hand():

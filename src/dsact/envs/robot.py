@@ -342,7 +342,8 @@ class MobileRobotEnv(gym.Env):
         action = np.asarray(action, np.float64).reshape(2)
         a = float(np.clip(action[0], -p.a_max, p.a_max))
         al = float(np.clip(action[1], -p.alpha_max, p.alpha_max))
-        self.state = unicycle_step(self.state, self._plant_action(np.array([a, al])), p)
+        command = np.array([a, al])
+        self.state = unicycle_step(self.state, self._plant_action(command), p)
         self.t += p.dt
         self._change_obstacle_speeds()
         self.trace.append(self.state.copy())
@@ -356,9 +357,9 @@ class MobileRobotEnv(gym.Env):
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
         if wts.action_rate:
-            change = (np.array([a, al]) - self._previous_command) / [p.a_max, p.alpha_max]
+            change = (command - self._previous_command) / [p.a_max, p.alpha_max]
             reward -= wts.action_rate * float(change @ change)
-        self._previous_command = np.array([a, al])
+        self._previous_command = command
         if wts.lateral_l1 or wts.end_lateral:
             off = math.hypot(lat, wts.l1_width) - wts.l1_width
             ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
