@@ -19,7 +19,7 @@ import numpy as np
 
 from . import registry, rundir, serialization
 from .config import Config, ConfigError, build_config, config_from_dict, with_settings
-from .envs import EnvError, EnvSpec, env_spec, make_env
+from .envs import EnvError, EnvSpec, env_spec, frozen_statistics, instance_wrappers, make_env
 from .policy import Policy, load_policy
 from .serialization import FileFormatError
 from .training import Callback, TrainerBase, as_callback, make_trainer
@@ -71,6 +71,7 @@ class DSACT:
         self._checkpoint: tuple[dict, dict, str] | None = None  # a loaded checkpoint's contents
         self.spec: EnvSpec | None = None
         self._policy: Policy | None = None
+        self._inputs: tuple[Path, ...] = ()  # the file a loaded model came from
 
     # --- training ---------------------------------------------------------------------------
     @property
@@ -125,7 +126,8 @@ class DSACT:
     def _get_trainer(self) -> TrainerBase:
         if self._trainer is None:
             self._trainer = make_trainer(self.config, self.run_dir, self._env, self._eval_env,
-                                         mode="overwrite" if self._overwrite else "new")
+                                         mode="overwrite" if self._overwrite else "new",
+                                         inputs=self._inputs)
             if self._checkpoint is not None:  # a new run from another run's checkpoint
                 arrays, meta, where = self._checkpoint
                 self._checkpoint = None  # the buffer's arrays are the trainer's now
@@ -257,24 +259,35 @@ class DSACT:
         the rewards of the env that collected them), the random streams, the metrics not yet
         logged -- but the evaluation log and the wall clock, which are the new run's: with
         unchanged settings the new run trains as ``dsact train --resume`` would."""
+        return cls._load(path, env, API_WORDS, eval_env=eval_env, run_dir=run_dir,
+                         overwrite=overwrite, random_warmup=random_warmup, **settings)
+
+    @classmethod
+    def _load(cls, path, env, words: dict[str, str], *, eval_env=None, run_dir=None,
+              overwrite: bool = False, random_warmup: bool = False, **settings) -> "DSACT":
+        """:meth:`load`, its refusals in ``words`` (the API's, or the command line's)."""
         arrays, meta = serialization.load_arrays(path)
         if meta.get("kind") not in ("model", "checkpoint"):
             raise FileFormatError(f"{path}: not a dsact model file or checkpoint"
-                                  f" (kind={meta.get('kind')!r}); policies from a run directory"
-                                  " are loaded with load_policy()")
+                                  f" (kind={meta.get('kind')!r}); {words['not_a_model']}")
         saved = config_from_dict(meta["config"])
         spec = EnvSpec.from_dict(meta["env"])
         if env is not None:
-            _check_same_spaces(spec, env, path)
-        elif spec.wrappers:
+            _check_same_spaces(spec, env, path, words["env"])
+        if spec.wrappers and (env is None or isinstance(env, str)
+                              or instance_wrappers(env) != tuple(spec.wrappers)):
+            given = ("" if env is None else f"; {words['env']} is "
+                     + (f"the id {env}" if isinstance(env, str) else
+                        f"an env with {', '.join(instance_wrappers(env)) or 'no wrappers'}"))
             raise ConfigError(
                 f"{path}: the model was trained on a wrapped env instance ({spec.env_id} with"
-                f" {', '.join(spec.wrappers)}), which the env id alone does not rebuild; pass"
-                " env= the same wrapped env")
+                f" {', '.join(spec.wrappers)}), which the env id alone does not rebuild{given};"
+                f" {words['wrapped']}")
         model = cls.__new__(cls)
         env_id = model._take_env(env if env is not None else spec.env_id)
         config = with_settings(saved, **{"env_id": env_id, "run_name": None, **settings})
         model._setup(config, eval_env, run_dir, overwrite)
+        model._inputs = (Path(path),)
         model.spec = spec
         model._algo = registry.algorithm_for_run(model.config, spec)
         template = jax.eval_shape(model._algo.init, jax.random.PRNGKey(0))
@@ -302,8 +315,16 @@ def _check_file_target(path) -> Path:
     return path
 
 
-def _check_same_spaces(spec: EnvSpec, env, path) -> None:
-    """The env passed to :meth:`DSACT.load` must have the saved model's spaces."""
+#: How :meth:`DSACT.load`'s refusals name things to a Python user (the command line has its own).
+API_WORDS = {
+    "not_a_model": "policies from a run directory are loaded with load_policy()",
+    "env": "the env passed to load()",
+    "wrapped": "pass env= the same wrapped env (its statistics as they were in training)"}
+
+
+def _check_same_spaces(spec: EnvSpec, env, path, what: str = API_WORDS["env"]) -> None:
+    """The env given to :meth:`DSACT.load` (``what`` names it) must have the saved model's
+    spaces."""
     if isinstance(env, str):
         probe = make_env(env)
         spaces = (probe.observation_space, probe.action_space)
@@ -313,11 +334,11 @@ def _check_same_spaces(spec: EnvSpec, env, path) -> None:
     try:
         other = env_spec(spec.env_id, *spaces)
     except EnvError as exc:
-        raise ConfigError(f"{path}: the env passed to load() cannot run this model: {exc}") from None
+        raise ConfigError(f"{path}: {what} cannot run this model: {exc}") from None
     if (other.obs_shape, other.act_low, other.act_high) != (spec.obs_shape, spec.act_low, spec.act_high):
         raise ConfigError(
             f"{path}: the model was trained on {spec.env_id} (observations {spec.obs_shape},"
-            f" actions in [{list(spec.act_low)}, {list(spec.act_high)}]); the env passed to load()"
+            f" actions in [{list(spec.act_low)}, {list(spec.act_high)}]); {what}"
             f" has observations {other.obs_shape} and actions in [{list(other.act_low)},"
             f" {list(other.act_high)}]")
 
@@ -330,7 +351,9 @@ def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: i
     exported :class:`~dsact.runtime.NumpyPolicy`, or a path to any of those files or a run
     directory. ``env``: an env id or instance (default: the policy's own env, rebuilt from its
     id and the run's env settings; a policy trained on a wrapped env instance must be given
-    that env). Episode k starts from the k-th seed of ``SeedSequence([seed, 0])``, the start
+    that env; a :class:`DSACT` model trained on an env instance plays that env). Running
+    statistics of the env's wrappers (``NormalizeObservation``, ``NormalizeReward``) are
+    frozen while it plays: evaluating never moves a training env's statistics. Episode k starts from the k-th seed of ``SeedSequence([seed, 0])``, the start
     states ``dsact eval --seed`` uses. ``on_frame(t)`` is called after each step of a
     one-episode evaluation (to render it)."""
     from .envs import make_run_env
@@ -340,6 +363,8 @@ def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: i
     if isinstance(policy, (str, Path)):
         policy = load_any(policy)
     elif isinstance(policy, DSACT):
+        if env is None and policy._env is not None:  # the env instance it trains on
+            env = policy.get_env()
         policy = policy.policy
     if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, numbers.Integral) \
             or n_eval_episodes < 1:
@@ -354,7 +379,8 @@ def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: i
         fns = [lambda: env]
     evaluator = Evaluator(fns, n_eval_episodes, seed, info["env_id"])
     try:
-        returns = evaluator.run(policy, on_frame=on_frame)
+        with frozen_statistics(None if env is None or isinstance(env, str) else env):
+            returns = evaluator.run(policy, on_frame=on_frame)
     finally:
         if env is None or isinstance(env, str):
             evaluator.close()

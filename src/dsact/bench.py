@@ -10,7 +10,6 @@ counted from the layer shapes, see :func:`flops_per_iteration`) and
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import platform
 import time
@@ -20,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import registry
+from .outputs import to_json
 from .algos import Batch
 from .algos.base import observation_shape
 from .config import AlgoConfig, ConfigError, build_config
@@ -310,7 +310,7 @@ def bench_actor(obs_dim: int, act_dim: int, seconds: float = 6.0, algo: str = "d
 
 def format_result(res: dict, as_json: bool) -> str:
     if as_json:
-        return json.dumps(res)
+        return to_json(res)
     if "actions_per_s" in res:
         line = (f"{res['algo']} actor, obs {res['obs_dim']} x act {res['act_dim']}:"
                 f" {res['actions_per_s']} actions/s (deterministic"

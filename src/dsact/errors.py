@@ -12,7 +12,13 @@ class FileFormatError(ValueError):
 
 
 class TrainingDivergedError(RuntimeError):
-    """Non-finite losses or parameters: training stopped, files already written are kept."""
+    """Non-finite losses or parameters: training stopped, files already written are kept
+    (a new run that had written nothing worth keeping is removed, and the message says so).
+    ``cause``: what diverged and when, without what became of the files."""
+
+    def __init__(self, message: str, cause: str = ""):
+        super().__init__(message)
+        self.cause = cause or message
 
 
 class CheckpointWriteError(RuntimeError):

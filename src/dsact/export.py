@@ -17,7 +17,7 @@ import numpy as np
 from . import serialization
 from .config import ConfigError
 from .policy import Policy
-from .runtime import FORMAT, LAYER_NORM_EPS, NumpyPolicy
+from .runtime import FORMAT, LAYER_NORM_EPS, OBS_LIMIT, NumpyPolicy
 
 ONNX_OPSET = 17  # Erf (13): the exact GELU; LayerNormalization (17); onnxruntime 1.17+ runs it
 
@@ -154,7 +154,8 @@ def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
 
 def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
-    pixels 0-255 as float32 -- output ``action`` (n, act_dim)."""
+    pixels 0-255 as float32 -- output ``action`` (n, act_dim). Observations beyond
+    :data:`~dsact.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them)."""
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
@@ -173,7 +174,9 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
         nodes.append(helper.make_node(op, inputs, [name], name=name, **attrs))
         return name
 
-    x = "obs"
+    # a graph cannot refuse an observation as the runtimes do: it clips it to their limit
+    x = node("Clip", ["obs", const("obs_min", np.float32(-OBS_LIMIT)),
+                      const("obs_max", np.float32(OBS_LIMIT))], "obs_clipped")
     if conv:  # NHWC pixels -> NCHW for ONNX's Conv, scaled; back to NHWC before flattening
         x = node("Mul", [node("Transpose", [x], "to_nchw", perm=[0, 3, 1, 2]),
                          const("pixel_scale", np.float32(1.0 / 255.0))], "pixels")

@@ -1,14 +1,21 @@
 """Files a command is about to write, checked before its work starts.
 
-Every command that writes a file (``export --out``, ``eval --render-video``, ``robot eval
---out``) checks the target first, so that a bad name costs one line and exit 2, never the
-results of minutes of work, and never the input it reads from: the target must be a file name
-(not a directory) in an existing, writable directory, end in the suffix the command writes,
-and not be one of the command's inputs (the same file after resolving links).
+Every command that writes a file (``export``, ``eval --render-video``, ``robot eval --out``,
+``robot figures``) checks the target first, so that a bad name costs one line and exit 2,
+never the results of minutes of work, and never a file the user has: the target must be a
+file name (not a directory) in an existing, writable directory, end in the suffix the command
+writes, not be one of the command's inputs (the same file after resolving links), and not
+exist already unless the command was given ``--overwrite`` -- whether the user named the file
+or the command chose it (``dsact export``'s default beside the policy).
+
+JSON that a command prints or writes holds no NaN or infinity (not JSON): :func:`to_json`
+writes them as ``null``.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -17,12 +24,13 @@ from .errors import ConfigError
 
 
 def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, ...] = (),
-                      inputs: tuple[str | os.PathLike, ...] = (), why: str = "") -> Path:
+                      inputs: tuple[str | os.PathLike, ...] = (), why: str = "",
+                      overwrite: bool = False) -> Path:
     """``path`` as a :class:`Path` if a command may write it, else a :class:`ConfigError`
     naming ``flag``. ``suffixes``: the endings accepted (e.g. ``(".gif",)``), ``why`` what
-    asks for them; ``inputs``: files the command reads, which the output must not replace.
-    Writability is tried by creating and removing a temporary file beside the target, so
-    nothing is left behind."""
+    asks for them; ``inputs``: files the command reads, which the output must never replace;
+    an existing file is replaced only with ``overwrite``. Writability is tried by creating
+    and removing a temporary file beside the target, so nothing is left behind."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"cannot write {path} ({flag}): it is a directory; give a file name")
@@ -30,6 +38,9 @@ def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, .
         if same_file(path, src):
             raise ConfigError(f"{flag} {path} is the input {src}: writing it would replace the"
                               " file being read; give another name")
+    if path.exists() and not overwrite:
+        raise ConfigError(f"{path} ({flag}) exists already; add --overwrite to replace it, or"
+                          " give another name")
     if suffixes and path.suffix.lower() not in suffixes:
         raise ConfigError(f"{flag} {path}: the file name must end in {' or '.join(suffixes)}"
                           + (f" ({why})" if why else ""))
@@ -57,3 +68,19 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
         return a.resolve() == b.resolve()
     except OSError:
         return False
+
+
+def to_json(obj, **kwargs) -> str:
+    """``json.dumps(obj)`` with every NaN or infinite float written as ``null`` (JSON has
+    neither): a rate of no event, a mean over nothing."""
+    return json.dumps(_finite(obj), allow_nan=False, **kwargs)
+
+
+def _finite(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj

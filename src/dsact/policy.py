@@ -16,7 +16,7 @@ import numpy as np
 from . import registry, serialization
 from .config import Config, config_from_dict
 from .envs import EnvSpec
-from .runtime import ObservationError, non_finite_message
+from .runtime import ObservationError, check_action, check_finite
 from .serialization import FileFormatError
 
 
@@ -53,6 +53,7 @@ class Policy:
         self._calls += 1
         out = np.asarray(self._fns[deterministic](
             self.actor, obs[None] if single else obs, self._key, self._calls))
+        check_action(out)
         return (out[0] if single else out), state
 
     def __call__(self, obs) -> np.ndarray:
@@ -98,8 +99,8 @@ def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
 def check_obs(obs, spec: EnvSpec) -> np.ndarray:
     """``obs`` as float32 of the env's shape, or a batch of them, else an
     :class:`~dsact.runtime.ObservationError` (a ValueError) that says what the policy expects.
-    NaN and infinite values are refused, as training refuses them: an action computed from
-    them would be NaN or arbitrary."""
+    NaN and infinite values are refused, as training refuses them, and so are values beyond
+    :data:`~dsact.runtime.OBS_LIMIT`: an action computed from them would be NaN or arbitrary."""
     try:
         a = np.asarray(obs, np.float32)
     except (TypeError, ValueError):
@@ -110,6 +111,5 @@ def check_obs(obs, spec: EnvSpec) -> np.ndarray:
         want = ", ".join(map(str, shape))
         raise ObservationError(f"observation has shape {a.shape}; this policy ({spec.env_id})"
                                f" expects {shape} or (n, {want})")
-    if not np.isfinite(a).all():
-        raise ObservationError(non_finite_message(a))
+    check_finite(a)
     return a

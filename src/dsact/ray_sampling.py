@@ -47,7 +47,12 @@ worker that dies is replaced and the evaluations it had are sent again.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import select
+import signal
 import sys
+import threading
 from typing import Any
 
 import numpy as np
@@ -75,21 +80,35 @@ def _ray():
     return ray
 
 
+#: Seconds a joined Ray head gets to answer ``ray.init`` before the command gives up (Ray
+#: itself retries for many minutes, deaf to Ctrl-C).
+RAY_CONNECT_TIMEOUT_S = 60.0
+#: HTTP/2's client preface and an empty SETTINGS frame: a Ray head (gRPC) answers with a
+#: SETTINGS frame, an HTTP/1 server (the dashboard's port, say) with anything else.
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
 def _connect(ray, address: str | None) -> bool:
     """Start (or join) Ray unless this process is connected already; True if it started it.
-    A ``host:port`` address is tried first with a plain TCP connection (3 s): Ray itself
-    retries an unreachable head for minutes, printing time-out warnings."""
+    A ``host:port`` address is tried first (3 s: a TCP connection, then whether a gRPC
+    server answers, as a Ray head does); joining it then gets
+    :data:`RAY_CONNECT_TIMEOUT_S`, and SIGINT/SIGTERM end the wait with one line (Ray's
+    own connection loop ignores both)."""
     if ray.is_initialized():
         return False
     if address and address not in ("auto", "local"):
         check_reachable(address)
+        with stoppable_wait(f"joining the Ray cluster at {address}", RAY_CONNECT_TIMEOUT_S):
+            ray.init(address=address, include_dashboard=False, logging_level="warning")
+        return True
     ray.init(address=address or None, include_dashboard=False, logging_level="warning")
     return True
 
 
 def check_reachable(address: str, timeout: float = 3.0) -> None:
     """Raise :class:`ConfigError` unless a TCP connection to ``address`` (``host:port`` or
-    ``ray://host:port``) opens within ``timeout`` seconds."""
+    ``ray://host:port``) opens within ``timeout`` seconds and a gRPC (HTTP/2) server answers
+    there, as a Ray head's GCS or its client server does."""
     import socket
 
     hostport = address.split("://", 1)[-1]
@@ -98,11 +117,73 @@ def check_reachable(address: str, timeout: float = 3.0) -> None:
         raise ConfigError(f"--ray-address {address!r}: give host:port of the Ray head (e.g."
                           " 127.0.0.1:6379, as `ray start --head` prints it), or auto")
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        conn = socket.create_connection((host.strip("[]"), int(port)), timeout=timeout)
     except OSError as exc:
         raise ConfigError(f"cannot reach a Ray cluster at {address} ({exc.strerror or exc});"
                           " start one with `ray start --head` there, or check --ray-address") from None
+    reply = b""
+    with conn:
+        try:
+            conn.sendall(_H2_PREFACE)
+            while len(reply) < 9:
+                chunk = conn.recv(64)
+                if not chunk:
+                    break
+                reply += chunk
+        except OSError:
+            pass
+    if len(reply) < 9 or reply[3] != 0x04:  # the frame header's type byte: SETTINGS
+        said = (f"it answered {reply[:24]!r}" if reply else "it answered nothing")
+        raise ConfigError(f"{address} is no Ray head: something listens there, but not Ray's"
+                          f" gRPC server ({said}); the dashboard's port (8265) is not the"
+                          " head's: give the address `ray start --head` prints (port 6379 by"
+                          " default), or auto")
 
+
+@contextlib.contextmanager
+def stoppable_wait(what: str, timeout: float):
+    """Run the block (a call that may wait in C code that ignores signals, as ``ray.init``
+    does) so that SIGINT or SIGTERM, or ``timeout`` seconds, end the process with one line
+    and exit code 2. The signals' own handlers are put back afterwards. Only in the main
+    thread (where signals arrive); elsewhere the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    done = threading.Event()
+    names = {int(sig): sig.name for sig in (signal.SIGINT, signal.SIGTERM)}
+    # Python's C-level handler writes the signal's number to the wake-up fd at once, even
+    # while the main thread is stuck in C code; the watcher reads it there.
+    old_fd = signal.set_wakeup_fd(write_fd)
+    old = {sig: signal.signal(sig, lambda *_: None) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def watch():
+        ready, _, _ = select.select([read_fd], [], [], timeout)
+        if done.is_set():
+            return
+        if ready:
+            sig = os.read(read_fd, 1)
+            why = f"stopped by {names.get(sig[0], 'a signal') if sig else 'a signal'}"
+        else:
+            why = f"no answer within {timeout:g} s"
+        print(f"dsact: error: {why} while {what}; nothing was started", file=sys.stderr,
+              flush=True)
+        os._exit(2)
+
+    watcher = threading.Thread(target=watch, daemon=True, name="dsact-stoppable-wait")
+    watcher.start()
+    try:
+        yield
+    finally:
+        done.set()
+        os.write(write_fd, b"\0")  # wake the watcher: it sees done and returns
+        watcher.join()
+        signal.set_wakeup_fd(old_fd)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        os.close(read_fd)
+        os.close(write_fd)
 
 
 def _check_cpus(ray, need: int, what: str, close) -> None:

@@ -15,6 +15,9 @@ A run directory belongs to one run for that run's whole life:
   writes is :data:`RUN_ENTRIES`. Overwriting removes only those: a directory that also holds
   anything else (a user's notes, data), or holds files but is no run, is refused, whatever the
   mode, with a message that lists what is there.
+* **Never the command's own input.** A directory that holds a file the command reads (the
+  checkpoint or model a new run starts from) is never that command's output: ``--overwrite``
+  would delete what is being read, so it is refused.
 * **Nothing on a failed start.** The directory is created only by :func:`claim`, which the
   trainer calls after the env and the config have been validated; :meth:`RunDirLock.abandon`
   removes what the claim created when the start fails later, and :meth:`RunDirLock.discard`
@@ -97,15 +100,26 @@ def run_files(run_dir: Path) -> list[str]:
                   if p.name != LOCK_NAME and not p.name.startswith(_TRASH_PREFIX))
 
 
-def claim(run_dir: Path, mode: str = "new") -> RunDirLock:
+def claim(run_dir: Path, mode: str = "new", inputs: tuple[Path, ...] = ()) -> RunDirLock:
     """Create (if needed) and lock ``run_dir`` for a run; ``mode`` is ``"new"`` (the
     directory must be empty or absent), ``"resume"`` (it must hold the run; checked by the
-    caller) or ``"overwrite"`` (its old content is removed first). Raises
-    :class:`ConfigError` naming the directory and what to do."""
+    caller) or ``"overwrite"`` (its old content is removed first). ``inputs``: files the
+    command reads, which a new or overwritten run directory must not hold. Raises
+    :class:`ConfigError` naming the directory and what to do; a refused claim leaves the
+    directory as it found it (no lock file, no folder)."""
     if mode not in ("new", "resume", "overwrite"):
         raise ValueError(f"unknown run directory mode {mode!r}")
     run_dir = Path(run_dir)
+    if mode != "resume":
+        for src in inputs:
+            if _inside(Path(src), run_dir):
+                raise ConfigError(
+                    f"run directory {run_dir} holds {src}, which this command reads: a run"
+                    " directory that holds the command's input is never its output"
+                    f"{' (--overwrite would delete it)' if mode == 'overwrite' else ''};"
+                    " choose another --run-name or --out")
     created = not run_dir.exists()
+    lock_existed = (run_dir / LOCK_NAME).exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
@@ -146,8 +160,23 @@ def claim(run_dir: Path, mode: str = "new") -> RunDirLock:
             _remove_trash(run_dir)
     except BaseException:
         lock.release()
+        if not lock_existed:  # a refused start leaves no file of its own behind
+            (run_dir / LOCK_NAME).unlink(missing_ok=True)
+            if created:
+                try:
+                    run_dir.rmdir()
+                except OSError:
+                    pass
         raise
     return lock
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` lies in ``folder`` (after resolving links)."""
+    try:
+        return path.resolve().is_relative_to(folder.resolve())
+    except OSError:
+        return False
 
 
 def default_run_name(env_id: str, algo: str, seed: int, out: Path) -> str:

@@ -35,6 +35,11 @@ class PolicyFileError(ValueError):
 class ObservationError(ValueError):
     """An observation the policy must not act on (wrong shape, NaN or infinite values)."""
 
+#: Observations larger than this in magnitude are refused (here and by the JAX policy) and
+#: clipped to it by an ONNX export (a graph cannot raise): past it a network's float32
+#: arithmetic can overflow into NaN actions, and no task observes such values (a sensor fault).
+OBS_LIMIT = 1e6
+
 #: 2: an optional conv encoder (image policies); 3: an optional residual actor. Files of an
 #: older version read unchanged.
 VERSION = 3
@@ -174,8 +179,7 @@ class NumpyPolicy:
             want = ", ".join(map(str, self.obs_shape))
             raise ObservationError(f"observation has shape {x.shape}; this policy expects"
                                    f" ({want}{',' if rank == 1 else ''}) or (n, {want})")
-        if not np.isfinite(x).all():
-            raise ObservationError(non_finite_message(x))
+        check_finite(x)
         if single:
             x = x[None]
         if self.conv:
@@ -189,7 +193,30 @@ class NumpyPolicy:
         w, b = self.layers[-1]
         out = x @ w + b
         a = self.center + self.half * np.tanh(out[:, :self.act_dim])
+        check_action(a)
         return a[0] if single else a
+
+
+def check_finite(obs: np.ndarray) -> None:
+    """Refuse an observation holding NaN, inf or values beyond :data:`OBS_LIMIT` (shared
+    with the JAX policy's check): an action computed from it would be NaN or arbitrary."""
+    if not np.isfinite(obs).all():
+        raise ObservationError(non_finite_message(obs))
+    big = np.abs(np.asarray(obs, np.float64).reshape(-1)) > OBS_LIMIT
+    if big.any():
+        i = int(np.argmax(np.abs(np.asarray(obs, np.float64).reshape(-1))))
+        raise ObservationError(
+            f"observation has {int(big.sum())} value(s) beyond +-{OBS_LIMIT:g} (largest"
+            f" {float(np.asarray(obs).reshape(-1)[i]):.3g} at flat index {i}); a policy acts on"
+            " observations of the size it was trained on: check the sensor or its scaling")
+
+
+def check_action(action: np.ndarray) -> None:
+    """Refuse to return an action that is not finite (the network overflowed)."""
+    if not np.isfinite(action).all():
+        raise ObservationError("the policy's network overflowed on this observation (the"
+                               " action is not finite); the observation is far from those it"
+                               " was trained on, or its parameters are damaged")
 
 
 def non_finite_message(obs: np.ndarray) -> str:

@@ -156,7 +156,14 @@ def load_arrays(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     except OSError as exc:
         raise FileFormatError(f"{path}: cannot read ({exc.strerror})") from None
     with f:
-        if f.read(len(MAGIC)) != MAGIC:
+        head = f.read(len(MAGIC))
+        if head != MAGIC:
+            if path.suffix.lower() == ".onnx" or head[:1] == b"\x08":  # ONNX: ir_version first
+                raise FileFormatError(
+                    f"{path}: an ONNX model (as `dsact export --format onnx` writes), not a"
+                    " dsact file: run it with onnxruntime; dsact's commands take the policy it"
+                    " was exported from (a run directory, a policy_*.msgpack, a checkpoint) or"
+                    " an .npz export")
             f.seek(0)
             return read_v1_file(path, f.read(), FORMAT, _ALLOWED_DTYPES)
         return _load_v2(path, f)

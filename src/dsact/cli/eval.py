@@ -6,44 +6,46 @@ import sys
 from pathlib import Path
 
 from ..config import ConfigError
+from .common import HELP_FORMAT, add_policy_argument, positive_int, which
 
 
 def add_parser(sub) -> None:
-    e = sub.add_parser("eval", help="evaluate a saved policy on its env")
-    e.add_argument("run_dir", type=Path, metavar="POLICY",
-                   help="run directory, policy_*.msgpack, "
-                        "checkpoints/ckpt_*.msgpack or exported .npz")
-    e.add_argument("--episodes", type=int, default=10)
-    e.add_argument("--which", choices=("final", "best"), default="final")
-    e.add_argument("--seed", type=int, default=0)
+    e = sub.add_parser("eval", help="evaluate a saved policy on its env",
+                       formatter_class=HELP_FORMAT)
+    add_policy_argument(e, "run_dir")
+    e.add_argument("--episodes", type=positive_int, default=10,
+                   help="deterministic episodes played")
+    e.add_argument("--seed", type=int, default=0,
+                   help="the start states: episode k starts from the k-th seed of"
+                        " SeedSequence([SEED, 0])")
     e.add_argument("--render-video", type=Path, default=None, metavar="FILE",
                    help="write the first episode as an animated GIF (FILE must end in .gif)")
-    e.add_argument("--json", action="store_true")
+    e.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --render-video file")
+    e.add_argument("--json", action="store_true", help="print the results as one JSON line")
 
 
 def run(args) -> int:
-    import json
-
     import numpy as np
 
     from ..api import evaluate_policy
     from ..config import check_seed
     from ..envs import make_run_env
     from ..export import load_any, player_env_config, player_info, policy_file
-    from ..outputs import check_output_file
+    from ..outputs import check_output_file, to_json
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be a positive integer; got {args.episodes}")
     check_seed(args.seed, "--seed")
     if args.render_video is not None:
-        check_output_file(args.render_video, "--render-video", (".gif",))
+        check_output_file(args.render_video, "--render-video", (".gif",),
+                          overwrite=args.overwrite)
     source = args.run_dir
+    chosen = which(args, source)
     if not source.exists():
         raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
                           " an exported .npz")
     if source.is_dir() and not (source / "config.json").is_file():
         raise ConfigError(f"{source} is not a run directory (it has no config.json)")
-    act = load_any(source, args.which)
+    act = load_any(source, chosen)
     info = player_info(act)
     env_id = info["env_id"]
     rc = player_env_config(info, source)
@@ -59,12 +61,12 @@ def run(args) -> int:
         env.close()
         written = _write_gif(args.render_video, frames)
     returns = evaluate_policy(act, None, args.episodes, args.seed, return_episode_rewards=True)
-    path = policy_file(source, args.which)
+    path = policy_file(source, chosen)
     res = {"run_dir": str(source), "policy": path.name, "env_id": env_id,
            "episodes": args.episodes, "return_mean": float(np.mean(returns)),
            "return_std": float(np.std(returns)), "returns": [float(r) for r in returns]}
     if args.json:
-        print(json.dumps(res))
+        print(to_json(res))
     else:
         print(f"{env_id}: {args.episodes} episodes, return {res['return_mean']:.2f} +-"
               f" {res['return_std']:.2f} ({path})")

@@ -5,45 +5,56 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..config import ConfigError
-from .common import Parser
+from .common import HELP_FORMAT, Parser, add_policy_argument, positive_int, which
 
 
 def add_parser(sub) -> None:
     r = sub.add_parser("robot", help="the mobile-robot application (dsact/MobileRobot-v0)")
     rsub = r.add_subparsers(dest="robot", parser_class=Parser, required=True)
-    re_ = rsub.add_parser("eval", help="success and collision rates over seeded scenarios")
-    re_.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY",
-                     help="run directory, policy_*.msgpack, "
-                          "checkpoints/ckpt_*.msgpack or exported .npz"
-                     " (for --controller dsac)")
+    re_ = rsub.add_parser("eval", help="success and collision rates over seeded scenarios",
+                          formatter_class=HELP_FORMAT)
+    add_policy_argument(re_, "policy", optional=True)
     re_.add_argument("--controller", choices=("dsac", "classical"), default="dsac",
                      help="dsac: the policy; classical: pure pursuit with a speed loop and"
                           " reactive avoidance")
-    re_.add_argument("--scenarios", type=int, default=100)
-    re_.add_argument("--first-seed", type=int, default=10_000)
-    re_.add_argument("--path", default="straight", help="straight, curved or a JSON file of points")
+    re_.add_argument("--scenarios", type=positive_int, default=100,
+                     help="scenarios played, seeds FIRST_SEED, FIRST_SEED + 1, ...")
+    re_.add_argument("--first-seed", type=int, default=10_000,
+                     help="the first scenario's seed (10000+: the test set; 20000+: the"
+                          " selection set)")
+    re_.add_argument("--path", default="straight",
+                     help="straight, curved or a JSON file of (x, y) points")
     re_.add_argument("--out", type=Path, default=None, help="also write the results here (JSON)")
-    re_.add_argument("--json", action="store_true")
-    perturb_help = ("the plant as a real robot may differ from the simulator, e.g."
-                    " action_delay=2 obs_noise=0.01 accel_scale=0.7 speed_gain=0.9"
+    re_.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    re_.add_argument("--json", action="store_true", help="print the results as one JSON line")
+    re_.add_argument("--no-progress", action="store_true",
+                     help="no progress bar over the scenarios")
+    perturb_help = ("the plant as a real robot may differ from the simulator, each name once,"
+                    " e.g. action_delay=2 obs_noise=0.01 accel_scale=0.7 speed_gain=0.9"
                     " obstacle_speed_change=0.3 (dsact.envs.robot.Perturbation)")
     re_.add_argument("--perturb", nargs="+", default=[], metavar="NAME=VALUE", help=perturb_help)
     rf = rsub.add_parser("figures", help="the paper's figures of one drive: trajectory, state"
-                         " curves, key frames, GIF")
-    rf.add_argument("policy", nargs="?", type=Path, default=None, metavar="POLICY")
-    rf.add_argument("--controller", choices=("dsac", "classical"), default="dsac")
+                         " curves, key frames, GIF", formatter_class=HELP_FORMAT)
+    add_policy_argument(rf, "policy", optional=True)
+    rf.add_argument("--controller", choices=("dsac", "classical"), default="dsac",
+                    help="dsac: the policy; classical: the pure-pursuit anchor")
     rf.add_argument("--seed", type=int, default=10_000, help="the scenario (as in robot eval)")
-    rf.add_argument("--path", default="straight")
-    rf.add_argument("--out", type=Path, default=Path("robot_figures"))
+    rf.add_argument("--path", default="straight",
+                    help="straight, curved or a JSON file of (x, y) points")
+    rf.add_argument("--out", type=Path, default=Path("robot_figures"),
+                    help="the folder the figures go into (created if its parent exists)")
+    rf.add_argument("--overwrite", action="store_true",
+                    help="replace figures of an earlier drive in --out")
     rf.add_argument("--perturb", nargs="+", default=[], metavar="NAME=VALUE", help=perturb_help)
 
 
 def robot_path(path: str):
-    """``--path`` as the robot env takes it, checked now: a name or a JSON file of points."""
-    from ..envs.robot import make_path
+    """``--path`` as the robot env takes it, checked now: a name or a JSON file of points,
+    long enough for the scenarios' obstacles."""
+    from ..envs.robot import MobileRobotEnv
 
     try:
-        make_path(path)
+        MobileRobotEnv(path=path)
     except (ValueError, TypeError, OSError) as exc:
         raise ConfigError(f"--path {path}: {exc}") from None
     return path
@@ -58,10 +69,13 @@ def robot_perturbation(pairs: list[str]) -> dict:
         name, sep, text = pair.partition("=")
         if not sep:
             raise ConfigError(f"--perturb {pair}: expected NAME=VALUE")
+        if name in out:
+            raise ConfigError(f"--perturb names {name} twice; give each perturbation once")
         try:
             out[name] = int(text) if name == "action_delay" else float(text)
         except ValueError:
-            raise ConfigError(f"--perturb {pair}: {text!r} is not a number") from None
+            kind = "an integer (control steps)" if name == "action_delay" else "a number"
+            raise ConfigError(f"--perturb {pair}: {name} must be {kind}; got {text!r}") from None
     try:
         perturbation(out)
     except (ValueError, TypeError) as exc:
@@ -70,11 +84,9 @@ def robot_perturbation(pairs: list[str]) -> dict:
 
 
 def run(args) -> int:
-    import json
-
     from ..config import check_seed
-    from ..experiments.robot import evaluate
-    from ..outputs import check_output_file
+    from ..experiments.robot import FIGURE_FILES, evaluate
+    from ..outputs import check_output_file, to_json
 
     path = robot_path(args.path)
     env = {"path": path, "perturb": robot_perturbation(args.perturb)}
@@ -84,24 +96,30 @@ def run(args) -> int:
         if args.out.exists() and not args.out.is_dir():
             raise ConfigError(f"--out {args.out} is a file; robot figures writes a folder of"
                               " figures: give a folder name")
-        check_output_file(args.out / "trajectory.png", "--out") if args.out.is_dir() else None
+        if not args.out.exists() and not args.out.parent.is_dir():
+            raise ConfigError(f"cannot write {args.out} (--out): the directory"
+                              f" {args.out.parent} does not exist; create it first")
+        if args.out.is_dir():
+            for name in FIGURE_FILES.values():
+                check_output_file(args.out / name, "--out", overwrite=args.overwrite)
         controller, source = _robot_controller(args)
+        args.out.mkdir(exist_ok=True)
         res = drive_figures(controller, args.out, args.seed, title=args.controller, **env)
         print(f"{source}, scenario {args.seed}: {res['outcome']} at {res['time_s']:.1f} s; wrote"
               f" {res['trajectory']}, {res['states']}, {res['keyframes']}, {res['gif']}", flush=True)
         return 0
-    if args.scenarios < 1:
-        raise ConfigError(f"--scenarios must be a positive integer; got {args.scenarios}")
     check_seed(args.first_seed, "--first-seed")
     if args.out is not None:
-        check_output_file(args.out, "--out", (".json",))
+        check_output_file(args.out, "--out", (".json",), overwrite=args.overwrite)
     controller, source = _robot_controller(args)
     res = {"controller": args.controller, "policy": source, "path": args.path,
-           "perturb": env["perturb"], **evaluate(controller, args.scenarios, args.first_seed, **env)}
+           "perturb": env["perturb"],
+           **evaluate(controller, args.scenarios, args.first_seed,
+                      progress=not (args.no_progress or args.json), **env)}
     if args.out is not None:
-        args.out.write_text(json.dumps(res, indent=1) + "\n")
+        args.out.write_text(to_json(res, indent=1) + "\n")
     if args.json:
-        print(json.dumps(res), flush=True)
+        print(to_json(res), flush=True)
     else:
         under = "".join(f", {k}={v}" for k, v in env["perturb"].items())
         print(f"{args.controller} on {args.scenarios} scenarios ({args.path} path{under}): success"
@@ -126,6 +144,6 @@ def _robot_controller(args):
     if args.policy is None:
         raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
                           " policy_*.msgpack or an exported .npz)")
-    act = load_any(args.policy)
+    act = load_any(args.policy, which(args, args.policy))
     check_robot_policy(act, args.policy, path=args.path)
     return policy_controller(act), str(args.policy)

@@ -5,15 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..config import ConfigError
-from .common import Parser, UsageError
+from .common import HELP_FORMAT, Parser, UsageError
 
 
 def add_parser(sub) -> None:
     s = sub.add_parser("suite", help="the paper's experiments: tasks, sweeps, reports")
     ssub = s.add_subparsers(dest="suite", parser_class=Parser, required=True)
-    st = ssub.add_parser("tasks", help="list the task registry")
-    st.add_argument("--json", action="store_true")
-    sr = ssub.add_parser("run", help="run (or continue) an experiment's sweep")
+    st = ssub.add_parser("tasks", help="list the task registry", formatter_class=HELP_FORMAT)
+    st.add_argument("--json", action="store_true", help="print the tasks as one JSON list")
+    sr = ssub.add_parser("run", help="run (or continue) an experiment's sweep", formatter_class=HELP_FORMAT)
     sr.add_argument("experiment", help="benchmark, bias, ablation-stability,"
                     " ablation-reward-scale or cost")
     sr.add_argument("--tasks", nargs="+", default=None, help="task names (default: the experiment's)")
@@ -26,10 +26,13 @@ def add_parser(sub) -> None:
     sr.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
     sr.add_argument("--out", type=Path, default=None, help="default: runs/suite-EXPERIMENT")
     sr.add_argument("--dry-run", action="store_true", help="list the runs and their status only")
-    sr.add_argument("--train-args", default="", metavar="'FLAGS'",
-                    help="extra `dsact train` flags for every run, in one quoted string")
-    sp = ssub.add_parser("report", help="tables and figures of a sweep directory")
-    sp.add_argument("directory", type=Path)
+    sr.add_argument("--train-args", default=None, metavar="'FLAGS'",
+                    help="extra `dsact train` flags for every run, in one quoted string"
+                         " (--train-args='--batch-size 64'); not those the sweep sets (--env,"
+                         " --algo, --seed, --iterations, --eval-every, --out, --run-name,"
+                         " --resume, --init-from, --overwrite)")
+    sp = ssub.add_parser("report", help="tables and figures of a sweep directory", formatter_class=HELP_FORMAT)
+    sp.add_argument("directory", type=Path, help="the sweep's directory (suite run --out)")
 
 
 def run(args) -> int:
@@ -58,9 +61,10 @@ def run(args) -> int:
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {args.jobs}")
     try:
-        extra = shlex.split(args.train_args)
+        extra = shlex.split(args.train_args or "")
     except ValueError as exc:
         raise ConfigError(f"--train-args {args.train_args!r}: {exc}") from None
+    _check_train_args(extra)
     runs = plan(args.experiment, args.tasks, args.algos, args.seeds, args.iterations,
                 args.eval_every, extra)
     out = args.out or Path("runs") / f"suite-{args.experiment}"
@@ -71,6 +75,33 @@ def run(args) -> int:
         return 0
     counts = run_sweep(runs, out, args.jobs, experiment=args.experiment)
     return 130 if counts["stopped"] else 1 if counts["failed"] else 0
+
+
+#: The ``dsact train`` settings a sweep gives each run itself, and what sets them instead.
+SWEEP_OWNS = {
+    "env_id": "--tasks", "algo": "--algos", "seed": "--seeds", "iterations": "--iterations",
+    "eval_every": "--eval-every", "reward_scale": "the experiment (its reward scales)",
+    "out": "suite run --out", "run_name": "the sweep (one directory per run)",
+    "resume": "the sweep (it resumes unfinished runs itself)",
+    "init_from": "the sweep (each run starts from scratch)",
+    "overwrite": "the sweep (it restarts runs that have no checkpoint)"}
+
+
+def _check_train_args(extra: list[str]) -> None:
+    """Refuse ``--train-args`` flags the sweep sets for each run: given there they would
+    give every run of the grid the same seed (or directory, or task)."""
+    from . import train
+
+    try:
+        given = vars(train.standalone_parser().parse_args(extra))
+    except UsageError as exc:
+        raise ConfigError(f"--train-args: {exc}") from None
+    owned = [name for name in SWEEP_OWNS
+             if name in given and given[name] not in (None, False)]
+    if owned:
+        name = owned[0]
+        raise ConfigError(f"--train-args sets --{name.replace('_', '-')}, which the sweep sets"
+                          f" for each run; use {SWEEP_OWNS[name]}")
 
 
 def _check_sweep_commands(runs, out: Path) -> None:

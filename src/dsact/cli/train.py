@@ -17,6 +17,15 @@ from ..migrate import OLD_ALPHA_SWITCH
 from .common import Parser
 
 
+#: ``DSACT.load``'s refusals in the command line's words.
+CLI_WORDS = {
+    "not_a_model": "--init-from takes a run's checkpoint (RUN/checkpoints/ckpt_*.msgpack) or a"
+                   " model file (DSACT.save); a policy file holds the actor alone, without the"
+                   " critics and optimisers a run continues from",
+    "env": "--env",
+    "wrapped": "continue it from Python with DSACT.load(FILE, env=the same wrapped env)"}
+
+
 def add_parser(sub) -> None:
     _add_train_flags(sub.add_parser("train", help="train an agent and write a run directory"))
 
@@ -150,8 +159,8 @@ def run(args) -> int:
         return _resume(args)
     settings_ = settings(args)
     if args.init_from is not None:
-        model = DSACT.load(args.init_from, settings_.pop("env_id", None),
-                           overwrite=args.overwrite, **settings_)
+        model = DSACT._load(args.init_from, settings_.pop("env_id", None), CLI_WORDS,
+                            overwrite=args.overwrite, **settings_)
     else:
         model = DSACT(settings_.pop("env_id", RunConfig.env_id), overwrite=args.overwrite,
                       **settings_)

@@ -173,8 +173,9 @@ def check_run(run: RunConfig) -> RunConfig:
                           f" {run.env_backend!r}")
     if run.end_without_reward < 0:
         raise ConfigError(f"end_without_reward must be >= 0 (0: never); got {run.end_without_reward}")
+    # num_samplers before num_envs: num_envs defaults to it, and the flag given is named
     for name in ("action_repeat", "frame_stack", "iterations", "samples_per_iteration",
-                 "updates_per_iteration", "num_envs", "buffer_size", "batch_size", "eval_every",
+                 "updates_per_iteration", "num_samplers", "num_envs", "buffer_size", "batch_size", "eval_every",
                  "eval_episodes", "rollout_steps", "keep_checkpoints"):
         _positive_int(run, name)
     check_seed(run.seed)
@@ -331,8 +332,9 @@ def _ray_envs_suggestion(samples: int, samplers: int) -> str:
             return f"--num-envs {envs}"
     fits = [d for d in range(2, samples + 1) if samples % d == 0][:4]
     return (f"--num-envs {samplers} --samples-per-iteration"
-            f" {math.ceil(samples / samplers) * samplers}, or --num-samplers"
-            f" {' or '.join(map(str, fits))} with --num-envs the same")
+            f" {math.ceil(samples / samplers) * samplers}"
+            + (f", or --num-samplers {' or '.join(map(str, fits))} with --num-envs the same"
+               if fits else ""))
 
 
 # --- the algorithms' checks ---------------------------------------------------------------------

@@ -7,6 +7,8 @@ names the env and the problem.
 
 from __future__ import annotations
 
+import contextlib
+
 import warnings
 from dataclasses import dataclass
 
@@ -199,6 +201,25 @@ def evaluation_copy(env: gym.Env) -> gym.Env:
         ev.obs_rms = train.obs_rms  # shared, and updated by the training env only
         ev.update_running_mean = False
     return copy
+
+
+@contextlib.contextmanager
+def frozen_statistics(env: gym.Env | None):
+    """While the block runs, the running statistics of ``env``'s wrappers
+    (``NormalizeObservation``, ``NormalizeReward``) stay as they are: they scale what ``env``
+    returns but learn nothing from it (their own switches, put back afterwards)."""
+    from gymnasium.wrappers import NormalizeObservation, NormalizeReward
+
+    wrappers = [] if env is None else (_chain(env, NormalizeObservation)
+                                       + _chain(env, NormalizeReward))
+    before = [w.update_running_mean for w in wrappers]
+    for w in wrappers:
+        w.update_running_mean = False
+    try:
+        yield
+    finally:
+        for w, was in zip(wrappers, before):
+            w.update_running_mean = was
 
 
 def make_run_env(rc, **kwargs) -> gym.Env:

@@ -81,9 +81,9 @@ class EnvPoolEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, env_id: str):
+        self._task, self._kwargs, self._two_actions = envpool_task(env_id)  # EnvPool installed?
         import envpool
 
-        self._task, self._kwargs, self._two_actions = envpool_task(env_id)
         self._envpool = envpool
         self._pool = self._make(0)
         self.observation_space, self.action_space = _gymnasium_spaces(env_id, self._pool,

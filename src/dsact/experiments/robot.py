@@ -131,12 +131,19 @@ def run_scenario(controller: Callable, seed: int, **env_kwargs) -> dict:
             "obstacles": env.obstacles, "path": env.path}
 
 
-def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000, **env_kwargs) -> dict:
+def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000,
+             progress: bool = False, **env_kwargs) -> dict:
     """Success rate (no collision, path completed), collision rate, lateral errors, speed error
     on the free stretches, time to complete, the share of drives that succeed back on the
     path (within :data:`REJOINED` of it at the end: ``rejoined_rate``) and the actions'
-    smoothness (:func:`smoothness`, means over the drives), over ``scenarios`` seeded drives."""
-    runs = [run_scenario(controller, first_seed + k, **env_kwargs) for k in range(scenarios)]
+    smoothness (:func:`smoothness`, means over the drives), over ``scenarios`` seeded drives
+    (``progress``: a progress bar on stderr). A mean over no drive (the time to complete when
+    none succeeded) is NaN."""
+    from tqdm.auto import tqdm
+
+    seeds = tqdm(range(first_seed, first_seed + scenarios), desc="scenarios", unit="drive",
+                 disable=not progress, leave=False)
+    runs = [run_scenario(controller, seed, **env_kwargs) for seed in seeds]
     done = [r["time_s"] for r in runs if r["success"]]
     rejoined = [r["final_lateral_error"] <= REJOINED for r in runs if r["success"]]
     rate = np.mean([r["action_rate"] for r in runs], axis=0)
@@ -182,6 +189,11 @@ def policy_controller(act: Callable) -> Callable:
 KEY_TIMES = (0.0, 4.0, 8.0, 12.0, 16.0)  # s: the paper's key frames
 
 
+#: The files :func:`drive_figures` writes into its folder.
+FIGURE_FILES = {"trajectory": "trajectory.png", "states": "states.png",
+                "keyframes": "keyframes.png", "gif": "drive.gif"}
+
+
 def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str = "",
                   gif_every: float = 0.2, **env_kwargs) -> dict:
     """One seeded drive drawn as the paper draws it; returns the written paths:
@@ -224,7 +236,7 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     ax.legend(loc="upper left", fontsize=8)
     fig.colorbar(sc, ax=ax, label="time (s)")
     fig.tight_layout()
-    paths["trajectory"] = out / "trajectory.png"
+    paths["trajectory"] = out / FIGURE_FILES["trajectory"]
     fig.savefig(paths["trajectory"], dpi=120)
     plt.close(fig)
 
@@ -245,7 +257,7 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     axes[0].set_title(name)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
-    paths["states"] = out / "states.png"
+    paths["states"] = out / FIGURE_FILES["states"]
     fig.savefig(paths["states"], dpi=120)
     plt.close(fig)
 
@@ -260,12 +272,12 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
         ax.set_title(f"t = {t:g} s" + (" (ended)" if t > r["time_s"] else ""))
         ax.axis("off")
     fig.tight_layout()
-    paths["keyframes"] = out / "keyframes.png"
+    paths["keyframes"] = out / FIGURE_FILES["keyframes"]
     fig.savefig(paths["keyframes"], dpi=100)
     plt.close(fig)
 
     gif = [Image.fromarray(frame(t)) for t in np.arange(0.0, r["time_s"] + 1e-9, gif_every)]
-    paths["gif"] = out / "drive.gif"
+    paths["gif"] = out / FIGURE_FILES["gif"]
     gif[0].save(paths["gif"], save_all=True, append_images=gif[1:], duration=int(gif_every * 1000),
                 loop=0)
     return {k: str(v) for k, v in paths.items()} | {"outcome": outcome, "time_s": r["time_s"]}

@@ -140,6 +140,16 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
     return runs
 
 
+def _where(run_dir: Path, iterations: int) -> str:
+    """Where a run under way stands: its newest evaluation, from progress.csv."""
+    rec = load_run(run_dir)
+    if rec is None:
+        return f"no evaluation yet (of {iterations:,} iterations)"
+    it = int(rec.progress["iteration"][-1])
+    return (f"iteration {it:,} of {iterations:,}, eval return"
+            f" {rec.progress['eval_return_mean'][-1]:.1f}")
+
+
 def run_status(run_dir: Path, iterations: int) -> str:
     """``done``, ``resumable`` (has a checkpoint), ``partial`` (no checkpoint) or ``new``."""
     from ..checkpoint import list_checkpoints
@@ -152,10 +162,17 @@ def run_status(run_dir: Path, iterations: int) -> str:
     return "resumable" if list_checkpoints(run_dir) else "partial"
 
 
-def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experiment: str = "") -> dict:
+#: Seconds between the lines that say where each run under way stands.
+HEARTBEAT_S = 300.0
+
+
+def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experiment: str = "",
+              heartbeat_s: float = HEARTBEAT_S) -> dict:
     """Run what is not done yet, ``jobs`` processes at a time; returns counts per outcome.
-    SIGINT/SIGTERM stop the sweep: the runs under way get SIGTERM (each checkpoints and
-    exits), no further run starts, and ``stopped`` counts the runs left for a rerun."""
+    Each run's start is logged, and every ``heartbeat_s`` seconds where each run under way
+    stands (its newest evaluation). SIGINT/SIGTERM stop the sweep: the runs under way get
+    SIGTERM (each checkpoints and exits), no further run starts, and ``stopped`` counts the
+    runs left for a rerun."""
     if jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {jobs}")
     out = Path(out)
@@ -198,7 +215,15 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
                 p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
                                      env={**os.environ, "MPLBACKEND": "Agg"})
                 procs.add(p)
-            code = p.wait()
+            log(f"  {'resuming' if outcome == 'resumed' else 'starting'} {Path(r.group) / r.name}"
+                f" (log: {log_path})")
+            while True:
+                try:
+                    code = p.wait(timeout=heartbeat_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    log(f"  running  {Path(r.group) / r.name}: {_where(run_dir, r.iterations)},"
+                        f" {time.perf_counter() - t0:.0f} s")
             with lock:
                 procs.discard(p)
         done = run_status(run_dir, r.iterations) == "done"

@@ -18,23 +18,25 @@ import numpy as np
 from .. import compile_cache, registry, rundir, serialization
 from ..config import Config, config_from_dict, validate
 from ..envs import env_spec, instance_wrappers, make_run_env
-from ..errors import CheckpointWriteError, ConfigError, TrainingInterrupted
+from ..errors import (CheckpointWriteError, ConfigError, TrainingDivergedError,
+                      TrainingInterrupted)
 from ..evaluate import BiasEstimator, make_evaluator
 from ..logger import plot_learning_curve
 from ..sampling import VectorSampler
 from .components import env_factories
 from .evaluation import EvaluationLog
-from .guard import DivergenceGuard
+from .guard import ADVICE, DivergenceGuard
 from .hooks import Checkpoints, Evaluate, Hook, Progress
 from .session import Callback, Signals, progress_bar
 
 
 def make_trainer(config: Config, run_dir: Path, env: gym.Env | None = None,
-                 eval_env: gym.Env | None = None, mode: str = "new") -> "TrainerBase":
+                 eval_env: gym.Env | None = None, mode: str = "new",
+                 inputs: tuple[Path, ...] = ()) -> "TrainerBase":
     """The trainer the registry names for ``config.run.algo`` (off- or on-policy), built
     with these arguments (see :class:`TrainerBase`)."""
     cls = registry.get(config.run.algo).trainer_class()
-    return cls(config, run_dir, env, eval_env, mode)
+    return cls(config, run_dir, env, eval_env, mode, inputs)
 
 
 class TrainerBase:
@@ -43,15 +45,17 @@ class TrainerBase:
     ``env_id``). ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go;
     it is locked for the trainer's life (until :meth:`close`) and must be empty unless
     ``mode`` is ``"resume"`` (used by :meth:`resume`) or ``"overwrite"`` (its old run is
-    removed first); see :mod:`dsact.rundir`. Nothing is created before the env and config
-    are validated."""
+    removed first); see :mod:`dsact.rundir`. ``inputs``: files the run starts from (a
+    checkpoint, a model), which the run directory must not hold. Nothing is created before
+    the env and config are validated."""
 
     on_policy = False
     #: Whether checkpoints can hold a replay buffer (the off-policy trainer's).
     holds_buffer = False
 
     def __init__(self, config: Config, run_dir: Path, env: gym.Env | None = None,
-                 eval_env: gym.Env | None = None, mode: str = "new"):
+                 eval_env: gym.Env | None = None, mode: str = "new",
+                 inputs: tuple[Path, ...] = ()):
         spec = registry.get(config.run.algo)
         if spec.on_policy != self.on_policy:
             kind = "on-policy" if spec.on_policy else "off-policy"
@@ -66,7 +70,7 @@ class TrainerBase:
         self.log: EvaluationLog | None = None
         try:
             self._build(env, eval_env)
-            self._lock = rundir.claim(self.run_dir, mode)
+            self._lock = rundir.claim(self.run_dir, mode, inputs)
             serialization.atomic_write_bytes(self.run_dir / "config.json",
                                              (self.config.to_json() + "\n").encode())
         except BaseException:
@@ -173,6 +177,11 @@ class TrainerBase:
         except Exception as exc:
             if not isinstance(exc, TrainingInterrupted) and self._nothing_to_keep():
                 self._discard_run()
+                if isinstance(exc, TrainingDivergedError):  # its files are not kept: say so
+                    raise TrainingDivergedError(
+                        f"{exc.cause}; the run had no evaluation, checkpoint or policy yet, so"
+                        f" {self.run_dir} was removed and the same command can run again."
+                        f" {ADVICE}", cause=exc.cause) from None
             raise
         finally:
             if bar is not None:

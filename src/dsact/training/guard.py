@@ -13,6 +13,8 @@ import numpy as np
 
 from ..errors import TrainingDivergedError
 
+ADVICE = "Try a smaller learning rate or reward scale."
+
 #: Metrics that are NaN on iterations without an actor update (policy delay): their means
 #: count only the updated iterations.
 ACTOR_METRICS = ("actor_loss", "entropy")
@@ -75,5 +77,5 @@ class DivergenceGuard:
                 "no checkpoint had been written yet")
         raise TrainingDivergedError(
             f"training diverged at iteration {iteration}: {what}; {last}, and the other"
-            f" files written so far in {self.run_dir} are kept. Try a smaller learning rate or"
-            " reward scale.")
+            f" files written so far in {self.run_dir} are kept. {ADVICE}",
+            cause=f"training diverged at iteration {iteration}: {what}")

@@ -29,8 +29,8 @@ class OnPolicyTrainer(TrainerBase):
 
     on_policy = True
 
-    def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new"):
-        super().__init__(config, run_dir, env, eval_env, mode)
+    def __init__(self, config, run_dir, env=None, eval_env=None, mode: str = "new", inputs=()):
+        super().__init__(config, run_dir, env, eval_env, mode, inputs)
         self._sample = self.algo.make_sample_fn()
 
     def _metric_names(self) -> list[str]:
