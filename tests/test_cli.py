@@ -28,7 +28,7 @@ def _run(*args, timeout=240):
     (["train", "--critic-lr", "abc"], "invalid float value"),
     (["train", "--num-envs", "3"], "multiple of num_envs"),
     (["eval", "/nonexistent/run"], "does not exist"),
-    (["bench", "learner", "--obs-dim", "0", "--act-dim", "2"], "must be positive"),
+    (["bench", "learner", "--obs-dim", "0", "--act-dim", "2"], "--obs-dim: must be a positive integer"),
     (["bench", "learner", "--obs-dim", "3", "--act-dim", "2", "--algo", "ppo"], "on-policy"),
     (["bench", "actor", "--obs-dim", "3", "--act-dim", "2", "--env", "Nope-v0"], "Nope-v0"),
     (["suite", "run", "nonsense"], "unknown experiment"),

@@ -48,9 +48,10 @@ BUDGET = {
                          "--checkpoint-every", "15", "--warmup", "300", "--no-progress"],
     ("train", "--resume"): ["--iterations", "45"],
     ("eval",): ["--episodes", "1"],
-    ("suite",): ["--dry-run"],
+    ("suite", "run"): ["--dry-run"],
     ("deploy", "run"): ["--seconds", "2"],
-    ("robot",): ["--scenarios", "2"],
+    ("deploy", "bench"): ["--calls", "1000"],
+    ("robot", "eval"): ["--scenarios", "2"],
 }
 
 
@@ -114,3 +115,96 @@ def test_the_docs_show_sphinx_roles_as_code():
             " :param x: stays")
     assert roles.on_page_content(html) == ("see <code>dsact.config.RunConfig</code> and"
                                            " <code>learn</code>; :param x: stays")
+
+
+# --- the docs pages' commands -------------------------------------------------------------------
+
+#: A word that stands for the reader's own value (ENV_ID, DIR, N) or a synopsis's alternatives
+#: and optional parts: a line holding one shows a command's form and is not run.
+PLACEHOLDER = re.compile(r"^[A-Z][A-Z0-9_]*$|[\[\]|]|\.\.\.")
+SHELL_FENCES = ("", "bash", "sh", "console", "shell")
+
+
+def docs_commands() -> list[tuple[str, list[str]]]:
+    """(page, words after ``dsact``) of every ``dsact`` line in the docs pages' shell blocks,
+    continuation lines joined and comments removed, in page order."""
+    out = []
+    for page in sorted((ROOT / "docs").rglob("*.md")):
+        fence, block = None, []
+        for line in page.read_text().splitlines():
+            if line.startswith("```"):
+                if fence is None:
+                    fence, block = line[3:].strip(), []
+                    continue
+                if fence in SHELL_FENCES:
+                    for cmd in "\n".join(block).replace("\\\n", " ").splitlines():
+                        cmd = cmd.strip().removeprefix("$ ")
+                        if cmd.startswith("dsact "):
+                            out.append((str(page.relative_to(ROOT)),
+                                        shlex.split(cmd, comments=True)[1:]))
+                fence = None
+            elif fence is not None:
+                block.append(line)
+    return out
+
+
+def _is_synopsis(args: list[str]) -> bool:
+    return any(PLACEHOLDER.search(a) for a in args)
+
+
+def _docs_params(keep):
+    return [pytest.param(args, id=f"{page}:{' '.join(args)[:60]}")
+            for page, args in docs_commands() if keep(args)]
+
+
+def test_the_docs_pages_show_commands_of_every_kind():
+    kinds = {args[0] for _, args in docs_commands() if not _is_synopsis(args)}
+    assert {"train", "suite", "robot", "export", "deploy"} <= kinds, kinds
+
+
+@pytest.mark.parametrize("args", _docs_params(lambda a: not _is_synopsis(a)))
+def test_a_docs_command_parses_and_a_train_command_builds_a_valid_config(args):
+    """Every printed command parses; a printed ``train`` also passes every check of the run
+    configuration (sampler and env counts among them), so a combination that cannot start
+    fails here, long runs (CarRacing, Humanoid, a Ray cluster) included, without running."""
+    from dsact.cli import build_parser
+    from dsact.cli.train import settings
+    from dsact.config import build_config
+
+    parsed = build_parser().parse_args(args)
+    if args[0] == "train" and parsed.resume is None:
+        s = settings(parsed)
+        build_config(**s)
+
+
+def _reads_a_later_run(page: str, args: list[str]) -> bool:
+    """Whether a ``train`` of ``page`` makes a run directory that a later command reads."""
+    if "--run-name" not in args:
+        return False
+    run = f"{_flag(args, '--out', 'runs')}/{_flag(args, '--run-name', '')}"
+    return any(run in later for p, other in docs_commands() if p == page for later in other)
+
+
+@pytest.mark.slow
+def test_the_docs_commands_run_as_printed(tmp_path):
+    """Each page's commands in turn, with budget flags appended, from a folder like a checkout.
+    A ``train`` runs when a later command of its page reads its run (the others are checked by
+    the config test above; the README test runs training end to end); ``suite run`` is a dry
+    run, so ``suite report`` of its folder is parsed only."""
+    env = {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
+           "MPLBACKEND": "Agg", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
+    ran = 0
+    for page, args in docs_commands():
+        if _is_synopsis(args) or args[:2] == ["suite", "report"]:
+            continue
+        if args[0] == "train" and not _reads_a_later_run(page, args):
+            continue
+        cwd = tmp_path / page.replace("/", "_")
+        if not cwd.exists():
+            cwd.mkdir()
+            (cwd / "policies").symlink_to(ROOT / "policies")
+        p = subprocess.run(["dsact", *args, *_budget(args)], cwd=cwd, env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, f"{page}: dsact {' '.join(args)}:\n{p.stderr[-3000:]}"
+        ran += 1
+    assert ran >= 10, ran

@@ -254,8 +254,9 @@ def test_hz_sets_the_control_period_and_impossible_rates_are_refused(robot_polic
     assert res["cycles"] == 5 and res["drive_s"] == 0.5 and res["period_ms"] == 100.0
     assert res["max_period_ms"] >= 99.0  # simulated time is wall time: 100 ms a cycle
     assert res["trained_hz"] == 50.0
-    for hz in ("1e9", "0", "-5"):
-        _refused(capsys, ["deploy", "run", str(robot_policy), "--hz", hz], "--hz must be between")
+    _refused(capsys, ["deploy", "run", str(robot_policy), "--hz", "1e9"], "--hz must be between")
+    for hz in ("0", "-5", "nan"):
+        _refused(capsys, ["deploy", "run", str(robot_policy), "--hz", hz], "--hz", "positive")
 
 
 # --- 8, 9. outputs checked before the work; bad paths, files and policies are one line --------
