@@ -24,6 +24,10 @@ Cases:
   export onto its own input      `dsact export P --out P`: must exit 2; the policy stays intact
   --overwrite on user files      a folder of a user's files (no run), and a run that also holds
                                  a user's file: both must exit 2 and stay intact
+  fork onto its own source       `train --init-from RUN/checkpoints/ckpt_N --run-name RUN
+                                 --overwrite`: must exit 2; the source run stays intact
+  export onto another export     `dsact export P` when P's default .npz already holds another
+                                 policy's export: must exit 2; the file stays intact
 """
 
 from __future__ import annotations
@@ -228,6 +232,25 @@ def main() -> None:
         intact = snapshot(mine) == before_mine and snapshot(work / "reference") == before_ref
         record("--overwrite on user files", 2, sum(c != 2 for c in codes) + int(not intact), 0,
                f"exits {codes}, files {'intact' if intact else 'CHANGED'}")
+
+        # a fork whose output is the run it reads from; an export onto a file it did not name
+        source = work / "source"
+        shutil.copytree(work / "reference", source)
+        (source / "notes.txt").unlink()
+        ckpt = sorted((source / "checkpoints").glob("ckpt_*.msgpack"))[0]
+        before = snapshot(source)
+        p = train(work, "source", "--init-from", str(ckpt), "--overwrite")
+        intact = snapshot(source) == before
+        record("fork onto its own source", 1, int(p.returncode != 2 or not intact),
+               lost(reference, rows(source)),
+               f"exit {p.returncode}, source {'intact' if intact else 'CHANGED'}")
+        other = source / "policy_final.npz"
+        made = dsact("export", str(source / "policy_best.msgpack"), "--out", str(other))
+        before_other = other.read_bytes() if made.returncode == 0 else b""
+        p = dsact("export", str(source / "policy_final.msgpack"))
+        intact = made.returncode == 0 and other.read_bytes() == before_other
+        record("export onto another export", 1, int(p.returncode != 2 or not intact), 0,
+               f"exit {p.returncode}, {other.name} {'intact' if intact else 'CHANGED'}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:
