@@ -5,7 +5,6 @@ Ctrl-C, every message is one line in the words of the interface it came through.
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
