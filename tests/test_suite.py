@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -316,3 +317,67 @@ def test_the_reward_scale_ablation_keeps_the_papers_fixed_initial_alpha():
     fixed = ["--init-alpha-scaling", "fixed"]
     assert all(r.extra[-2:] == fixed for r in runs)
     assert not any("--init-alpha-scaling" in r.extra for r in _plan(seeds=[1]))
+
+
+# --- the MuJoCo 100k table ------------------------------------------------------------------
+
+def test_the_return_at_env_steps_is_interpolated_between_evaluations():
+    progress = {"env_steps": [5256.0, 10256.0, 15256.0], "eval_return_mean": [100.0, 300.0, 200.0]}
+    assert metrics.return_at_env_steps(progress, 10256) == 300.0
+    assert metrics.return_at_env_steps(progress, 7756) == pytest.approx(200.0)  # half-way
+    assert metrics.return_at_env_steps(progress, 15000) == pytest.approx(200.0 + 100.0 * 256 / 5000)
+    assert math.isnan(metrics.return_at_env_steps(progress, 20000))  # past the last evaluation
+    assert math.isnan(metrics.return_at_env_steps(progress, 5000))
+
+
+def test_the_mujoco_100k_sweep_is_the_published_protocol_and_every_run_builds():
+    from dsact.cli import build_parser
+    from dsact.cli.train import settings
+    from dsact.config import build_config
+
+    runs = plan("mujoco-100k")
+    assert len(runs) == 25 and {r.seed for r in runs} == {1, 2, 3, 4, 5}
+    assert {r.env_id for r in runs} == {"HalfCheetah-v4", "Hopper-v4", "Walker2d-v4", "Ant-v4",
+                                        "Humanoid-v4"}  # Ant as published: no contact forces
+    for r in runs[::5]:
+        args = build_parser().parse_args(r.command(Path("runs"))[3:])
+        cfg = build_config(**settings(args))
+        assert (cfg.run.iterations, cfg.run.eval_every, cfg.run.eval_episodes) == (100_000, 5_000, 10)
+        assert cfg.run.protocol == "fast" and cfg.run.samples_per_iteration == 1
+    assert gym.make("Ant-v4").observation_space.shape == (27,)
+
+
+def test_env_steps_table_reads_each_seed_at_the_marks(tmp_path):
+    from dsact.experiments.report import _env_steps_table
+
+    def rec(seed, scale):
+        steps = [5256.0 + 5000 * k for k in range(20)]  # to 100,256
+        ret = [scale * s / 1000 for s in steps]
+        return metrics.RunRecord(tmp_path, "Hopper-v4", "dsac-t", seed, 1.0, 100_000,
+                                 {"env_steps": steps, "eval_return_mean": ret,
+                                  "wall_s": [60.0 * (k + 1) for k in range(20)]})
+
+    table = _env_steps_table({("Hopper", "dsac-t", 1.0): [rec(1, 1.0), rec(2, 3.0)]},
+                             ["Hopper"], ["dsac-t"], ["AMD EPYC 7B13, 2 cores"])
+    row = [line for line in table.splitlines() if line.startswith("| Hopper")][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # 25k: 25 and 75 (mean 50); 50k: 50 and 150; 100k: 100 and 300; wall 20 min each
+    assert cells == ["Hopper", "dsac-t", "2", "50 [25, 75]", "100 [50, 150]", "200 [100, 300]", "20 [20, 20]"]
+    assert "AMD EPYC 7B13, 2 cores" in table
+
+
+def test_parallel_sweep_jobs_each_get_a_core_and_one_xla_thread():
+    from dsact.experiments.suite import ONE_THREAD_XLA, _pinned, core_slots
+
+    assert core_slots(1) is None
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("one core: nothing to pin")
+    slots = core_slots(2)
+    got = {slots.get_nowait(), slots.get_nowait()}
+    assert got == set(cores[:2]) and slots.empty()
+    env, pin = _pinned(cores[1])
+    assert ONE_THREAD_XLA in env["XLA_FLAGS"]
+    out = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+                         env=env, preexec_fn=pin, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str([cores[1]])

@@ -15,15 +15,18 @@ def add_parser(sub) -> None:
     st.add_argument("--json", action="store_true", help="print the tasks as one JSON list")
     sr = ssub.add_parser("run", help="run (or continue) an experiment's sweep", formatter_class=HELP_FORMAT)
     sr.add_argument("experiment", help="benchmark, bias, ablation-stability,"
-                    " ablation-reward-scale or cost")
+                    " ablation-reward-scale, cost or mujoco-100k")
     sr.add_argument("--tasks", nargs="+", default=None, help="task names (default: the experiment's)")
     sr.add_argument("--algos", nargs="+", default=None, help="algo names (default: the experiment's)")
     sr.add_argument("--seeds", nargs="+", type=int, default=None,
-                    help="default: the paper's 12345 22345 32345 42345 52345")
-    sr.add_argument("--iterations", type=int, default=None, help="per run (default: 1,500,000)")
+                    help="default: the paper's 12345 22345 32345 42345 52345 (mujoco-100k: 1-5)")
+    sr.add_argument("--iterations", type=int, default=None,
+                    help="per run (default: 1,500,000; mujoco-100k: 100,000)")
     sr.add_argument("--eval-every", type=int, default=None,
-                    help="default: iterations / 50, at most 2,500")
-    sr.add_argument("--jobs", type=int, default=1, help="runs at a time (processes)")
+                    help="default: iterations / 50, at most 2,500 (mujoco-100k: 5,000)")
+    sr.add_argument("--jobs", type=int, default=1,
+                    help="runs at a time (processes); with 2 or more, each is pinned to a core"
+                         " of its own with one XLA thread")
     sr.add_argument("--out", type=Path, default=None, help="default: runs/suite-EXPERIMENT")
     sr.add_argument("--dry-run", action="store_true", help="list the runs and their status only")
     sr.add_argument("--train-args", default=None, metavar="'FLAGS'",

@@ -100,6 +100,19 @@ def seconds_per_1000_iterations(progress: dict[str, list[float]]) -> float:
     return float((train[-1] - train[0]) / (it[-1] - it[0]) * 1000.0)
 
 
+def return_at_env_steps(progress: dict[str, list[float]], env_steps: float) -> float:
+    """The evaluation return at ``env_steps``, linearly interpolated between the evaluations
+    around it (NaN past the run's last evaluation or before its first): the published curves
+    are read the same way (benchmarks/published.py), so both sides of a table sample alike."""
+    steps = np.asarray(progress.get("env_steps", []), np.float64)
+    ret = np.asarray(progress.get("eval_return_mean", []), np.float64)
+    keep = np.isfinite(steps) & np.isfinite(ret)
+    steps, ret = steps[keep], ret[keep]
+    if steps.size == 0 or not steps[0] <= env_steps <= steps[-1]:
+        return math.nan
+    return float(np.interp(env_steps, steps, ret))
+
+
 def mean_std(values) -> tuple[float, float, int]:
     v = np.asarray([x for x in values if np.isfinite(x)], np.float64)
     if v.size == 0:

@@ -16,6 +16,9 @@
   95% confidence band over seeds, against iterations;
 * ``reward_scale.png`` -- when runs at several reward scales exist: curves per scale and the
   final return against the scale, per algorithm (Fig. 5);
+* ``table_env_steps.md`` -- per task and algorithm, the evaluation return at 25k, 50k and
+  100k env steps (the marks the runs reach), mean [min, max] over seeds, and the wall time
+  per run, as the sample-efficiency literature reports it (``mujoco-100k``);
 * ``aggregate.md`` -- IQM of normalised scores (return / |paper DSAC-T return|) across
   tasks, with a bootstrap 95% interval, per algorithm (rliable style), when >= 2 tasks.
 
@@ -31,9 +34,10 @@ from pathlib import Path
 from .. import registry
 from ..envs.tasks import TASKS, task_for_env
 from .metrics import (RunRecord, aligned_curves, average_final_return, bootstrap_ci,
-                      confidence_band, final_bias, iqm, load_run, mean_std,
-                      seconds_per_1000_iterations)
+                      confidence_band, final_bias, iqm, load_run, mean_range, mean_std,
+                      return_at_env_steps, seconds_per_1000_iterations)
 
+ENV_STEP_MARKS = (25_000, 50_000, 100_000)
 PAPER_COST = {"dsac-t": 35.51, "dsacv1": 29.00, "sac": 35.02, "td3": 31.41, "ddpg": 25.20}
 ALGO_ORDER = tuple(registry.ALGORITHMS)  # tables list algorithms in the registry's order
 
@@ -169,6 +173,10 @@ def write_report(directory: Path) -> list[Path]:
     (out / "table_cost.md").write_text(md)
     written.append(out / "table_cost.md")
 
+    table = _env_steps_table(groups, tasks, algos, _machines(directory))
+    if table:
+        (out / "table_env_steps.md").write_text(table)
+        written.append(out / "table_env_steps.md")
     written += _curves(out, groups, tasks, algos, budget)
     written += _reward_scale(out, groups, budget)
     agg = _aggregate(ret_cells, tasks, algos)
@@ -176,6 +184,38 @@ def write_report(directory: Path) -> list[Path]:
         (out / "aggregate.md").write_text(agg)
         written.append(out / "aggregate.md")
     return written
+
+
+def _machines(directory: Path) -> list[str]:
+    import json
+    try:
+        return list(json.loads((directory / "sweep.json").read_text()).get("machines", []))
+    except (OSError, ValueError):
+        return []
+
+
+def _env_steps_table(groups, tasks, algos, machines: list[str]) -> str | None:
+    """Returns at fixed env steps (the marks some run reaches) and wall time per run."""
+    recs = [r for (_, _, scale), rs in groups.items() if scale == 1.0 for r in rs]
+    reach = max((max(r.progress.get("env_steps", [0])) for r in recs), default=0)
+    marks = [m for m in ENV_STEP_MARKS if m <= reach]
+    if not marks:
+        return None
+    head = ["Task", "algo", "seeds", *(f"return at {m // 1000}k env steps" for m in marks),
+            "wall time per run (min)"]
+    lines = [f"*Evaluation return at fixed env steps (interpolated between evaluations), mean"
+             f" [min, max] over seeds; machine: {'; '.join(machines) or 'not recorded'}*", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for task in tasks:
+        for algo in algos:
+            rs = groups.get((task, algo, 1.0), [])
+            if not rs:
+                continue
+            cells = [mean_range([return_at_env_steps(r.progress, m) for r in rs], "{:,.0f}")
+                     for m in marks]
+            wall = mean_range([r.progress["wall_s"][-1] / 60 for r in rs], "{:.0f}")
+            lines.append(f"| {task} | {algo} | {len(rs)} | " + " | ".join(cells) + f" | {wall} |")
+    return "\n".join(lines) + "\n"
 
 
 def _write(out: Path, stem: str, md: str, tex: str) -> list[Path]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import shutil
 import signal
 import subprocess
@@ -42,12 +43,17 @@ class Experiment:
     reward_scales: tuple[float, ...] = (1.0,)
     settings: dict = field(default_factory=dict)  # extra `dsact train` settings
     train_args: tuple[str, ...] = ()    # `dsact train` flags of every run
+    iterations: int | None = None       # per run (default: the task's, else the paper's)
+    eval_every: int | None = None       # default: default_eval_every(iterations)
+    seeds: tuple[int, ...] = PAPER_SEEDS
+    env_ids: dict = field(default_factory=dict)  # task -> the env id run instead of the table's
 
 
 # The paper's tables: CarRacing (pixels, 500k iterations) runs when named with --tasks;
 # MobileRobot is its application.
 _ALL_TASKS = tuple(t for t in TASKS if t not in ("CarRacing", "MobileRobot"))
 _BENCH_ALGOS = ("dsac-t", "dsacv1", "sac", "td3", "ddpg", "ppo", "trpo")
+MUJOCO_100K = ("HalfCheetah", "Hopper", "Walker2d", "Ant", "Humanoid")
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
     Experiment("benchmark", "Table 2 (average final return) and Fig. 2 (learning curves)",
@@ -63,6 +69,13 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
                train_args=("--init-alpha-scaling", "fixed")),
     Experiment("cost", "seconds per 1000 iterations (Section: computational cost)", ("Humanoid",),
                ("dsac-t", "dsacv1", "sac", "td3", "ddpg"), settings={"cost": True}),
+    # The field's sample-efficiency table: the published curves (CrossQ, SimbaV2, XQC, FlashSAC;
+    # benchmarks/published.py) are Gymnasium v4 tasks at 100,000 env steps, Ant without its
+    # contact forces (27 observations), evaluated every 5,000 env steps on 10 episodes.
+    Experiment("mujoco-100k", "the MuJoCo 100k-env-step table of the sample-efficiency"
+               " literature (fast preset)", MUJOCO_100K, ("dsac-t",), iterations=100_000,
+               eval_every=5_000, seeds=(1, 2, 3, 4, 5), env_ids={"Ant": "Ant-v4"},
+               train_args=("--protocol", "fast", "--eval-episodes", "10")),
 ]}
 
 
@@ -111,10 +124,11 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
     algos = list(algos or exp.algos)
     for a in algos:
         registry.get(a)  # a clear error for an unknown name
-    seeds = [int(s) for s in (seeds or PAPER_SEEDS)]
+    seeds = [int(s) for s in (seeds or exp.seeds)]
     if iterations is not None and int(iterations) < 1:
         raise ConfigError(f"--iterations must be positive; got {iterations}")
-    given_iterations, given_eval_every = iterations, eval_every
+    given_iterations = iterations or exp.iterations
+    given_eval_every = eval_every or exp.eval_every
     runs = []
     for task in tasks:
         t = TASKS[task]
@@ -135,7 +149,8 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
                              "--checkpoint-every", str(checkpoint_every(iterations, eval_every))]
                     if exp.settings.get("bias"):  # the bias at every 5th evaluation
                         extra += ["--bias-every", str(5 * eval_every)]
-                    runs.append(RunSpec(task, t.env_id, algo, seed, float(scale), iterations, name,
+                    runs.append(RunSpec(task, exp.env_ids.get(task, t.env_id), algo, seed,
+                                        float(scale), iterations, name,
                                         extra + list(exp.train_args) + list(extra_args or [])))
     return runs
 
@@ -166,11 +181,53 @@ def run_status(run_dir: Path, iterations: int) -> str:
 HEARTBEAT_S = 300.0
 
 
+#: XLA's flags for a run pinned to one core: one compute thread (an unpinned JAX process
+#: starts one per core, and two of them oversubscribe a 2-core machine).
+ONE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def core_slots(jobs: int) -> queue.Queue | None:
+    """One core per job, when ``jobs`` > 1 and this process may use that many cores; else None
+    (the runs are not pinned). Two pinned single-thread runs did 1.24x the updates per second
+    of one two-thread run on a 2-core machine (docs/experiments.md)."""
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return None
+    if jobs < 2 or len(cores) < jobs:
+        return None
+    slots: queue.Queue = queue.Queue()
+    for core in cores[:jobs]:
+        slots.put(core)
+    return slots
+
+
+def _pinned(core: int | None) -> tuple[dict, object]:
+    """The environment and pre-exec hook of a run on ``core`` (None: as this process)."""
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    if core is None:
+        return env, None
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {ONE_THREAD_XLA}".strip()
+    return env, lambda: os.sched_setaffinity(0, {core})
+
+
+def _machines(out: Path) -> list[str]:
+    """The machines that ran this sweep so far (sweep.json's), with this one added."""
+    from ..bench import machine
+
+    try:
+        seen = list(json.loads((out / "sweep.json").read_text()).get("machines", []))
+    except (OSError, ValueError):
+        seen = []
+    return seen + [m for m in [machine()] if m not in seen]
+
+
 def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experiment: str = "",
               heartbeat_s: float = HEARTBEAT_S) -> dict:
     """Run what is not done yet, ``jobs`` processes at a time; returns counts per outcome.
     Each run's start is logged, and every ``heartbeat_s`` seconds where each run under way
-    stands (its newest evaluation). SIGINT/SIGTERM stop the sweep: the runs under way get
+    stands (its newest evaluation). With ``jobs`` > 1 each run is pinned to a core of its own
+    with one XLA thread (:func:`core_slots`). SIGINT/SIGTERM stop the sweep: the runs under way get
     SIGTERM (each checkpoints and exits), no further run starts, and ``stopped`` counts the
     runs left for a rerun."""
     if jobs < 1:
@@ -180,7 +237,8 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
     for runs_dir in {r.run_dir(out).parent for r in runs}:
         runs_dir.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(
-        {"experiment": experiment, "runs": [asdict(r) for r in runs]}, indent=1) + "\n")
+        {"experiment": experiment, "machines": _machines(out), "runs": [asdict(r) for r in runs]},
+        indent=1) + "\n")
     todo, counts = [], {"skipped": 0, "resumed": 0, "started": 0, "failed": 0, "stopped": 0}
     for r in runs:
         status = run_status(r.run_dir(out), r.iterations)
@@ -190,6 +248,9 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             todo.append((r, status))
     log(f"sweep {experiment}: {len(runs)} runs, {counts['skipped']} already done,"
         f" {len(todo)} to run, {jobs} at a time")
+    slots = core_slots(jobs)
+    if slots:
+        log(f"sweep {experiment}: each run pinned to a core of its own, one XLA thread each")
     procs: set[subprocess.Popen] = set()
     lock = threading.Lock()
     stopping = threading.Event()  # after SIGINT/SIGTERM no run starts
@@ -198,7 +259,7 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
         r, status = item
         if stopping.is_set():
             return "stopped"
-        run_dir, log_path = r.run_dir(out), r.log_path(out)
+        run_dir = r.run_dir(out)
         if status == "resumable":
             cmd = [sys.executable, "-m", "dsact", "train", "--resume", str(run_dir),
                    "--iterations", str(r.iterations), "--no-progress"]
@@ -207,16 +268,27 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # a partial run without a checkpoint starts over
             cmd, outcome = r.command(run_dir.parent), "started"
+        core = slots.get() if slots else None
+        try:
+            return _one_run(r, cmd, outcome, core)
+        finally:
+            if slots:
+                slots.put(core)
+
+    def _one_run(r, cmd, outcome, core) -> str:
+        run_dir, log_path = r.run_dir(out), r.log_path(out)
+        env, pin = _pinned(core)
         t0 = time.perf_counter()
         with open(log_path, "a") as logf:
             with lock:
                 if stopping.is_set():
                     return "stopped"
-                p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
-                                     env={**os.environ, "MPLBACKEND": "Agg"})
+                p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env,
+                                     preexec_fn=pin)
                 procs.add(p)
+            where = "" if core is None else f" on core {core}"
             log(f"  {'resuming' if outcome == 'resumed' else 'starting'} {Path(r.group) / r.name}"
-                f" (log: {log_path})")
+                f"{where} (log: {log_path})")
             while True:
                 try:
                     code = p.wait(timeout=heartbeat_s)
