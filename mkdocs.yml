@@ -25,6 +25,7 @@ nav:
   - Evidence:
       - The paper's experiments: experiments.md
       - Benchmarks: benchmarks/README.md
+      - "MuJoCo at 100k env steps": benchmarks/mujoco-100k.md
       - Measured figures: measurements.md
       - Pendulum evaluation states: pendulum_eval_states.md
   - Testing: testing.md

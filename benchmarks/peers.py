@@ -14,7 +14,8 @@ dsact's runs use its compilation cache (dsact.compile_cache), so from the second
 the same shapes on a machine the seconds exclude compiling, as for a user's later runs;
 ``--cold-compile`` makes every dsact run compile as a first run does.
 Each run trains until its *training* wall clock (evaluation time excluded, for all alike)
-exceeds the budget. Every ``--eval-every-steps`` environment steps, from the first, each run is
+exceeds the budget, or (``--env-steps N``) until it has done N env steps, whichever comes
+first: the literature's tables compare at fixed env steps (100,000 for MuJoCo). Every ``--eval-every-steps`` environment steps, from the first, each run is
 evaluated the same way: 10 deterministic episodes from the start states of evaluation index
 ``env_steps`` (dsact's Evaluator, seed + 1000003). A dsact run collects its uniform-random
 warm-up first; the evaluation points inside the warm-up are played by the initial policy
@@ -110,7 +111,8 @@ def _parse_sets(pairs: list[str]) -> dict:
 
 
 def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int,
-              run_dir: Path, overrides: dict | None = None, name: str | None = None):
+              run_dir: Path, overrides: dict | None = None, name: str | None = None,
+              max_steps: int = 10**12):
     from dsact.config import build_config
     from dsact.training import Trainer
 
@@ -143,7 +145,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
         wall = time.perf_counter() - start - eval_s
         if info["env_steps"] % every == 0:
             evaluate(info["env_steps"], wall)
-        return wall < budget_s
+        return wall < budget_s and info["env_steps"] < max_steps
 
     trainer.run(10**9, callback)
     trainer.close()
@@ -171,7 +173,8 @@ def peer_model(run: str, env, seed: int):
     return getattr(module, cls)("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
 
 
-def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int):
+def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
+             max_steps: int = 10**12):
     """A peer's run (SB3 or SBX, both on SB3's ``learn`` loop and callbacks), evaluated like
     dsact's every ``every`` env steps."""
     import gymnasium as gym
@@ -194,7 +197,8 @@ def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int):
                 self.eval_s += time.perf_counter() - t
                 print(f"  {run} s{seed}: {self.num_timesteps} steps,"
                       f" {rows[-1]['train_wall_s']:.0f} s, return {returns.mean():.1f}", flush=True)
-            return time.perf_counter() - self.start - self.eval_s < budget_s
+            return (time.perf_counter() - self.start - self.eval_s < budget_s
+                    and self.num_timesteps < max_steps)
 
     model.learn(total_timesteps=10**9, callback=Budget())
     return rows or [_unevaluated(model.num_timesteps, budget_s)]
@@ -221,13 +225,14 @@ def _one(args) -> None:
     """Child process: one run, rows as JSON on the last line of stdout."""
     budget = args.minutes * 60
     if args.one in PEERS:
-        rows = run_peer(args.one, args.env, args.seed, budget, args.eval_every_steps)
+        rows = run_peer(args.one, args.env, args.seed, budget, args.eval_every_steps,
+                        args.env_steps)
     else:
         protocol = args.one.removeprefix("dsact-")
         label = (args.label or args.one).removeprefix("dsact-")
         run_dir = Path(args.runs_dir) / f"peers_{file_name(args.env)}" / f"{label}-s{args.seed}"
         rows = run_dsact(args.env, protocol, args.seed, budget, args.eval_every_steps, run_dir,
-                         _parse_sets(args.set), args.label)
+                         _parse_sets(args.set), args.label, args.env_steps)
     print("ROWS " + json.dumps(rows), flush=True)
 
 
@@ -525,6 +530,8 @@ def main() -> None:
     p.add_argument("--env", default="Pendulum-v1",
                    help="a gymnasium env id or a task of the suite (e.g. Ant: its env id)")
     p.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
+    p.add_argument("--env-steps", type=int, default=10**12,
+                   help="also stop each run after this many env steps (default: no limit)")
     p.add_argument("--eval-every-steps", type=int, default=2000)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--out", default="docs/benchmarks", help="where the CSV, PNG and table go")
@@ -558,8 +565,8 @@ def main() -> None:
     args = p.parse_args()
     shown, args.runs = args.runs, args.runs or list(RUNS)
     args.env = env_id_of(args.env)
-    if args.minutes <= 0 or args.eval_every_steps < 20:
-        p.error("--minutes must be positive and --eval-every-steps at least 20")
+    if args.minutes <= 0 or args.eval_every_steps < 20 or args.env_steps < 1:
+        p.error("--minutes and --env-steps must be positive and --eval-every-steps at least 20")
     if args.one:
         return _one(args)
     labelled = [n for n in args.runs if is_dsact(n)]
@@ -594,6 +601,7 @@ def main() -> None:
         cmd = [sys.executable, __file__, "--one", one, "--env", args.env, "--minutes",
                str(args.minutes), "--eval-every-steps", str(args.eval_every_steps),
                "--seed", str(seed), "--out", str(out), "--runs-dir", args.runs_dir,
+               "--env-steps", str(args.env_steps),
                "--label", name, "--set", *args.set]
         env = {**os.environ, "MPLBACKEND": "Agg"}
         if args.cold_compile:
