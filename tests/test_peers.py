@@ -245,3 +245,15 @@ def test_summarise_only_with_runs_shows_those_runs_of_a_merged_csv(vs, tmp_path)
     back = vs.read_rows(tmp_path / "only" / "peers_Pendulum-v1.csv")
     assert {r["run"] for r in back} == {vs.RANDOM, vs.SB3}
     assert "dsact-sample-efficient" not in (tmp_path / "only" / "peers_Pendulum-v1.md").read_text()
+
+
+@pytest.mark.slow
+def test_env_steps_stop_a_run_at_a_fixed_budget_before_its_minutes(tmp_path):
+    p = subprocess.run([sys.executable, str(SCRIPT), "--one", "dsact-fast", "--env", "Pendulum-v1",
+                        "--minutes", "30", "--env-steps", "600", "--eval-every-steps", "100",
+                        "--seed", "1", "--out", str(tmp_path), "--runs-dir", str(tmp_path / "runs"),
+                        "--set", "hidden_sizes=[32,32]"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = json.loads(p.stdout.splitlines()[-1].removeprefix("ROWS "))
+    assert [r["env_steps"] for r in rows] == [100, 200, 300, 400, 500, 600]
