@@ -24,8 +24,16 @@ nav:
       - What is implemented: implementation.md
   - Evidence:
       - The paper's experiments: experiments.md
-      - Benchmarks: benchmarks/README.md
-      - "MuJoCo at 100k env steps": benchmarks/mujoco-100k.md
+      - Benchmarks:
+          - benchmarks/README.md
+          - "MuJoCo at 100k env steps": benchmarks/mujoco-100k.md
+          - "fast against CrossQ-256": benchmarks/fast.md
+          - "Against SBX and SB3": benchmarks/peers.md
+          - "sample-efficient against SB3": benchmarks/sample-efficient.md
+          - "The authors' code": benchmarks/authors.md
+          - "The defaults grid": benchmarks/defaults.md
+          - "Reward scale": benchmarks/reward-scale.md
+          - "BipedalWalker-v3": benchmarks/bipedalwalker.md
       - Measured figures: measurements.md
       - Pendulum evaluation states: pendulum_eval_states.md
   - Testing: testing.md

@@ -30,15 +30,15 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NET
 #: paper's learning rates and policy delay, and the authors' code's critic loss
 #: (``official-2025``) and initial temperature (log alpha 1, as their SAC's): with these
 #: dsact's curve tracks the authors' code's per iteration, where the paper's text (``paper``
-#: loss, log alpha 0) stalled (docs/benchmarks/README.md, "The paper protocol against the
+#: loss, log alpha 0) stalled (docs/benchmarks/authors.md, "The paper protocol against the
 #: authors' code"). ``sample-efficient`` learns from few env steps: one
 #: update per env step after a warm-up of one minibatch (256), learning rates 3e-4, the actor and
 #: temperature updated with every critic update; one setting for every task, chosen by
-#: measurement (docs/benchmarks/README.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
+#: measurement (docs/benchmarks/sample-efficient.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
 #: ``fast`` is sample-efficient's loop with CrossQ's critic (Bhatt et al., 2024) and its
 #: settings: 2 x 256 ReLU networks, batch renormalisation in the critics, no target networks,
 #: Adam beta1 0.5, learning rates 1e-3, the actor updated every third critic update; chosen by
-#: measurement against the other variants and SBX's CrossQ (docs/benchmarks/README.md, "The fast
+#: measurement against the other variants and SBX's CrossQ (docs/benchmarks/fast.md, "The fast
 #: preset"), for the DSAC family, SAC and RAC-SAC (TD3/DDPG keep their target networks).
 #: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
 PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
