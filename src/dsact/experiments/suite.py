@@ -12,6 +12,7 @@ again from scratch (its directory is cleared first), so no run is counted twice 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -248,18 +249,35 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             todo.append((r, status))
     log(f"sweep {experiment}: {len(runs)} runs, {counts['skipped']} already done,"
         f" {len(todo)} to run, {jobs} at a time")
-    slots = core_slots(jobs)
-    if slots:
+    sweep = _Sweep(out, log, heartbeat_s, core_slots(jobs))
+    if sweep.slots:
         log(f"sweep {experiment}: each run pinned to a core of its own, one XLA thread each")
-    procs: set[subprocess.Popen] = set()
-    lock = threading.Lock()
-    stopping = threading.Event()  # after SIGINT/SIGTERM no run starts
+    with sweep.stopped_by_signals():
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            for outcome in pool.map(sweep.one, todo):
+                counts[outcome] += 1
+    log(f"sweep {experiment}: {counts}")
+    if counts["stopped"]:
+        log(f"sweep {experiment} stopped by a signal: the runs under way were told to checkpoint"
+            " and stop; rerun the same command to continue")
+    return counts
 
-    def one(item) -> str:
+
+class _Sweep:
+    """The runs of one sweep under way: their processes, the cores they hold, the stop flag."""
+
+    def __init__(self, out: Path, log, heartbeat_s: float, slots: queue.Queue | None):
+        self.out, self.log, self.heartbeat_s, self.slots = out, log, heartbeat_s, slots
+        self.procs: set[subprocess.Popen] = set()
+        self.lock = threading.Lock()
+        self.stopping = threading.Event()  # after SIGINT/SIGTERM no run starts
+
+    def one(self, item) -> str:
+        """One run to its end: resumed from its checkpoint, else started afresh."""
         r, status = item
-        if stopping.is_set():
+        if self.stopping.is_set():
             return "stopped"
-        run_dir = r.run_dir(out)
+        run_dir = r.run_dir(self.out)
         if status == "resumable":
             cmd = [sys.executable, "-m", "dsact", "train", "--resume", str(run_dir),
                    "--iterations", str(r.iterations), "--no-progress"]
@@ -268,65 +286,61 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # a partial run without a checkpoint starts over
             cmd, outcome = r.command(run_dir.parent), "started"
-        core = slots.get() if slots else None
+        core = self.slots.get() if self.slots else None
         try:
-            return _one_run(r, cmd, outcome, core)
+            return self._run(r, cmd, outcome, core)
         finally:
-            if slots:
-                slots.put(core)
+            if self.slots:
+                self.slots.put(core)
 
-    def _one_run(r, cmd, outcome, core) -> str:
-        run_dir, log_path = r.run_dir(out), r.log_path(out)
+    def _run(self, r: RunSpec, cmd: list[str], outcome: str, core: int | None) -> str:
+        run_dir, log_path, name = r.run_dir(self.out), r.log_path(self.out), Path(r.group) / r.name
         env, pin = _pinned(core)
         t0 = time.perf_counter()
         with open(log_path, "a") as logf:
-            with lock:
-                if stopping.is_set():
+            with self.lock:
+                if self.stopping.is_set():
                     return "stopped"
                 p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env,
                                      preexec_fn=pin)
-                procs.add(p)
+                self.procs.add(p)
             where = "" if core is None else f" on core {core}"
-            log(f"  {'resuming' if outcome == 'resumed' else 'starting'} {Path(r.group) / r.name}"
-                f"{where} (log: {log_path})")
+            self.log(f"  {'resuming' if outcome == 'resumed' else 'starting'} {name}{where}"
+                     f" (log: {log_path})")
             while True:
                 try:
-                    code = p.wait(timeout=heartbeat_s)
+                    code = p.wait(timeout=self.heartbeat_s)
                     break
                 except subprocess.TimeoutExpired:
-                    log(f"  running  {Path(r.group) / r.name}: {_where(run_dir, r.iterations)},"
-                        f" {time.perf_counter() - t0:.0f} s")
-            with lock:
-                procs.discard(p)
+                    self.log(f"  running  {name}: {_where(run_dir, r.iterations)},"
+                             f" {time.perf_counter() - t0:.0f} s")
+            with self.lock:
+                self.procs.discard(p)
         done = run_status(run_dir, r.iterations) == "done"
-        if stopping.is_set() and not done:
-            log(f"  stopped  {Path(r.group) / r.name} (exit {code})")
+        if self.stopping.is_set() and not done:
+            self.log(f"  stopped  {name} (exit {code})")
             return "stopped"
         if code != 0 or not done:
-            log(f"  FAILED {Path(r.group) / r.name} (exit {code}); see {log_path}")
+            self.log(f"  FAILED {name} (exit {code}); see {log_path}")
             return "failed"
-        log(f"  {outcome:8s} {Path(r.group) / r.name}: done in {time.perf_counter() - t0:.0f} s")
+        self.log(f"  {outcome:8s} {name}: done in {time.perf_counter() - t0:.0f} s")
         return outcome
 
-    def stop(signum, frame):  # pass SIGINT/SIGTERM on: each run checkpoints and stops
-        with lock:
-            stopping.set()
-            for p in procs:
+    def stop(self, signum, frame) -> None:
+        """SIGINT/SIGTERM, passed on: each run under way checkpoints and stops."""
+        with self.lock:
+            self.stopping.set()
+            for p in self.procs:
                 p.send_signal(signal.SIGTERM)
 
-    old = None
-    if threading.current_thread() is threading.main_thread():
-        old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            for outcome in pool.map(one, todo):
-                counts[outcome] += 1
-    finally:
-        if old:
-            for s, h in old.items():
+    @contextlib.contextmanager
+    def stopped_by_signals(self):
+        """SIGINT/SIGTERM call :meth:`stop` inside the block (in the main thread only)."""
+        old = None
+        if threading.current_thread() is threading.main_thread():
+            old = {s: signal.signal(s, self.stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in (old or {}).items():
                 signal.signal(s, h)
-    log(f"sweep {experiment}: {counts}")
-    if counts["stopped"]:
-        log(f"sweep {experiment} stopped by a signal: the runs under way were told to checkpoint"
-            " and stop; rerun the same command to continue")
-    return counts
