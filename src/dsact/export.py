@@ -152,6 +152,85 @@ def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     return path
 
 
+class _OnnxGraph:
+    """The nodes and constants of one ONNX graph, built layer by layer (the numpy runtime's
+    forward pass, node for node)."""
+
+    def __init__(self, helper, numpy_helper, activation: str):
+        self.helper, self.numpy_helper, self.activation = helper, numpy_helper, activation
+        self.inits, self.nodes = [], []
+
+    def const(self, name, value):
+        self.inits.append(self.numpy_helper.from_array(np.asarray(value), name))
+        return name
+
+    def node(self, op, inputs, name, **attrs):
+        self.nodes.append(self.helper.make_node(op, inputs, [name], name=name, **attrs))
+        return name
+
+    def pixels(self, x, conv, strides):
+        """NHWC pixels -> NCHW for ONNX's Conv, scaled; back to NHWC before flattening."""
+        x = self.node("Mul", [self.node("Transpose", [x], "to_nchw", perm=[0, 3, 1, 2]),
+                              self.const("pixel_scale", np.float32(1.0 / 255.0))], "pixels")
+        for i, ((w, b), s) in enumerate(zip(conv, strides)):
+            x = self.node("Relu", [self.node(
+                "Conv", [x, self.const(f"conv_w{i}", w.transpose(3, 2, 0, 1).copy()),
+                         self.const(f"conv_b{i}", b)], f"conv{i}", strides=[s, s])],
+                f"conv_relu{i}")
+        return self.node("Flatten", [self.node("Transpose", [x], "to_nhwc", perm=[0, 2, 3, 1])],
+                         "features", axis=1)
+
+    def linear(self, x, w, b, tag):
+        return self.node("Add", [self.node("MatMul", [x, self.const(f"w{tag}", w)], f"matmul{tag}"),
+                                 self.const(f"b{tag}", b)], f"linear{tag}")
+
+    def activate(self, x, tag):
+        if self.activation == "gelu":  # 0.5 x (1 + erf(x / sqrt 2)), the exact GELU
+            e = self.node("Erf", [self.node("Mul", [x, self.const(
+                f"inv_sqrt2_{tag}", np.float32(1 / np.sqrt(2)))], f"scaled{tag}")], f"erf{tag}")
+            one_plus = self.node("Add", [e, self.const(f"one{tag}", np.float32(1.0))],
+                                 f"one_plus{tag}")
+            half_x = self.node("Mul", [x, self.const(f"half{tag}", np.float32(0.5))], f"halfx{tag}")
+            return self.node("Mul", [half_x, one_plus], f"gelu{tag}")
+        if self.activation in ("relu", "tanh"):
+            return self.node(self.activation.capitalize(), [x], f"{self.activation}{tag}")
+        if self.activation == "elu":
+            return self.node("Elu", [x], f"elu{tag}", alpha=1.0)
+        raise ConfigError(f"no ONNX export for activation {self.activation!r}")
+
+    def layer_norm(self, x, layer, tag):
+        return self.node("LayerNormalization", [x, self.const(f"ln_scale{tag}", layer["ln_scale"]),
+                                                self.const(f"ln_bias{tag}", layer["ln_bias"])],
+                         f"layer_norm{tag}", axis=-1, epsilon=LAYER_NORM_EPS)
+
+    def trunk(self, x, layers, residual):
+        """The policy network: an MLP, or SimBa's h + W2 act(W1 LN(h) + b1) + b2 per block and
+        a final LayerNorm."""
+        if not residual:
+            for i, (w, b) in enumerate(layers):
+                x = self.linear(x, w, b, i)
+                if i < len(layers) - 1:
+                    x = self.activate(x, i)
+            return x
+        x = self.linear(x, *layers[0], "0")
+        for i, block in enumerate(residual[:-1]):
+            inner = self.activate(self.linear(self.layer_norm(x, block, f"_block{i}"), block["w1"],
+                                              block["b1"], f"_block{i}_1"), f"_block{i}")
+            x = self.node("Add", [x, self.linear(inner, block["w2"], block["b2"], f"_block{i}_2")],
+                          f"residual{i}")
+        return self.linear(self.layer_norm(x, residual[-1], "_final"), *layers[1], "1")
+
+    def squash(self, x, act_dim, low, high):
+        """The mean's half of the head, squashed into the action bounds: the output ``action``."""
+        mean = self.node("Slice", [x, self.const("starts", np.array([0], np.int64)),
+                                   self.const("ends", np.array([act_dim], np.int64)),
+                                   self.const("axes", np.array([1], np.int64))], "mean")
+        squashed = self.node("Mul", [self.node("Tanh", [mean], "tanh_mean"),
+                                     self.const("half_range", (high - low) / 2)], "scaled_action")
+        self.nodes.append(self.helper.make_node(
+            "Add", [squashed, self.const("center", (high + low) / 2)], ["action"], name="action"))
+
+
 def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
     pixels 0-255 as float32 -- output ``action`` (n, act_dim). Observations beyond
@@ -164,78 +243,18 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     layers, meta, conv, residual = deployable(policy)
     act_dim = len(meta["act_low"])
     low, high = np.asarray(meta["act_low"], np.float32), np.asarray(meta["act_high"], np.float32)
-    inits, nodes = [], []
-
-    def const(name, value):
-        inits.append(numpy_helper.from_array(np.asarray(value), name))
-        return name
-
-    def node(op, inputs, name, **attrs):
-        nodes.append(helper.make_node(op, inputs, [name], name=name, **attrs))
-        return name
-
+    g = _OnnxGraph(helper, numpy_helper, meta["activation"])
     # a graph cannot refuse an observation as the runtimes do: it clips it to their limit
-    x = node("Clip", ["obs", const("obs_min", np.float32(-OBS_LIMIT)),
-                      const("obs_max", np.float32(OBS_LIMIT))], "obs_clipped")
-    if conv:  # NHWC pixels -> NCHW for ONNX's Conv, scaled; back to NHWC before flattening
-        x = node("Mul", [node("Transpose", [x], "to_nchw", perm=[0, 3, 1, 2]),
-                         const("pixel_scale", np.float32(1.0 / 255.0))], "pixels")
-        for i, ((w, b), s) in enumerate(zip(conv, meta["conv_strides"])):
-            x = node("Relu", [node("Conv", [x, const(f"conv_w{i}", w.transpose(3, 2, 0, 1).copy()),
-                                            const(f"conv_b{i}", b)], f"conv{i}",
-                                   strides=[s, s])], f"conv_relu{i}")
-        x = node("Flatten", [node("Transpose", [x], "to_nhwc", perm=[0, 2, 3, 1])], "features",
-                 axis=1)
-    activation = meta["activation"]
-
-    def linear(x, w, b, tag):
-        return node("Add", [node("MatMul", [x, const(f"w{tag}", w)], f"matmul{tag}"),
-                            const(f"b{tag}", b)], f"linear{tag}")
-
-    def activate(x, tag):
-        if activation == "gelu":  # 0.5 x (1 + erf(x / sqrt 2)), the exact GELU
-            e = node("Erf", [node("Mul", [x, const(f"inv_sqrt2_{tag}",
-                                                   np.float32(1 / np.sqrt(2)))],
-                                  f"scaled{tag}")], f"erf{tag}")
-            one_plus = node("Add", [e, const(f"one{tag}", np.float32(1.0))], f"one_plus{tag}")
-            return node("Mul", [node("Mul", [x, const(f"half{tag}", np.float32(0.5))],
-                                     f"halfx{tag}"), one_plus], f"gelu{tag}")
-        if activation in ("relu", "tanh"):
-            return node(activation.capitalize(), [x], f"{activation}{tag}")
-        if activation == "elu":
-            return node("Elu", [x], f"elu{tag}", alpha=1.0)
-        raise ConfigError(f"no ONNX export for activation {activation!r}")
-
-    def layer_norm(x, layer, tag):
-        return node("LayerNormalization", [x, const(f"ln_scale{tag}", layer["ln_scale"]),
-                                           const(f"ln_bias{tag}", layer["ln_bias"])],
-                    f"layer_norm{tag}", axis=-1, epsilon=LAYER_NORM_EPS)
-
-    if residual:  # SimBa: h + W2 act(W1 LN(h) + b1) + b2 per block, a final LayerNorm
-        x = linear(x, *layers[0], "0")
-        for i, block in enumerate(residual[:-1]):
-            inner = activate(linear(layer_norm(x, block, f"_block{i}"), block["w1"],
-                                    block["b1"], f"_block{i}_1"), f"_block{i}")
-            x = node("Add", [x, linear(inner, block["w2"], block["b2"], f"_block{i}_2")],
-                     f"residual{i}")
-        x = linear(layer_norm(x, residual[-1], "_final"), *layers[1], "1")
-    else:
-        for i, (w, b) in enumerate(layers):
-            x = linear(x, w, b, i)
-            if i < len(layers) - 1:
-                x = activate(x, i)
-    mean = node("Slice", [x, const("starts", np.array([0], np.int64)),
-                          const("ends", np.array([act_dim], np.int64)),
-                          const("axes", np.array([1], np.int64))], "mean")
-    squashed = node("Mul", [node("Tanh", [mean], "tanh_mean"), const("half_range", (high - low) / 2)],
-                    "scaled_action")
-    nodes.append(helper.make_node("Add", [squashed, const("center", (high + low) / 2)], ["action"],
-                                  name="action"))
+    x = g.node("Clip", ["obs", g.const("obs_min", np.float32(-OBS_LIMIT)),
+                        g.const("obs_max", np.float32(OBS_LIMIT))], "obs_clipped")
+    if conv:
+        x = g.pixels(x, conv, meta["conv_strides"])
+    g.squash(g.trunk(x, layers, residual), act_dim, low, high)
     graph = helper.make_graph(
-        nodes, f"dsact_{meta['algo']}_{meta['env_id']}",
+        g.nodes, f"dsact_{meta['algo']}_{meta['env_id']}",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT,
                                        ["n", *meta.get("obs_shape", [meta["obs_dim"]])])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])], inits)
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])], g.inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="dsact")
     model.ir_version = 8  # readable by onnxruntime 1.17 and later
