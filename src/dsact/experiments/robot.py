@@ -205,26 +205,31 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     import matplotlib.pyplot as plt
     from pathlib import Path
 
-    from PIL import Image
-
-    from ..envs.robot import render_frame
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     r = run_scenario(controller, seed, **env_kwargs)
-    env = MobileRobotEnv(**env_kwargs)
-    dt = env.p.dt
-    trace, actions, path, obstacles = r["trace"], r["actions"], r["path"], r["obstacles"]
-    times = np.arange(len(trace)) * dt
+    params = MobileRobotEnv(**env_kwargs).p
     outcome = "success" if r["success"] else ("collision" if r["collision"] else "no success")
     name = f"{title + ': ' if title else ''}seed {seed}, {outcome} at {r['time_s']:.1f} s"
-    paths = {}
+    paths = {key: out / FIGURE_FILES[key] for key in FIGURE_FILES}
+    for draw, key, dpi in ((_trajectory_figure, "trajectory", 120), (_states_figure, "states", 120),
+                           (_keyframes_figure, "keyframes", 100)):
+        fig = draw(plt, r, params, name)
+        fig.savefig(paths[key], dpi=dpi)
+        plt.close(fig)
+    _drive_gif(r, params, gif_every, paths["gif"])
+    return {k: str(v) for k, v in paths.items()} | {"outcome": outcome, "time_s": r["time_s"]}
 
+
+def _trajectory_figure(plt, r: dict, params, name: str):
+    trace, path, dt = r["trace"], r["path"], params.dt
+    times = np.arange(len(trace)) * dt
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(*path.points.T, color="0.6", lw=2, label="reference path")
     every = max(1, int(round(0.5 / dt)))
-    sc = ax.scatter(*trace[::every, :2].T, c=times[::every], cmap="Blues", s=14, label="robot (every 0.5 s)")
-    for o in obstacles:
+    sc = ax.scatter(*trace[::every, :2].T, c=times[::every], cmap="Blues", s=14,
+                    label="robot (every 0.5 s)")
+    for o in r["obstacles"]:
         ts = [t for t in times[::every] if o.present(t)]
         if ts:
             pos = np.array([o.position(t) for t in ts])
@@ -236,17 +241,23 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     ax.legend(loc="upper left", fontsize=8)
     fig.colorbar(sc, ax=ax, label="time (s)")
     fig.tight_layout()
-    paths["trajectory"] = out / FIGURE_FILES["trajectory"]
-    fig.savefig(paths["trajectory"], dpi=120)
-    plt.close(fig)
+    return fig
 
+
+def _states_figure(plt, r: dict, params, name: str):
+    trace, actions, path = r["trace"], r["actions"], r["path"]
+    times = np.arange(len(trace)) * params.dt
     proj = [path.project(s[:2]) for s in trace]
     lat = np.array([p[1] for p in proj])
     head = np.array([float(wrap(s[2] - p[2])) for s, p in zip(trace, proj)])
-    rows = [("v (m/s)", trace[:, 3], env.p.v_ref), ("w (rad/s)", trace[:, 4], None),
+
+    def action(i):  # one row per state: the last state has no action after it
+        return np.r_[actions[:, i], np.nan] if len(actions) else lat * np.nan
+
+    rows = [("v (m/s)", trace[:, 3], params.v_ref), ("w (rad/s)", trace[:, 4], None),
             ("lateral error (m)", lat, 0.0), ("heading error (rad)", head, 0.0),
-            ("acceleration (m/s^2)", np.r_[actions[:, 0], np.nan] if len(actions) else lat * np.nan, None),
-            ("angular acceleration (rad/s^2)", np.r_[actions[:, 1], np.nan] if len(actions) else lat * np.nan, None)]
+            ("acceleration (m/s^2)", action(0), None),
+            ("angular acceleration (rad/s^2)", action(1), None)]
     fig, axes = plt.subplots(len(rows), 1, figsize=(8, 10), sharex=True)
     for ax, (label, values, ref) in zip(axes, rows):
         ax.plot(times, values, lw=1.2)
@@ -257,27 +268,30 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     axes[0].set_title(name)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
-    paths["states"] = out / FIGURE_FILES["states"]
-    fig.savefig(paths["states"], dpi=120)
-    plt.close(fig)
+    return fig
 
-    def frame(t):
-        k = min(int(round(t / dt)), len(trace) - 1)
-        return render_frame(path, trace[:k + 1], obstacles, k * dt, env.p, size=300)
 
-    frames = [frame(t) for t in KEY_TIMES]
+def _frame(r: dict, params, t: float):
+    from ..envs.robot import render_frame
+
+    k = min(int(round(t / params.dt)), len(r["trace"]) - 1)
+    return render_frame(r["path"], r["trace"][:k + 1], r["obstacles"], k * params.dt, params,
+                        size=300)
+
+
+def _keyframes_figure(plt, r: dict, params, name: str):
+    frames = [_frame(r, params, t) for t in KEY_TIMES]
     fig, axes = plt.subplots(1, len(frames), figsize=(3 * len(frames), 3.2))
     for ax, img, t in zip(axes, frames, KEY_TIMES):
         ax.imshow(img)
         ax.set_title(f"t = {t:g} s" + (" (ended)" if t > r["time_s"] else ""))
         ax.axis("off")
     fig.tight_layout()
-    paths["keyframes"] = out / FIGURE_FILES["keyframes"]
-    fig.savefig(paths["keyframes"], dpi=100)
-    plt.close(fig)
+    return fig
 
-    gif = [Image.fromarray(frame(t)) for t in np.arange(0.0, r["time_s"] + 1e-9, gif_every)]
-    paths["gif"] = out / FIGURE_FILES["gif"]
-    gif[0].save(paths["gif"], save_all=True, append_images=gif[1:], duration=int(gif_every * 1000),
-                loop=0)
-    return {k: str(v) for k, v in paths.items()} | {"outcome": outcome, "time_s": r["time_s"]}
+
+def _drive_gif(r: dict, params, every: float, path) -> None:
+    from PIL import Image
+
+    gif = [Image.fromarray(_frame(r, params, t)) for t in np.arange(0.0, r["time_s"] + 1e-9, every)]
+    gif[0].save(path, save_all=True, append_images=gif[1:], duration=int(every * 1000), loop=0)
