@@ -36,6 +36,7 @@ from ..envs.tasks import TASKS, task_for_env
 from .metrics import (RunRecord, aligned_curves, average_final_return, bootstrap_ci,
                       confidence_band, final_bias, iqm, load_run, mean_range, mean_std,
                       return_at_env_steps, seconds_per_1000_iterations)
+from .suite import recorded_machines
 
 ENV_STEP_MARKS = (25_000, 50_000, 100_000)
 PAPER_COST = {"dsac-t": 35.51, "dsacv1": 29.00, "sac": 35.02, "td3": 31.41, "ddpg": 25.20}
@@ -173,7 +174,7 @@ def write_report(directory: Path) -> list[Path]:
     (out / "table_cost.md").write_text(md)
     written.append(out / "table_cost.md")
 
-    table = _env_steps_table(groups, tasks, algos, _machines(directory))
+    table = _env_steps_table(groups, tasks, algos, recorded_machines(directory))
     if table:
         (out / "table_env_steps.md").write_text(table)
         written.append(out / "table_env_steps.md")
@@ -184,14 +185,6 @@ def write_report(directory: Path) -> list[Path]:
         (out / "aggregate.md").write_text(agg)
         written.append(out / "aggregate.md")
     return written
-
-
-def _machines(directory: Path) -> list[str]:
-    import json
-    try:
-        return list(json.loads((directory / "sweep.json").read_text()).get("machines", []))
-    except (OSError, ValueError):
-        return []
 
 
 def _env_steps_table(groups, tasks, algos, machines: list[str]) -> str | None:

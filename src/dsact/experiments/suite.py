@@ -212,14 +212,19 @@ def _pinned(core: int | None) -> tuple[dict, object]:
     return env, lambda: os.sched_setaffinity(0, {core})
 
 
+def recorded_machines(out: Path) -> list[str]:
+    """The machines that have run the sweep in ``out`` so far (its sweep.json's list)."""
+    try:
+        return list(json.loads((Path(out) / "sweep.json").read_text()).get("machines", []))
+    except (OSError, ValueError):
+        return []
+
+
 def _machines(out: Path) -> list[str]:
-    """The machines that ran this sweep so far (sweep.json's), with this one added."""
+    """The machines that ran this sweep so far, with this one added."""
     from ..bench import machine
 
-    try:
-        seen = list(json.loads((out / "sweep.json").read_text()).get("machines", []))
-    except (OSError, ValueError):
-        seen = []
+    seen = recorded_machines(out)
     return seen + [m for m in [machine()] if m not in seen]
 
 
