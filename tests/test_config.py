@@ -34,6 +34,10 @@ def test_paper_defaults_and_per_task_gamma():
     assert build_config(env_id="Hopper-v4").algo.gamma == 0.999
     assert build_config(env_id="Hopper-v5", gamma=0.9).algo.gamma == 0.9
     assert build_config(env_id="Walker2d-v4").algo.gamma == 0.99
+    # fast keeps its own discount over the table's (the paper protocol's) 0.999; a flag beats both
+    assert build_config(env_id="Hopper-v4", protocol="fast").algo.gamma == 0.99
+    assert build_config(env_id="Hopper-v4", protocol="sample-efficient").algo.gamma == 0.999
+    assert build_config(env_id="Hopper-v4", protocol="fast", gamma=0.999).algo.gamma == 0.999
 
 
 def test_protocol_presets():

@@ -37,7 +37,8 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NET
 #: measurement (docs/benchmarks/sample-efficient.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
 #: ``fast`` is sample-efficient's loop with CrossQ's critic (Bhatt et al., 2024) and its
 #: settings: 2 x 256 ReLU networks, batch renormalisation in the critics, no target networks,
-#: Adam beta1 0.5, learning rates 1e-3, the actor updated every third critic update; chosen by
+#: Adam beta1 0.5, learning rates 1e-3, the actor updated every third critic update, gamma 0.99
+#: on every task (:data:`PROTOCOL_OVER_TASK`); chosen by
 #: measurement against the other variants and SBX's CrossQ (docs/benchmarks/fast.md, "The fast
 #: preset"), for the DSAC family, SAC and RAC-SAC (TD3/DDPG keep their target networks).
 #: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
@@ -49,8 +50,14 @@ PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
     "fast": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
                  critic_lr=1e-3, actor_lr=1e-3, policy_delay=3, hidden_sizes=(256, 256),
                  activation="relu", critic_norm="batchrenorm", target_networks=False,
-                 adam_beta1=0.5),
+                 adam_beta1=0.5, gamma=0.99),
 }
+
+#: The task-table values a protocol replaces with its own. ``fast`` keeps its discount of 0.99
+#: on Hopper, where the table holds the paper protocol's 0.999: with 0.999 ``fast`` stands at
+#: the survival bonus (~1,000) to 100k env steps, with 0.99 it hops to 3,168-3,291
+#: (docs/benchmarks/mujoco-100k.md, "Hopper's stand-still").
+PROTOCOL_OVER_TASK: dict[str, frozenset[str]] = {"fast": frozenset({"gamma"})}
 
 MAX_SEED = 2**32 - 1
 
@@ -78,6 +85,7 @@ def build_config(**settings: Any) -> Config:
         resolved.update(PROTOCOL_PRESETS[protocol])
     resolved.update(spec.preset)
     task = task_overrides(settings.get("env_id", RunConfig.env_id))
+    task = {k: v for k, v in task.items() if k not in PROTOCOL_OVER_TASK.get(protocol, ())}
     resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
     resolved.update(settings)
     if resolved.get("sampler") in ("ray", "ray-async") and "num_envs" not in settings:

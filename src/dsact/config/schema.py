@@ -95,7 +95,7 @@ class OffPolicyCollection:
     """How the off-policy algorithms collect and replay experience."""
 
     protocol: str = "paper"
-    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates, the authors' code's critic_loss official-2025 and init_log_alpha 1) or sample-efficient (1 and 1, warm-up 256, learning rates 3e-4, policy delay 1) or fast (sample-efficient's loop with CrossQ's critic: 2 x 256 ReLU, batch renormalisation, no target networks, Adam beta1 0.5, learning rates 1e-3, policy delay 3; not for td3/ddpg)"""
+    """off-policy training preset: paper (20 env steps and 1 update per iteration, warm-up 10000, the paper's learning rates, the authors' code's critic_loss official-2025 and init_log_alpha 1) or sample-efficient (1 and 1, warm-up 256, learning rates 3e-4, policy delay 1) or fast (sample-efficient's loop with CrossQ's critic: 2 x 256 ReLU, batch renormalisation, no target networks, Adam beta1 0.5, learning rates 1e-3, policy delay 3, gamma 0.99 on every task; not for td3/ddpg)"""
     warmup: int = 10_000
     """uniform-random env steps collected before the first update"""
     samples_per_iteration: int = 20

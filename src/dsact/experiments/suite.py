@@ -153,7 +153,8 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
                     runs.append(RunSpec(task, exp.env_ids.get(task, t.env_id), algo, seed,
                                         float(scale), iterations, name,
                                         extra + list(exp.train_args) + list(extra_args or [])))
-    return runs
+    # seed-major: a sweep cut short has every task at its first seeds, not all seeds of a few
+    return sorted(runs, key=lambda r: seeds.index(r.seed))
 
 
 def _where(run_dir: Path, iterations: int) -> str:
