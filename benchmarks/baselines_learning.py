@@ -61,7 +61,7 @@ def main() -> None:
 
     from dsact import registry
     from dsact.config import build_config
-    from dsact.training import make_trainer
+    from dsact.training.lifecycle import start_run
 
     rand = random_return(args.env, args.seed,
                          [args.iterations - EVAL_EVERY * k for k in range(5)])  # the last 5
@@ -76,7 +76,7 @@ def main() -> None:
                            eval_every=eval_every, progress=False, checkpoint_every=0,
                            run_name=algo, out=args.out)
         t0 = time.perf_counter()
-        trainer = make_trainer(cfg, Path(args.out) / algo, mode="overwrite")  # a rerun replaces it
+        trainer = start_run(cfg, Path(args.out) / algo, overwrite=True)  # a rerun replaces it
         trainer.run(iters)
         trainer.plot()
         trainer.close()

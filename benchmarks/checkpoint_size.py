@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dsact.config import build_config
-from dsact.training import Trainer
+from dsact.training.lifecycle import resume_run, start_run
 
 
 def _peak_rss_gb() -> float:
@@ -34,7 +34,7 @@ def main():
         run = Path(d) / "run"
         cfg = build_config(env_id="Humanoid-v4", iterations=1, progress=False, tensorboard=False,
                            eval_episodes=1)
-        t = Trainer(cfg, run)
+        t = start_run(cfg, run)
         rng = np.random.default_rng(0)
         chunk = 100_000
         for start in range(0, args.transitions, chunk):
@@ -51,7 +51,7 @@ def main():
         del t  # free the filled buffer before resuming, as a fresh process would be
         gc.collect()
         t0 = time.perf_counter()
-        r = Trainer.resume(run)
+        r = resume_run(run)
         resume_s = time.perf_counter() - t0
         assert len(r.buffer) == args.transitions
         r.close()

@@ -101,14 +101,14 @@ class DsactRun:
     def __init__(self, env_id: str, seed: int, equal_nets: bool):
         from dsact import sampling
         from dsact.config import build_config
-        from dsact.training import Trainer
+        from dsact.training.lifecycle import start_run
 
         nets = dict(hidden_sizes=(256, 256), activation="relu") if equal_nets else {}
         cfg = build_config(env_id=env_id, protocol="sample-efficient", seed=seed,
                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
                            progress=False, tensorboard=False, **nets)
         self._dir = tempfile.TemporaryDirectory()
-        self.trainer = t = Trainer(cfg, Path(self._dir.name) / "run")
+        self.trainer = t = start_run(cfg, Path(self._dir.name) / "run")
         self.timers = T = Timers()
         env = t.sampler.env
         env.step = T.wrap("env step", env.step)

@@ -114,7 +114,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
               run_dir: Path, overrides: dict | None = None, name: str | None = None,
               max_steps: int = 10**12):
     from dsact.config import build_config
-    from dsact.training import Trainer
+    from dsact.training.lifecycle import start_run
 
     spi = PROTOCOL_PRESETS[protocol]["samples_per_iteration"]
     if every % spi:
@@ -124,7 +124,7 @@ def run_dsact(env_id: str, protocol: str, seed: int, budget_s: float, every: int
     cfg = build_config(env_id=env_id, protocol=protocol, seed=seed, iterations=10**9,
                        eval_every=10**9, progress=False, tensorboard=False, checkpoint_every=0,
                        **(overrides or {}))
-    trainer = Trainer(cfg, run_dir, mode="overwrite")  # a rerun replaces it
+    trainer = start_run(cfg, run_dir, overwrite=True)  # a rerun replaces it
     evaluator, rows, eval_s = _evaluator(env_id, seed), [], 0.0
 
     def evaluate(env_steps: int, train_wall: float) -> None:

@@ -57,7 +57,7 @@ from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
 from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
 from dsact.sampling import HostPolicy, VectorSampler  # noqa: E402
-from dsact.training import make_trainer  # noqa: E402
+from dsact.training.lifecycle import start_run  # noqa: E402
 
 
 def _timed(fn, seconds: float, unit: int = 1, warm: int = 4) -> tuple[float, float]:
@@ -139,7 +139,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
                             iterations=10**9, eval_every=10**9, checkpoint_every=0,
                             progress=False, tensorboard=False, buffer_size=200_000,
                             env_backend=backend, **extra, **ray_kw)
-        trainer = make_trainer(tcfg, Path(d) / "run")
+        trainer = start_run(tcfg, Path(d) / "run")
         for r in range(rounds):
             ticks = cpu_ticks()
             # the first round warms up: each position of the policy-delay cycle compiles its

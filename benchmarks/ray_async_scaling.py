@@ -40,7 +40,7 @@ from pathlib import Path
 
 from dsact.bench import cpu_ticks, machine, steal_fraction
 from dsact.config import build_config
-from dsact.training import Trainer
+from dsact.training.lifecycle import start_run
 
 ENV = "dsact/SlowPendulum-v1"
 SKIP_S = 5.0
@@ -69,7 +69,7 @@ def run_one(mode: str, ratio: str, n: int, seconds: float, out: Path) -> dict:
             busy.append((marks[-1][0], busy_ticks()))
         return elapsed < SKIP_S + seconds
 
-    trainer = Trainer(cfg, out / f"{mode}_{ratio}_{n}")
+    trainer = start_run(cfg, out / f"{mode}_{ratio}_{n}")
     ticks = cpu_ticks()
     try:
         trainer.run(10**8, callback=clock)

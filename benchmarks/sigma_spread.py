@@ -27,7 +27,7 @@ from dsact import networks as nets
 from dsact.algos import Batch
 from dsact.checkpoint import list_checkpoints, load_checkpoint
 from dsact.config import config_from_dict
-from dsact.training import Trainer
+from dsact.training.lifecycle import start_run
 
 
 def main() -> None:
@@ -38,7 +38,7 @@ def main() -> None:
     ckpt = list_checkpoints(args.run_dir)[-1]
     # read the run without claiming its directory: a trainer of its config in a scratch one
     cfg = config_from_dict(json.loads((args.run_dir / "config.json").read_text()))
-    trainer = Trainer(cfg, Path(tempfile.mkdtemp()) / "probe")
+    trainer = start_run(cfg, Path(tempfile.mkdtemp()) / "probe")
     load_checkpoint(trainer, ckpt)
     data = trainer.buffer.state_dict()
     obs = data["data/obs"]

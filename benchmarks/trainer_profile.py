@@ -15,7 +15,7 @@ import tempfile
 import time
 
 from dsact.config import build_config
-from dsact.training import Trainer
+from dsact.training.lifecycle import start_run
 
 
 def main():
@@ -26,7 +26,7 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         cfg = build_config(env_id=args.env, warmup=2000, eval_every=10**6, iterations=10**6,
                            progress=False, checkpoint_every=0)
-        trainer = Trainer(cfg, f"{d}/run")
+        trainer = start_run(cfg, f"{d}/run")
         trainer.run(50)
         prof, t0 = cProfile.Profile(), time.perf_counter()
         prof.enable()

@@ -2,6 +2,11 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs one worker per core (pytest-xdist): each takes one XLA thread, as two
+    # pinned runs do, instead of every worker spreading its matmuls over every core
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false"
+                                       " intra_op_parallelism_threads=1")
 
 import csv
 import dataclasses
@@ -168,3 +173,12 @@ def tiny_hparams():
     """A fast configuration for end-to-end tests (small nets, short warm-up)."""
     return dict(hidden_sizes=(32, 32), batch_size=32, warmup=200, eval_every=10,
                 eval_episodes=2, progress=False, tensorboard=False)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``--dist loadgroup``), the tests that start a local Ray run in one
+    worker, one after another: two Ray instances on a 2-core machine would each wait for the
+    other's CPUs."""
+    for item in items:
+        if item.get_closest_marker("ray") is not None:
+            item.add_marker(pytest.mark.xdist_group("ray"))

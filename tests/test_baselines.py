@@ -15,8 +15,9 @@ from dsact.algos import Batch
 from dsact.algos.onpolicy import (Rollout, conjugate_gradient, gae, gaussian_kl,
                                   line_search)
 from dsact.api import load_policy
+from dsact.config.resolve import check_for_observations
 from dsact.config import ConfigError, build_config
-from dsact.training import Trainer, make_trainer
+from dsact.training import make_trainer, resume_run
 
 from conftest import progress_rows
 
@@ -262,7 +263,7 @@ def test_on_policy_resume_equals_straight_through(tmp_path, tiny_hparams):
                                  seed=1, checkpoint_every=8, **hp), tmp_path / "b")
     first.run(16)  # stops at 16: a checkpoint at a batch boundary, as in the straight run
     first.close()
-    resumed = Trainer.resume(tmp_path / "b", 20)
+    resumed = resume_run(tmp_path / "b", 20)
     resumed.run(20)
     resumed.close()
     assert progress_rows(tmp_path / "a") == progress_rows(tmp_path / "b")
@@ -350,7 +351,7 @@ def test_td3_actor_maximises_the_first_critic():
 def _caps_by_hand(mu, obs, next_obs, key, half, temporal, spatial, sigma, obs_dim=OBS):
     """lambda_T E||mu(s) - mu(s')|| + lambda_S E||mu(s) - mu(s + n)||, actions in units of
     the half-range, n ~ N(0, sigma^2) from the CAPS stream of the actor step's key."""
-    from dsact.algos.base import CAPS_EPS, CAPS_STREAM
+    from dsact.algos.addons import CAPS_EPS, CAPS_STREAM
     dist = lambda a, b: np.mean(np.sqrt(np.sum(((a - b) / half) ** 2, -1) + CAPS_EPS))  # noqa: E731
     noise = sigma * np.asarray(jax.random.normal(jax.random.fold_in(key, CAPS_STREAM),
                                                  (obs.shape[0], obs_dim)))
@@ -395,7 +396,6 @@ def test_caps_off_compiles_nothing_in_and_spatial_needs_flat_observations():
     algo = _make("sac")
     assert algo.smoothness_penalty(None, None, None, None) == 0.0
     with pytest.raises(ConfigError, match="caps_spatial perturbs flat observations"):
-        registry.make_algorithm("sac", build_config(algo="sac", caps_spatial=0.1).algo,
-                                (96, 96, 3), LOW, HIGH)
+        check_for_observations("sac", build_config(algo="sac", caps_spatial=0.1).algo, (96, 96, 3))
     with pytest.raises(ConfigError, match="does not read --caps-sigma"):
         build_config(algo="sac", caps_sigma=0.2)  # without the spatial term

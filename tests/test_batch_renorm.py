@@ -12,6 +12,7 @@ import pytest
 from dsact import networks as nets
 from dsact import registry
 from dsact.algos.base import Batch
+from dsact.config.resolve import check_for_observations
 from dsact.config import ConfigError, build_config
 
 from conftest import assert_policy_round_trips
@@ -183,7 +184,7 @@ def test_crossq_pieces_are_refused_where_they_do_not_apply():
             registry.make_algorithm("td3", cfg, OBS, LOW, HIGH)
         cfg = build_config(algo="dsac-t", **kw).algo
         with pytest.raises(ConfigError, match="flat observations only"):
-            registry.make_algorithm("dsac-t", cfg, (96, 96, 3), LOW, HIGH)
+            check_for_observations("dsac-t", cfg, (96, 96, 3))
     with pytest.raises(ConfigError, match="renorm_momentum"):
         build_config(algo="dsac-t", renorm_momentum=0.9)  # without batchrenorm: not read
 
@@ -272,7 +273,7 @@ def test_actor_norm_is_refused_where_it_does_not_apply():
         build_config(algo="td3", actor_norm="batchrenorm")
     cfg = build_config(algo="dsac-t", actor_norm="batchrenorm").algo
     with pytest.raises(ConfigError, match="flat observations only"):
-        registry.make_algorithm("dsac-t", cfg, (96, 96, 3), LOW, HIGH)
+        check_for_observations("dsac-t", cfg, (96, 96, 3))
     with pytest.raises(ConfigError, match="actor_norm.*actor_network is simba"):
         build_config(algo="dsac-t", actor_network="simba", actor_norm="batchrenorm")
     with pytest.raises(ConfigError, match="renorm_momentum.*neither critic_norm nor actor_norm"):

@@ -12,7 +12,7 @@ from dsact import DSACT
 from dsact.checkpoint import list_checkpoints
 from dsact.config import build_config
 from dsact.serialization import FileFormatError, load_arrays
-from dsact.training import Trainer
+from dsact.training import Trainer, resume_run
 
 from conftest import progress_rows
 
@@ -35,7 +35,7 @@ def test_stop_and_resume_equals_straight_through(tmp_path, straight):
     t.run(30, callback=lambda info: info["iteration"] < 15)  # stop at 15; newest ckpt is 10
     t.close()
     assert [p.name for p in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
-    resumed = Trainer.resume(run)
+    resumed = resume_run(run)
     assert resumed.iteration == 10
     resumed.run(30)
     resumed.close()
@@ -106,7 +106,7 @@ def test_pickle_payload_does_not_execute(tmp_path, monkeypatch):
     ckpt.write_bytes(pickle.dumps(_Boom()))
     monkeypatch.chdir(tmp_path)  # where the payload would write; restored after the test
     with pytest.raises(FileFormatError, match="not a dsact file"):
-        Trainer.resume(run)
+        resume_run(run)
     assert not (tmp_path / "PWNED_BY_PICKLE").exists()
     p = subprocess.run([sys.executable, "-m", "dsact", "train", "--resume", str(run)],
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)

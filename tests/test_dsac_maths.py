@@ -250,7 +250,7 @@ def test_cvar_lambda_is_the_gaussian_lower_tail_mean():
 def test_the_caps_terms_join_the_dsac_actor_loss():
     """lambda_T E||mu(s) - mu(s')|| + lambda_S E||mu(s) - mu(s + n)||, mu = tanh(mean) in
     half-ranges (here 1), n ~ N(0, sigma^2) from the CAPS stream of the actor's key."""
-    from dsact.algos.base import CAPS_EPS, CAPS_STREAM
+    from dsact.algos.addons import CAPS_EPS, CAPS_STREAM
     caps = _algo(algo="dsac-t", caps_temporal=0.6, caps_spatial=0.3, caps_sigma=0.5)
     plain = _algo(algo="dsac-t")
     state = caps.init(jax.random.PRNGKey(2))

@@ -102,7 +102,10 @@ def test_the_runtime_runs_without_jax(tmp_path):
     path = export_npz(_policy("dsac-t"), tmp_path / "p.npz")
     obs = _obs(4)
     np.save(tmp_path / "obs.npy", obs)
+    # scipy hidden too: a numpy-only robot computer, where the runtime's GELU takes the
+    # approximate erf
     code = ("import sys; sys.modules['jax'] = None; sys.modules['jaxlib'] = None\n"
+            "sys.modules['scipy'] = None\n"
             "import numpy as np\n"
             "from dsact.runtime import NumpyPolicy\n"
             f"p = NumpyPolicy.load({str(path)!r})\n"
@@ -112,6 +115,16 @@ def test_the_runtime_runs_without_jax(tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "['dsact.runtime', 'jax', 'jaxlib']"  # the two None stubs only
     np.testing.assert_allclose(np.load(tmp_path / "out.npy"), _policy("dsac-t")(obs), atol=1e-5)
+
+
+def test_the_runtime_erf_without_scipy_is_within_its_bound():
+    from scipy.special import erf as exact
+
+    from dsact import runtime
+    x = np.linspace(-6, 6, 20_001)
+    assert np.abs(runtime.approximate_erf(x) - exact(x)).max() <= 1.5e-7  # A&S 7.1.26
+    assert np.abs(runtime.approximate_erf(x) - exact(x)).max() > 0  # and is not scipy's
+    np.testing.assert_array_equal(runtime.erf(x), exact(x))  # scipy's where it is installed
 
 
 def test_the_runtime_refuses_other_files(tmp_path):

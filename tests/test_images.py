@@ -15,6 +15,7 @@ from dsact.algos.base import Batch
 from dsact.bench import flops_per_iteration
 from dsact.checkpoint import list_checkpoints
 from dsact.cli import main as cli_main
+from dsact.config.resolve import check_for_observations
 from dsact.config import ConfigError, build_config
 from dsact.envs import (ActionRepeat, EndWithoutReward, EnvError, StackFrames, env_spec,
                         make_env, make_run_env)
@@ -23,7 +24,7 @@ from dsact.evaluate import Evaluator
 from dsact.policy import load_policy
 from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from dsact.sampling import VectorSampler
-from dsact.training import Trainer
+from dsact.training import Trainer, resume_run
 
 from conftest import PixelPointEnv, progress_rows
 
@@ -164,13 +165,12 @@ def test_what_takes_images_and_what_refuses_them():
     for name in ("ppo", "trpo", "rac-sac"):
         cfg = build_config(algo=name).algo
         with pytest.raises(ConfigError, match="flat observations"):
-            registry.make_algorithm(name, cfg, IMG, -np.ones(2), np.ones(2))
+            check_for_observations(name, cfg, IMG)
         assert not registry.get(name).images
     with pytest.raises(ConfigError, match="apply to image observations"):
-        registry.make_algorithm("dsac-t", build_config(encoder="shared").algo, 3,
-                                -np.ones(2), np.ones(2))
+        check_for_observations("dsac-t", build_config(encoder="shared").algo, 3)
     with pytest.raises(ConfigError, match="too small.*at least 96x96"):
-        registry.make_algorithm("dsac-t", build_config().algo, (64, 64, 3), -np.ones(2), np.ones(2))
+        check_for_observations("dsac-t", build_config().algo, (64, 64, 3))
     with pytest.raises(ConfigError, match="six positive"):
         build_config(conv_channels=(8, 16))
 
@@ -491,7 +491,7 @@ def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, cap
     stopped.run(30, callback=lambda info: info["iteration"] < 15)
     stopped.close()
     assert [p.name for p in list_checkpoints(tmp_path / "b")] == ["ckpt_000000010.msgpack"]
-    resumed = Trainer.resume(tmp_path / "b")
+    resumed = resume_run(tmp_path / "b")
     assert isinstance(resumed.buffer, FrameReplayBuffer)
     resumed.run(30)
     obs = np.stack([PixelPointEnv.render_state(x, 3) for x in (-1.0, 0.0, 1.5)])
@@ -501,6 +501,13 @@ def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, cap
     policy, meta = load_policy(tmp_path / "b" / "policy_final.msgpack")
     assert meta["env"]["obs_shape"] == list(IMG)
     np.testing.assert_allclose(policy(obs), want, atol=1e-6)
+
+
+def test_the_trainer_checks_the_config_against_the_env_before_the_run_dir(tmp_path):
+    cfg = build_config(iterations=10, **{**PIXEL_HP, "obs_norm": True})  # valid without an env
+    with pytest.raises(ConfigError, match="obs_norm normalises flat observations"):
+        Trainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_buffer_that_does_not_fit_is_refused_before_training(tmp_path, monkeypatch):

@@ -264,9 +264,9 @@ def test_actor_network_simba_builds_the_actor_only_and_the_update_trains_it(algo
 
 
 def test_actor_network_simba_takes_flat_observations_only():
-    from dsact import registry
     from dsact.config import ConfigError, build_config
+    from dsact.config.resolve import check_for_observations
 
     cfg = build_config(algo="dsac-t", actor_network="simba").algo
     with pytest.raises(ConfigError, match="actor_network simba takes flat observations"):
-        registry.make_algorithm("dsac-t", cfg, (96, 96, 3), -np.ones(2), np.ones(2))
+        check_for_observations("dsac-t", cfg, (96, 96, 3))

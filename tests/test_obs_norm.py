@@ -8,7 +8,9 @@ import pytest
 
 from dsact import DSACT
 from dsact import registry
-from dsact.algos.base import (OBS_NORM_EPS, Batch, ObsStats, merge_obs_stats, normalize_obs)
+from dsact.algos.addons import OBS_NORM_EPS, ObsStats, merge_obs_stats, normalize_obs
+from dsact.algos.batch import Batch
+from dsact.config.resolve import check_for_observations
 from dsact.config import ConfigError, build_config
 
 from conftest import assert_policy_round_trips
@@ -118,7 +120,7 @@ def test_the_update_trains_on_the_batch_normalised_by_the_statistics_that_includ
 def test_image_observations_refuse_obs_norm():
     cfg = build_config(algo="dsac-t", obs_norm=True).algo
     with pytest.raises(ConfigError, match="obs_norm normalises flat observations"):
-        registry.make_algorithm("dsac-t", cfg, (96, 96, 3), LOW, HIGH)
+        check_for_observations("dsac-t", cfg, (96, 96, 3))
 
 
 def test_obs_norm_round_trips_through_save_load_and_export(tmp_path, tiny_hparams):

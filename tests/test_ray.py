@@ -13,7 +13,7 @@ import pytest
 
 from dsact.checkpoint import list_checkpoints
 from dsact.config import ConfigError, build_config
-from dsact.training import Trainer, TrainingDivergedError
+from dsact.training import Trainer, TrainingDivergedError, resume_run
 
 from conftest import progress_rows
 
@@ -133,7 +133,7 @@ def test_ray_run_stops_and_resumes_as_if_straight_through(tmp_path, local_ray):
     run = tmp_path / "run"
     _train(run, callback=lambda info: info["iteration"] < 15, **kw)
     assert [p.name for p in list_checkpoints(run)] == ["ckpt_000000010.msgpack"]
-    resumed = Trainer.resume(run)
+    resumed = resume_run(run)
     try:
         assert resumed.config.run.sampler == "ray" and resumed.iteration == 10
         resumed.run(30)
@@ -300,7 +300,7 @@ def test_an_async_checkpoint_holds_everything_collected_and_resumes(tmp_path, lo
     assert ckpt.name == "ckpt_000000020.msgpack" and meta["iteration"] == 20
     # the chunks in flight were waited for: buffer, counters and limiter agree
     assert meta["env_steps"] == 200 + meta["limiter_inserted"] and meta["limiter_updates"] == 20
-    resumed = Trainer.resume(run)
+    resumed = resume_run(run)
     try:
         assert resumed.iteration == 20 and len(resumed.buffer) == meta["env_steps"]
         assert resumed.sampler.limiter.inserted == meta["limiter_inserted"]

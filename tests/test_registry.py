@@ -17,6 +17,7 @@ from dsact.algos.protocol import OffPolicyLearner, OnPolicyLearner, members
 from dsact.config import (OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, TRAINER_READ_ALGO_FIELDS,
                           ConfigError, RunConfig, build_config)
 from dsact.config import unread as config_unread
+from dsact.config.resolve import check_for_observations
 
 OBS, ACT, B = 3, 2, 8
 
@@ -161,6 +162,8 @@ def test_each_algorithm_reads_exactly_the_settings_it_accepts(name, settings):
     sizes = {} if both_set else {"hidden_sizes": (4,)}  # else hidden_sizes sets no network
     cfg = build_config(algo=name, **sizes, **settings).algo
     rec = _Recorder(cfg)
+    # the checks that need the env's observations, which a run makes before the algorithm
+    check_for_observations(name, rec.cfg, OBS)
     algo = registry.make_algorithm(name, rec.cfg, OBS, -np.ones(ACT), np.ones(ACT))
     (_exercise_on_policy if registry.get(name).on_policy else _exercise_off_policy)(algo)
     # fields the trainer reads for the algorithm are tested where it reads them
@@ -211,7 +214,7 @@ def test_the_trainers_call_nothing_but_the_protocol(monkeypatch, tmp_path, tiny_
     t.run(20)
     t.save_policy(tmp_path / "p.msgpack")
     t.close()
-    resumed = train.Trainer.resume(tmp_path / "run", 30)
+    resumed = train.resume_run(tmp_path / "run", 30)
     resumed.run(30)
     resumed.close()
     assert resumed.iteration == 30

@@ -52,6 +52,8 @@ def M(id, module, old, new, what):
 
 DSAC = "algos/dsac.py"
 BASE = "algos/base.py"
+ADDONS = "algos/addons.py"
+PROGRAM = "algos/program.py"
 SAC = "algos/sac.py"
 TD3 = "algos/td3.py"
 ONP = "algos/onpolicy.py"
@@ -66,6 +68,7 @@ MIGRATE = "migrate.py"
 CKPT = "checkpoint.py"
 EVALLOG = "training/evaluation.py"
 BASETRAIN = "training/base.py"
+RUNFILES = "training/files.py"
 HOOKS = "training/hooks.py"
 COMPONENTS = "training/components.py"
 RUNDIR = "rundir.py"
@@ -188,19 +191,19 @@ MUTANTS = [
       "q_min = q[0]", "the actor sees critic 1 only"),
     M("dsac-actor-second-critic", DSAC, "q_min = jnp.min(q, axis=0)  # the twin minimum",
       "q_min = q[-1]", "the actor sees critic 2 only"),
-    M("dsac-actor-sign", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, logp",
-      "return jnp.mean(alpha * logp + q_min) + smooth, logp", "the actor minimises Q"),
-    M("dsac-actor-no-alpha", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, logp",
-      "return jnp.mean(logp - q_min) + smooth, logp", "the actor's entropy term without alpha"),
-    M("dsac-actor-entropy-sign", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, logp",
-      "return jnp.mean(-alpha * logp - q_min) + smooth, logp", "the actor minimises entropy"),
+    M("dsac-actor-sign", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, (logp, running)",
+      "return jnp.mean(alpha * logp + q_min) + smooth, (logp, running)", "the actor minimises Q"),
+    M("dsac-actor-no-alpha", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, (logp, running)",
+      "return jnp.mean(logp - q_min) + smooth, (logp, running)", "the actor's entropy term without alpha"),
+    M("dsac-actor-entropy-sign", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, (logp, running)",
+      "return jnp.mean(-alpha * logp - q_min) + smooth, (logp, running)", "the actor minimises entropy"),
     M("dsac-risk-sign", DSAC, "q = q - cfg.risk_lambda * sigma",
       "q = q + cfg.risk_lambda * sigma", "the risk-sensitive actor seeks spread"),
-    M("dsac-caps-dropped", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, logp",
-      "return jnp.mean(alpha * logp - q_min), logp", "the CAPS terms do not reach the loss"),
-    M("caps-temporal-same-state", BASE, "total = total + cfg.caps_temporal * dist(mean_action(next_obs))",
+    M("dsac-caps-dropped", DSAC, "return jnp.mean(alpha * logp - q_min) + smooth, (logp, running)",
+      "return jnp.mean(alpha * logp - q_min), (logp, running)", "the CAPS terms do not reach the loss"),
+    M("caps-temporal-same-state", ADDONS, "total = total + cfg.caps_temporal * dist(mean_action(next_obs))",
       "total = total + cfg.caps_temporal * dist(mean_action(obs))", "CAPS's temporal term compares s with itself"),
-    M("caps-spatial-unscaled-noise", BASE, "noise = cfg.caps_sigma * jax.random.normal(",
+    M("caps-spatial-unscaled-noise", ADDONS, "noise = cfg.caps_sigma * jax.random.normal(",
       "noise = jax.random.normal(", "CAPS's spatial noise ignores caps_sigma"),
     M("dsac-alpha-sign", DSAC, "alpha_grad = -jnp.mean(logp + self.target_entropy)",
       "alpha_grad = jnp.mean(logp + self.target_entropy)", "temperature gradient sign flipped"),
@@ -230,11 +233,11 @@ MUTANTS = [
       "targets updated on every iteration, not with the delayed actor"),
     M("polyak-swapped", BASE, "lambda t, p: (1.0 - tau) * t + tau * p",
       "lambda t, p: tau * t + (1.0 - tau) * p", "Polyak with tau and 1 - tau swapped"),
-    M("delay-off-by-one", BASE, "return state.step % self.cfg.policy_delay == 0",
+    M("delay-off-by-one", PROGRAM, "return state.step % self.cfg.policy_delay == 0",
       "return state.step % self.cfg.policy_delay == 1", "policy delay: actor on the odd steps"),
-    M("delay-phase-off-by-one", BASE, "return phase % self.cfg.policy_delay == 0",
+    M("delay-phase-off-by-one", PROGRAM, "return phase % self.cfg.policy_delay == 0",
       "return phase % self.cfg.policy_delay == 1", "policy delay (host phase) off by one"),
-    M("adam-betas", BASE, "optax.adam(lr, b1=0.9, b2=0.999)", "optax.adam(lr, b1=0.5, b2=0.999)",
+    M("adam-betas", BASE, "def adam(lr: float, b1: float = 0.9)", "def adam(lr: float, b1: float = 0.5)",
       "Adam's beta1 not the paper's"),
     M("host-act-no-clip", BASE, "log_std = np.clip(log_std, c.log_std_min, c.log_std_max)",
       "log_std = log_std", "host acting without the log_std clamp"),
@@ -252,10 +255,10 @@ MUTANTS = [
       "batch.reward + self.cfg.gamma * soft", "SAC: terminal states bootstrap"),
     M("sac-alpha-sign", SAC, "alpha_grad = -jnp.mean(logp + self.target_entropy)  #",
       "alpha_grad = jnp.mean(logp + self.target_entropy)  #", "SAC: temperature gradient sign"),
-    M("sac-actor-sign", SAC, "return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, logp",
-      "return jnp.mean(alpha * logp + self.aggregate(q, beta)) + smooth, logp", "SAC actor minimises Q"),
-    M("sac-polyak-target", SAC, "critic_target=polyak(cfg.tau, state.critic_target, state.critic),",
-      "critic_target=state.critic,", "SAC: hard target copy"),
+    M("sac-actor-sign", SAC, "return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, (logp, running)",
+      "return jnp.mean(alpha * logp + self.aggregate(q, beta)) + smooth, (logp, running)", "SAC actor minimises Q"),
+    M("sac-polyak-target", SAC, "critic_target=(polyak(cfg.tau, state.critic_target, state.critic)",
+      "critic_target=(state.critic", "SAC: hard target copy"),
     M("rac-beta-not-input", SAC, "return obs if beta is None else jnp.concatenate([obs, beta[:, None]], axis=-1)",
       "return obs if beta is None else jnp.concatenate([obs, 0.0 * beta[:, None]], axis=-1)",
       "RAC: beta not fed to the networks"),
@@ -307,8 +310,8 @@ MUTANTS = [
       "gauss = -0.5 * z**2 - 0.5 * math.log(2 * math.pi)", "Gaussian log-density without log std"),
     M("nets-squash-no-center", NETS, "return center + half_range * jnp.tanh(u)",
       "return half_range * jnp.tanh(u)", "asymmetric bounds lose their centre"),
-    M("nets-log-std-unclamped", NETS, "return mean, jnp.clip(log_std, log_std_min, log_std_max)",
-      "return mean, log_std", "log_std not clamped"),
+    M("nets-log-std-unclamped", NETS, "    log_std = jnp.clip(log_std, log_std_min, log_std_max)\n    return (mean",
+      "    return (mean", "log_std not clamped"),
     M("nets-tanh-identity", NETS, "return 2.0 * (_LOG_2 - u - jax.nn.softplus(-2.0 * u))",
       "return 2.0 * (_LOG_2 - u - jax.nn.softplus(2.0 * u))", "log(1 - tanh^2) wrong"),
     M("nets-init-bound", NETS, "bound = 1.0 / math.sqrt(n_in)", "bound = 1.0 / n_in",
@@ -442,7 +445,7 @@ MUTANTS = [
     M("outputs-suffix", OUTPUTS, "    if suffixes and path.suffix.lower() not in suffixes:", "    if False:",
       "an output's extension may contradict its format"),
     # --- the deployment runtime and export ------------------------------------------------------------
-    M("runtime-nan-accepted", RUNTIME, "        if not np.isfinite(x).all():\n            raise ObservationError(non_finite_message(x))\n",
+    M("runtime-nan-accepted", RUNTIME, "    if not np.isfinite(obs).all():\n        raise ObservationError(non_finite_message(obs))\n",
       "", "the numpy runtime acts on NaN observations"),
     M("runtime-half-range", RUNTIME, "self.center, self.half = (high + low) / 2, (high - low) / 2",
       "self.center, self.half = (high + low) / 2, (high - low)", "actions scaled to twice the range"),
@@ -452,7 +455,7 @@ MUTANTS = [
       "a = self.center + self.half * np.tanh(out[:, -self.act_dim:])", "acts on the log-std half"),
     M("export-extra-not-folded", EXPORT, "layers[0] = (w[:d], (b + extra @ w[d:]).astype(np.float32))",
       "layers[0] = (w[:d], b.astype(np.float32))", "RAC-SAC's acting beta dropped at export"),
-    M("export-onnx-gelu-half", EXPORT, 'const(f"half{i}", np.float32(0.5))', 'const(f"half{i}", np.float32(1.0))',
+    M("export-onnx-gelu-half", EXPORT, 'self.const(f"half{tag}", np.float32(0.5))', 'self.const(f"half{tag}", np.float32(1.0))',
       "ONNX GELU without its 1/2"),
     # --- Ray samplers: the local sampler's order and counters ----------------------------------------
     M("ray-shares-swapped", RAY, "shares = [tape[:, i * m:(i + 1) * m] for i in range(self.n)]",
@@ -498,7 +501,7 @@ MUTANTS = [
     # --- what a user sees of a run and a policy -------------------------------------------------------
     M("eval-same-start-states", EVAL, "seq = np.random.SeedSequence([self.seed, int(index)])",
       "seq = np.random.SeedSequence([self.seed, 0])", "every evaluation replays the same start states"),
-    M("failed-start-kept", BASETRAIN,
+    M("failed-start-kept", RUNFILES,
       "return (self._lock is not None and self._lock.fresh and not self.history",
       "return (False and self._lock.fresh and not self.history",
       "a run that failed in its warm-up leaves a half run behind"),
@@ -506,7 +509,7 @@ MUTANTS = [
       "return ()", "a run on a wrapped env instance does not record its wrappers"),
     M("run-names-collide", RUNDIR, "if key not in _handed_out and not (Path(out) / name).exists():",
       "if True:", "two default run names are the same"),
-    M("policy-nan-accepted", POLICY, "    if not np.isfinite(a).all():\n        raise ObservationError(non_finite_message(a))\n",
+    M("policy-nan-accepted", POLICY, "    check_finite(a)\n",
       "", "the JAX policy acts on NaN observations"),
     M("deploy-late-wakeup-uncounted", DEPLOY,
       "missed = int(np.sum(np.diff(starts) * 1e3 > late_after)) + int(last_overran)",
@@ -535,11 +538,14 @@ EXPLAINED: dict[str, str] = {}
 # mistakes (a mutant outside the DSAC update may need the trainer tests as well).
 _ALGO_UNIT = ["tests/test_critic_gradient.py", "tests/test_algorithm.py", "tests/test_dsac_maths.py"]
 _BASELINE_UNIT = ["tests/test_baselines.py", "-k", "not trains_through and not resume"]
+_BASE_UNIT = _ALGO_UNIT + ["tests/test_baselines.py", "-k", "host_acting or not trains_through"
+                          " and not resume and not gae and not ppo and not trpo and not conjugate"
+                          " and not line_search and not kl"]
 TESTS = {
     DSAC: _ALGO_UNIT,
-    BASE: _ALGO_UNIT + ["tests/test_baselines.py", "-k", "host_acting or not trains_through"
-                        " and not resume and not gae and not ppo and not trpo and not conjugate"
-                        " and not line_search and not kl"],
+    BASE: _BASE_UNIT,
+    ADDONS: _BASE_UNIT,
+    PROGRAM: _BASE_UNIT,
     SAC: _BASELINE_UNIT,
     TD3: _BASELINE_UNIT,
     ONP: _BASELINE_UNIT,
@@ -563,6 +569,8 @@ TESTS = {
     EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
               "-k", "not kill and not pickle"],
     BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py",
+                "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
+    RUNFILES: ["tests/test_training.py", "tests/test_plumbing.py",
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
     HOOKS: ["tests/test_training.py", "tests/test_plumbing.py"],
     COMPONENTS: ["tests/test_user_files.py", "tests/test_plumbing.py", "-k",

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numbers
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import gymnasium as gym
 import jax
@@ -22,8 +22,8 @@ from .config import Config, ConfigError, build_config, config_from_dict, with_se
 from .envs import EnvError, EnvSpec, env_spec, frozen_statistics, instance_wrappers, make_env
 from .policy import Policy, load_policy
 from .serialization import FileFormatError
-from .training import Callback, TrainerBase, as_callback, make_trainer
-from .training.components import check_env_step_budget
+from .training import Callback, Hook, TrainerBase, as_callback
+from .training.lifecycle import NEW, Fork, FromModel, New, Origin, resume_run, start_run
 
 __all__ = ["DSACT", "Policy", "load_policy", "evaluate_policy"]
 
@@ -66,12 +66,12 @@ class DSACT:
         self._overwrite = bool(overwrite)
         self._trainer: TrainerBase | None = None
         self._algo = None
+        #: how the run starts (:mod:`dsact.training.lifecycle`); a loaded file's, until learn()
+        self._origin: Origin = NEW
         self._state = None  # the algorithm's state pytree after load()
-        self._loaded: dict[str, Any] | None = None  # counters of a loaded model
-        self._checkpoint: tuple[dict, dict, str] | None = None  # a loaded checkpoint's contents
+        self._counters = {"iteration": 0, "env_steps": 0}  # a loaded file's
         self.spec: EnvSpec | None = None
         self._policy: Policy | None = None
-        self._inputs: tuple[Path, ...] = ()  # the file a loaded model came from
 
     # --- training ---------------------------------------------------------------------------
     @property
@@ -93,14 +93,13 @@ class DSACT:
         """Iterations trained so far (the paper's unit)."""
         if self._trainer is not None:
             return self._trainer.iteration
-        return int((self._loaded or {}).get("iteration", 0))
+        return self._counters["iteration"]
 
     @property
     def warmup_steps_left(self) -> int:
         """Env steps of uniform-random warm-up (or, after :meth:`load`, of the loaded policy)
         still to come before the first update; 0 for on-policy algorithms."""
-        trainer = self._get_trainer()
-        return trainer.warmup_steps_left() if hasattr(trainer, "warmup_steps_left") else 0
+        return self._get_trainer().warmup_steps_left()
 
     @classmethod
     def resume(cls, run_dir: str | Path, iterations: int | None = None) -> "DSACT":
@@ -109,9 +108,7 @@ class DSACT:
         never stopped writes). ``iterations``: a new total for the run (not fewer than done).
         :meth:`learn` then continues in the same directory; ``model.config.run.iterations``
         is the run's total."""
-        from .training import TrainerBase as _Trainer
-
-        trainer = _Trainer.resume(Path(run_dir), iterations)
+        trainer = resume_run(Path(run_dir), iterations)
         model = cls.__new__(cls)
         model._env = None
         model._setup(trainer.config, None, trainer.run_dir, False)
@@ -125,26 +122,14 @@ class DSACT:
 
     def _get_trainer(self) -> TrainerBase:
         if self._trainer is None:
-            self._trainer = make_trainer(self.config, self.run_dir, self._env, self._eval_env,
-                                         mode="overwrite" if self._overwrite else "new",
-                                         inputs=self._inputs)
-            if self._checkpoint is not None:  # a new run from another run's checkpoint
-                arrays, meta, where = self._checkpoint
-                self._checkpoint = None  # the buffer's arrays are the trainer's now
-                try:
-                    self._trainer.load_state_dict(arrays, meta, where, fork=True)
-                except BaseException:  # what the start wrote goes: the same call can run again
-                    self._trainer._discard_run()
-                    self._trainer.close()
-                    self._trainer = None
-                    raise
-            elif self._loaded is not None:  # continue from loaded parameters and counters
-                self._trainer.adopt(self._state, **self._loaded)
+            self._trainer = start_run(self.config, self.run_dir, self._origin, env=self._env,
+                                      eval_env=self._eval_env, overwrite=self._overwrite)
+            self._origin = NEW  # a fork's buffer arrays are the trainer's now
             self._algo, self.spec = self._trainer.algo, self._trainer.spec
         return self._trainer
 
     def learn(self, total_timesteps: int | None = None, callback: Callback | None = None, *,
-              iterations: int | None = None) -> "DSACT":
+              iterations: int | None = None, hooks: Sequence[Hook] = ()) -> "DSACT":
         """Train for ``total_timesteps`` more env steps (as SB3 counts them: the warm-up's
         included, rounded up to whole iterations), or for ``iterations`` more iterations (the
         paper's unit: for the paper protocol 20 env steps and one update each).
@@ -153,7 +138,9 @@ class DSACT:
         ``False``; a list of callbacks is called in order. A ``total_timesteps`` below the
         warm-up still to come is refused (it would collect more than asked for). Calling
         learn() again continues; after :meth:`load`, the counters continue from the saved
-        model's, in a new run directory."""
+        model's, in a new run directory. ``hooks``: side jobs of the loop
+        (:class:`dsact.training.Hook`, called with the trainer at each iteration and each
+        safe point), after its own."""
         if (total_timesteps is None) == (iterations is None):
             raise ConfigError("learn() takes total_timesteps (env steps, as in SB3) or"
                               " iterations= (the paper's unit), one of them")
@@ -162,13 +149,13 @@ class DSACT:
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
             raise ConfigError(f"{name} must be a positive integer; got {n!r}")
         callback = as_callback(callback)
-        off_policy = not registry.get(self.config.run.algo).on_policy
-        if iterations is None and self._trainer is None and off_policy:  # before the run exists
-            check_env_step_budget(self.config.run, int(n), self._loaded is None or
-                                  bool(self._loaded.get("random_warmup")))
+        if iterations is None and self._trainer is None:  # refused before the run exists
+            origin = self._origin
+            registry.get(self.config.run.algo).trainer_class().check_env_step_budget(
+                self.config.run, int(n), isinstance(origin, New) or getattr(origin, "random_warmup", False))
         trainer = self._get_trainer()
         more = int(n) if iterations is not None else trainer.iterations_for_env_steps(int(n))
-        trainer.run(trainer.iteration + more, callback)
+        trainer.run(trainer.iteration + more, callback, hooks)
         self._state = trainer.state
         trainer.plot()
         return self
@@ -178,7 +165,7 @@ class DSACT:
         """Env steps collected so far (SB3's name)."""
         if self._trainer is not None:
             return self._trainer.env_steps
-        return int((self._loaded or {}).get("env_steps", 0))
+        return self._counters["env_steps"]
 
     @property
     def history(self) -> list[dict[str, float]]:
@@ -232,7 +219,7 @@ class DSACT:
         if self._trainer is not None:
             counters = {"iteration": self._trainer.iteration, "env_steps": self._trainer.env_steps}
         else:
-            counters = {k: (self._loaded or {}).get(k, 0) for k in ("iteration", "env_steps")}
+            counters = dict(self._counters)
         meta = {"kind": "model", "config": self.config.to_dict(), "env": self.spec.to_dict(),
                 **counters}
         arrays = serialization.flatten_pytree(jax.device_get(state), "state/")
@@ -287,20 +274,22 @@ class DSACT:
         env_id = model._take_env(env if env is not None else spec.env_id)
         config = with_settings(saved, **{"env_id": env_id, "run_name": None, **settings})
         model._setup(config, eval_env, run_dir, overwrite)
-        model._inputs = (Path(path),)
         model.spec = spec
         model._algo = registry.algorithm_for_run(model.config, spec)
         template = jax.eval_shape(model._algo.init, jax.random.PRNGKey(0))
         model._state = serialization.unflatten_like(template, arrays, "state/", str(path))
         updates = int(np.asarray(model._state.step))
-        model._loaded = {
+        model._counters = {
             "iteration": int(meta.get("iteration", updates // saved.run.updates_per_iteration)),
-            "env_steps": int(meta.get("env_steps", 0)), "random_warmup": bool(random_warmup)}
+            "env_steps": int(meta.get("env_steps", 0))}
         if meta["kind"] == "checkpoint":
             if random_warmup:
                 raise ConfigError(f"{path} is a checkpoint: its replay buffer and counters carry"
                                   " on, so there is no warm-up to make uniform-random")
-            model._checkpoint = (arrays, meta, str(path))
+            model._origin = Fork(arrays, meta, Path(path))
+        else:
+            model._origin = FromModel(model._state, **model._counters, source=Path(path),
+                                      random_warmup=bool(random_warmup))
         return model
 
 

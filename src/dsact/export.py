@@ -29,23 +29,29 @@ def policy_file(path: str | Path, which: str = "final") -> Path:
     return path / f"policy_{which}.msgpack" if path.is_dir() else path
 
 
-def load_source(path: str | Path, which: str = "final") -> Policy:
-    """A :class:`Policy` from a run directory (its ``policy_<which>.msgpack``) or a policy file."""
-    path = policy_file(path, which)
-    if not path.is_file():
-        raise ConfigError(f"{path} does not exist; give a run directory, a policy_*.msgpack or"
-                          " an exported .npz file")
-    return Policy.load(path)
+#: What :func:`load_any` takes, in the words of its refusals.
+POLICY_SOURCES = ("a run directory, a policy_*.msgpack, a checkpoint (checkpoints/ckpt_*.msgpack)"
+                  " or an exported .npz")
 
 
 def load_any(path: str | Path, which: str = "final") -> Policy | NumpyPolicy:
-    """What every command that plays a policy accepts: a run directory, a
-    ``policy_*.msgpack`` file (a :class:`Policy`) or an exported ``.npz`` (a
-    :class:`~dsact.runtime.NumpyPolicy`); both are ``policy(obs) -> action``."""
+    """The one entry that opens a policy, for every command and the API: a run directory (its
+    ``policy_<which>.msgpack``), a policy file or a run's checkpoint (a :class:`Policy`), or
+    an exported ``.npz`` (a :class:`~dsact.runtime.NumpyPolicy`); both are
+    ``policy(obs) -> action``. A path that does not exist, a folder that is not a run, or a
+    run without that policy file is refused in one line (a :class:`ConfigError`)."""
     path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path} does not exist; give {POLICY_SOURCES}")
+    if path.is_dir() and not (path / "config.json").is_file():
+        raise ConfigError(f"{path} is not a run directory (it has no config.json)")
     if path.suffix.lower() == ".npz" and not path.is_dir():
         return NumpyPolicy.load(path)
-    return load_source(path, which)
+    file = policy_file(path, which)
+    if not file.is_file():
+        raise ConfigError(f"{file} does not exist: the run has not written its policy_{which}"
+                          f" yet; give another --policy or {POLICY_SOURCES}")
+    return Policy.load(file)
 
 
 def player_info(policy: Policy | NumpyPolicy) -> dict:

@@ -24,10 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 # at import, with JAX's: imported by the first host action instead, it lengthened the run's
 # first iteration (benchmarks/startup.py)
-from scipy.special import erf as _np_erf
-
-from .runtime import LAYER_NORM_EPS, conv_features, residual_stream
-from .runtime import layer_norm as np_layer_norm
+from . import runtime
+from .runtime import LAYER_NORM_EPS, conv_features
 
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
@@ -71,38 +69,15 @@ _ACTIVATIONS: dict[str, Callable] = {
 _LOG_2 = math.log(2.0)
 
 
-def _np_gelu(x):
-    return 0.5 * x * (1.0 + _np_erf(x * np.float32(1.0 / math.sqrt(2.0))))
-
-
-_NP_ACTIVATIONS: dict[str, Callable] = {
-    "gelu": _np_gelu,
-    "relu": lambda x: np.maximum(x, 0.0),
-    "tanh": np.tanh,
-    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
-}
-
-
 def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.ndarray:
-    """The same MLP in numpy, for acting on the host while the device runs an update
-    (through the numpy conv encoder for image networks)."""
-    act = _NP_ACTIVATIONS[activation]
+    """The same network in numpy, for acting on the host while the device runs an update:
+    the deployment runtime's forward pass (:func:`dsact.runtime.forward`, its activations),
+    after its conv encoder for image networks."""
+    act = runtime.ACTIVATIONS[activation]
     x, params = embed_numpy(params, x)
     if is_residual(params):
-        return residual_numpy(params, x, act)
-    for layer in params[:-1]:
-        h = x @ layer["w"] + layer["b"]
-        if "ln_scale" in layer:
-            h = np_layer_norm(h, layer["ln_scale"], layer["ln_bias"])
-        x = act(h)
-    return x @ params[-1]["w"] + params[-1]["b"]
-
-
-def residual_numpy(params: Params, x: np.ndarray, act) -> np.ndarray:
-    """:func:`init_residual`'s network in numpy (``act`` a numpy activation), the numpy
-    runtime's blocks between the first and the last layer."""
-    h = residual_stream(x @ params[0]["w"] + params[0]["b"], params[1:-1], act)
-    return h @ params[-1]["w"] + params[-1]["b"]
+        return runtime.forward(x, [params[0], params[-1]], act, params[1:-1])
+    return runtime.forward(x, params, act)
 
 
 def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,

@@ -47,12 +47,23 @@ READS = (1, 2, 3)
 #: The variance epsilon of LayerNorm (torch's and flax's default; the networks' too).
 LAYER_NORM_EPS = 1e-5
 
+try:  # the exact erf where scipy is installed (it is with dsact: training acts with it)
+    from scipy.special import erf as _exact_erf
+except ImportError:  # a numpy-only robot computer
+    _exact_erf = None
+
 # Abramowitz & Stegun 7.1.26: |erf error| <= 1.5e-7, enough for actions equal to the JAX
 # policy's (exact erf) to 1e-5; vectorised numpy, unlike math.erf.
 _P, _A = 0.3275911, (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
 
 
 def erf(x: np.ndarray) -> np.ndarray:
+    """scipy's exact erf when scipy is importable, else :func:`approximate_erf`."""
+    return _exact_erf(x) if _exact_erf is not None else approximate_erf(x)
+
+
+def approximate_erf(x: np.ndarray) -> np.ndarray:
+    """Abramowitz & Stegun 7.1.26, in numpy alone."""
     sign = np.sign(x)
     a = np.abs(x)
     t = 1.0 / (1.0 + _P * a)
@@ -91,6 +102,25 @@ def residual_stream(h: np.ndarray, residual: list[dict[str, np.ndarray]], act) -
     return layer_norm(h, residual[-1]["ln_scale"], residual[-1]["ln_bias"])
 
 
+def forward(x: np.ndarray, layers: list[dict[str, np.ndarray]], act,
+            residual: list[dict[str, np.ndarray]] = ()) -> np.ndarray:
+    """The network's raw output for inputs ``x`` (n, in): the one numpy forward pass, which
+    the runtime's policy and the trainers' host acting both run. ``layers``: dicts of ``w``
+    (in, out) and ``b``, a hidden layer optionally with a LayerNorm (``ln_scale``,
+    ``ln_bias``); ``act`` is applied after each hidden layer. With ``residual`` (SimBa's
+    blocks, :func:`residual_stream`), ``layers`` are the first and the last layer."""
+    if residual:
+        first, last = layers
+        h = residual_stream(x @ first["w"] + first["b"], residual, act)
+        return h @ last["w"] + last["b"]
+    for layer in layers[:-1]:
+        h = x @ layer["w"] + layer["b"]
+        if "ln_scale" in layer:
+            h = layer_norm(h, layer["ln_scale"], layer["ln_bias"])
+        x = act(h)
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
 def conv_features(pixels: np.ndarray, conv, strides) -> np.ndarray:
     """Pixels (n, H, W, C), values 0-255 -> features (n, embedding) through ``conv``, a list
     of (HWIO weights, bias): 'valid' convs with ``strides``, ReLU after each, pixels scaled by
@@ -125,6 +155,7 @@ class NumpyPolicy:
         self.obs_shape = tuple(meta.get("obs_shape", [meta["obs_dim"]]))
         if len(self.strides) != len(self.conv):
             raise ValueError(f"{len(self.conv)} conv layers but {len(self.strides)} strides")
+        self._layer_dicts = [{"w": w, "b": b} for w, b in self.layers]
         self.meta = meta
         self.act = ACTIVATIONS[meta["activation"]]
         low = np.asarray(meta["act_low"], np.float32)
@@ -184,14 +215,7 @@ class NumpyPolicy:
             x = x[None]
         if self.conv:
             x = self.encode(x)
-        if self.residual:
-            w, b = self.layers[0]
-            x = residual_stream(x @ w + b, self.residual, self.act)
-        else:
-            for w, b in self.layers[:-1]:
-                x = self.act(x @ w + b)
-        w, b = self.layers[-1]
-        out = x @ w + b
+        out = forward(x, self._layer_dicts, self.act, self.residual)
         a = self.center + self.half * np.tanh(out[:, :self.act_dim])
         check_action(a)
         return a[0] if single else a

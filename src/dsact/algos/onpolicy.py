@@ -27,10 +27,9 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from ..config import ConfigError, PPOConfig, TRPOConfig
+from ..config import PPOConfig, TRPOConfig
 from .. import networks as nets
 from .base import action_bounds, adam
 
@@ -130,10 +129,6 @@ class OnPolicyAlgorithm:
 
     def __init__(self, cfg: PPOConfig | TRPOConfig, obs_dim: int, act_low, act_high):
         self.cfg = cfg
-        if np.ndim(obs_dim) != 0:
-            raise ConfigError(
-                f"{self.name} takes flat observations; for image observations (shape"
-                f" {tuple(obs_dim)}) use an off-policy algorithm: dsac-t, sac, td3 or ddpg")
         self.obs_dim = int(obs_dim)
         self.act_dim, self.bounds = action_bounds(act_low, act_high)
         self.actor_tx, self.value_tx = self._actor_optimizer(), adam(cfg.critic_lr)

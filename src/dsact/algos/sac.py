@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import ConfigError, SACConfig
+from ..config import SACConfig
 from .. import networks as nets
 from .base import Batch, OffPolicyAlgorithm, adam, init_critics, polyak
 
@@ -57,9 +57,6 @@ class SAC(OffPolicyAlgorithm):
         self.rac = cfg.ensemble_size > 0
         self.n_critics = cfg.ensemble_size if self.rac else (2 if cfg.twin_critics else 1)
         self.extra = 1 if self.rac else 0  # the beta input
-        if self.rac and self.image:
-            raise ConfigError("RAC-SAC appends its beta to the observation, so it takes flat"
-                              " observations only; for images use sac, dsac-t, td3 or ddpg")
         self.target_entropy = (
             -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy))
         self.actor_tx = adam(cfg.actor_lr, cfg.adam_beta1)

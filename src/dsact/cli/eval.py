@@ -40,11 +40,6 @@ def run(args) -> int:
                           overwrite=args.overwrite)
     source = args.run_dir
     chosen = which(args, source)
-    if not source.exists():
-        raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
-                          " an exported .npz")
-    if source.is_dir() and not (source / "config.json").is_file():
-        raise ConfigError(f"{source} is not a run directory (it has no config.json)")
     act = load_any(source, chosen)
     info = player_info(act)
     env_id = info["env_id"]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..config import ConfigError
 from .common import HELP_FORMAT, add_policy_argument, which
 
 
@@ -34,9 +33,6 @@ def run(args) -> int:
     out = args.out or base.with_suffix(f".{fmt}")
     check_output_file(out, "--out" if args.out else "the default output", (f".{fmt}",),
                       inputs=(source,), why=f"--format {fmt}", overwrite=args.overwrite)
-    if not source.exists():
-        raise ConfigError(f"{source} does not exist; give a run directory, a policy_*.msgpack or"
-                          " an exported .npz")
     policy = load_any(args.source, chosen)
     path = (export_npz if fmt == "npz" else export_onnx)(policy, out)
     info = player_info(policy)

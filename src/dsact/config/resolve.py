@@ -16,9 +16,11 @@ import dataclasses
 import math
 from typing import Any, Callable, Mapping
 
+import numpy as np
+
 from .. import migrate, registry
 from ..errors import ConfigError
-from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CRITIC_LOSSES, NETWORKS,
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRITIC_LOSSES, NETWORKS,
                      CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
                      OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS,
                      AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
@@ -152,11 +154,16 @@ def all_algo_fields() -> set[str]:
 
 # --- the one gate -----------------------------------------------------------------------------
 
-def validate(config: Config, settings: Mapping[str, Any] = ()) -> Config:
+def validate(config: Config, settings: Mapping[str, Any] = (), env_spec=None,
+             env_instance: bool = False, eval_env_instance: bool = False) -> Config:
     """``config`` if it can run, else a :class:`ConfigError` saying what to change: the run's
     fields (:func:`check_run`), the algorithm's (:func:`check_algo`) and, of the explicit
     ``settings`` that made it, any the algorithm does not read with the others as they are
-    (:func:`unread`)."""
+    (:func:`unread`). With the env's ``env_spec`` (:class:`dsact.envs.EnvSpec`), also what
+    depends on its observations (:func:`check_for_observations`); ``env_instance`` /
+    ``eval_env_instance``: the run trains / evaluates on the user's env object, not on envs
+    made from the id (:func:`check_for_env_instance`). Every check of a configuration is
+    here, so a trainer built from a config that passes does not refuse it later."""
     spec = registry.get(config.run.algo)
     if not isinstance(config.algo, spec.config):
         raise ConfigError(f"{spec.name} takes a {spec.config.__name__}, not a"
@@ -166,7 +173,86 @@ def validate(config: Config, settings: Mapping[str, Any] = ()) -> Config:
     why = unread(config.algo)
     for name in sorted(set(settings) & set(why)):
         raise ConfigError(f"{spec.name} does not read {_flag(name)} here: {why[name]}; remove it")
+    if env_spec is not None:
+        check_for_observations(config.run.algo, config.algo, env_spec.obs_shape)
+    if env_instance or eval_env_instance:
+        check_for_env_instance(config.run, env_instance, eval_env_instance)
     return config
+
+
+def observation_shape(obs_dim) -> tuple[int, ...]:
+    """A flat size (int) or an image shape (H, W, C) as a shape tuple."""
+    shape = (int(obs_dim),) if np.ndim(obs_dim) == 0 else tuple(int(x) for x in obs_dim)
+    if len(shape) not in (1, 3) or min(shape) < 1:
+        raise ConfigError(f"observations must be flat vectors or (height, width, channels)"
+                          f" images; got shape {shape}")
+    return shape
+
+
+def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
+    """What an algorithm's settings need of the observations (``obs_dim``: a flat size or an
+    image shape): the conv encoder's settings apply to images of at least its field; CAPS's
+    spatial noise, SimBa's actor, obs_norm, CrossQ's pieces and RAC-SAC's beta input take flat
+    vectors. Every algorithm is built through this (:func:`dsact.registry.make_algorithm`)."""
+    shape = observation_shape(obs_dim)
+    if len(shape) == 1:
+        if hasattr(algo, "encoder") and (algo.encoder != "separate"
+                                         or tuple(algo.conv_channels) != CONV_CHANNELS):
+            raise ConfigError(
+                f"encoder / conv_channels apply to image observations; this env's"
+                f" observations are flat ({shape[0]} values): leave them at their defaults")
+        return
+    if getattr(algo, "ensemble_size", 0) > 0:
+        raise ConfigError("RAC-SAC appends its beta to the observation, so it takes flat"
+                          " observations only; for images use sac, dsac-t, td3 or ddpg")
+    if not registry.get(algo_name).images:
+        raise ConfigError(f"{algo_name} takes flat observations; for image observations (shape"
+                          f" {shape}) use an off-policy algorithm: dsac-t, sac, td3 or ddpg")
+    from ..networks import conv_output_shape
+    try:
+        conv_output_shape(shape, algo.conv_channels)
+    except ValueError as exc:  # an image smaller than the encoder's 96-pixel field
+        raise ConfigError(f"{exc}; the paper's encoder takes images of at least 96x96") from None
+    if getattr(algo, "caps_spatial", 0.0):
+        raise ConfigError("caps_spatial perturbs flat observations; on images use"
+                          " caps_temporal only")
+    if getattr(algo, "actor_network", "mlp") != "mlp":
+        raise ConfigError("actor_network simba takes flat observations; on images the actor"
+                          " is the conv encoder and an MLP (leave actor_network mlp)")
+    if getattr(algo, "obs_norm", False):
+        raise ConfigError("obs_norm normalises flat observations; image pixels are"
+                          " scaled to [0, 1] by the encoder (leave obs_norm off)")
+    renorm = ((getattr(algo, "critic_network", "mlp") == "mlp"
+               and getattr(algo, "critic_norm", "none") == "batchrenorm")
+              or (getattr(algo, "actor_network", "mlp") == "mlp"
+                  and getattr(algo, "actor_norm", "none") == "batchrenorm"))
+    if renorm or not getattr(algo, "target_networks", True):
+        raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off take"
+                          " flat observations only")
+
+
+def check_for_env_instance(run: RunConfig, env: bool = True, eval_env: bool = False) -> None:
+    """What a run on the user's env object (``env``; ``eval_env``: its evaluation env), not
+    an env id, cannot do: the env settings that wrap an env id, several envs, the Ray samplers
+    and evaluator (they make their envs from the id on each actor), the bias estimate (it
+    makes its own envs)."""
+    if run.evaluator == "ray":
+        raise ConfigError("--evaluator ray makes its envs from the env id on a Ray actor;"
+                          " it cannot use an env instance")
+    if not env:
+        return
+    if (run.env_backend, run.action_repeat, run.end_without_reward, run.frame_stack,
+            run.grayscale) != ("gymnasium", 1, 0, 1, False):
+        raise ConfigError("env_backend, action_repeat, end_without_reward, frame_stack and"
+                          " grayscale apply to env ids; an env instance is used as it is (wrap"
+                          " it in dsact.envs.ActionRepeat, EndWithoutReward, StackFrames yourself)")
+    if run.num_envs != 1:
+        raise ConfigError("num_envs > 1 needs an env id, not an env instance")
+    if run.sampler != "local":
+        raise ConfigError(f"--sampler {run.sampler} makes its envs from the env id on each"
+                          " Ray actor; it cannot use an env instance")
+    if run.bias_every:
+        raise ConfigError("bias_every needs an env id, not an env instance")
 
 
 def check_run(run: RunConfig) -> RunConfig:

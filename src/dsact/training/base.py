@@ -1,33 +1,37 @@
-"""What the two trainers share: a run directory claimed for the run's life, the envs and the
-sampler, the run's state (``state_dict`` / checkpoints / resume), stopping signals, and
+"""What the two trainers share, in three parts by what each owns: the run's parts and its
+loop here (the envs and the sampler, the evaluation log, the RNGs, stopping signals, and
 :meth:`TrainerBase.run`, which hands each iteration to the side jobs of
-:mod:`dsact.training.hooks` (evaluation and the log, progress, checkpoints). The loops
-themselves are :mod:`dsact.training.offpolicy` and :mod:`dsact.training.onpolicy`."""
+:mod:`dsact.training.hooks`: evaluation and the log, progress, checkpoints, and any hook the
+user adds); the run's state and its checkpoints (:mod:`dsact.training.state`); the run
+directory's files (:mod:`dsact.training.files`). The loops themselves are
+:mod:`dsact.training.offpolicy` and :mod:`dsact.training.onpolicy`; how a run starts is
+:mod:`dsact.training.lifecycle`."""
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Sequence
 
 import gymnasium as gym
 import jax
 import numpy as np
 
 from .. import compile_cache, registry, rundir, serialization
-from ..config import Config, config_from_dict, validate
+from ..config import Config, validate
 from ..envs import env_spec, instance_wrappers, make_run_env
-from ..errors import (CheckpointWriteError, ConfigError, TrainingDivergedError,
+from ..errors import (ConfigError, TrainingDivergedError,
                       TrainingInterrupted)
 from ..evaluate import BiasEstimator, make_evaluator
-from ..logger import plot_learning_curve
 from ..sampling import VectorSampler
 from .components import env_factories
 from .evaluation import EvaluationLog
 from .guard import ADVICE, DivergenceGuard
 from .hooks import Checkpoints, Evaluate, Hook, Progress
+from .files import RunFiles
 from .session import Callback, Signals, progress_bar
+from .state import RunState
 
 
 def make_trainer(config: Config, run_dir: Path, env: gym.Env | None = None,
@@ -39,7 +43,7 @@ def make_trainer(config: Config, run_dir: Path, env: gym.Env | None = None,
     return cls(config, run_dir, env, eval_env, mode, inputs)
 
 
-class TrainerBase:
+class TrainerBase(RunState, RunFiles):
     """A training run of ``config`` (:func:`make_trainer` picks the subclass the registry
     names). ``env``/``eval_env``: optional gymnasium env instances (otherwise made from
     ``env_id``). ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go;
@@ -50,8 +54,6 @@ class TrainerBase:
     the env and config are validated."""
 
     on_policy = False
-    #: Whether checkpoints can hold a replay buffer (the off-policy trainer's).
-    holds_buffer = False
 
     def __init__(self, config: Config, run_dir: Path, env: gym.Env | None = None,
                  eval_env: gym.Env | None = None, mode: str = "new",
@@ -88,11 +90,10 @@ class TrainerBase:
             self.spec = replace(self.spec, wrappers=instance_wrappers(env))
         if not (env is not None and probe is env):
             probe.close()
+        validate(config, env_spec=self.spec, env_instance=env is not None,
+                 eval_env_instance=eval_env is not None)
         self.algo = registry.algorithm_for_run(config, self.spec)
         if rc.sampler != "local":
-            if env is not None:
-                raise ConfigError(f"--sampler {rc.sampler} makes its envs from the env id on each"
-                                  " Ray actor; it cannot use an env instance")
             from ..ray_sampling import AsyncRaySampler, RaySampler
             cls = AsyncRaySampler if rc.sampler == "ray-async" else RaySampler
             self.sampler = cls(config, self.spec)
@@ -100,17 +101,12 @@ class TrainerBase:
             self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
                                          obs_shape=self.spec.obs_shape)
         if rc.evaluator == "ray":
-            if env is not None or eval_env is not None:
-                raise ConfigError("--evaluator ray makes its envs from the env id on a Ray actor;"
-                                  " it cannot use an env instance")
             from ..ray_sampling import RayEvaluator
             evaluator = RayEvaluator(config, self.spec)
         else:
             evaluator = make_evaluator(rc, eval_fns)
         self.log = EvaluationLog(config, self.run_dir, evaluator)
         if rc.bias_every:
-            if env is not None:
-                raise ConfigError("bias_every needs an env id, not an env instance")
             self.log.bias_estimator = BiasEstimator(
                 [lambda: make_run_env(rc) for _ in range(rc.bias_episodes)],
                 rc.bias_episodes,
@@ -132,6 +128,22 @@ class TrainerBase:
                                      self._newest_checkpoint)
         self.signals = Signals()
         self.resumed_from: Path | None = None
+
+    def adopt(self, state, iteration: int, env_steps: int, random_warmup: bool = False) -> None:
+        """Continue from trained parameters (a model file, :class:`~dsact.training.lifecycle.FromModel`):
+        the state and the iteration and env-step counters carry on. ``random_warmup`` is for
+        a loop with a warm-up (the off-policy one)."""
+        self.state = state
+        self.iteration = int(iteration)
+        self.sampler.env_steps = int(env_steps)
+
+    def warmup_steps_left(self) -> int:
+        """Env steps of warm-up still to come before the first update; 0 for a loop without one."""
+        return 0
+
+    @staticmethod
+    def check_env_step_budget(run, env_steps: int, random_warmup: bool) -> None:
+        """Refuse an env-step budget this loop cannot keep, before the run exists (none here)."""
 
     def _build_learner(self) -> None:
         """What a loop adds to the shared parts (the replay buffer, acting); before the
@@ -155,9 +167,16 @@ class TrainerBase:
         return np.asarray(self.act_deterministic(self.algo.policy_actor(self.state), obs, self.act_key, 0))
 
     # --- the run -----------------------------------------------------------------------------
-    def run(self, iterations: int, callback: Callback | None = None) -> None:
+    def run(self, iterations: int, callback: Callback | None = None,
+            hooks: Sequence[Hook] = ()) -> None:
         """Run until ``self.iteration == iterations`` (a total, not an increment);
-        ``callback(info)`` after each iteration stops the run by returning ``False``."""
+        ``callback(info)`` after each iteration stops the run by returning ``False``.
+        ``hooks``: more side jobs (:class:`~dsact.training.hooks.Hook`), called after the
+        trainer's own (evaluation, progress, checkpoints) at each iteration and safe point."""
+        hooks = list(hooks)
+        for hook in hooks:
+            if not isinstance(hook, Hook):
+                raise ConfigError(f"hooks must be dsact.training.Hook objects; got {hook!r}")
         self._check_iterations(iterations)
         # The handlers go in before the set-up: opening the log traces the update step
         # (seconds on a slow machine), and a signal then still gets its checkpoint.
@@ -169,7 +188,7 @@ class TrainerBase:
             bar = progress_bar(rc.progress, total=iterations, initial=self.iteration,
                                desc=f"{rc.algo} {rc.env_id}")
             hooks = [Evaluate(self.log, self.guard, iterations), Progress(bar),
-                     Checkpoints(self.signals)]
+                     Checkpoints(self.signals), *hooks]
             self._t0 = time.perf_counter() - self.wall_s  # earlier parts of the run included
             self._loop(iterations, callback, hooks)
             self.wall_s = time.perf_counter() - self._t0
@@ -220,173 +239,18 @@ class TrainerBase:
         for hook in hooks:
             hook.safe_point(self, info, due)
 
-    def buffered_in_checkpoint(self) -> int:
-        """Replay transitions a checkpoint of this run holds."""
-        return 0
 
-    def _nothing_to_keep(self) -> bool:
-        """A new run that failed before its first evaluation, checkpoint or policy file (an
-        env that returned NaN in the warm-up, say): what it wrote is only its start."""
-        return (self._lock is not None and self._lock.fresh and not self.history
-                and self._newest_checkpoint() is None
-                and not any(self.run_dir.glob("policy_*.msgpack")))
 
-    def _discard_run(self) -> None:
-        """Remove what a failed start wrote (config.json, the log's header), as a start that
-        fails before the directory is claimed leaves nothing: the same command can run again."""
-        self.log.close_log()
-        self._lock.discard()
 
-    # --- the run's state ------------------------------------------------------------------------
-    def state_dict(self, include_buffer: bool | None = None) -> tuple[dict[str, np.ndarray], dict]:
-        """Everything needed to continue this run exactly, as ``(arrays, meta)``: named numpy
-        arrays (the algorithm's state, the replay buffer unless ``include_buffer`` is False --
-        default: the run's ``checkpoint_buffer`` -- and the metrics not yet logged) and
-        JSON-able metadata (counters, RNG states, the evaluation history). A checkpoint file
-        is exactly this (:mod:`dsact.checkpoint`)."""
-        self.log.finished(self, wait=True)  # the history is complete in a checkpoint
-        if include_buffer is None:
-            include_buffer = self.config.run.checkpoint_buffer
-        include_buffer = bool(include_buffer and self.holds_buffer)
-        arrays = serialization.flatten_pytree(jax.device_get(self.state), "state/")
-        if include_buffer:
-            for k, v in self.buffer.state_dict().items():
-                arrays[f"buffer/{k}"] = v
-        pending = jax.device_get(self.pending_metrics)
-        for k in (pending[0] if pending else {}):
-            arrays[f"pending/{k}"] = np.array([np.asarray(p[k]) for p in pending])
-        meta = {
-            "config": self.config.to_dict(), "env": self.spec.to_dict(),
-            "iteration": self.iteration, "act_calls": self.act_calls, "wall_s": self.wall_s,
-            **self.log.state_dict(), "n_pending": len(pending),
-            "buffer_included": include_buffer,
-            "numpy_rng": json.dumps(self.rng.bit_generator.state),
-            **self._rng_state(), **self.sampler.state_dict(),
-        }
-        return arrays, meta
 
-    def _rng_state(self) -> dict:
-        return {}
 
-    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict, where: str = "state",
-                        fork: bool = False) -> None:
-        """Continue from :meth:`state_dict`'s output (this trainer built from the same
-        config); the training episodes restart as after a checkpoint. ``where`` names the
-        source in error messages. ``fork``: this is a new run starting from another run's
-        checkpoint (``DSACT.load`` of a checkpoint): everything carries on but the evaluation
-        log and the wall clock, which are this run's own."""
-        self.state = jax.device_put(
-            serialization.unflatten_like(self.state, arrays, "state/", where))
-        self._load_buffer(arrays, meta, where)
-        n = int(meta["n_pending"])
-        names = [k[len("pending/"):] for k in arrays if k.startswith("pending/")]
-        self.pending_metrics = [{k: arrays[f"pending/{k}"][i] for k in names} for i in range(n)]
-        self.iteration = int(meta["iteration"])
-        self.sampler.load_state_dict(meta)
-        self.act_calls = int(meta["act_calls"])
-        if not fork:
-            self.wall_s = float(meta["wall_s"])
-            self.log.load_state_dict(meta)
-        self.rng.bit_generator.state = json.loads(meta["numpy_rng"])
-        self._load_rng_state(meta)
-        self.restart_episodes()
 
-    def _load_buffer(self, arrays, meta, where: str = "state") -> None:
-        pass
 
-    def _load_rng_state(self, meta) -> None:
-        pass
 
-    # --- checkpoints ----------------------------------------------------------------------------
-    def restart_episodes(self) -> None:
-        self.sampler.restart(self.config.run.seed + 7919 * (self.iteration + 1))
 
-    def checkpoint(self) -> tuple[Path, int, float]:
-        """Write a full-state checkpoint, then restart the episodes; returns (path, bytes, s)."""
-        from ..checkpoint import save_checkpoint
 
-        rc = self.config.run
-        self.guard.require_finite(self.state, self.iteration)  # always a state worth resuming
-        t = time.perf_counter()
-        try:
-            path, size = save_checkpoint(self, rc.keep_checkpoints)
-        except OSError as exc:
-            newest = self._newest_checkpoint()
-            last = (f"the previous checkpoint {newest} is intact" if newest else
-                    "no earlier checkpoint exists")
-            raise CheckpointWriteError(
-                f"could not write the checkpoint at iteration {self.iteration} in {self.run_dir}"
-                f" ({exc.strerror or exc}); {last}. Free disk space (or use"
-                " --no-checkpoint-buffer) and resume with `dsact train --resume`") from None
-        self.restart_episodes()
-        return path, size, time.perf_counter() - t
 
-    def _newest_checkpoint(self) -> Path | None:
-        from ..checkpoint import list_checkpoints
-        kept = list_checkpoints(self.run_dir)
-        return kept[-1] if kept else None
 
-    @classmethod
-    def resume(cls, run_dir: Path, iterations: int | None = None) -> "TrainerBase":
-        """The trainer of ``run_dir``'s algorithm (off- or on-policy), restored from the
-        newest complete checkpoint in ``run_dir``."""
-        from ..checkpoint import list_checkpoints, load_checkpoint
 
-        run_dir = Path(run_dir)
-        ckpts = list_checkpoints(run_dir)
-        if not (run_dir / "config.json").is_file():
-            raise ConfigError(f"{run_dir} is not a run directory (it has no config.json)")
-        if not ckpts:
-            raise ConfigError(f"{run_dir} has no checkpoint to resume from (a run writes one"
-                              " every --checkpoint-every iterations and at its end); start it"
-                              " again with --overwrite")
-        try:
-            data = json.loads((run_dir / "config.json").read_text())
-        except ValueError as exc:
-            raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
-        config = config_from_dict(data)
-        if iterations is not None:
-            done = int(serialization.read_meta(ckpts[-1]).get("iteration", 0))
-            if iterations < done:
-                raise ConfigError(
-                    f"{run_dir} is at iteration {done} (checkpoint {ckpts[-1].name});"
-                    f" --iterations is the run's total and cannot be {iterations}: give"
-                    f" {done} or more")
-            config = validate(replace(config, run=replace(config.run, iterations=iterations)))
-        trainer = make_trainer(config, run_dir, mode="resume")
-        load_checkpoint(trainer, ckpts[-1])
-        trainer.resumed_from = ckpts[-1]
-        return trainer
 
-    # --- files ----------------------------------------------------------------------------------
-    def policy_meta(self) -> dict:
-        return {"kind": "policy", "config": self.config.to_dict(), "env": self.spec.to_dict(),
-                "iteration": self.iteration, "env_steps": self.env_steps}
 
-    def save_policy(self, path: Path, actor=None, iteration: int | None = None,
-                    env_steps: int | None = None) -> None:
-        """The current policy, or ``actor`` (parameters of ``iteration``, ``env_steps``)."""
-        from ..policy import Policy
-        meta = self.policy_meta()
-        if actor is not None:
-            meta.update(iteration=int(iteration), env_steps=int(env_steps))
-        Policy(self.algo, self.algo.policy_actor(self.state) if actor is None else actor, self.spec, meta).save(path)
-
-    def plot(self) -> Path | None:
-        """Draw learning_curve.png from progress.csv; returns its path."""
-        if not self.history:
-            return None
-        return plot_learning_curve(self.run_dir, f"{self.config.run.algo} on {self.config.run.env_id}")
-
-    def close(self) -> None:
-        """Close the log files and the envs, and release the run directory's lock."""
-        if self.log is not None:
-            self.log.close_log()
-        if not getattr(self, "_closed", False):
-            self._closed = True
-            if self.sampler is not None:
-                self.sampler.close()
-            if self.log is not None:
-                self.log.close()
-        if self._lock is not None:
-            self._lock.release()

@@ -22,13 +22,6 @@ def env_factories(rc, env: gym.Env | None, eval_env: gym.Env | None):
         make_run_env(rc).close()  # fail early, with a clear message, on an unknown id
         return ([lambda: make_run_env(rc) for _ in range(rc.num_envs)],
                 [lambda: make_run_env(rc) for _ in range(rc.eval_episodes)])
-    if (rc.env_backend, rc.action_repeat, rc.end_without_reward, rc.frame_stack,
-            rc.grayscale) != ("gymnasium", 1, 0, 1, False):
-        raise ConfigError("env_backend, action_repeat, end_without_reward, frame_stack and"
-                          " grayscale apply to env ids; an env instance is used as it is (wrap"
-                          " it in dsact.envs.ActionRepeat, EndWithoutReward, StackFrames yourself)")
-    if rc.num_envs != 1:
-        raise ConfigError("num_envs > 1 needs an env id, not an env instance")
     if eval_env is not None:  # the user's eval env plays the K episodes in turn
         return [lambda: env], [lambda: eval_env]
     # the evaluator makes its envs while the trainer is built: a copy that cannot be made is

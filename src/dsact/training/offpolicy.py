@@ -182,10 +182,14 @@ class Trainer(TrainerBase):
         replay buffer to continue, the warm-up is skipped: the loaded policy collects the
         ``batch_size`` samples the first minibatch needs, unless ``random_warmup`` asks for
         the usual uniform-random warm-up of ``warmup`` samples."""
-        self.state = state
-        self.iteration = int(iteration)
-        self.sampler.env_steps = int(env_steps)
+        super().adopt(state, iteration, env_steps)
         self.random_warmup = bool(random_warmup)
+
+    @staticmethod
+    def check_env_step_budget(run, env_steps: int, random_warmup: bool) -> None:
+        """A budget of env steps below the warm-up is refused before the run exists
+        (:func:`~dsact.training.components.check_env_step_budget`)."""
+        check_env_step_budget(run, env_steps, random_warmup)
 
     def warmup_steps_left(self) -> int:
         """Env steps the warm-up still collects before the first update
