@@ -22,11 +22,13 @@ train: setup
 	$(VENV)/bin/dsact train --env Pendulum-v1 --protocol sample-efficient --seed 1 \
 		--iterations 10000 --eval-every 500 --out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
 
+# One worker per core (pytest-xdist), each with one XLA thread (tests/conftest.py); the Ray
+# tests share one worker, one after another.
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadgroup
 
 test-fast: setup
-	$(PY) -m pytest -m "not slow and not ray"
+	$(PY) -m pytest -n auto --dist loadgroup -m "not slow and not ray"
 
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet

@@ -29,16 +29,16 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-from dsact import logger
+from dsact.runs import logger
 from dsact.bench import machine
 from dsact.config import Config, config_from_dict
 from dsact.envs import make_run_env
 from dsact.evaluate import Evaluator
-from dsact.sampling import UniformPolicy
+from dsact.sampling.vector import UniformPolicy
 
 
 def read_progress(run_dir: Path) -> list[dict]:
-    """progress.csv's rows (:func:`dsact.logger.read_progress`), empty cells left out."""
+    """progress.csv's rows (:func:`dsact.runs.logger.read_progress`), empty cells left out."""
     cols = logger.read_progress(run_dir / "progress.csv")
     return [{k: v[i] for k, v in cols.items() if not math.isnan(v[i])}
             for i in range(len(cols.get("iteration", [])))]
@@ -61,7 +61,7 @@ def full_episode_returns(run_dir: Path, cfg: Config, episodes: int) -> dict[str,
     policy reads them), from start states no training evaluation used."""
     from dataclasses import replace
 
-    from dsact.policy import load_policy
+    from dsact.policy.jax_policy import load_policy
 
     rc = replace(cfg.run, end_without_reward=0)
     out = {}

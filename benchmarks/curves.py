@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dsact.logger import read_progress
+from dsact.runs.logger import read_progress
 
 KEYS = ("eval_return_mean", "train_return_mean", "alpha", "entropy", "q_mean_1", "sigma_mean_1")
 

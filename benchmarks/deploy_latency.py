@@ -21,9 +21,9 @@ import numpy as np  # noqa: E402
 
 from dsact import registry  # noqa: E402
 from dsact.config import build_config  # noqa: E402
-from dsact.deploy import bench_deploy, format_result  # noqa: E402
+from dsact.policy.deploy import bench_deploy, format_result  # noqa: E402
 from dsact.envs import EnvSpec  # noqa: E402
-from dsact.policy import Policy  # noqa: E402
+from dsact.policy.jax_policy import Policy  # noqa: E402
 
 SHAPES = {"Pendulum-v1": (3, 1), "Humanoid-v4": (376, 17)}
 

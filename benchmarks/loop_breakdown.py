@@ -99,7 +99,7 @@ class Window:
 
 class DsactRun:
     def __init__(self, env_id: str, seed: int, equal_nets: bool):
-        from dsact import sampling
+        from dsact.sampling import vector as sampling
         from dsact.config import build_config
         from dsact.training.lifecycle import start_run
 

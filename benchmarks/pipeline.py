@@ -55,8 +55,8 @@ from dsact.algos import Batch  # noqa: E402
 from dsact.bench import cpu_ticks, steal_fraction  # noqa: E402
 from dsact.config import build_config  # noqa: E402
 from dsact.envs import env_spec, make_env  # noqa: E402
-from dsact.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
-from dsact.sampling import HostPolicy, VectorSampler  # noqa: E402
+from dsact.sampling.replay import FrameReplayBuffer, ReplayBuffer  # noqa: E402
+from dsact.sampling.vector import HostPolicy, VectorSampler  # noqa: E402
 from dsact.training.lifecycle import start_run  # noqa: E402
 
 
@@ -156,7 +156,7 @@ def measure(env_id: str, protocol: str, algo: str, seconds: float, backend: str 
     if ray_kw:
         import ray
 
-        from dsact.ray_sampling import RaySampler
+        from dsact.sampling.ray_samplers import RaySampler
 
         if not ray.is_initialized():  # one local Ray for both Ray parts
             ray.init(include_dashboard=False, logging_level="warning")

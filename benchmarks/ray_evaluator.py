@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from dsact.logger import read_progress
+from dsact.runs.logger import read_progress
 
 
 def _train(args, out: Path, name: str, evaluator: str, iterations: int) -> dict:

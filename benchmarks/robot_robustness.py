@@ -34,7 +34,7 @@ def controller(spec: str):
     name, sep, path = spec.partition("=")
     if not sep:
         raise SystemExit(f"{spec}: give classical or NAME=POLICY")
-    from dsact.export import load_any
+    from dsact.policy.export import load_any
     act = load_any(Path(path))
     check_robot_policy(act, path)
     return name, lambda: policy_controller(act)

@@ -25,7 +25,7 @@ import numpy as np
 
 from dsact import networks as nets
 from dsact.algos import Batch
-from dsact.checkpoint import list_checkpoints, load_checkpoint
+from dsact.runs.checkpoint import list_checkpoints, load_checkpoint
 from dsact.config import config_from_dict
 from dsact.training.lifecycle import start_run
 

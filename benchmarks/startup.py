@@ -67,7 +67,7 @@ def _child(args) -> None:
 
 def _child_load(args) -> None:
     import numpy as np
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
     t0 = time.perf_counter()
     policy = Policy.load(Path(args.child_load) / "policy.msgpack")
     t1 = time.perf_counter()

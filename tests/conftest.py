@@ -63,8 +63,8 @@ def assert_policy_round_trips(model, obs, want, tmp_path) -> None:
 def assert_exports_act_alike(policy, obs, want, tmp_path) -> None:
     """``policy``'s npz export in the numpy runtime and its ONNX export in onnxruntime (if
     installed) act ``want`` on ``obs``, to 1e-5."""
-    from dsact.export import export_npz, export_onnx
-    from dsact.runtime import NumpyPolicy
+    from dsact.policy.export import export_npz, export_onnx
+    from dsact.policy.runtime import NumpyPolicy
 
     runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
     np.testing.assert_allclose(runtime(obs), want, atol=1e-5, rtol=0)

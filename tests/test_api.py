@@ -165,7 +165,7 @@ def test_device_acting_in_the_trainer(tmp_path, tiny_hparams):
 
 def test_evaluate_policy_takes_models_policies_files_and_envs(tmp_path, tiny_hparams):
     from dsact import evaluate_policy
-    from dsact.export import export_npz
+    from dsact.policy.export import export_npz
 
     m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", **tiny_hparams)
     m.learn(iterations=10)

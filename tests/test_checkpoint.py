@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from dsact import DSACT
-from dsact.checkpoint import list_checkpoints
+from dsact.runs.checkpoint import list_checkpoints
 from dsact.config import build_config
-from dsact.serialization import FileFormatError, load_arrays
+from dsact.runs.serialization import FileFormatError, load_arrays
 from dsact.training import Trainer, resume_run
 
 from conftest import progress_rows
@@ -192,7 +192,7 @@ def test_unwritable_output_directory_is_refused_before_training(tmp_path, capsys
 def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
     import errno
 
-    from dsact import serialization
+    from dsact.runs import serialization
     from dsact.training import CheckpointWriteError
 
     run = tmp_path / "run"
@@ -216,7 +216,7 @@ def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch)
 def test_files_with_stacked_twin_critics_still_load():
     # Older files kept twin critics as one tree stacked on a leading axis (critic/0/w of
     # shape (2, in, out)); now a tuple of trees (critic/1/0/w). Old files load by slicing.
-    from dsact.serialization import unflatten_like
+    from dsact.runs.serialization import unflatten_like
     r = np.random.default_rng(0)
     stacked = {"critic/0/w": r.normal(size=(2, 3, 4)).astype(np.float32),
                "critic/0/b": r.normal(size=(2, 4)).astype(np.float32)}
@@ -234,7 +234,7 @@ def test_a_shape_only_template_checks_every_array():
     # Policy.load and DSACT.load take their template from jax.eval_shape (no initial values
     # are computed just to be overwritten): shapes and dtypes are still checked per array
     import jax
-    from dsact.serialization import unflatten_like
+    from dsact.runs.serialization import unflatten_like
     template = {"actor": [{"w": jax.ShapeDtypeStruct((3, 4), np.float32),
                            "b": jax.ShapeDtypeStruct((4,), np.float32)}],
                 "step": jax.ShapeDtypeStruct((), np.int32)}
@@ -251,7 +251,7 @@ def test_a_shape_only_template_checks_every_array():
 
 def test_a_checkpoint_loads_as_the_policy_the_run_had_then(tmp_path, tiny_hparams):
     from dsact import load_policy
-    from dsact.export import load_any
+    from dsact.policy.export import load_any
 
     m = DSACT("dsact-test/Point-v0", seed=0, run_dir=tmp_path / "run", obs_norm=True,
               **{**tiny_hparams, "checkpoint_every": 6, "keep_checkpoints": 5})

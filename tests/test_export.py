@@ -12,9 +12,9 @@ from dsact import registry
 from dsact.cli import main
 from dsact.config import build_config
 from dsact.envs import EnvSpec
-from dsact.export import export_npz, export_onnx
-from dsact.policy import Policy
-from dsact.runtime import NumpyPolicy, erf
+from dsact.policy.export import export_npz, export_onnx
+from dsact.policy.jax_policy import Policy
+from dsact.policy.runtime import NumpyPolicy, erf
 
 OBS, ACT = 5, 3
 LOW, HIGH = (-1.0, 0.0, -2.0), (1.0, 3.0, 0.5)  # asymmetric bounds
@@ -107,20 +107,20 @@ def test_the_runtime_runs_without_jax(tmp_path):
     code = ("import sys; sys.modules['jax'] = None; sys.modules['jaxlib'] = None\n"
             "sys.modules['scipy'] = None\n"
             "import numpy as np\n"
-            "from dsact.runtime import NumpyPolicy\n"
+            "from dsact.policy.runtime import NumpyPolicy\n"
             f"p = NumpyPolicy.load({str(path)!r})\n"
             f"np.save({str(tmp_path / 'out.npy')!r}, p(np.load({str(tmp_path / 'obs.npy')!r})))\n"
             "print(sorted(m for m in sys.modules if m.startswith(('jax', 'dsact.'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "['dsact.runtime', 'jax', 'jaxlib']"  # the two None stubs only
+    assert out.stdout.strip() == "['dsact.policy', 'dsact.policy.runtime', 'jax', 'jaxlib']"  # the lazy package, the None stubs
     np.testing.assert_allclose(np.load(tmp_path / "out.npy"), _policy("dsac-t")(obs), atol=1e-5)
 
 
 def test_the_runtime_erf_without_scipy_is_within_its_bound():
     from scipy.special import erf as exact
 
-    from dsact import runtime
+    from dsact.policy import runtime
     x = np.linspace(-6, 6, 20_001)
     assert np.abs(runtime.approximate_erf(x) - exact(x)).max() <= 1.5e-7  # A&S 7.1.26
     assert np.abs(runtime.approximate_erf(x) - exact(x)).max() > 0  # and is not scipy's

@@ -13,7 +13,7 @@ from dsact import networks as nets
 from dsact import registry
 from dsact.algos.base import Batch
 from dsact.bench import flops_per_iteration
-from dsact.checkpoint import list_checkpoints
+from dsact.runs.checkpoint import list_checkpoints
 from dsact.cli import main as cli_main
 from dsact.config.resolve import check_for_observations
 from dsact.config import ConfigError, build_config
@@ -21,9 +21,9 @@ from dsact.envs import (ActionRepeat, EndWithoutReward, EnvError, StackFrames, e
                         make_env, make_run_env)
 from dsact.envs.tasks import PaperCarRacingActions, car_racing_actions
 from dsact.evaluate import Evaluator
-from dsact.policy import load_policy
-from dsact.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
-from dsact.sampling import VectorSampler
+from dsact.policy.jax_policy import load_policy
+from dsact.sampling.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
+from dsact.sampling.vector import VectorSampler
 from dsact.training import Trainer, resume_run
 
 from conftest import PixelPointEnv, progress_rows

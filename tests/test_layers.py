@@ -73,7 +73,7 @@ def test_no_import_circle():
 
 def test_the_lowest_layers_import_nothing_of_dsact_above_them():
     assert GRAPH["dsact.errors"] == set()
-    assert GRAPH["dsact.runtime"] == set()  # the deployment runtime: numpy only
+    assert GRAPH["dsact.policy.runtime"] == set()  # the deployment runtime: numpy only
     assert GRAPH["dsact.registry"] <= {"dsact.errors"}  # the table sits below the configuration
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from dsact import DSACT
 from dsact.config import ConfigError, build_config
-from dsact.serialization import load_arrays
+from dsact.runs.serialization import load_arrays
 from dsact.training import Fork, FromModel, Hook, TrainerBase, resume_run, start_run
 
 from conftest import progress_rows

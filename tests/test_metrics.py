@@ -9,7 +9,7 @@ import pytest
 from dsact.envs.tasks import TASKS
 from dsact.experiments import metrics
 from dsact.experiments.report import write_report
-from dsact.logger import BASE_COLUMNS
+from dsact.runs.logger import BASE_COLUMNS
 
 
 def test_final_bias_is_the_mean_over_the_final_window_skipping_unlogged_rows():

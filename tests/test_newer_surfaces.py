@@ -177,8 +177,8 @@ def test_evaluate_policy_freezes_the_statistics_of_the_env_it_is_given(tmp_path)
 def test_huge_observations_give_an_error_or_a_finite_action_never_nan(tmp_path):
     onnxruntime = pytest.importorskip("onnxruntime")
     from dsact import load_policy
-    from dsact.export import export_npz, export_onnx
-    from dsact.runtime import OBS_LIMIT, NumpyPolicy, ObservationError
+    from dsact.policy.export import export_npz, export_onnx
+    from dsact.policy.runtime import OBS_LIMIT, NumpyPolicy, ObservationError
 
     model = DSACT("Pendulum-v1", seed=0, run_dir=tmp_path / "run", obs_norm=True, **TINY)
     model.learn(iterations=3)
@@ -197,7 +197,7 @@ def test_huge_observations_give_an_error_or_a_finite_action_never_nan(tmp_path):
 
 
 def test_a_network_that_overflows_raises_instead_of_returning_nan():
-    from dsact.runtime import NumpyPolicy, ObservationError
+    from dsact.policy.runtime import NumpyPolicy, ObservationError
 
     meta = {"activation": "relu", "act_low": [-1.0], "act_high": [1.0], "obs_dim": 2}
     first = (np.full((2, 4), 3e37, np.float32), np.zeros(4, np.float32))  # finite weights
@@ -227,7 +227,7 @@ def test_a_path_too_short_for_the_scenario_is_refused(tmp_path, capsys):
 
 
 def test_results_with_no_success_are_valid_json(tmp_path, capsys):
-    from dsact.outputs import to_json
+    from dsact.runs.outputs import to_json
 
     text = to_json({"mean_time_to_complete_s": math.nan, "rates": [1.0, math.inf],
                     "nested": {"x": -math.inf}})
@@ -268,7 +268,7 @@ def test_a_ray_address_with_an_http_server_is_refused_in_seconds(tmp_path, capsy
 
 _WAIT = textwrap.dedent("""
     import sys, time
-    from dsact.ray_sampling import stoppable_wait
+    from dsact.sampling.ray_samplers import stoppable_wait
     print("waiting", flush=True)
     with stoppable_wait("joining the Ray cluster at x", float(sys.argv[1])):
         time.sleep(60)
@@ -360,7 +360,7 @@ def test_envpool_missing_is_one_line_naming_the_extra(tmp_path, capsys, monkeypa
 def test_an_onnx_file_is_named_as_such_by_every_loader(point_policy, tmp_path, capsys):
     pytest.importorskip("onnx")
     from dsact import load_policy
-    from dsact.serialization import FileFormatError
+    from dsact.runs.serialization import FileFormatError
 
     onnx_file = tmp_path / "p.onnx"
     assert main(["export", str(point_policy), "--out", str(onnx_file)]) == 0

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from dsact import DSACT
-from dsact.replay import FrameReplayBuffer, ReplayBuffer
-from dsact.sampling import VectorSampler
+from dsact.sampling.replay import FrameReplayBuffer, ReplayBuffer
+from dsact.sampling.vector import VectorSampler
 
 from conftest import PixelPointEnv, PointEnv
 
@@ -126,7 +126,7 @@ def test_the_logged_training_return_is_the_mean_of_the_episodes_since_the_last_r
 
 
 def test_checkpoint_rotation_keeps_the_newest_files(tmp_path):
-    from dsact.checkpoint import list_checkpoints
+    from dsact.runs.checkpoint import list_checkpoints
 
     m = DSACT("dsact-test/Point-v0", run_dir=tmp_path / "run", eval_every=5, checkpoint_every=5,
               keep_checkpoints=2, **TINY)
@@ -137,7 +137,7 @@ def test_checkpoint_rotation_keeps_the_newest_files(tmp_path):
 
 
 def test_a_resume_never_replaces_the_best_policy_with_a_worse_one(tmp_path):
-    from dsact.serialization import read_meta
+    from dsact.runs.serialization import read_meta
 
     hp = dict(TINY, eval_every=5, checkpoint_every=10, seed=4)
     first = DSACT("dsact-test/Point-v0", run_dir=tmp_path / "run", **hp)
@@ -170,7 +170,7 @@ def _v1_file(path, arrays: dict, meta: dict, tamper: bool = False):
 
 
 def test_both_file_formats_refuse_what_was_changed(tmp_path):
-    from dsact.serialization import FORMAT, FileFormatError, load_arrays, save_arrays
+    from dsact.runs.serialization import FORMAT, FileFormatError, load_arrays, save_arrays
 
     arrays = {"a": np.arange(6, dtype=np.float32).reshape(2, 3)}
     assert FORMAT == "dsact"
@@ -193,7 +193,7 @@ def test_both_file_formats_refuse_what_was_changed(tmp_path):
 
 
 def test_a_failed_atomic_write_leaves_no_temporary_file(tmp_path):
-    from dsact.serialization import atomic_file
+    from dsact.runs.serialization import atomic_file
 
     (tmp_path / "keep.bin").write_bytes(b"old")
     with pytest.raises(RuntimeError):
@@ -315,7 +315,7 @@ def test_a_file_declaring_an_array_of_objects_is_refused(tmp_path):
     even with a valid checksum."""
     import hashlib
 
-    from dsact.serialization import FORMAT, MAGIC, FileFormatError, load_arrays
+    from dsact.runs.serialization import FORMAT, MAGIC, FileFormatError, load_arrays
 
     data = bytes(8)
     header = msgpack.packb({"format": FORMAT, "version": 2, "meta": {},

@@ -1,4 +1,4 @@
-"""The rate limiter of ``--sampler ray-async`` (dsact.rate_limiter), driven by a fake learner
+"""The rate limiter of ``--sampler ray-async`` (dsact.sampling.rate_limiter), driven by a fake learner
 and fake samplers of different speeds on a simulated clock: the bound (R) holds at every
 tick, the slower side sets the pace, the faster one waits, and the run's ratio is the
 configured one within the tolerance. No Ray."""
@@ -6,7 +6,7 @@ configured one within the tolerance. No Ray."""
 import pytest
 
 from dsact.config import ConfigError, build_config
-from dsact.rate_limiter import RateLimiter
+from dsact.sampling.rate_limiter import RateLimiter
 
 
 def simulate(u, s, tolerance, learner_ms, sampler_ms, chunk, ticks=20_000, depth=2):

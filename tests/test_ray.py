@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from dsact.checkpoint import list_checkpoints
+from dsact.runs.checkpoint import list_checkpoints
 from dsact.config import ConfigError, build_config
 from dsact.training import Trainer, TrainingDivergedError, resume_run
 
@@ -59,8 +59,8 @@ def test_two_ray_samplers_store_what_two_local_envs_store(local_ray):
     """Transitions in the local sampler's step-major order, each env's own (its seed, its
     share of the driver's random numbers), across an episode end; the same counters."""
     from dsact.envs import env_spec, make_env
-    from dsact.ray_sampling import RaySampler
-    from dsact.sampling import UniformPolicy, VectorSampler
+    from dsact.sampling.ray_samplers import RaySampler
+    from dsact.sampling.vector import UniformPolicy, VectorSampler
 
     cfg = build_config(**{**HP, "num_envs": 2, "sampler": "ray", "num_samplers": 2})
     probe = make_env("Pendulum-v1")
@@ -172,7 +172,7 @@ def test_the_ray_evaluator_logs_the_local_runs_rows(tmp_path, local_ray):
     """Training does not wait for the evaluation, and nothing else changes: every figure of
     every row but the times (progress_rows leaves them out) is the local run's; policy_best
     is the best row's policy."""
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     seen = []
     _, local = _train(tmp_path / "local", iterations=40)
@@ -290,7 +290,7 @@ def test_a_killed_async_sampler_is_replaced_and_the_ratio_holds(tmp_path, local_
 @pytest.mark.slow
 @pytest.mark.ray
 def test_an_async_checkpoint_holds_everything_collected_and_resumes(tmp_path, local_ray):
-    from dsact import serialization
+    from dsact.runs import serialization
 
     run = tmp_path / "run"
     t, _ = _train(run, iterations=40, callback=lambda info: info["iteration"] < 25,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dsact.replay import ReplayBuffer
+from dsact.sampling.replay import ReplayBuffer
 
 
 def _buf(capacity, initial=2):

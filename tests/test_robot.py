@@ -309,7 +309,7 @@ def _robot_policy_file(tmp_path):
     from dsact import registry
     from dsact.config import build_config
     from dsact.envs import EnvSpec
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     env = MobileRobotEnv()
     cfg = build_config(env_id="dsact/MobileRobot-v0", hidden_sizes=(32, 32))
@@ -322,7 +322,7 @@ def _robot_policy_file(tmp_path):
 
 
 def test_deploy_run_drives_the_robot_in_real_time(tmp_path, capsys):
-    from dsact.deploy import run_realtime
+    from dsact.experiments.realtime import run_realtime
     res = run_realtime(_robot_policy_file(tmp_path), hz=50.0, seconds=0.5)
     assert res["cycles"] == 25 and 0 <= res["missed_deadlines"] <= 25
     assert 0 < res["action_median_ms"] <= res["action_p99_ms"] <= res["action_max_ms"]
@@ -343,7 +343,7 @@ def test_the_v0_policy_keeps_its_measured_success_rate():
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v0_dsac-t.msgpack")
     assert policy.spec.env_id == "dsact/MobileRobot-v0"
@@ -362,7 +362,7 @@ def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack")
     assert policy.spec.env_id == "dsact/MobileRobot-v2"

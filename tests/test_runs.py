@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from dsact import DSACT, load_policy
-from dsact.checkpoint import list_checkpoints
+from dsact.runs.checkpoint import list_checkpoints
 from dsact.cli import main
 from dsact.config import ConfigError, build_config
 from dsact.envs import EnvError, with_action_bounds
 from dsact.evaluate import DEFAULT_MAX_STEPS, Evaluator
-from dsact.serialization import load_arrays, read_meta
+from dsact.runs.serialization import load_arrays, read_meta
 from dsact.training import PlainProgress, Trainer, TrainingDivergedError
 
 from conftest import PointEnv, UnboundedEnv
@@ -67,13 +67,13 @@ def test_second_run_into_a_locked_directory_is_refused(tmp_path, tiny_hparams):
 
 
 def test_lock_is_released_when_the_process_is_killed(tmp_path):
-    code = ("import time\nfrom dsact.rundir import claim\n"
+    code = ("import time\nfrom dsact.runs.rundir import claim\n"
             "lock = claim(%r)\nprint('locked', flush=True)\ntime.sleep(60)\n"
             % str(tmp_path / "run"))
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "locked"
-        from dsact.rundir import claim
+        from dsact.runs.rundir import claim
         with pytest.raises(ConfigError, match="in use"):
             claim(tmp_path / "run")
         proc.kill()

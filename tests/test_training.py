@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from dsact import DSACT, load_policy
-from dsact.sampling import VectorSampler
+from dsact.sampling.vector import VectorSampler
 
 from conftest import progress_rows
 

@@ -62,7 +62,7 @@ def robot_policy(tmp_path_factory):
     from dsact import registry
     from dsact.envs import EnvSpec
     from dsact.envs.robot import MobileRobotEnv
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     env = MobileRobotEnv()
     n = env.observation_space.shape[0]
@@ -214,8 +214,8 @@ def test_the_banner_says_the_warm_up_used_and_why(tmp_path, capsys):
 
 def test_policies_refuse_nan_and_inf_observations(point_run, tmp_path):
     from dsact import load_policy
-    from dsact.export import export_npz
-    from dsact.runtime import NumpyPolicy, ObservationError
+    from dsact.policy.export import export_npz
+    from dsact.policy.runtime import NumpyPolicy, ObservationError
 
     policy, _ = load_policy(point_run / "policy_final.msgpack")
     runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
@@ -230,8 +230,8 @@ def test_policies_refuse_nan_and_inf_observations(point_run, tmp_path):
 # --- 7. deploy run: late cycles counted, --hz is the control rate, impossible rates refused ---
 
 def test_a_late_wake_up_is_a_missed_deadline(robot_policy, monkeypatch):
-    import dsact.deploy
-    from dsact.deploy import run_realtime
+    import dsact.experiments.realtime
+    from dsact.experiments.realtime import run_realtime
 
     sleep, calls = time.sleep, []
 
@@ -239,7 +239,7 @@ def test_a_late_wake_up_is_a_missed_deadline(robot_policy, monkeypatch):
         calls.append(s)
         sleep(s + (0.008 if len(calls) % 3 == 1 and len(calls) < 9 else 0.0))
 
-    monkeypatch.setattr(dsact.deploy.time, "sleep", late_every_third)
+    monkeypatch.setattr(dsact.experiments.realtime.time, "sleep", late_every_third)
     res = run_realtime(robot_policy, seconds=0.2)
     assert res["cycles"] == 10 and res["late_after_ms"] == 22.0
     # those three periods of 28 ms are late (a loaded machine may add late wake-ups of its
@@ -248,7 +248,7 @@ def test_a_late_wake_up_is_a_missed_deadline(robot_policy, monkeypatch):
 
 
 def test_hz_sets_the_control_period_and_impossible_rates_are_refused(robot_policy, capsys):
-    from dsact.deploy import run_realtime
+    from dsact.experiments.realtime import run_realtime
 
     res = run_realtime(robot_policy, hz=10.0, seconds=0.5)
     assert res["cycles"] == 5 and res["drive_s"] == 0.5 and res["period_ms"] == 100.0
@@ -298,8 +298,8 @@ def test_robot_commands_refuse_a_policy_of_another_env(point_run, capsys, tmp_pa
 
 
 def test_truncated_files_are_one_line_everywhere(robot_policy, tmp_path, capsys):
-    from dsact.export import export_npz
-    from dsact.policy import Policy
+    from dsact.policy.export import export_npz
+    from dsact.policy.jax_policy import Policy
 
     npz = export_npz(Policy.load(robot_policy), tmp_path / "r.npz")
     cut = tmp_path / "cut.npz"
@@ -355,7 +355,7 @@ def test_an_unreachable_ray_address_fails_in_seconds(tmp_path, capsys):
                       "--iterations", "2", *TINY_FLAGS, "--out", str(tmp_path)],
              "cannot reach a Ray cluster at 127.0.0.1:1")
     assert time.perf_counter() - t < 30
-    from dsact.ray_sampling import check_reachable
+    from dsact.sampling.ray_samplers import check_reachable
     with pytest.raises(ConfigError, match="host:port"):
         check_reachable("nonsense")
 
@@ -452,7 +452,7 @@ def test_the_video_frame_count_is_the_gifs(point_run, tmp_path, capsys):
     run = tmp_path / "run"
     shutil.copytree(point_run, run)
     for name in ("policy_final.msgpack",):
-        from dsact.serialization import load_arrays, save_arrays
+        from dsact.runs.serialization import load_arrays, save_arrays
         arrays, meta = load_arrays(run / name)
         meta["env"]["env_id"] = "dsact-test/RenderPoint-v0"
         save_arrays(run / name, arrays, meta)
@@ -481,7 +481,7 @@ def test_eval_of_an_envpool_run_says_it_plays_gymnasium(tmp_path, capsys):
 
     from dsact import registry
     from dsact.envs import EnvSpec
-    from dsact.policy import Policy
+    from dsact.policy.jax_policy import Policy
 
     cfg = build_config(env_id="Pendulum-v1", env_backend="envpool", hidden_sizes=(8,))
     spec = EnvSpec("Pendulum-v1", (3,), "float32", (-2.0,), (2.0,))

@@ -58,28 +58,30 @@ SAC = "algos/sac.py"
 TD3 = "algos/td3.py"
 ONP = "algos/onpolicy.py"
 NETS = "networks.py"
-REPLAY = "replay.py"
+REPLAY = "sampling/replay.py"
 METRICS = "experiments/metrics.py"
 EVAL = "evaluate.py"
-SAMPLING = "sampling.py"
+SAMPLING = "sampling/vector.py"
 ENVS = "envs/__init__.py"
-SERIAL = "serialization.py"
-MIGRATE = "migrate.py"
-CKPT = "checkpoint.py"
+SERIAL = "runs/serialization.py"
+MIGRATE = "runs/migrate.py"
+CKPT = "runs/checkpoint.py"
 EVALLOG = "training/evaluation.py"
 BASETRAIN = "training/base.py"
 RUNFILES = "training/files.py"
 HOOKS = "training/hooks.py"
 COMPONENTS = "training/components.py"
-RUNDIR = "rundir.py"
-OUTPUTS = "outputs.py"
-RUNTIME = "runtime.py"
-EXPORT = "export.py"
+RUNDIR = "runs/rundir.py"
+OUTPUTS = "runs/outputs.py"
+RUNTIME = "policy/runtime.py"
+EXPORT = "policy/export.py"
 ROBOT = "envs/robot.py"
-RAY = "ray_sampling.py"
-LIMITER = "rate_limiter.py"
-POLICY = "policy.py"
-DEPLOY = "deploy.py"
+RAY = "sampling/ray_samplers.py"
+LIMITER = "sampling/rate_limiter.py"
+POLICY = "policy/jax_policy.py"
+LIFECYCLE = "training/lifecycle.py"
+REALTIME = "experiments/realtime.py"
+RESOLVE = "config/resolve.py"
 
 _RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
                 "        return {k: v[idx] for k, v in self._data.items()}")
@@ -316,8 +318,8 @@ MUTANTS = [
       "return 2.0 * (_LOG_2 - u - jax.nn.softplus(2.0 * u))", "log(1 - tanh^2) wrong"),
     M("nets-init-bound", NETS, "bound = 1.0 / math.sqrt(n_in)", "bound = 1.0 / n_in",
       "initialisation not torch's"),
-    M("nets-np-gelu", NETS, "return 0.5 * x * (1.0 + _np_erf(x * np.float32(1.0 / math.sqrt(2.0))))",
-      "return 0.5 * x * (1.0 + _np_erf(x * np.float32(1.0 / math.sqrt(3.0))))", "numpy GELU wrong"),
+    M("nets-host-activation", NETS, "act = runtime.ACTIVATIONS[activation]",
+      'act = runtime.ACTIVATIONS["relu"]', "host acting with another activation than training"),
     # --- replay ------------------------------------------------------------------------------------
     M("replay-sample-unfilled", REPLAY, _RING_SAMPLE, _RING_SAMPLE.replace("self.size,", "self.size + 1,"),
       "samples an unfilled slot"),
@@ -511,10 +513,10 @@ MUTANTS = [
       "if True:", "two default run names are the same"),
     M("policy-nan-accepted", POLICY, "    check_finite(a)\n",
       "", "the JAX policy acts on NaN observations"),
-    M("deploy-late-wakeup-uncounted", DEPLOY,
+    M("deploy-late-wakeup-uncounted", REALTIME,
       "missed = int(np.sum(np.diff(starts) * 1e3 > late_after)) + int(last_overran)",
       "missed = int(last_overran)", "a late wake-up is not a missed deadline"),
-    M("deploy-hz-not-the-period", DEPLOY, "env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))",
+    M("deploy-hz-not-the-period", REALTIME, "env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))",
       "env = MobileRobotEnv(path=path, params=params)", "the plant steps 20 ms whatever --hz says"),
     # --- the robot: reward and collision terms --------------------------------------------------------
     M("robot-speed-not-along", ROBOT, "v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress",
@@ -527,6 +529,21 @@ MUTANTS = [
       "the proximity cost does not look ahead"),
     M("robot-success-after-collision", ROBOT, "success=done_path and not collided and not left)",
       "success=done_path)", "a drive that collided at the end counts as a success"),
+    # --- the run lifecycle and the config's checks that need the env ----------------------------------
+    M("lifecycle-fork-fresh", LIFECYCLE,
+      "            trainer.load_state_dict(origin.arrays, origin.meta, str(origin.source), fork=True)",
+      "            pass", "a fork starts from fresh networks, not from its checkpoint"),
+    M("lifecycle-model-counters-lost", LIFECYCLE,
+      "trainer.adopt(origin.state, origin.iteration, origin.env_steps, origin.random_warmup)",
+      "trainer.adopt(origin.state, 0, 0, origin.random_warmup)",
+      "a run continued from a model restarts its counters"),
+    M("hooks-user-dropped", BASETRAIN, "Checkpoints(self.signals), *hooks]", "Checkpoints(self.signals)]",
+      "the user's hooks are never called"),
+    M("config-image-obs-norm", RESOLVE, '    if getattr(algo, "obs_norm", False):\n',
+      "    if False:\n", "obs_norm accepted on image observations"),
+    M("runtime-forward-no-layer-norm", RUNTIME,
+      '            h = layer_norm(h, layer["ln_scale"], layer["ln_bias"])', "            pass",
+      "the numpy forward pass skips a hidden layer's LayerNorm"),
 ]
 
 #: Survivors that cannot change behaviour, with the reason. Left out of the catalogue as
@@ -568,7 +585,7 @@ TESTS = {
     CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     EVALLOG: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
               "-k", "not kill and not pickle"],
-    BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py",
+    BASETRAIN: ["tests/test_training.py", "tests/test_plumbing.py", "tests/test_lifecycle.py",
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
     RUNFILES: ["tests/test_training.py", "tests/test_plumbing.py",
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
@@ -578,13 +595,16 @@ TESTS = {
     RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",
              "overwrite or refused or lock or folder or locked or user_files or unique"],
     OUTPUTS: ["tests/test_user_files.py", "-k", "export or output or video or unwritable"],
-    RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "-k", "export or nan or numpy"],
+    RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "tests/test_networks.py", "-k",
+              "export or nan or numpy"],
     EXPORT: ["tests/test_export.py"],
     ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
     RAY: ["tests/test_ray.py", "-k", "store_what or reproduces or async"],
     LIMITER: ["tests/test_rate_limiter.py"],
     POLICY: ["tests/test_user_files.py", "tests/test_api.py", "-k", "nan or predict"],
-    DEPLOY: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
+    REALTIME: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
+    LIFECYCLE: ["tests/test_lifecycle.py"],
+    RESOLVE: ["tests/test_obs_norm.py", "tests/test_images.py", "-k", "refuse or checks_the_config"],
 }
 
 

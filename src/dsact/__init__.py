@@ -11,8 +11,8 @@ import importlib
 __version__ = "1.0.0"
 
 _EXPORTS = {
-    "DSACT": "dsact.api", "evaluate_policy": "dsact.api", "Policy": "dsact.policy",
-    "load_policy": "dsact.policy",
+    "DSACT": "dsact.api", "evaluate_policy": "dsact.api", "Policy": "dsact.policy.jax_policy",
+    "load_policy": "dsact.policy.jax_policy",
     **dict.fromkeys(("Config", "ConfigError", "RunConfig", "AlgoConfig", "DSACConfig",
                      "SACConfig", "TD3Config", "PPOConfig", "TRPOConfig", "build_config"),
                     "dsact.config"),

@@ -17,11 +17,12 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from . import registry, rundir, serialization
+from . import registry
+from .runs import rundir, serialization
 from .config import Config, ConfigError, build_config, config_from_dict, with_settings
 from .envs import EnvError, EnvSpec, env_spec, frozen_statistics, instance_wrappers, make_env
-from .policy import Policy, load_policy
-from .serialization import FileFormatError
+from .policy.jax_policy import Policy, load_policy
+from .runs.serialization import FileFormatError
 from .training import Callback, Hook, TrainerBase, as_callback
 from .training.lifecycle import NEW, Fork, FromModel, New, Origin, resume_run, start_run
 
@@ -188,7 +189,7 @@ class DSACT:
     # --- acting -----------------------------------------------------------------------------
     @property
     def policy(self) -> Policy:
-        """The current policy, for inference on its own (:class:`dsact.policy.Policy`):
+        """The current policy, for inference on its own (:class:`dsact.policy.jax_policy.Policy`):
         ``policy.predict(obs)``, ``policy(obs)``, ``policy.save(path)``. It follows further
         training: the same object acts with the newest parameters."""
         if self._state is None and self._trainer is None:
@@ -337,7 +338,7 @@ def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: i
     """Play ``n_eval_episodes`` deterministic episodes, as Stable-Baselines3's function of
     that name does: ``(mean, std)`` of the returns, or the returns themselves with
     ``return_episode_rewards``. ``policy``: a :class:`DSACT` model, a :class:`Policy`, an
-    exported :class:`~dsact.runtime.NumpyPolicy`, or a path to any of those files or a run
+    exported :class:`~dsact.policy.runtime.NumpyPolicy`, or a path to any of those files or a run
     directory. ``env``: an env id or instance (default: the policy's own env, rebuilt from its
     id and the run's env settings; a policy trained on a wrapped env instance must be given
     that env; a :class:`DSACT` model trained on an env instance plays that env). Running
@@ -347,7 +348,7 @@ def evaluate_policy(policy, env: str | gym.Env | None = None, n_eval_episodes: i
     one-episode evaluation (to render it)."""
     from .envs import make_run_env
     from .evaluate import Evaluator
-    from .export import load_any, player_env_config, player_info
+    from .policy.export import load_any, player_env_config, player_info
 
     if isinstance(policy, (str, Path)):
         policy = load_any(policy)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import registry
-from .outputs import to_json
+from .runs.outputs import to_json
 from .algos import Batch
 from .algos.base import observation_shape
 from .config import AlgoConfig, ConfigError, build_config

@@ -24,8 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 # at import, with JAX's: imported by the first host action instead, it lengthened the run's
 # first iteration (benchmarks/startup.py)
-from . import runtime
-from .runtime import LAYER_NORM_EPS, conv_features
+from .policy import runtime
+from .config.schema import CONV_KERNELS, CONV_STRIDES, conv_output_shape
+from .policy.runtime import LAYER_NORM_EPS, conv_features, is_residual
 
 Params = list  # list of {"w": (in, out), "b": (out,)}
 
@@ -71,7 +72,7 @@ _LOG_2 = math.log(2.0)
 
 def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.ndarray:
     """The same network in numpy, for acting on the host while the device runs an update:
-    the deployment runtime's forward pass (:func:`dsact.runtime.forward`, its activations),
+    the deployment runtime's forward pass (:func:`dsact.policy.runtime.forward`, its activations),
     after its conv encoder for image networks."""
     act = runtime.ACTIVATIONS[activation]
     x, params = embed_numpy(params, x)
@@ -220,11 +221,6 @@ def init_residual(key: jax.Array, n_in: int, width: int, blocks: int, n_out: int
     return layers
 
 
-def is_residual(params: Params) -> bool:
-    """Whether a list of layers is :func:`init_residual`'s network (else an MLP)."""
-    return len(params) > 2 and "w1" in params[1]
-
-
 def _residual(params: Params, x: jax.Array, act) -> jax.Array:
     h = x @ params[0]["w"] + params[0]["b"]
     for block in params[1:-2]:
@@ -265,21 +261,7 @@ def mlp(params: Params, x: jax.Array, activation: str = "gelu",
 # --- the conv encoder for image observations ------------------------------------------------
 
 #: The paper's encoder (spec section 6): kernels and strides of its six conv layers.
-CONV_KERNELS = (4, 3, 3, 3, 3, 3)
-CONV_STRIDES = (2, 2, 2, 2, 1, 1)
 PIXEL_SCALE = 1.0 / 255.0  # uint8 pixels -> [0, 1], inside the network
-
-
-def conv_output_shape(obs_shape, channels, kernels=CONV_KERNELS, strides=CONV_STRIDES):
-    """(height, width, channels) after the encoder's 'valid' convolutions; raises ValueError
-    when the image is too small for them."""
-    h, w, _ = obs_shape
-    for k, s in zip(kernels, strides):
-        h, w = (h - k) // s + 1, (w - k) // s + 1
-        if h < 1 or w < 1:
-            raise ValueError(f"images of shape {tuple(obs_shape)} are too small for the conv"
-                             f" encoder (kernels {list(kernels)}, strides {list(strides)})")
-    return h, w, channels[-1]
 
 
 def embedding_size(obs_shape, channels) -> int:

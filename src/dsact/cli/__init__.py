@@ -36,8 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from ..errors import ConfigError
-    from ..runtime import PolicyFileError
-    from ..serialization import FileFormatError
+    from ..policy.runtime import PolicyFileError
+    from ..runs.serialization import FileFormatError
 
     try:
         args = build_parser().parse_args(argv)

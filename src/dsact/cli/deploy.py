@@ -35,8 +35,9 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..deploy import bench_deploy, format_result, run_realtime
-    from ..outputs import to_json
+    from ..experiments.realtime import run_realtime
+    from ..policy.deploy import bench_deploy, format_result
+    from ..runs.outputs import to_json
 
     chosen = which(args, args.source)
     if args.deploy == "run":

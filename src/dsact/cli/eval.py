@@ -31,8 +31,8 @@ def run(args) -> int:
     from ..api import evaluate_policy
     from ..config import check_seed
     from ..envs import make_run_env
-    from ..export import load_any, player_env_config, player_info, policy_file
-    from ..outputs import check_output_file, to_json
+    from ..policy.export import load_any, player_env_config, player_info, policy_file
+    from ..runs.outputs import check_output_file, to_json
 
     check_seed(args.seed, "--seed")
     if args.render_video is not None:

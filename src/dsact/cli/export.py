@@ -12,7 +12,7 @@ def add_parser(sub) -> None:
                        formatter_class=HELP_FORMAT)
     add_policy_argument(x)
     x.add_argument("--format", choices=("npz", "onnx"), default=None,
-                   help="npz: for dsact.runtime (numpy only); onnx: for onnxruntime and others"
+                   help="npz: for dsact.policy.runtime (numpy only); onnx: for onnxruntime and others"
                         " (default: from --out's extension, else npz)")
     x.add_argument("--out", type=Path, default=None,
                    help="output file (default: beside the policy, e.g. policy_final.npz)")
@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..export import export_npz, export_onnx, load_any, player_info, policy_file
-    from ..outputs import check_output_file
+    from ..policy.export import export_npz, export_onnx, load_any, player_info, policy_file
+    from ..runs.outputs import check_output_file
 
     chosen = which(args, args.source)
     source = policy_file(args.source, chosen)

@@ -86,7 +86,7 @@ def robot_perturbation(pairs: list[str]) -> dict:
 def run(args) -> int:
     from ..config import check_seed
     from ..experiments.robot import FIGURE_FILES, evaluate
-    from ..outputs import check_output_file, to_json
+    from ..runs.outputs import check_output_file, to_json
 
     path = robot_path(args.path)
     env = {"path": path, "perturb": robot_perturbation(args.perturb)}
@@ -137,7 +137,7 @@ def run(args) -> int:
 def _robot_controller(args):
     """``(controller(obs, env) -> action, description)`` for --controller dsac|classical."""
     from ..experiments.robot import PurePursuit, check_robot_policy, policy_controller
-    from ..export import load_any
+    from ..policy.export import load_any
 
     if args.controller == "classical":
         return PurePursuit(), "classical (pure pursuit + reactive avoidance)"

@@ -13,7 +13,7 @@ from pathlib import Path
 from .. import registry
 from ..config import (OFF_POLICY_GROUPS, ON_POLICY_GROUPS, PROTOCOL_PRESETS, RUN_GROUPS,
                       ConfigError, RunConfig, algo_config_classes, field_docs, field_kinds)
-from ..migrate import OLD_ALPHA_SWITCH
+from ..runs.migrate import OLD_ALPHA_SWITCH
 from .common import Parser
 
 

@@ -15,14 +15,12 @@ from .resolve import (MAX_SEED, PROTOCOL_PRESETS, algo_config_classes, all_algo_
                       task_overrides, unread, validate, with_settings)
 from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRITIC_LOSSES,
                      NETWORKS, CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
-                     OFF_POLICY_GROUPS,
-                     OFF_POLICY_RUN_FIELDS, ON_POLICY_GROUPS, ON_POLICY_RUN_FIELDS, RUN_GROUPS,
-                     SAMPLERS,
-                     TRAINER_READ_ALGO_FIELDS, AlgoConfig, Budget, CheckpointSettings, Config,
-                     DSACConfig, EnvSettings, EvaluationSettings, OffPolicyCollection,
-                     OnPolicyCollection, OutputSettings, PPOConfig, RaySettings, RunConfig,
-                     SACConfig, TD3Config, TRPOConfig, ValueBias, field_docs, field_kinds,
-                     field_names, group_fields)
+                     OFF_POLICY_GROUPS, OFF_POLICY_RUN_FIELDS, ON_POLICY_GROUPS,
+                     ON_POLICY_RUN_FIELDS, RUN_GROUPS, SAMPLERS, TRAINER_READ_ALGO_FIELDS,
+                     AlgoConfig, Budget, CheckpointSettings, Config, DSACConfig, EnvSettings,
+                     EvaluationSettings, OffPolicyCollection, OnPolicyCollection, OutputSettings,
+                     PPOConfig, RaySettings, RunConfig, SACConfig, TD3Config, TRPOConfig,
+                     ValueBias, field_docs, field_kinds, field_names, group_fields)
 
 __all__ = [
     "ConfigError", "MAX_SEED", "PROTOCOL_PRESETS", "algo_config_classes", "all_algo_fields",

@@ -18,13 +18,13 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from .. import migrate, registry
+from ..runs import migrate
+from .. import registry
 from ..errors import ConfigError
-from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRITIC_LOSSES, NETWORKS,
-                     CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
-                     OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS,
-                     AlgoConfig, Config, DSACConfig, RunConfig, SACConfig, TD3Config,
-                     field_kinds, field_names)
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, conv_output_shape, CRITIC_LOSSES,
+                     NETWORKS, CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
+                     OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS, AlgoConfig, Config,
+                     DSACConfig, RunConfig, SACConfig, TD3Config, field_kinds, field_names)
 
 #: Training protocols of the off-policy algorithms: values they set on the run and on the
 #: algorithm's config (where it has the field). ``paper`` is the authors' protocol: 20
@@ -100,7 +100,7 @@ def build_config(**settings: Any) -> Config:
 
 def config_from_dict(data: Mapping[str, Any]) -> Config:
     """Read a config written by :meth:`Config.to_dict` (config.json), of this layout version
-    or an older one (:func:`dsact.migrate.upgrade_algo_section`)."""
+    or an older one (:func:`dsact.runs.migrate.upgrade_algo_section`)."""
     if not isinstance(data, Mapping) or set(data) - {"config_version", "run", "algo"}:
         raise ConfigError("a config must be an object with the keys 'run' and 'algo'")
     version = data.get("config_version", 1)
@@ -208,7 +208,6 @@ def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
     if not registry.get(algo_name).images:
         raise ConfigError(f"{algo_name} takes flat observations; for image observations (shape"
                           f" {shape}) use an off-policy algorithm: dsac-t, sac, td3 or ddpg")
-    from ..networks import conv_output_shape
     try:
         conv_output_shape(shape, algo.conv_channels)
     except ValueError as exc:  # an image smaller than the encoder's 96-pixel field

@@ -14,7 +14,7 @@ A run's :class:`Config` has two parts:
 
 Every field has a one-line docstring (the string under it); ``dsact train --help`` shows it
 (:func:`field_docs`). Presets, validation and reading a config back are
-:mod:`dsact.config.resolve`; what older versions wrote is :mod:`dsact.migrate`.
+:mod:`dsact.config.resolve`; what older versions wrote is :mod:`dsact.runs.migrate`.
 """
 
 from __future__ import annotations
@@ -38,16 +38,16 @@ ACTOR_NORMS = ("none", "batchrenorm")
 #: dsact.networks.init_residual).
 NETWORKS = ("mlp", "simba")
 ACTIVATIONS = ("gelu", "relu", "tanh", "elu")
-#: Where the training envs step (``--sampler``; see dsact.ray_sampling).
+#: Where the training envs step (``--sampler``; see dsact.sampling.ray_samplers).
 SAMPLERS = ("local", "ray", "ray-async")
-#: Where the evaluation episodes run (``--evaluator``; see dsact.ray_sampling.RayEvaluator).
+#: Where the evaluation episodes run (``--evaluator``; see dsact.sampling.ray_samplers.RayEvaluator).
 EVALUATORS = ("local", "ray")
 #: How the value-bias estimate completes a return cut by the env's time limit (``--bias-tail``;
 #: see dsact.evaluate.BiasEstimator).
 BIAS_TAILS = ("rollout", "truncated")
 
 #: Version of the layout written by :meth:`Config.to_dict`. Version 1 (one flat algorithm
-#: section listing every family's fields) is read through :mod:`dsact.migrate`.
+#: section listing every family's fields) is read through :mod:`dsact.runs.migrate`.
 CONFIG_VERSION = 2
 
 
@@ -229,8 +229,23 @@ class AlgoConfig:
     """hidden activation: gelu (exact), relu, tanh or elu"""
 
 
-#: The conv encoder's default channels (image observations).
+#: The conv encoder's default channels (image observations), and its fixed kernels and
+#: strides ('valid' padding; :func:`dsact.networks.init_conv`).
 CONV_CHANNELS = (8, 16, 32, 64, 128, 256)
+CONV_KERNELS = (4, 3, 3, 3, 3, 3)
+CONV_STRIDES = (2, 2, 2, 2, 1, 1)
+
+
+def conv_output_shape(obs_shape, channels, kernels=CONV_KERNELS, strides=CONV_STRIDES):
+    """(height, width, channels) after the encoder's 'valid' convolutions; raises ValueError
+    when the image is too small for them."""
+    h, w, _ = obs_shape
+    for k, s in zip(kernels, strides):
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise ValueError(f"images of shape {tuple(obs_shape)} are too small for the conv"
+                             f" encoder (kernels {list(kernels)}, strides {list(strides)})")
+    return h, w, channels[-1]
 
 
 @dataclass

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..logger import read_progress
+from ..runs.logger import read_progress
 
 
 @dataclass

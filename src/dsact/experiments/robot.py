@@ -165,11 +165,11 @@ def evaluate(controller: Callable, scenarios: int, first_seed: int = 10_000,
 
 
 def check_robot_policy(policy, source, **env_kwargs) -> None:
-    """Refuse, with a :class:`ConfigError`, a loaded policy (:func:`dsact.export.load_any`)
+    """Refuse, with a :class:`ConfigError`, a loaded policy (:func:`dsact.policy.export.load_any`)
     whose observations are not those of ``MobileRobotEnv(**env_kwargs)``: one trained on
     another env (Pendulum, CarRacing) would fail in its first step, after the set-up."""
     from ..errors import ConfigError
-    from ..export import player_info
+    from ..policy.export import player_info
 
     info = player_info(policy)
     want = MobileRobotEnv(**env_kwargs).observation_space.shape

@@ -169,7 +169,7 @@ def _where(run_dir: Path, iterations: int) -> str:
 
 def run_status(run_dir: Path, iterations: int) -> str:
     """``done``, ``resumable`` (has a checkpoint), ``partial`` (no checkpoint) or ``new``."""
-    from ..checkpoint import list_checkpoints
+    from ..runs.checkpoint import list_checkpoints
     if not run_dir.exists():
         return "new"
     rec = load_run(run_dir)

@@ -18,13 +18,13 @@ import gymnasium as gym
 import jax
 import numpy as np
 
-from .. import compile_cache, registry, rundir, serialization
+from .. import compile_cache, registry
+from ..runs import rundir, serialization
 from ..config import Config, validate
 from ..envs import env_spec, instance_wrappers, make_run_env
-from ..errors import (ConfigError, TrainingDivergedError,
-                      TrainingInterrupted)
+from ..errors import ConfigError, TrainingDivergedError, TrainingInterrupted
 from ..evaluate import BiasEstimator, make_evaluator
-from ..sampling import VectorSampler
+from ..sampling.vector import VectorSampler
 from .components import env_factories
 from .evaluation import EvaluationLog
 from .guard import ADVICE, DivergenceGuard
@@ -49,7 +49,7 @@ class TrainerBase(RunState, RunFiles):
     ``env_id``). ``run_dir``: where config.json, progress.csv, tb/, policies and the plot go;
     it is locked for the trainer's life (until :meth:`close`) and must be empty unless
     ``mode`` is ``"resume"`` (used by :meth:`resume`) or ``"overwrite"`` (its old run is
-    removed first); see :mod:`dsact.rundir`. ``inputs``: files the run starts from (a
+    removed first); see :mod:`dsact.runs.rundir`. ``inputs``: files the run starts from (a
     checkpoint, a model), which the run directory must not hold. Nothing is created before
     the env and config are validated."""
 
@@ -94,14 +94,14 @@ class TrainerBase(RunState, RunFiles):
                  eval_env_instance=eval_env is not None)
         self.algo = registry.algorithm_for_run(config, self.spec)
         if rc.sampler != "local":
-            from ..ray_sampling import AsyncRaySampler, RaySampler
+            from ..sampling.ray_samplers import AsyncRaySampler, RaySampler
             cls = AsyncRaySampler if rc.sampler == "ray-async" else RaySampler
             self.sampler = cls(config, self.spec)
         else:
             self.sampler = VectorSampler(env_fns, rc.seed, rc.env_id, rc.reward_scale,
                                          obs_shape=self.spec.obs_shape)
         if rc.evaluator == "ray":
-            from ..ray_sampling import RayEvaluator
+            from ..sampling.ray_samplers import RayEvaluator
             evaluator = RayEvaluator(config, self.spec)
         else:
             evaluator = make_evaluator(rc, eval_fns)

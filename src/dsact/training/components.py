@@ -10,7 +10,7 @@ import numpy as np
 
 from ..envs import evaluation_copy, make_run_env
 from ..errors import ConfigError
-from ..replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
+from ..sampling.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from .session import say
 
 
@@ -31,7 +31,7 @@ def env_factories(rc, env: gym.Env | None, eval_env: gym.Env | None):
 
 def make_replay_buffer(rc, spec):
     """The replay buffer for a run of these settings on an env of ``spec``: frames stored
-    once for images (:class:`~dsact.replay.FrameReplayBuffer`). Its full size is stated, and a
+    once for images (:class:`~dsact.sampling.replay.FrameReplayBuffer`). Its full size is stated, and a
     buffer that would not fit in memory is refused now rather than after hours of training."""
     obs_dtype = np.dtype(spec.obs_dtype)
     image = len(spec.obs_shape) == 3

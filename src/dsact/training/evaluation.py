@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from ..evaluate import Evaluator
-from ..logger import RunLogger
+from ..runs.logger import RunLogger
 from .session import say
 
 

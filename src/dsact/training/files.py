@@ -1,13 +1,13 @@
 """The run directory's files, what a trainer writes beside its log: policy files, the
 learning-curve plot, and the start it removes when a new run fails before it kept anything.
-The directory is claimed (locked) for the trainer's life (:mod:`dsact.rundir`); closing
+The directory is claimed (locked) for the trainer's life (:mod:`dsact.runs.rundir`); closing
 releases it."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from ..logger import plot_learning_curve
+from ..runs.logger import plot_learning_curve
 
 
 class RunFiles:
@@ -34,7 +34,7 @@ class RunFiles:
     def save_policy(self, path: Path, actor=None, iteration: int | None = None,
                     env_steps: int | None = None) -> None:
         """The current policy, or ``actor`` (parameters of ``iteration``, ``env_steps``)."""
-        from ..policy import Policy
+        from ..policy.jax_policy import Policy
         meta = self.policy_meta()
         if actor is not None:
             meta.update(iteration=int(iteration), env_steps=int(env_steps))

@@ -28,7 +28,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from .. import serialization
+from ..runs import serialization
 from ..config import Config, config_from_dict, validate
 from ..errors import ConfigError
 from .base import TrainerBase, make_trainer
@@ -54,7 +54,7 @@ class FromModel:
 @dataclass(frozen=True)
 class Fork:
     """A run from another run's full-state checkpoint ``source`` (its ``arrays`` and ``meta``,
-    as :func:`dsact.serialization.load_arrays` read them)."""
+    as :func:`dsact.runs.serialization.load_arrays` read them)."""
     arrays: dict
     meta: dict
     source: Path
@@ -90,7 +90,7 @@ def resume_run(run_dir: Path, iterations: int | None = None) -> TrainerBase:
     """The trainer of the run in ``run_dir`` (off- or on-policy, as its config.json says),
     restored from its newest complete checkpoint. ``iterations``: a new total for the run
     (not fewer than the checkpoint's)."""
-    from ..checkpoint import list_checkpoints, load_checkpoint
+    from ..runs.checkpoint import list_checkpoints, load_checkpoint
 
     run_dir = Path(run_dir)
     ckpts = list_checkpoints(run_dir)

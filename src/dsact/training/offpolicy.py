@@ -12,7 +12,7 @@ and learning run at the same time (1.15-1.25x a loop that waits for the update f
 docs/measurements.md) and keeps everything deterministic.
 
 With ``--sampler ray-async`` the loop is the same list of steps without the lockstep: the
-samplers step continuously (:class:`~dsact.ray_sampling.AsyncRaySampler`), each iteration
+samplers step continuously (:class:`~dsact.sampling.ray_samplers.AsyncRaySampler`), each iteration
 takes the chunks that are back, waiting only when the rate limiter says the next update would
 run ahead of the data, and hands the samplers the actor from before its update.
 """
@@ -27,7 +27,7 @@ import numpy as np
 
 from ..algos import Batch
 from ..errors import ConfigError, TrainingInterrupted
-from ..sampling import HostPolicy, NonFiniteActionError, UniformPolicy
+from ..sampling.vector import HostPolicy, NonFiniteActionError, UniformPolicy
 from .base import TrainerBase
 from .components import check_env_step_budget, make_replay_buffer, warmup_env_steps
 from .hooks import Hook

@@ -1,7 +1,7 @@
 """A run's state, what a trainer owns to continue a run exactly: :meth:`RunState.state_dict`
 (the algorithm's state, the replay buffer, the metrics not yet logged, counters, random
 streams, the evaluation history), loading it back, and writing it as a checkpoint. A
-checkpoint file is exactly ``state_dict``'s output (:mod:`dsact.checkpoint`); resuming reads
+checkpoint file is exactly ``state_dict``'s output (:mod:`dsact.runs.checkpoint`); resuming reads
 the newest one (:func:`dsact.training.lifecycle.resume_run`)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .. import serialization
+from ..runs import serialization
 from ..errors import CheckpointWriteError
 
 
@@ -30,7 +30,7 @@ class RunState:
         arrays (the algorithm's state, the replay buffer unless ``include_buffer`` is False --
         default: the run's ``checkpoint_buffer`` -- and the metrics not yet logged) and
         JSON-able metadata (counters, RNG states, the evaluation history). A checkpoint file
-        is exactly this (:mod:`dsact.checkpoint`)."""
+        is exactly this (:mod:`dsact.runs.checkpoint`)."""
         self.log.finished(self, wait=True)  # the history is complete in a checkpoint
         if include_buffer is None:
             include_buffer = self.config.run.checkpoint_buffer
@@ -89,7 +89,7 @@ class RunState:
 
     def checkpoint(self) -> tuple[Path, int, float]:
         """Write a full-state checkpoint, then restart the episodes; returns (path, bytes, s)."""
-        from ..checkpoint import save_checkpoint
+        from ..runs.checkpoint import save_checkpoint
 
         rc = self.config.run
         self.guard.require_finite(self.state, self.iteration)  # always a state worth resuming
@@ -108,7 +108,7 @@ class RunState:
         return path, size, time.perf_counter() - t
 
     def _newest_checkpoint(self) -> Path | None:
-        from ..checkpoint import list_checkpoints
+        from ..runs.checkpoint import list_checkpoints
         kept = list_checkpoints(self.run_dir)
         return kept[-1] if kept else None
 

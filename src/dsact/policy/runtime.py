@@ -102,6 +102,12 @@ def residual_stream(h: np.ndarray, residual: list[dict[str, np.ndarray]], act) -
     return layer_norm(h, residual[-1]["ln_scale"], residual[-1]["ln_bias"])
 
 
+def is_residual(layers) -> bool:
+    """Whether a network's list of layers is SimBa's residual network (its second entry a
+    block with ``w1``), else an MLP."""
+    return len(layers) > 2 and "w1" in layers[1]
+
+
 def forward(x: np.ndarray, layers: list[dict[str, np.ndarray]], act,
             residual: list[dict[str, np.ndarray]] = ()) -> np.ndarray:
     """The network's raw output for inputs ``x`` (n, in): the one numpy forward pass, which

@@ -20,7 +20,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, ...] = (),

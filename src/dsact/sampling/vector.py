@@ -5,7 +5,7 @@ The protocol every sampler follows (so EnvPool or Ray samplers can replace this 
 next_obs, terminated (leading axis steps_per_env * num_envs), plus ``env_steps`` and
 ``pop_episode_returns()`` for logging. The off-policy trainer's policies are
 :class:`HostPolicy` / :class:`UniformPolicy` objects, so that a remote sampler
-(:mod:`dsact.ray_sampling`) can run them elsewhere with the random numbers drawn here.
+(:mod:`dsact.sampling.ray_samplers`) can run them elsewhere with the random numbers drawn here.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 import gymnasium as gym
 import numpy as np
 
-from .envs import EnvError, check_finite_obs
+from ..envs import EnvError, check_finite_obs
 
 
 class NonFiniteActionError(RuntimeError):

@@ -25,7 +25,7 @@ from typing import Any, Callable, Mapping
 import msgpack
 import numpy as np
 
-from .errors import FileFormatError
+from ..errors import FileFormatError
 
 #: What the boolean ``alpha_follows_reward_scale`` meant, in ``init_alpha_scaling``'s terms.
 OLD_ALPHA_SWITCH = {True: "follow", False: "fixed"}

@@ -14,7 +14,7 @@ Loading checks the magic, the exact file size the header implies (a truncated fi
 as such), the checksum, every dtype against an allow list and every shape against its byte
 count; a bad file raises :class:`FileFormatError` that names the file and the problem.
 Nothing in the file can run code. Version 1 files (one msgpack map with a sha256 and the
-payload) are still read (:mod:`dsact.migrate`).
+payload) are still read (:mod:`dsact.runs.migrate`).
 """
 
 from __future__ import annotations
@@ -30,12 +30,12 @@ import jax
 import msgpack
 import numpy as np
 
-from .errors import FileFormatError
+from ..errors import FileFormatError
 from .migrate import leaf_from_stacked, read_v1_file
 
 
 FORMAT = "dsact"
-VERSION = 2  # the version this module writes; version 1 files are read by dsact.migrate
+VERSION = 2  # the version this module writes; version 1 files are read by dsact.runs.migrate
 _ALLOWED_DTYPES = {"float32", "float64", "int32", "int64", "uint32", "uint8", "bool", "float16"}
 
 

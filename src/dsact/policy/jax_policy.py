@@ -13,11 +13,12 @@ from typing import Any
 import jax
 import numpy as np
 
-from . import registry, serialization
-from .config import Config, config_from_dict
-from .envs import EnvSpec
+from .. import registry
+from ..runs import serialization
+from ..config import Config, config_from_dict
+from ..envs import EnvSpec
 from .runtime import ObservationError, check_action, check_finite
-from .serialization import FileFormatError
+from ..runs.serialization import FileFormatError
 
 
 class Policy:
@@ -98,9 +99,9 @@ def load_policy(path: str | Path) -> tuple[Policy, dict[str, Any]]:
 
 def check_obs(obs, spec: EnvSpec) -> np.ndarray:
     """``obs`` as float32 of the env's shape, or a batch of them, else an
-    :class:`~dsact.runtime.ObservationError` (a ValueError) that says what the policy expects.
+    :class:`~dsact.policy.runtime.ObservationError` (a ValueError) that says what the policy expects.
     NaN and infinite values are refused, as training refuses them, and so are values beyond
-    :data:`~dsact.runtime.OBS_LIMIT`: an action computed from them would be NaN or arbitrary."""
+    :data:`~dsact.policy.runtime.OBS_LIMIT`: an action computed from them would be NaN or arbitrary."""
     try:
         a = np.asarray(obs, np.float32)
     except (TypeError, ValueError):

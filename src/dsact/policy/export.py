@@ -1,4 +1,4 @@
-"""Export a trained policy for deployment: the numpy runtime's npz (:mod:`dsact.runtime`) or ONNX.
+"""Export a trained policy for deployment: the numpy runtime's npz (:mod:`dsact.policy.runtime`) or ONNX.
 
 Both hold the deterministic policy only: the actor's layers (with any fixed extra input, such
 as RAC-SAC's acting beta, folded into the first layer's bias; for SimBa's residual actor also
@@ -14,9 +14,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import serialization
-from .config import ConfigError
-from .policy import Policy
+from ..runs import serialization
+from ..config import ConfigError
+from .jax_policy import Policy
 from .runtime import FORMAT, LAYER_NORM_EPS, OBS_LIMIT, NumpyPolicy
 
 ONNX_OPSET = 17  # Erf (13): the exact GELU; LayerNormalization (17); onnxruntime 1.17+ runs it
@@ -37,7 +37,7 @@ POLICY_SOURCES = ("a run directory, a policy_*.msgpack, a checkpoint (checkpoint
 def load_any(path: str | Path, which: str = "final") -> Policy | NumpyPolicy:
     """The one entry that opens a policy, for every command and the API: a run directory (its
     ``policy_<which>.msgpack``), a policy file or a run's checkpoint (a :class:`Policy`), or
-    an exported ``.npz`` (a :class:`~dsact.runtime.NumpyPolicy`); both are
+    an exported ``.npz`` (a :class:`~dsact.policy.runtime.NumpyPolicy`); both are
     ``policy(obs) -> action``. A path that does not exist, a folder that is not a run, or a
     run without that policy file is refused in one line (a :class:`ConfigError`)."""
     path = Path(path)
@@ -74,7 +74,7 @@ def player_env_config(info: dict, source):
     with wrappers is refused: the id alone does not rebuild them, nor their state."""
     import dataclasses
 
-    from .config import RunConfig
+    from ..config import RunConfig
 
     if info["env_wrappers"]:
         raise ConfigError(
@@ -102,7 +102,8 @@ def deployable(policy: Policy | NumpyPolicy
     a residual actor's blocks and final LayerNorm (:func:`dsact.networks.init_residual`'s
     middle layers, between ``layers``' two), else empty. An exported npz gives back what it
     holds (so it can be exported to ONNX too)."""
-    from .networks import CONV_STRIDES, is_residual
+    from ..config.schema import CONV_STRIDES
+    from .runtime import is_residual
 
     if isinstance(policy, NumpyPolicy):
         return (list(policy.layers), dict(policy.meta), list(policy.conv),
@@ -240,7 +241,7 @@ class _OnnxGraph:
 def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
     pixels 0-255 as float32 -- output ``action`` (n, act_dim). Observations beyond
-    :data:`~dsact.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them)."""
+    :data:`~dsact.policy.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them)."""
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper

@@ -6,7 +6,7 @@ This module only does files: what a checkpoint holds is the trainer's
 (networks, targets, optimiser states, log_alpha, b/omega averages, RNG key, counters), the
 replay buffer (optional, on by default), the metrics not yet logged, and in its metadata the
 host-side counters, the numpy RNG state and the evaluation history. It is written with
-:func:`dsact.serialization.save_arrays` (temp file + fsync + rename), so a crash mid-write
+:func:`dsact.runs.serialization.save_arrays` (temp file + fsync + rename), so a crash mid-write
 leaves the previous checkpoint intact; the newest ``keep`` are kept.
 
 Exactness: a checkpoint ends the current training episodes (the envs are reset from a seed

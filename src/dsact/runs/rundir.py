@@ -36,7 +36,7 @@ import shutil
 import time
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 LOCK_NAME = ".lock"
 _TRASH_PREFIX = ".overwritten-"

@@ -2,7 +2,7 @@
 ray``; ``pip install 'dsact[ray]'``).
 
 Each of the N actors (:class:`SamplerWorker`) owns ``num_envs / N`` envs (either backend) in
-a :class:`~dsact.sampling.VectorSampler`; the learner stays in the driver. Per iteration the
+a :class:`~dsact.sampling.vector.VectorSampler`; the learner stays in the driver. Per iteration the
 driver puts the actor's parameters (numpy arrays) in Ray's object store once, asks every
 sampler for its share of the steps and waits for all of them (``ray.wait``), while the update
 it dispatched just before runs on the driver's device: the policy lags the learner by one
@@ -25,7 +25,7 @@ the same sampler stop the run with :class:`SamplerFailedError`.
 **Asynchronous mode** (``--sampler ray-async``, :class:`AsyncRaySampler`). The samplers step
 their envs continuously, each with the newest actor it has received, in chunks of its share of
 one iteration's env steps (two chunks queued per sampler, so it starts the next as soon as it
-returns one); the learner updates as fast as the :class:`~dsact.rate_limiter.RateLimiter`
+returns one); the learner updates as fast as the :class:`~dsact.sampling.rate_limiter.RateLimiter`
 lets it, which holds updates per inserted env step at ``updates_per_iteration /
 samples_per_iteration`` within ``--ratio-tolerance`` iterations, blocking whichever side is
 faster. Weights travel by version: the driver puts the actor in the object store only when
@@ -57,10 +57,10 @@ from typing import Any
 
 import numpy as np
 
-from . import registry
-from .config import Config, ConfigError, config_from_dict
+from .. import registry
+from ..config import Config, ConfigError, config_from_dict
 from .rate_limiter import RateLimiter
-from .sampling import EpisodeCounters, HostPolicy, UniformPolicy
+from .vector import EpisodeCounters, HostPolicy, UniformPolicy
 
 #: replacements in a row of one sampler before the run stops
 MAX_CONSECUTIVE_RESTARTS = 3
@@ -219,8 +219,8 @@ class SamplerWorker(_Worker):
     algorithm's numpy ``host_act``. Plain Python; :class:`RaySampler` wraps it."""
 
     def __init__(self, config: dict, spec: dict, first_env: int, num_envs: int, seed: int):
-        from .envs import EnvSpec, make_run_env
-        from .sampling import VectorSampler
+        from ..envs import EnvSpec, make_run_env
+        from .vector import VectorSampler
 
         cfg, spec = config_from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run
@@ -282,7 +282,7 @@ class _NoiseTape:
 
 
 class RaySampler(EpisodeCounters):
-    """The sampler protocol of :class:`~dsact.sampling.VectorSampler` (``collect``,
+    """The sampler protocol of :class:`~dsact.sampling.vector.VectorSampler` (``collect``,
     ``restart``, ``env_steps``, ``pop_episode_returns``, ``state_dict``, ``close``) over N
     Ray actors. Starts a local Ray unless one is running or ``ray_address`` names one."""
 
@@ -525,8 +525,8 @@ class EvalWorker(_Worker):
     def __init__(self, config: dict, spec: dict):
         import jax
 
-        from .envs import EnvSpec, make_run_env
-        from .evaluate import make_evaluator
+        from ..envs import EnvSpec, make_run_env
+        from ..evaluate import make_evaluator
 
         cfg, spec = config_from_dict(config), EnvSpec.from_dict(spec)
         rc = cfg.run

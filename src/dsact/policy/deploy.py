@@ -1,0 +1,89 @@
+"""Per-action latency of the deployment runtimes, on one core (``dsact deploy bench``; the
+real-time drive of ``dsact deploy run`` is :mod:`dsact.experiments.realtime`).
+
+One observation in, one action out, as a controller calls it: the numpy runtime
+(:mod:`dsact.policy.runtime`) and, when onnxruntime is installed, the ONNX export with one intra-op
+thread. The process is pinned to one CPU for the measurement (``os.sched_setaffinity``), so
+BLAS cannot spread a call over several cores.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .export import export_npz, export_onnx, load_any, player_info
+from .runtime import NumpyPolicy
+
+
+def _latencies(fn, obs: np.ndarray, calls: int) -> np.ndarray:
+    for i in range(200):  # warm-up
+        fn(obs[i % len(obs)])
+    out = np.empty(calls)
+    for i in range(calls):
+        t = time.perf_counter()
+        fn(obs[i % len(obs)])
+        out[i] = time.perf_counter() - t
+    return out * 1e3  # ms
+
+
+def summary(prefix: str, ms: np.ndarray) -> dict:
+    return {f"{prefix}_median_ms": round(float(np.median(ms)), 4),
+            f"{prefix}_p99_ms": round(float(np.percentile(ms, 99)), 4),
+            f"{prefix}_max_ms": round(float(np.max(ms)), 4)}
+
+
+def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
+    """Latency of one action call of the policy in ``source`` (a run directory, a
+    ``policy_*.msgpack`` or an exported ``.npz``) in the numpy runtime and, where
+    onnxruntime is installed, in its ONNX export; milliseconds, on one pinned core."""
+    policy = load_any(source, which)
+    info = player_info(policy)
+    shape = tuple(info["obs_shape"])
+    rng = np.random.default_rng(0)
+    if len(shape) == 3:  # pixels
+        obs = rng.integers(0, 256, (256, *shape)).astype(np.float32)
+    else:
+        obs = rng.normal(size=(256, *shape)).astype(np.float32)
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            runtime = (policy if isinstance(policy, NumpyPolicy) else
+                       NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz")))
+            res = {"policy": str(source), "env_id": info["env_id"], "algo": info["algo"],
+                   "obs_dim": int(np.prod(shape)), "act_dim": runtime.act_dim, "calls": calls,
+                   "machine": platform.processor() or platform.machine()}
+            res.update(summary("numpy", _latencies(runtime, obs, calls)))
+            try:
+                import onnxruntime as ort
+            except ImportError:
+                res["onnx"] = "onnxruntime is not installed (pip install 'dsact[export]')"
+            else:
+                options = ort.SessionOptions()
+                options.intra_op_num_threads = options.inter_op_num_threads = 1
+                session = ort.InferenceSession(str(export_onnx(policy, Path(d) / "policy.onnx")),
+                                               options, providers=["CPUExecutionProvider"])
+                run = lambda o: session.run(None, {"obs": o[None]})[0]  # noqa: E731
+                res.update(summary("onnx", _latencies(run, obs, calls)))
+    finally:
+        os.sched_setaffinity(0, cpus)
+    res["budget_50hz_ms"] = 20.0
+    return res
+
+
+def format_result(res: dict) -> str:
+    line = (f"{res['algo']} on {res['env_id']} ({res['obs_dim']} -> {res['act_dim']}), one core,"
+            f" {res['calls']} calls: numpy runtime median {res['numpy_median_ms']} ms, p99"
+            f" {res['numpy_p99_ms']} ms, max {res['numpy_max_ms']} ms")
+    if "onnx_p99_ms" in res:
+        line += (f"; onnxruntime median {res['onnx_median_ms']} ms, p99 {res['onnx_p99_ms']} ms,"
+                 f" max {res['onnx_max_ms']} ms")
+    else:
+        line += f"; ONNX: {res['onnx']}"
+    return line + " (50 Hz budget: 20 ms)"
