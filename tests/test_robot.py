@@ -489,3 +489,104 @@ def test_the_task_versions_are_variants_not_out_of_date():
             warnings.simplefilter("always")
             make_env(env_id).close()
         assert not [w for w in seen if "out of date" in str(w.message)], env_id
+
+
+# --- v4: paths drawn per episode, the path ahead in the observation, tracking in the clear ----
+
+def _curvatures(path):
+    seg = np.diff(path.points, axis=0)
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    return np.diff(heading) / path.seg_len[1:]
+
+
+def test_the_path_families_draw_what_their_docstrings_say():
+    from dsact.envs.robot import FAMILY_LENGTH, heldout_path, training_path
+    kinds = {"straight": 0, "curve": 0, "corner": 0}
+    for seed in range(200):
+        for draw, k_max in ((training_path, 0.94), (heldout_path, 1.68)):
+            path = draw(np.random.default_rng(seed))
+            assert path.length == pytest.approx(FAMILY_LENGTH, abs=1e-6)
+            np.testing.assert_allclose(path.points[0], [0.0, 0.0])
+            assert path.point_at(0.0)[1] == pytest.approx(0.0, abs=0.05)  # starts along x
+            turns = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(path.points, axis=0).T[::-1]))))
+            if draw is heldout_path or len(path.points) > 6:  # a sampled curve
+                assert np.max(np.abs(_curvatures(path))) <= k_max + 1e-6
+            if draw is training_path:
+                if len(path.points) == 2:
+                    kinds["straight"] += 1
+                elif len(path.points) <= 6:  # a polyline: its corners within 15-45 degrees
+                    kinds["corner"] += 1
+                    assert np.all((turns > math.radians(15) - 1e-9) & (turns < math.radians(45) + 1e-9))
+                else:
+                    kinds["curve"] += 1
+    assert min(kinds.values()) >= 25  # every kind is drawn (equal odds: 50 of 200 each)
+    a, b = training_path(np.random.default_rng(7)), training_path(np.random.default_rng(7))
+    np.testing.assert_array_equal(a.points, b.points)  # a seed is one path
+
+
+def test_a_family_env_draws_its_path_from_the_episode_seed():
+    env = MobileRobotEnv(path="random")
+    env.reset(seed=3)
+    first = env.path.points.copy()
+    env.reset(seed=4)
+    assert not np.array_equal(env.path.points, first) or len(first) == 2
+    env.reset(seed=3)
+    np.testing.assert_array_equal(env.path.points, first)
+    for seed in range(10_000, 10_100):  # every test scenario places its obstacle on its path
+        MobileRobotEnv(path="heldout").reset(seed=seed)
+        MobileRobotEnv(path="random").reset(seed=seed)
+
+
+def test_the_preview_is_the_path_ahead_in_the_robots_frame_by_hand():
+    from dsact.envs.robot import PREVIEW_OBS
+    env = MobileRobotEnv(n_obstacles=0, preview=(0.5, 2.0))
+    assert env.observation_space.shape == (len(OBS_NAMES) + len(OBSTACLE_OBS) + 2 * len(PREVIEW_OBS),)
+    env.reset(seed=0)
+    env.state = np.array([1.0, 0.2, math.pi / 2, 0.0, 0.0])  # 0.2 m left of the x axis, facing +y
+    obs = env._obs()
+    # the path points at s = 1.5 and 3.0: (1.5, 0) and (3.0, 0); seen from (1.0, 0.2) facing +y,
+    # forward is +y and left is -x: (forward, left) = (-0.2, -0.5) and (-0.2, -2.0)
+    np.testing.assert_allclose(obs[-4:], [-0.2, -0.5, -0.2, -2.0], atol=1e-6)
+    with pytest.raises(ValueError, match="preview distances must be positive"):
+        MobileRobotEnv(preview=(0.0,))
+
+
+def test_the_v4_tracking_cost_applies_in_the_clear_by_hand():
+    from dsact.envs.robot import ENV_ID_V4, SMOOTH_WEIGHTS, TRACK_WEIGHTS, V4_PREVIEW
+    w = TRACK_WEIGHTS
+    assert replace(w, lateral_clear=0.0) == SMOOTH_WEIGHTS  # v3's weights otherwise
+    for y in (0.0, 0.1, 0.3, -0.8):
+        r3 = _env_at(y=y, weights=SMOOTH_WEIGHTS).step(np.zeros(2))[1]
+        r4 = _env_at(y=y, weights=w).step(np.zeros(2))[1]
+        cost = w.lateral_clear * (np.hypot(y, w.l1_width) - w.l1_width)  # no obstacle: clear 1
+        assert r4 == pytest.approx(r3 - cost, abs=1e-12)
+    assert w.lateral_clear * (np.hypot(0.3, w.l1_width) - w.l1_width) == pytest.approx(0.254, abs=1e-3)
+    # a still obstacle 0.5 m ahead and 0.75 m clear of the robot's line: the robot will pass it
+    # with a gap of 0.75 m, half of clear_gap, so half the cost applies
+    radii = P.robot_radius + P.obstacle_radius
+    beside = Obstacle(np.array([1.5, 0.3 + radii + 0.75]), np.zeros(2), 0.0, P.obstacle_radius)
+    e3 = _env_at(y=0.3, weights=SMOOTH_WEIGHTS, obstacle=beside)
+    e4 = _env_at(y=0.3, weights=w, obstacle=beside)
+    r3, r4 = e3.step(np.zeros(2))[1], e4.step(np.zeros(2))[1]
+    assert e4.predicted_gap(w.horizon) == pytest.approx(0.75, abs=1e-9)
+    assert r4 == pytest.approx(r3 - w.lateral_clear * 0.5 * (np.hypot(0.3, w.l1_width) - w.l1_width),
+                               abs=1e-9)
+    env = make_env(ENV_ID_V4).unwrapped
+    assert env.weights == w and env.family == "random" and env.preview == V4_PREVIEW
+    assert env.observation_space.shape == (len(OBS_NAMES) + len(OBSTACLE_OBS) + 6,)
+    with pytest.raises(ValueError, match="clear_gap must be positive"):
+        RewardWeights(clear_gap=0.0)
+
+
+def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, capsys):
+    from dsact.experiments.robot import policy_observation
+    assert main(["robot", "eval", "--controller", "classical", "--path", "heldout",
+                 "--scenarios", "3", "--json", "--no-progress"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["path"] == "heldout" and res["scenarios"] == 3
+    from dsact.policy.runtime import NumpyPolicy
+    fake = NumpyPolicy.__new__(NumpyPolicy)
+    fake.meta, fake.obs_shape = {"env_id": "dsact/MobileRobot-v4"}, (19,)
+    assert policy_observation(fake) == {"preview": (0.5, 1.0, 2.0)}
+    fake.meta = {"env_id": "dsact/MobileRobot-v3"}
+    assert policy_observation(fake) == {}

@@ -516,8 +516,8 @@ MUTANTS = [
     M("deploy-late-wakeup-uncounted", REALTIME,
       "missed = int(np.sum(np.diff(starts) * 1e3 > late_after)) + int(last_overran)",
       "missed = int(last_overran)", "a late wake-up is not a missed deadline"),
-    M("deploy-hz-not-the-period", REALTIME, "env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))",
-      "env = MobileRobotEnv(path=path, params=params)", "the plant steps 20 ms whatever --hz says"),
+    M("deploy-hz-not-the-period", REALTIME, "env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz), **seen)",
+      "env = MobileRobotEnv(path=path, params=params, **seen)", "the plant steps 20 ms whatever --hz says"),
     # --- the robot: reward and collision terms --------------------------------------------------------
     M("robot-speed-not-along", ROBOT, "v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress",
       "v_along = self.state[3]", "the speed cost on |v|: circling counts as progress"),
@@ -529,6 +529,11 @@ MUTANTS = [
       "the proximity cost does not look ahead"),
     M("robot-success-after-collision", ROBOT, "success=done_path and not collided and not left)",
       "success=done_path)", "a drive that collided at the end counts as a success"),
+    M("robot-clear-ignores-obstacles", ROBOT,
+      "clear = min(1.0, max(0.0, ahead / wts.clear_gap)) if wts.lateral_clear else 0.0",
+      "clear = 1.0 if wts.lateral_clear else 0.0", "the tracking cost charges detours around obstacles too"),
+    M("robot-preview-world-frame", ROBOT, "out += [c * dx + sn * dy, -sn * dx + c * dy]",
+      "out += [dx, dy]", "the path ahead in the world's frame, not the robot's"),
     # --- the run lifecycle and the config's checks that need the env ----------------------------------
     M("lifecycle-fork-fresh", LIFECYCLE,
       "            trainer.load_state_dict(origin.arrays, origin.meta, str(origin.source), fork=True)",

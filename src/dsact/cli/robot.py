@@ -8,6 +8,10 @@ from ..config import ConfigError
 from .common import HELP_FORMAT, Parser, add_policy_argument, positive_int, which
 
 
+PATH_HELP = ("straight, curved, a JSON file of (x, y) points, or a path family drawn per"
+             " scenario: random (the v4 training family) or heldout (one no policy trains on)")
+
+
 def add_parser(sub) -> None:
     r = sub.add_parser("robot", help="the mobile-robot application (dsact/MobileRobot-v0)")
     rsub = r.add_subparsers(dest="robot", parser_class=Parser, required=True)
@@ -22,8 +26,7 @@ def add_parser(sub) -> None:
     re_.add_argument("--first-seed", type=int, default=10_000,
                      help="the first scenario's seed (10000+: the test set; 20000+: the"
                           " selection set)")
-    re_.add_argument("--path", default="straight",
-                     help="straight, curved or a JSON file of (x, y) points")
+    re_.add_argument("--path", default="straight", help=PATH_HELP)
     re_.add_argument("--out", type=Path, default=None, help="also write the results here (JSON)")
     re_.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     re_.add_argument("--json", action="store_true", help="print the results as one JSON line")
@@ -39,8 +42,7 @@ def add_parser(sub) -> None:
     rf.add_argument("--controller", choices=("dsac", "classical"), default="dsac",
                     help="dsac: the policy; classical: the pure-pursuit anchor")
     rf.add_argument("--seed", type=int, default=10_000, help="the scenario (as in robot eval)")
-    rf.add_argument("--path", default="straight",
-                    help="straight, curved or a JSON file of (x, y) points")
+    rf.add_argument("--path", default="straight", help=PATH_HELP)
     rf.add_argument("--out", type=Path, default=Path("robot_figures"),
                     help="the folder the figures go into (created if its parent exists)")
     rf.add_argument("--overwrite", action="store_true",
@@ -102,7 +104,8 @@ def run(args) -> int:
         if args.out.is_dir():
             for name in FIGURE_FILES.values():
                 check_output_file(args.out / name, "--out", overwrite=args.overwrite)
-        controller, source = _robot_controller(args)
+        controller, source, seen = _robot_controller(args)
+        env.update(seen)
         args.out.mkdir(exist_ok=True)
         res = drive_figures(controller, args.out, args.seed, title=args.controller, **env)
         print(f"{source}, scenario {args.seed}: {res['outcome']} at {res['time_s']:.1f} s; wrote"
@@ -111,7 +114,8 @@ def run(args) -> int:
     check_seed(args.first_seed, "--first-seed")
     if args.out is not None:
         check_output_file(args.out, "--out", (".json",), overwrite=args.overwrite)
-    controller, source = _robot_controller(args)
+    controller, source, seen = _robot_controller(args)
+    env.update(seen)
     res = {"controller": args.controller, "policy": source, "path": args.path,
            "perturb": env["perturb"],
            **evaluate(controller, args.scenarios, args.first_seed,
@@ -135,15 +139,19 @@ def run(args) -> int:
 
 
 def _robot_controller(args):
-    """``(controller(obs, env) -> action, description)`` for --controller dsac|classical."""
-    from ..experiments.robot import PurePursuit, check_robot_policy, policy_controller
+    """``(controller(obs, env) -> action, description, observation)`` for --controller
+    dsac|classical; ``observation``: the env settings the policy's observation needs (its
+    env version's preview of the path)."""
+    from ..experiments.robot import (PurePursuit, check_robot_policy, policy_controller,
+                                     policy_observation)
     from ..policy.export import load_any
 
     if args.controller == "classical":
-        return PurePursuit(), "classical (pure pursuit + reactive avoidance)"
+        return PurePursuit(), "classical (pure pursuit + reactive avoidance)", {}
     if args.policy is None:
         raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
                           " policy_*.msgpack or an exported .npz)")
     act = load_any(args.policy, which(args, args.policy))
-    check_robot_policy(act, args.policy, path=args.path)
-    return policy_controller(act), str(args.policy)
+    seen = policy_observation(act)
+    check_robot_policy(act, args.policy, path=args.path, **seen)
+    return policy_controller(act), str(args.policy), seen

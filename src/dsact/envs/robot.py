@@ -8,11 +8,14 @@ constant is in :class:`RobotParams`; those the paper does not give are marked *a
 Observation (float32, :data:`OBS_NAMES`): the robot relative to the path (lateral error,
 heading error, heading error of the path 1 m ahead, progress as a fraction), its v and w, and
 for the nearest obstacle(s) its position and velocity in the robot's frame, its heading
-relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet).
+relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet);
+from v4 on, also the path's points 0.5, 1 and 2 m ahead in the robot's frame
+(:data:`PREVIEW_OBS`), on a path drawn per episode (:data:`PATH_FAMILIES`).
 
 Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v cos e_head - v_ref)^2 + w_acc (a/a_max)^2
 + w_alpha (alpha/alpha_max)^2 + w_prox clip(1 - gap_pred/safe_gap, 0, 1)^2
-+ w_l1 (sqrt(e_lat^2 + l1_width^2) - l1_width)), where gap_pred is the
++ (w_l1 + w_end ramp + w_clear clear) (sqrt(e_lat^2 + l1_width^2) - l1_width)
++ w_rate |a_t - a_{t-1}|^2 (in units of the bounds)), where gap_pred is the
 smallest gap between the circles within ``horizon`` seconds if robot and obstacles kept their
 velocities (the current gap when they move apart); a collision (circle overlap) or leaving the corridor around the
 path ends the episode with ``-collision_penalty`` / ``-corridor_penalty``; reaching the end of
@@ -98,12 +101,18 @@ class RewardWeights:
     end_distance: float = 1.5
     """m of path before its end over which ``end_lateral`` ramps up (the last obstacle crossing is at 80% of the path, 1.2 m before the end of the 6 m one)"""
 
+    lateral_clear: float = 0.0
+    """weight of the smoothed absolute lateral cost while no obstacle is near, scaled by clear = min(1, predicted gap / clear_gap) (1 with none present): tracking pays in full where nothing needs avoiding and not at all at contact, so the detour stays cheap and the way back dear; :data:`TRACK_WEIGHTS`"""
+    clear_gap: float = 1.5
+    """m; the predicted gap at and beyond which ``lateral_clear`` applies in full"""
     action_rate: float = 0.0
     """weight of the squared change of each action since the previous step, in units of its bound (((a_t - a_{t-1}) / a_max)^2 + the same for alpha): a cost on chatter itself, which the magnitude costs ``acc`` and ``alpha`` leave cheap when the mean action is small; the first step's previous action is zero (at rest); :data:`SMOOTH_WEIGHTS`"""
 
     def __post_init__(self):
         if not self.end_distance > 0:
             raise ValueError(f"end_distance must be positive (m); got {self.end_distance}")
+        if not self.clear_gap > 0:
+            raise ValueError(f"clear_gap must be positive (m); got {self.clear_gap}")
 
 
 @dataclass(frozen=True)
@@ -154,6 +163,9 @@ def perturbation(value) -> Perturbation:
 
 OBS_NAMES = ("lateral_error", "heading_error", "heading_error_ahead", "progress", "v", "w")
 OBSTACLE_OBS = ("dx", "dy", "dvx", "dvy", "rel_heading", "gap", "present")
+#: Per preview distance, after the obstacles: the path's point that far ahead of the robot's
+#: projection on it, in the robot's frame (forward, left), m.
+PREVIEW_OBS = ("ahead_x", "ahead_y")
 
 
 def wrap(angle):
@@ -239,6 +251,63 @@ def make_path(kind: str | Sequence = "straight") -> PolylinePath:
     return PolylinePath(kind)
 
 
+#: Length of every drawn path, m (the fixed ones' too): the obstacle crosses it within 0.8 of
+#: it, and the time limit is 1.5x its time at v_ref.
+FAMILY_LENGTH = 6.0
+#: Spacing of the points of a drawn curve, m.
+FAMILY_STEP = 0.05
+
+
+def _curve(heading_of_s) -> PolylinePath:
+    """The path from (0, 0) whose heading at arc length s is ``heading_of_s(s)`` (vectorised),
+    integrated at :data:`FAMILY_STEP` over :data:`FAMILY_LENGTH`."""
+    s = np.arange(0.0, FAMILY_LENGTH + FAMILY_STEP / 2, FAMILY_STEP)
+    th = heading_of_s(s[:-1] + FAMILY_STEP / 2)  # midpoint rule
+    steps = FAMILY_STEP * np.stack([np.cos(th), np.sin(th)], axis=1)
+    return PolylinePath(np.concatenate([[[0.0, 0.0]], np.cumsum(steps, axis=0)]))
+
+
+def training_path(rng: np.random.Generator) -> PolylinePath:
+    """A path of the training family, one kind drawn per episode with equal odds: straight;
+    an arc of curvature +-[0.1, 0.4] 1/m; an S-curve, heading A cos(2 pi s / L) with A in
+    [0.2, 0.6] rad and L in [4, 8] m (curvature at most 0.94 1/m); a polyline of 1.2-2.5 m
+    segments turning +-[15, 45] degrees at each corner. The sharpest of them asks 0.26 rad/s
+    of the robot at v_ref, well inside its turn-rate limit (1.5 rad/s)."""
+    kind = int(rng.integers(4))
+    if kind == 0:
+        return PolylinePath([[0.0, 0.0], [FAMILY_LENGTH, 0.0]])
+    if kind == 1:
+        k = float(rng.uniform(0.1, 0.4)) * float(rng.choice([-1.0, 1.0]))
+        return _curve(lambda s: k * s)
+    if kind == 2:
+        amp = float(rng.uniform(0.2, 0.6)) * float(rng.choice([-1.0, 1.0]))
+        wave = float(rng.uniform(4.0, 8.0))
+        return _curve(lambda s: amp * np.sin(2 * np.pi * s / wave))
+    points, heading, total = [np.zeros(2)], 0.0, 0.0
+    while total < FAMILY_LENGTH:
+        length = min(float(rng.uniform(1.2, 2.5)), FAMILY_LENGTH - total)
+        points.append(points[-1] + length * np.array([math.cos(heading), math.sin(heading)]))
+        total += length
+        heading += math.radians(float(rng.uniform(15.0, 45.0))) * float(rng.choice([-1.0, 1.0]))
+    return PolylinePath(points)
+
+
+def heldout_path(rng: np.random.Generator) -> PolylinePath:
+    """A path of the held-out family, a kind no policy trains on: a wandering curve whose
+    heading is the sum of two sines, a_i sin(2 pi s / L_i + phi_i) with a_i in [0.15, 0.4]
+    rad, L_i in [3, 9] m and random phases (curvature at most 1.68 1/m)."""
+    amps = rng.uniform(0.15, 0.4, 2)
+    waves = rng.uniform(3.0, 9.0, 2)
+    phases = rng.uniform(0.0, 2 * np.pi, 2)
+    return _curve(lambda s: sum(a * (np.sin(2 * np.pi * s / w + f) - np.sin(f))
+                                for a, w, f in zip(amps, waves, phases)))
+
+
+#: Path families: a path drawn per episode (at reset, from the episode's seed, before the
+#: obstacles), for ``MobileRobotEnv(path=NAME)``.
+PATH_FAMILIES = {"random": training_path, "heldout": heldout_path}
+
+
 @dataclass
 class Obstacle:
     """A disc moving at a steady velocity, present from time ``t_appear`` on."""
@@ -257,7 +326,10 @@ class Obstacle:
 class MobileRobotEnv(gym.Env):
     """Path tracking with moving obstacles (see the module docstring).
 
-    ``path``: see :func:`make_path`. ``n_obstacles``: obstacles per episode, each appearing
+    ``path``: see :func:`make_path`, or the name of a path family (:data:`PATH_FAMILIES`),
+    which draws the episode's path at each reset. ``preview``: distances along the path, m,
+    whose points the observation also holds, in the robot's frame (:data:`PREVIEW_OBS`; none
+    by default, v0-v3's observation). ``n_obstacles``: obstacles per episode, each appearing
     at a random time and crossing the path ahead of where a robot at ``v_ref`` would be, from a
     random direction, at a speed in ``obstacle_speed``. ``n_observed``: nearest obstacles in
     the observation. ``time_limit``: seconds (default: the path at ``v_ref`` plus 50%).
@@ -271,12 +343,19 @@ class MobileRobotEnv(gym.Env):
     def __init__(self, path="straight", n_obstacles: int = 1, n_observed: int = 1,
                  obstacle_speed: tuple[float, float] = (0.1, 0.3), time_limit: float | None = None,
                  params: RobotParams = RobotParams(), weights: RewardWeights = RewardWeights(),
-                 render_mode: str | None = None, perturb=None, domain_randomization: bool = False):
+                 render_mode: str | None = None, perturb=None, domain_randomization: bool = False,
+                 preview: Sequence[float] = ()):
         self.p, self.weights = params, weights
+        self.preview = tuple(float(d) for d in preview)
+        if any(not (d > 0 and math.isfinite(d)) for d in self.preview):
+            raise ValueError(f"preview distances must be positive (m); got {list(preview)}")
         self.nominal = perturbation(perturb)
         self.domain_randomization = bool(domain_randomization)
         self.perturb = self.nominal
-        self.path = make_path(path)
+        self.family = path if isinstance(path, str) and path in PATH_FAMILIES else None
+        # a family's first draw stands in until the first reset (its length is the family's)
+        self.path = (PATH_FAMILIES[self.family](np.random.default_rng(0)) if self.family
+                     else make_path(path))
         self.n_obstacles, self.n_observed = int(n_obstacles), int(n_observed)
         if self.n_obstacles and self.path.length < MIN_PATH_LENGTH:
             raise ValueError(f"the path is {self.path.length:.2f} m long; a scenario with an"
@@ -286,7 +365,7 @@ class MobileRobotEnv(gym.Env):
         self.obstacle_speed = tuple(obstacle_speed)
         self.time_limit = time_limit or 1.5 * self.path.length / params.v_ref
         self.render_mode = render_mode
-        n = len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed
+        n = len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed + 2 * len(self.preview)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
         self.action_space = gym.spaces.Box(
             np.array([-params.a_max, -params.alpha_max], np.float32),
@@ -301,6 +380,8 @@ class MobileRobotEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         rng = self.np_random
+        if self.family:
+            self.path = PATH_FAMILIES[self.family](rng)
         (x, y), heading = self.path.point_at(0.0)
         self.state = np.array([x, y, heading, 0.0, 0.0])  # at rest, on the path
         self.t = 0.0
@@ -372,11 +453,12 @@ class MobileRobotEnv(gym.Env):
             change = (command - self._previous_command) / [p.a_max, p.alpha_max]
             reward -= wts.action_rate * float(change @ change)
         self._previous_command = command
-        if wts.lateral_l1 or wts.end_lateral:
+        if wts.lateral_l1 or wts.end_lateral or wts.lateral_clear:
             off = math.hypot(lat, wts.l1_width) - wts.l1_width
             ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
                     if wts.end_lateral else 0.0)
-            reward -= (wts.lateral_l1 + wts.end_lateral * ramp) * off
+            clear = min(1.0, max(0.0, ahead / wts.clear_gap)) if wts.lateral_clear else 0.0
+            reward -= (wts.lateral_l1 + wts.end_lateral * ramp + wts.lateral_clear * clear) * off
         collided = gap < 0.0
         left = abs(lat) > p.corridor
         done_path = s >= self.path.length - 0.05
@@ -456,6 +538,10 @@ class MobileRobotEnv(gym.Env):
                     c * rel_v[0] + sn * rel_v[1], -sn * rel_v[0] + c * rel_v[1],
                     float(wrap(math.atan2(o.velocity[1], o.velocity[0]) - th)),
                     float(np.hypot(*d)) - o.radius - p.robot_radius, 1.0]
+        for dist in self.preview:  # the path ahead as a pure-pursuit controller sees it
+            (px, py), _ = self.path.point_at(s + dist)
+            dx, dy = px - x, py - y
+            out += [c * dx + sn * dy, -sn * dx + c * dy]
         return np.asarray(out, np.float32)
 
     def _info(self, s=None, lat=None) -> dict:
@@ -467,7 +553,8 @@ class MobileRobotEnv(gym.Env):
 
     def config(self) -> dict:
         return {"params": asdict(self.p), "weights": asdict(self.weights),
-                "path_length": self.path.length, "n_obstacles": self.n_obstacles,
+                "path_length": self.path.length, "path_family": self.family,
+                "preview": list(self.preview), "n_obstacles": self.n_obstacles,
                 "time_limit": self.time_limit}
 
     # --- drawing --------------------------------------------------------------------------------
@@ -542,6 +629,14 @@ ENV_ID_V2 = "dsact/MobileRobot-v2"
 SMOOTH_WEIGHTS = replace(END_REJOIN_WEIGHTS, action_rate=0.05)
 ENV_ID_V3 = "dsact/MobileRobot-v3"
 
+#: The v4 reward: v3's plus tracking where nothing needs avoiding (``lateral_clear`` 1.0: 0.3 m
+#: off the path in the clear costs 0.25 per step, 0.1 m 0.06, where v3 charged 0.12 and 0.02).
+TRACK_WEIGHTS = replace(SMOOTH_WEIGHTS, lateral_clear=1.0)
+#: v4: a path drawn per episode from the training family (:func:`training_path`), the path
+#: 0.5, 1 and 2 m ahead in the observation, the v4 reward.
+ENV_ID_V4 = "dsact/MobileRobot-v4"
+V4_PREVIEW = (0.5, 1.0, 2.0)
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
@@ -549,7 +644,9 @@ def register() -> None:
                            (RANDOMIZED_ENV_ID_V1, {"weights": REJOIN_WEIGHTS,
                                                    "domain_randomization": True}),
                            (ENV_ID_V2, {"weights": END_REJOIN_WEIGHTS}),
-                           (ENV_ID_V3, {"weights": SMOOTH_WEIGHTS})):
+                           (ENV_ID_V3, {"weights": SMOOTH_WEIGHTS}),
+                           (ENV_ID_V4, {"weights": TRACK_WEIGHTS, "path": "random",
+                                        "preview": V4_PREVIEW})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
                          kwargs=kwargs)

@@ -15,7 +15,7 @@ from ..envs.robot import MobileRobotEnv, RobotParams
 from ..policy.deploy import summary
 from ..policy.export import export_npz, load_any
 from ..policy.runtime import NumpyPolicy
-from .robot import check_robot_policy
+from .robot import check_robot_policy, policy_observation
 
 
 #: A cycle is late when the time from its start to the next cycle's start exceeds the
@@ -35,13 +35,14 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
     missed deadlines (late cycles, :data:`LATE_TOLERANCE`), the jitter of the cycle starts
     and the drive's outcome."""
     policy = load_any(source, which)
-    check_robot_policy(policy, source, path=path)
+    seen = policy_observation(policy)
+    check_robot_policy(policy, source, path=path, **seen)
     with tempfile.TemporaryDirectory() as d:
         runtime = (policy if isinstance(policy, NumpyPolicy) else
                    NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
     params = RobotParams()
     hz = 1.0 / params.dt if hz is None else float(hz)
-    env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz))
+    env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz), **seen)
     obs, _ = env.reset(seed=seed)
     period = 1.0 / hz
     latency, starts, info, done = [], [], {}, False

@@ -179,6 +179,19 @@ def check_robot_policy(policy, source, **env_kwargs) -> None:
                           f" dsact/MobileRobot-v0 (observations {tuple(want)})")
 
 
+def policy_observation(policy) -> dict:
+    """The env settings that shape a robot policy's observation, from the registration of
+    the env it was trained on (v4's ``preview`` of the path; none for v0-v3), so that it is
+    evaluated on any path with the observation it was trained with."""
+    import gymnasium as gym
+
+    from ..policy.export import player_info
+
+    env_id = player_info(policy)["env_id"]
+    kwargs = gym.registry[env_id].kwargs if env_id in gym.registry else {}
+    return {"preview": tuple(kwargs["preview"])} if kwargs.get("preview") else {}
+
+
 def policy_controller(act: Callable) -> Callable:
     """A controller from a policy ``act(obs) -> action`` (a dsact Policy or NumpyPolicy)."""
     return lambda obs, env: act(obs)
