@@ -22,13 +22,15 @@ train: setup
 	$(VENV)/bin/dsact train --env Pendulum-v1 --protocol sample-efficient --seed 1 \
 		--iterations 10000 --eval-every 500 --out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
 
-# One worker per core (pytest-xdist), each with one XLA thread (tests/conftest.py); the Ray
-# tests share one worker, one after another.
+# `pytest -n 2` (pytest-xdist; one XLA thread a worker, the Ray tests in one worker) runs, but
+# was not faster on the 2-core machine: 27% of the suite in 14 minutes (a cold compilation
+# cache: the XLA flags are part of its key), against the whole suite in 28 minutes in one
+# process, whose XLA already spreads the matmuls over both cores.
 test: setup
-	$(PY) -m pytest -n auto --dist loadgroup
+	$(PY) -m pytest
 
 test-fast: setup
-	$(PY) -m pytest -n auto --dist loadgroup -m "not slow and not ray"
+	$(PY) -m pytest -m "not slow and not ray"
 
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet

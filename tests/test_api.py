@@ -6,7 +6,7 @@ import pytest
 
 from dsact import DSACT, Policy, load_policy
 from dsact.config import ConfigError, build_config
-from dsact.training import make_trainer
+from dsact.training import make_trainer, resume_run
 
 from conftest import PointEnv, progress_rows
 
@@ -141,7 +141,7 @@ def test_updates_per_iteration_above_one_in_the_trainer(tmp_path, tiny_hparams):
                                       **{**tiny_hparams, "eval_every": 5}), tmp_path / "c")
     first.run(5)
     first.close()
-    resumed = type(first).resume(tmp_path / "c", 10)
+    resumed = resume_run(tmp_path / "c", 10)
     resumed.run(10)
     resumed.close()
     assert progress_rows(tmp_path / "a") == progress_rows(tmp_path / "c")  # exact resume with k = 3
