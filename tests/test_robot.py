@@ -587,6 +587,8 @@ def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, ca
     from dsact.policy.runtime import NumpyPolicy
     fake = NumpyPolicy.__new__(NumpyPolicy)
     fake.meta, fake.obs_shape = {"env_id": "dsact/MobileRobot-v4"}, (19,)
+    import gymnasium as gym
+    gym.registry.pop("dsact/MobileRobot-v4", None)  # as in a process that made no robot env yet
     assert policy_observation(fake) == {"preview": (0.5, 1.0, 2.0)}
     fake.meta = {"env_id": "dsact/MobileRobot-v3"}
     assert policy_observation(fake) == {}

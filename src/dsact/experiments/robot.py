@@ -185,8 +185,10 @@ def policy_observation(policy) -> dict:
     evaluated on any path with the observation it was trained with."""
     import gymnasium as gym
 
+    from ..envs.robot import register
     from ..policy.export import player_info
 
+    register()  # the robot's versions, whichever module imported this one
     env_id = player_info(policy)["env_id"]
     kwargs = gym.registry[env_id].kwargs if env_id in gym.registry else {}
     return {"preview": tuple(kwargs["preview"])} if kwargs.get("preview") else {}
