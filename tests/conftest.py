@@ -8,6 +8,13 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false"
                                        " intra_op_parallelism_threads=1")
 
+from dsact import compile_cache
+
+# every test's compiled programs go to the machine's dsact cache, as a user's runs do (results
+# are unchanged: tests/test_compile_cache.py): the many tests that build the same small update
+# load it instead of compiling it again, within one session and across sessions
+compile_cache.enable()
+
 import csv
 import dataclasses
 from pathlib import Path

@@ -40,6 +40,28 @@ def test_paper_defaults_and_per_task_gamma():
     assert build_config(env_id="Hopper-v4", protocol="fast", gamma=0.999).algo.gamma == 0.999
 
 
+def test_every_preset_names_a_protocol_or_task_and_fields_a_config_has():
+    """A preset under a misspelt task name, or of a field no config has, would apply nowhere
+    and say nothing."""
+    from dsact import registry
+    from dsact.config import PROTOCOL_OVER_TASK, PROTOCOL_PRESETS, TASK_PRESETS, all_algo_fields
+    from dsact.config.presets import layers
+    from dsact.config.schema import RunConfig, field_names
+    from dsact.envs.tasks import TASKS
+
+    fields = field_names(RunConfig) | set(all_algo_fields())
+    assert set(TASK_PRESETS) <= set(TASKS) and set(PROTOCOL_OVER_TASK) <= set(PROTOCOL_PRESETS)
+    for values in [*TASK_PRESETS.values(), *PROTOCOL_PRESETS.values(),
+                   *(s.preset for s in registry.ALGORITHMS.values())]:
+        assert set(values) <= fields, set(values) - fields
+    # lowest first: the protocol's, the algorithm's (TD3 keeps its delay), the task's
+    (_, proto), (_, algo), (_, task) = layers(registry.get("td3").preset, False, "fast", "Hopper")
+    assert proto["policy_delay"] == 3 and algo["policy_delay"] == 2 and task == {}
+    assert layers({}, True, "fast", "Hopper")[0][1] == {}  # no protocol for on-policy
+    assert layers({}, False, "paper", "Hopper")[2][1] == {"gamma": 0.999}
+    assert build_config(algo="td3", protocol="sample-efficient").algo.policy_delay == 2
+
+
 def test_protocol_presets():
     se = build_config(protocol="sample-efficient")
     assert (se.run.samples_per_iteration, se.run.updates_per_iteration, se.run.warmup) == (1, 1, 256)

@@ -3,6 +3,7 @@ nothing defined beforehand, in a folder that has what a checkout has (`policies/
 nothing else."""
 
 import importlib.util
+import os
 import re
 import shlex
 import subprocess
@@ -14,6 +15,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+
+
+def _fresh_env(home: Path, **extra: str) -> dict[str, str]:
+    """A new user's environment: nothing but PATH, a home of its own, no screen; JAX's
+    compiled programs from the machine's dsact cache (:mod:`dsact.compile_cache`: the same
+    programs, loaded instead of compiled), which a user's second command has too."""
+    from dsact import compile_cache
+
+    return {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
+            "MPLBACKEND": "Agg", "HOME": str(home),
+            compile_cache.ENV_VAR: os.environ.get(compile_cache.ENV_VAR, str(compile_cache.default_dir())),
+            **extra}
 
 
 def _blocks():
@@ -31,8 +44,7 @@ def test_the_readme_has_a_python_block():
 def test_a_python_block_runs_as_printed(code, tmp_path):
     (tmp_path / "policies").symlink_to(ROOT / "policies")
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
-                       timeout=600, env={"PATH": "/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
-                                         "MPLBACKEND": "Agg", "HOME": str(tmp_path)})
+                       timeout=600, env=_fresh_env(tmp_path))
     assert p.returncode == 0, p.stderr[-3000:]
 
 
@@ -83,8 +95,7 @@ def test_the_readme_commands_run_as_printed(tmp_path):
     """Each command in turn, from a folder like a checkout (``policies/`` only); a run
     directory printed as ``..._<time>`` is the one the train command before it made."""
     (tmp_path / "policies").symlink_to(ROOT / "policies")
-    env = {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
-           "MPLBACKEND": "Agg", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
+    env = _fresh_env(tmp_path, MUJOCO_GL="egl")
     made: dict[str, str] = {}  # printed run name -> the directory a train command made
     for args in readme_commands():
         args = [made.get(a, a) for a in args]
@@ -191,8 +202,7 @@ def test_the_docs_commands_run_as_printed(tmp_path):
     A ``train`` runs when a later command of its page reads its run (the others are checked by
     the config test above; the README test runs training end to end); ``suite run`` is a dry
     run, so ``suite report`` of its folder is parsed only."""
-    env = {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
-           "MPLBACKEND": "Agg", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
+    env = _fresh_env(tmp_path, MUJOCO_GL="egl")
     ran = 0
     for page, args in docs_commands():
         if _is_synopsis(args) or args[:2] == ["suite", "report"]:

@@ -288,6 +288,7 @@ def test_a_signal_stops_the_sweep_and_no_further_run_starts(tmp_path):
     assert "'stopped': 2" in output and "rerun the same command" in output
 
 
+@pytest.mark.slow  # it reads the sweep fixture's four real runs
 def test_report_writes_tables_in_the_papers_layout_and_the_figures(sweep):
     out, runs, _ = sweep
     paths = write_report(out)

@@ -82,6 +82,7 @@ POLICY = "policy/jax_policy.py"
 LIFECYCLE = "training/lifecycle.py"
 REALTIME = "experiments/realtime.py"
 RESOLVE = "config/resolve.py"
+PRESETS = "config/presets.py"
 
 _RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
                 "        return {k: v[idx] for k, v in self._data.items()}")
@@ -544,6 +545,16 @@ MUTANTS = [
       "a run continued from a model restarts its counters"),
     M("hooks-user-dropped", BASETRAIN, "Checkpoints(self.signals), *hooks]", "Checkpoints(self.signals)]",
       "the user's hooks are never called"),
+    M("presets-task-over-protocol", PRESETS,
+      "                   if k not in PROTOCOL_OVER_TASK.get(protocol, ())}",
+      "                   }", "fast takes the task table's gamma 0.999 on Hopper"),
+    M("presets-algorithm-under-protocol", PRESETS,
+      '    return [("protocol", {} if on_policy else dict(PROTOCOL_PRESETS[protocol])),\n'
+      '            ("algorithm", dict(algo_preset)), ("task", task_values)]',
+      '    return [("algorithm", dict(algo_preset)),\n'
+      '            ("protocol", {} if on_policy else dict(PROTOCOL_PRESETS[protocol])),'
+      ' ("task", task_values)]',
+      "the protocol's preset wins over the algorithm's (TD3 takes fast's policy delay 3)"),
     M("config-image-obs-norm", RESOLVE, '    if getattr(algo, "obs_norm", False):\n',
       "    if False:\n", "obs_norm accepted on image observations"),
     M("runtime-forward-no-layer-norm", RUNTIME,
@@ -609,6 +620,7 @@ TESTS = {
     POLICY: ["tests/test_user_files.py", "tests/test_api.py", "-k", "nan or predict"],
     REALTIME: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
     LIFECYCLE: ["tests/test_lifecycle.py"],
+    PRESETS: ["tests/test_config.py"],
     RESOLVE: ["tests/test_obs_norm.py", "tests/test_images.py", "-k", "refuse or checks_the_config"],
 }
 

@@ -2,15 +2,18 @@
 
 :mod:`~dsact.config.schema` holds the dataclasses (:class:`RunConfig` in typed groups, one
 config class per algorithm family, :class:`Config`) and nothing that checks them;
-:mod:`~dsact.config.resolve` turns settings into a validated config (presets, per-task
-overrides, reading config.json back) and holds every check. This package re-exports both::
+:mod:`~dsact.config.presets` holds the presets (the protocols', the tasks') and the order
+every layer applies in; :mod:`~dsact.config.resolve` turns settings into a validated config
+(applying the presets, reading config.json back) and holds every check. This package
+re-exports them::
 
     from dsact.config import build_config
     config = build_config(algo="dsac-t", env_id="Hopper-v5", protocol="sample-efficient")
 """
 
 from ..errors import ConfigError
-from .resolve import (MAX_SEED, PROTOCOL_PRESETS, algo_config_classes, all_algo_fields,
+from .presets import PROTOCOL_OVER_TASK, PROTOCOL_PRESETS, TASK_PRESETS
+from .resolve import (MAX_SEED, algo_config_classes, all_algo_fields,
                       build_config, check_algo, check_run, check_seed, config_from_dict,
                       task_overrides, unread, validate, with_settings)
 from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRITIC_LOSSES,
@@ -23,7 +26,7 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRI
                      ValueBias, field_docs, field_kinds, field_names, group_fields)
 
 __all__ = [
-    "ConfigError", "MAX_SEED", "PROTOCOL_PRESETS", "algo_config_classes", "all_algo_fields",
+    "ConfigError", "MAX_SEED", "PROTOCOL_OVER_TASK", "PROTOCOL_PRESETS", "TASK_PRESETS", "algo_config_classes", "all_algo_fields",
     "build_config", "check_algo", "check_run", "check_seed", "config_from_dict",
     "task_overrides", "unread", "validate", "with_settings", "ACTIVATIONS", "CONFIG_VERSION",
     "BIAS_TAILS", "CONV_CHANNELS", "CRITIC_LOSSES", "NETWORKS", "CRITIC_NORMS", "ACTOR_NORMS",

@@ -1,9 +1,9 @@
-"""From settings to one validated :class:`~dsact.config.schema.Config`: presets, per-task
-overrides, reading config.json back, and every check of a configuration, here and only here.
+"""From settings to one validated :class:`~dsact.config.schema.Config`: the presets applied,
+config.json read back, and every check of a configuration, here and only here.
 
 :func:`build_config` resolves presets and explicit settings; a setting the chosen algorithm
-does not read is an error that names both, so that no flag is silently ignored. Presets (the
-algorithm's, the protocol's, the per-task table's) fill only the fields not given explicitly,
+does not read is an error that names both, so that no flag is silently ignored. Presets
+(:mod:`dsact.config.presets`: the protocol's, the algorithm's, the task's) fill only the fields not given explicitly,
 so ``algo="dsacv1", twin_critics=True`` is DSACv1 with twin critics. :func:`validate` is the
 one gate every config passes (built, read back, changed): field types, ranges, the
 combinations that cannot work, and (:func:`check_settings`) the settings an algorithm does
@@ -21,45 +21,12 @@ import numpy as np
 from ..runs import migrate
 from .. import registry
 from ..errors import ConfigError
+from . import presets
+from .presets import PROTOCOL_PRESETS
 from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, conv_output_shape, CRITIC_LOSSES,
                      NETWORKS, CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
                      OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS, AlgoConfig, Config,
                      DSACConfig, RunConfig, SACConfig, TD3Config, field_kinds, field_names)
-
-#: Training protocols of the off-policy algorithms: values they set on the run and on the
-#: algorithm's config (where it has the field). ``paper`` is the authors' protocol: 20
-#: environment steps and one update per iteration after 10,000 uniform-random samples, the
-#: paper's learning rates and policy delay, and the authors' code's critic loss
-#: (``official-2025``) and initial temperature (log alpha 1, as their SAC's): with these
-#: dsact's curve tracks the authors' code's per iteration, where the paper's text (``paper``
-#: loss, log alpha 0) stalled (docs/benchmarks/authors.md, "The paper protocol against the
-#: authors' code"). ``sample-efficient`` learns from few env steps: one
-#: update per env step after a warm-up of one minibatch (256), learning rates 3e-4, the actor and
-#: temperature updated with every critic update; one setting for every task, chosen by
-#: measurement (docs/benchmarks/sample-efficient.md: against SB3 SAC on Pendulum-v1 and HalfCheetah-v5).
-#: ``fast`` is sample-efficient's loop with CrossQ's critic (Bhatt et al., 2024) and its
-#: settings: 2 x 256 ReLU networks, batch renormalisation in the critics, no target networks,
-#: Adam beta1 0.5, learning rates 1e-3, the actor updated every third critic update, gamma 0.99
-#: on every task (:data:`PROTOCOL_OVER_TASK`); chosen by
-#: measurement against the other variants and SBX's CrossQ (docs/benchmarks/fast.md, "The fast
-#: preset"), for the DSAC family, SAC and RAC-SAC (TD3/DDPG keep their target networks).
-#: An algorithm's own preset wins over the protocol's (TD3 keeps its policy delay of 2).
-PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
-    "paper": dict(samples_per_iteration=20, updates_per_iteration=1, warmup=10_000,
-                  critic_loss="official-2025", init_log_alpha=1.0),
-    "sample-efficient": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
-                             critic_lr=3e-4, actor_lr=3e-4, policy_delay=1),
-    "fast": dict(samples_per_iteration=1, updates_per_iteration=1, warmup=256,
-                 critic_lr=1e-3, actor_lr=1e-3, policy_delay=3, hidden_sizes=(256, 256),
-                 activation="relu", critic_norm="batchrenorm", target_networks=False,
-                 adam_beta1=0.5, gamma=0.99),
-}
-
-#: The task-table values a protocol replaces with its own. ``fast`` keeps its discount of 0.99
-#: on Hopper, where the table holds the paper protocol's 0.999: with 0.999 ``fast`` stands at
-#: the survival bonus (~1,000) to 100k env steps, with 0.99 it hops to 3,168-3,291
-#: (docs/benchmarks/mujoco-100k.md, "Hopper's stand-still").
-PROTOCOL_OVER_TASK: dict[str, frozenset[str]] = {"fast": frozenset({"gamma"})}
 
 MAX_SEED = 2**32 - 1
 
@@ -74,7 +41,7 @@ def build_config(**settings: Any) -> Config:
     algorithm's, ``protocol``'s and the per-task table's) fill only the fields not given. A
     setting the algorithm does not read is a :class:`ConfigError` naming both.
     """
-    from ..envs.tasks import TASKS
+    from ..envs.tasks import TASKS, task_for_env
 
     if settings.get("env_id") in TASKS:  # a task's name (CarRacing) stands for its env id
         settings = {**settings, "env_id": TASKS[settings["env_id"]].env_id}
@@ -83,12 +50,12 @@ def build_config(**settings: Any) -> Config:
     protocol = _check_protocol(settings.get("protocol", RunConfig.protocol))
     run_names, algo_names = field_names(RunConfig), field_names(spec.config)
     resolved: dict[str, Any] = {}
-    if not spec.on_policy:
-        resolved.update(PROTOCOL_PRESETS[protocol])
-    resolved.update(spec.preset)
-    task = task_overrides(settings.get("env_id", RunConfig.env_id))
-    task = {k: v for k, v in task.items() if k not in PROTOCOL_OVER_TASK.get(protocol, ())}
-    resolved.update({k: v for k, v in task.items() if k in run_names | algo_names})
+    task = task_for_env(settings.get("env_id", RunConfig.env_id))
+    for layer, values in presets.layers(spec.preset, spec.on_policy, protocol,
+                                        task.name if task is not None else None):
+        # a task's value applies only where the algorithm reads it (no rollout size for SAC)
+        resolved.update({k: v for k, v in values.items()
+                         if layer != "task" or k in run_names | algo_names})
     resolved.update(settings)
     if resolved.get("sampler") in ("ray", "ray-async") and "num_envs" not in settings:
         resolved["num_envs"] = resolved.get("num_samplers", 1)  # one env per Ray sampler
@@ -132,10 +99,10 @@ def with_settings(config: Config, **settings: Any) -> Config:
 
 def task_overrides(env_id: str) -> dict[str, Any]:
     """The per-task defaults for ``env_id`` (e.g. gamma 0.999 for any Hopper version), from
-    the task table in :mod:`dsact.envs.tasks`."""
+    :data:`dsact.config.presets.TASK_PRESETS`."""
     from ..envs.tasks import task_for_env
     task = task_for_env(env_id)
-    return dict(task.settings) if task is not None else {}
+    return dict(presets.TASK_PRESETS.get(task.name, {})) if task is not None else {}
 
 
 def algo_config_classes() -> list[type]:

@@ -2,16 +2,16 @@
 
 Each :class:`Task` names the gymnasium id dsact trains on (registered here when the paper's
 setting needs constructor arguments or a wrapper), the observation shape and action size it
-gives, the paper's sizes, the per-task settings that differ from the defaults, the paper's
-published results (spec section 9) for the reports, and the ``-v5`` id as a documented
+gives, the paper's sizes, the paper's published results (spec section 9) for the reports, and the ``-v5`` id as a documented
 alternative where gymnasium 1.x has one.
 
-Per-task settings live here and nowhere else; :func:`dsact.config.task_overrides` reads them.
+The values a task sets on a run (Hopper's gamma 0.999, ...) are presets: they live with the
+other presets in :mod:`dsact.config.presets`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -118,13 +118,19 @@ class Task:
     obs_shape: tuple[int, ...]
     act_dim: int
     paper_obs: str                     # as the paper's Fig. f:envs states it
-    settings: dict[str, Any] = field(default_factory=dict)
     alternative: str | None = None     # a newer gymnasium id (different obs size)
     paper_dsac_t: float | None = None  # the paper's benchmark table: DSAC-T average final return
     paper_sac: float | None = None     # the paper's benchmark table: SAC
     paper_dsac_t_std: float | None = None
     paper_bias: float | None = None    # the paper's bias table: DSAC-T
     note: str = ""
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """The values this task sets where a run gives none
+        (:data:`dsact.config.presets.TASK_PRESETS`)."""
+        from ..config.presets import TASK_PRESETS
+        return dict(TASK_PRESETS.get(self.name, {}))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "env_id": self.env_id, "obs_shape": list(self.obs_shape),
@@ -134,36 +140,33 @@ class Task:
 
 #: The paper's tasks, in its order (its benchmark table). Results from spec section 9.
 TASKS: dict[str, Task] = {t.name: t for t in [
-    Task("Humanoid", "Humanoid-v4", (376,), 17, "376", {}, "Humanoid-v5 (348 obs)",
+    Task("Humanoid", "Humanoid-v4", (376,), 17, "376", "Humanoid-v5 (348 obs)",
          10829, 9335, 243, -42.29),
-    Task("Ant", "dsact/Ant-v4-contact", (111,), 8, "111", {}, "Ant-v5 (105 obs)",
+    Task("Ant", "dsact/Ant-v4-contact", (111,), 8, "111", "Ant-v5 (105 obs)",
          7086, 6427, 261, -10.55, note="Ant-v4 with use_contact_forces=True"),
-    Task("HalfCheetah", "HalfCheetah-v4", (17,), 6, "17", {}, "HalfCheetah-v5",
+    Task("HalfCheetah", "HalfCheetah-v4", (17,), 6, "17", "HalfCheetah-v5",
          17025, 16573, 157, 23.95),
-    Task("Walker2d", "Walker2d-v4", (17,), 6, "17", {}, "Walker2d-v5",
+    Task("Walker2d", "Walker2d-v4", (17,), 6, "17", "Walker2d-v5",
          6424, 6200, 147, -0.79),
-    Task("InvertedDoublePendulum", "InvertedDoublePendulum-v4", (11,), 1, "6", {},
+    Task("InvertedDoublePendulum", "InvertedDoublePendulum-v4", (11,), 1, "6",
          "InvertedDoublePendulum-v5 (9 obs)", 9360, 9360, 0, 2.60,
          note="the paper states 6 observations; gymnasium's v4 has 11"),
-    Task("Hopper", "Hopper-v4", (11,), 3, "11", {"gamma": 0.999}, "Hopper-v5",
+    Task("Hopper", "Hopper-v4", (11,), 3, "11", "Hopper-v5",
          3688, 3551, 61, -7.00),
-    Task("Pusher", "Pusher-v5", (23,), 7, "23", {}, None, -19, -20, 1, -6.83,
+    Task("Pusher", "Pusher-v5", (23,), 7, "23", None, -19, -20, 1, -6.83,
          note="Pusher-v4 needs mujoco<3; v5 has the paper's 23 observations"),
-    Task("Reacher", "Reacher-v4", (11,), 2, "11", {}, "Reacher-v5 (10 obs)", -3, -3, 0, -5.46),
-    Task("Swimmer", "Swimmer-v4", (8,), 2, "8", {}, "Swimmer-v5", 138, 140, 6, 0.60),
-    Task("BipedalWalker", "BipedalWalker-v3", (24,), 4, "24", {}, None, 330, 327, 3, -3.80),
-    Task("BipedalWalkerHardcore", "BipedalWalkerHardcore-v3", (24,), 4, "24", {}, None,
+    Task("Reacher", "Reacher-v4", (11,), 2, "11", "Reacher-v5 (10 obs)", -3, -3, 0, -5.46),
+    Task("Swimmer", "Swimmer-v4", (8,), 2, "8", "Swimmer-v5", 138, 140, 6, 0.60),
+    Task("BipedalWalker", "BipedalWalker-v3", (24,), 4, "24", None, 330, 327, 3, -3.80),
+    Task("BipedalWalkerHardcore", "BipedalWalkerHardcore-v3", (24,), 4, "24", None,
          77, -14, 31, -30.36),
-    Task("CarRacing", "dsact/CarRacing-2action-v3", (96, 96, 3), 2, "96x96x3",
-         {"buffer_size": 200_000, "samples_per_iteration": 8, "iterations": 500_000}, None,
+    Task("CarRacing", "dsact/CarRacing-2action-v3", (96, 96, 3), 2, "96x96x3", None,
          903, -12, 7, -117.07,
          note="[steer, gas-brake] mapped to gymnasium's 3 actions; pixels through the conv"
               " encoder; the official script's 200k buffer, 8 samples per iteration, 500k"
               " iterations"),
     Task("MobileRobot", "dsact/MobileRobot-v0", (13,), 2, "path and obstacle relative states",
-         # the env truncates at its own time limit (32 s = 1,607 steps on the 6 m path), which
-         # its registration does not declare; without this, evaluation would cut at 1,000
-         {"eval_max_steps": 2_000}, None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
+         None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
 ]}
 
 
