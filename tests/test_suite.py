@@ -15,6 +15,7 @@ import pytest
 
 from conftest import progress_rows
 from dsact.envs import make_env
+from dsact.config import TASK_PRESETS
 from dsact.envs.tasks import TASKS, PaperCarRacingActions, ScaleReward
 from dsact.evaluate import (TAIL_TOLERANCE, BiasEstimator, rollout_length, soft_returns,
                             value_bias)
@@ -29,7 +30,7 @@ def test_every_task_constructs_with_its_declared_shapes():
         assert env.observation_space.shape == task.obs_shape, task.name
         assert env.action_space.shape == (task.act_dim,), task.name
         env.close()
-    assert TASKS["Hopper"].settings == {"gamma": 0.999}
+    assert TASK_PRESETS["Hopper"] == {"gamma": 0.999}
 
 
 def test_car_racing_wrapper_maps_steer_and_gas_brake():

@@ -42,13 +42,15 @@ def run(args) -> int:
     import json
 
     if args.suite == "tasks":
+        from ..config.presets import TASK_PRESETS
         from ..envs.tasks import TASKS
         if args.json:
-            print(json.dumps([t.to_dict() for t in TASKS.values()]))
+            print(json.dumps([{**t.to_dict(), "settings": TASK_PRESETS.get(t.name, {})}
+                              for t in TASKS.values()]))
             return 0
         for t in TASKS.values():
             obs = "x".join(map(str, t.obs_shape))
-            extra = f"  {t.settings}" if t.settings else ""
+            extra = f"  {TASK_PRESETS[t.name]}" if t.name in TASK_PRESETS else ""
             note = f"  ({t.note})" if t.note else ""
             print(f"{t.name:24s} {t.env_id:28s} obs {obs:9s} act {t.act_dim:2d}{extra}{note}")
         return 0

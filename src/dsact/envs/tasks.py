@@ -12,7 +12,6 @@ other presets in :mod:`dsact.config.presets`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -125,16 +124,9 @@ class Task:
     paper_bias: float | None = None    # the paper's bias table: DSAC-T
     note: str = ""
 
-    @property
-    def settings(self) -> dict[str, Any]:
-        """The values this task sets where a run gives none
-        (:data:`dsact.config.presets.TASK_PRESETS`)."""
-        from ..config.presets import TASK_PRESETS
-        return dict(TASK_PRESETS.get(self.name, {}))
-
     def to_dict(self) -> dict:
         return {"name": self.name, "env_id": self.env_id, "obs_shape": list(self.obs_shape),
-                "act_dim": self.act_dim, "paper_obs": self.paper_obs, "settings": self.settings,
+                "act_dim": self.act_dim, "paper_obs": self.paper_obs,
                 "alternative": self.alternative, "note": self.note}
 
 

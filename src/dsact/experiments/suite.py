@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .. import registry
-from ..config import ConfigError
+from ..config import TASK_PRESETS, ConfigError
 from ..envs.tasks import TASKS, resolve_task
 from .metrics import load_run
 
@@ -134,7 +134,8 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
     for task in tasks:
         t = TASKS[task]
         # the paper's budget, or the task's own (CarRacing: the official 500k)
-        iterations = int(given_iterations or t.settings.get("iterations", PAPER_ITERATIONS))
+        iterations = int(given_iterations
+                         or TASK_PRESETS.get(t.name, {}).get("iterations", PAPER_ITERATIONS))
         eval_every = given_eval_every
         if eval_every is None:
             eval_every = default_eval_every(iterations)
