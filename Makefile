@@ -22,15 +22,15 @@ train: setup
 	$(VENV)/bin/dsact train --env Pendulum-v1 --protocol sample-efficient --seed 1 \
 		--iterations 10000 --eval-every 500 --out $(dir $(RUN)) --run-name $(notdir $(RUN)) --overwrite
 
-# `pytest -n 2` (pytest-xdist; one XLA thread a worker, the Ray tests in one worker) runs, but
-# was not faster on the 2-core machine: 27% of the suite in 14 minutes (a cold compilation
-# cache: the XLA flags are part of its key), against the whole suite in 28 minutes in one
-# process, whose XLA already spreads the matmuls over both cores.
+# One pytest-xdist worker per core (one XLA thread each, the Ray tests in one worker: see
+# tests/conftest.py); docs/testing.md has the times.
+XDIST := -n auto --dist loadgroup
+
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest $(XDIST)
 
 test-fast: setup
-	$(PY) -m pytest -m "not slow and not ray"
+	$(PY) -m pytest $(XDIST) -m "not slow and not ray"
 
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet

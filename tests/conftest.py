@@ -183,9 +183,10 @@ def tiny_hparams():
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``--dist loadgroup``), the tests that start a local Ray run in one
-    worker, one after another: two Ray instances on a 2-core machine would each wait for the
-    other's CPUs."""
+    """Under pytest-xdist (``--dist loadgroup``), a file's tests run in one worker, so that a
+    module-scoped fixture (a sweep, a trained model) is built once; and the tests that start a
+    local Ray run in one worker, one after another, whatever their file: two Ray instances on
+    a 2-core machine would each wait for the other's CPUs."""
     for item in items:
-        if item.get_closest_marker("ray") is not None:
-            item.add_marker(pytest.mark.xdist_group("ray"))
+        ray = item.get_closest_marker("ray") is not None
+        item.add_marker(pytest.mark.xdist_group("ray" if ray else item.path.stem))

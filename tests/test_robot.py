@@ -592,3 +592,26 @@ def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, ca
     assert policy_observation(fake) == {"preview": (0.5, 1.0, 2.0)}
     fake.meta = {"env_id": "dsact/MobileRobot-v3"}
     assert policy_observation(fake) == {}
+
+
+def test_the_robot_table_names_each_row_a_policy_falls_behind_on(capsys):
+    """benchmarks/robot_robustness.py: ``behind`` by hand (higher / lower / a quarter of the
+    classical action rates), then the script end to end on 2 scenarios of two paths."""
+    from conftest import benchmark_script
+
+    bench, path = benchmark_script("robot_robustness")
+    anchor = {"success_rate": 0.86, "collision_rate": 0.14, "left_corridor_rate": 0.0,
+              "mean_lateral_error_m": 0.20, "max_lateral_error_m": 0.9, "rejoined_rate": 0.85,
+              "mean_time_to_complete_s": 25.3, "accel_rate_m_s3": 1.2,
+              "angular_accel_rate_rad_s3": 6.0}
+    assert bench.behind(dict(anchor, accel_rate_m_s3=0.3, angular_accel_rate_rad_s3=1.5),
+                        anchor) == []  # level everywhere, rates exactly a quarter
+    row = dict(anchor, success_rate=0.85, collision_rate=0.0, mean_lateral_error_m=0.21,
+               mean_time_to_complete_s=math.nan, accel_rate_m_s3=0.31,
+               angular_accel_rate_rad_s3=1.0)
+    assert [c.split(" ")[0] for c in bench.behind(row, anchor)] == ["success", "mean", "accel"]
+    out = subprocess.run([sys.executable, str(path), "classical", "--paths", "straight",
+                          "random", "--perturbations", "nominal", "action_delay=2",
+                          "--scenarios", "2"], capture_output=True, text=True, timeout=300,
+                         check=True).stdout
+    assert out.count("| classical | straight |") == 3 and out.count("| classical | random |") == 3
