@@ -28,7 +28,7 @@ train_wall_s, eval_return_mean, eval_return_std, the run's steal_fraction and pa
 after every run, so an interrupted benchmark keeps what it measured), ``.png`` (mean over seeds
 with the min-max band, against env steps and against training seconds) and ``.md`` (the tables
 of :func:`summarise` and :func:`versus`). ``--merge`` joins CSVs written elsewhere (another
-session, another budget of the same protocol); a run and seed measured here replace theirs.
+machine, another budget of the same protocol); a run and seed measured here replace theirs.
 """
 
 from __future__ import annotations
