@@ -25,8 +25,8 @@ def _fresh_env(home: Path, **extra: str) -> dict[str, str]:
 
     return {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "JAX_PLATFORMS": "cpu",
             "MPLBACKEND": "Agg", "HOME": str(home),
-            compile_cache.ENV_VAR: os.environ.get(compile_cache.ENV_VAR, str(compile_cache.default_dir())),
-            **extra}
+            compile_cache.ENV_VAR: os.environ.get(compile_cache.ENV_VAR,
+                                                  str(compile_cache.default_dir())), **extra}
 
 
 def _blocks():
