@@ -42,15 +42,16 @@ def run(args) -> int:
     import json
 
     if args.suite == "tasks":
-        from ..config.presets import TASK_PRESETS
+        from ..config import task_overrides
         from ..envs.tasks import TASKS
         if args.json:
-            print(json.dumps([{**t.to_dict(), "settings": TASK_PRESETS.get(t.name, {})}
+            print(json.dumps([{**t.to_dict(), "settings": task_overrides(t.env_id)}
                               for t in TASKS.values()]))
             return 0
         for t in TASKS.values():
             obs = "x".join(map(str, t.obs_shape))
-            extra = f"  {TASK_PRESETS[t.name]}" if t.name in TASK_PRESETS else ""
+            settings = task_overrides(t.env_id)
+            extra = f"  {settings}" if settings else ""
             note = f"  ({t.note})" if t.note else ""
             print(f"{t.name:24s} {t.env_id:28s} obs {obs:9s} act {t.act_dim:2d}{extra}{note}")
         return 0

@@ -26,7 +26,8 @@ from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CRI
                      ValueBias, field_docs, field_kinds, field_names, group_fields)
 
 __all__ = [
-    "ConfigError", "MAX_SEED", "PROTOCOL_OVER_TASK", "PROTOCOL_PRESETS", "TASK_PRESETS", "algo_config_classes", "all_algo_fields",
+    "ConfigError", "MAX_SEED", "PROTOCOL_OVER_TASK", "PROTOCOL_PRESETS", "TASK_PRESETS",
+    "algo_config_classes", "all_algo_fields",
     "build_config", "check_algo", "check_run", "check_seed", "config_from_dict",
     "task_overrides", "unread", "validate", "with_settings", "ACTIVATIONS", "CONFIG_VERSION",
     "BIAS_TAILS", "CONV_CHANNELS", "CRITIC_LOSSES", "NETWORKS", "CRITIC_NORMS", "ACTOR_NORMS",

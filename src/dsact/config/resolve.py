@@ -5,8 +5,8 @@ config.json read back, and every check of a configuration, here and only here.
 does not read is an error that names both, so that no flag is silently ignored. Presets
 (:mod:`dsact.config.presets`: the protocol's, the algorithm's, the task's) fill only the
 fields not given explicitly, so ``algo="dsacv1", twin_critics=True`` is DSACv1 with twin
-critics. :func:`validate` is the one gate every config passes (built, read back, changed): field types, ranges, the
-combinations that cannot work, and (:func:`check_settings`) the settings an algorithm does
+critics. :func:`validate` is the one gate every config passes (built, read back, changed):
+field types, ranges, the combinations that cannot work, and (:func:`check_settings`) the settings an algorithm does
 not read.
 """
 

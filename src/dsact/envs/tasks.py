@@ -2,8 +2,8 @@
 
 Each :class:`Task` names the gymnasium id dsact trains on (registered here when the paper's
 setting needs constructor arguments or a wrapper), the observation shape and action size it
-gives, the paper's sizes, the paper's published results (spec section 9) for the reports, and the ``-v5`` id as a documented
-alternative where gymnasium 1.x has one.
+gives, the paper's sizes, the paper's published results (spec section 9) for the reports, and
+the ``-v5`` id as a documented alternative where gymnasium 1.x has one.
 
 The values a task sets on a run (Hopper's gamma 0.999, ...) are presets: they live with the
 other presets in :mod:`dsact.config.presets`.

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .. import registry
-from ..config import TASK_PRESETS, ConfigError
+from ..config import ConfigError, task_overrides
 from ..envs.tasks import TASKS, resolve_task
 from .metrics import load_run
 
@@ -135,7 +135,7 @@ def plan(experiment: str, tasks=None, algos=None, seeds=None, iterations: int | 
         t = TASKS[task]
         # the paper's budget, or the task's own (CarRacing: the official 500k)
         iterations = int(given_iterations
-                         or TASK_PRESETS.get(t.name, {}).get("iterations", PAPER_ITERATIONS))
+                         or task_overrides(t.env_id).get("iterations", PAPER_ITERATIONS))
         eval_every = given_eval_every
         if eval_every is None:
             eval_every = default_eval_every(iterations)
