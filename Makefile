@@ -13,7 +13,7 @@ RUN ?= runs/pendulum-dsac-t
 $(VENV)/.installed: pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool,ray,docs]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,export,envpool,ray,minatar,docs]'
 	touch $@
 
 setup: $(VENV)/.installed

@@ -29,6 +29,7 @@ nav:
           - "MuJoCo at 100k env steps": benchmarks/mujoco-100k.md
           - "fast against CrossQ-256": benchmarks/fast.md
           - "Against SBX and SB3": benchmarks/peers.md
+          - "Discrete actions": benchmarks/discrete.md
           - "sample-efficient against SB3": benchmarks/sample-efficient.md
           - "The authors' code": benchmarks/authors.md
           - "The defaults grid": benchmarks/defaults.md

@@ -1,11 +1,16 @@
 """dsact DSAC-T (each protocol preset) against the libraries users pick today, over seeds:
 Stable-Baselines3's SAC (PyTorch) and SBX's SAC, TQC and CrossQ (JAX), each with its library's
 defaults exactly as a user gets them, and CrossQ with a [256, 256] critic (``sbx-crossq-256``,
-which CrossQ's authors say already works; SBX's default critic is [1024, 1024]).
+which CrossQ's authors say already works; SBX's default critic is [1024, 1024]). On discrete
+actions: SB3's DQN and sb3-contrib's QR-DQN with the RL Zoo's tuned settings for the task
+(:data:`ZOO`), against dsact's categorical DSAC-T.
 
-    pip install -e '.[bench]'          # stable-baselines3, sbx-rl (torch, flax): benchmarks only
+    pip install -e '.[bench]'   # stable-baselines3, sbx-rl, sb3-contrib (torch, flax)
     python benchmarks/peers.py --env Pendulum-v1 --minutes 3 --eval-every-steps 1000 \
         --seeds 1 2 3 --target -200 --runs dsact-sample-efficient sbx-sac sb3-sac
+    python benchmarks/peers.py --env CartPole-v1 --minutes 10 --env-steps 50000 \
+        --eval-every-steps 2500 --seeds 1 2 3 --target 475 --reference sb3-qrdqn \
+        --runs dsact-fast sb3-qrdqn sb3-dqn
 
 Runs one process at a time (never side by side, so each has the whole machine), seed by seed,
 and records the share of the machine's CPU time its hypervisor took during each run
@@ -60,6 +65,47 @@ PEERS = {
     "sbx-crossq-256": ("sbx-rl", "CrossQ",
                        {"policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}}}),
 }
+#: The discrete-action peers, with the RL Zoo's tuned settings for the task (rl-baselines3-zoo,
+#: hyperparams/dqn.yml and qrdqn.yml; LunarLander-v3 takes the zoo's v2 entry): the settings a
+#: user of SB3 starts from. ``n_timesteps`` is the zoo's budget, which its schedules
+#: (exploration_fraction, a linear learning rate) are fractions of.
+ZOO = {
+    "sb3-dqn": {
+        "CartPole-v1": dict(n_timesteps=200_000, learning_rate=2.5e-4, batch_size=512,
+                            buffer_size=100_000, learning_starts=0, gamma=0.99,
+                            target_update_interval=5000, train_freq=16, gradient_steps=4,
+                            exploration_fraction=0.06, exploration_final_eps=0.11),
+        "Acrobot-v1": dict(n_timesteps=150_000, learning_rate=2.5e-4, batch_size=512,
+                           buffer_size=100_000, learning_starts=0, gamma=0.99,
+                           target_update_interval=5000, train_freq=16, gradient_steps=4,
+                           exploration_fraction=0.06, exploration_final_eps=0.11),
+        "LunarLander-v3": dict(n_timesteps=150_000, learning_rate=8.8e-4, batch_size=32,
+                               buffer_size=1_000_000, learning_starts=0, gamma=0.99,
+                               target_update_interval=10_000, train_freq=16, gradient_steps=-1,
+                               exploration_fraction=0.2, exploration_final_eps=0.1,
+                               policy_kwargs=dict(net_arch=[256, 256])),
+    },
+    "sb3-qrdqn": {
+        "CartPole-v1": dict(n_timesteps=50_000, learning_rate=2.3e-3, batch_size=64,
+                            buffer_size=100_000, learning_starts=1000, gamma=0.99,
+                            target_update_interval=10, train_freq=256, gradient_steps=128,
+                            exploration_fraction=0.16, exploration_final_eps=0.04,
+                            policy_kwargs=dict(net_arch=[256, 256], n_quantiles=10)),
+        "Acrobot-v1": dict(n_timesteps=100_000, learning_rate=6.3e-4, batch_size=128,
+                           buffer_size=50_000, learning_starts=0, gamma=0.99,
+                           target_update_interval=250, train_freq=4, gradient_steps=-1,
+                           exploration_fraction=0.12, exploration_final_eps=0.1,
+                           policy_kwargs=dict(net_arch=[256, 256], n_quantiles=25)),
+        "LunarLander-v3": dict(n_timesteps=100_000, learning_rate=("linear", 1.5e-3),
+                               batch_size=128, buffer_size=100_000, learning_starts=10_000,
+                               gamma=0.995, target_update_interval=1, train_freq=256,
+                               gradient_steps=-1, exploration_fraction=0.24,
+                               exploration_final_eps=0.18,
+                               policy_kwargs=dict(net_arch=[256, 256], n_quantiles=170)),
+    },
+}
+PEERS.update({"sb3-dqn": ("stable-baselines3", "DQN", {}),
+              "sb3-qrdqn": ("sb3-contrib", "QRDQN", {})})
 DSACT_RUNS = tuple(f"dsact-{p}" for p in PROTOCOL_PRESETS)
 RUNS = DSACT_RUNS + tuple(PEERS)
 EVAL_EPISODES = 10
@@ -163,14 +209,31 @@ def package_version(run: str) -> str:
         return f"{package} (not installed)"
 
 
-def peer_model(run: str, env, seed: int):
-    """The peer's model on ``env``, with its library's defaults (plus ``PEERS``' keywords)."""
+def zoo_settings(run: str, env_id: str) -> tuple[dict, int | None]:
+    """``(keyword arguments, n_timesteps)`` of a discrete peer's RL Zoo entry for ``env_id``
+    (none for the other peers); refused for a task the zoo has no tuned entry for."""
+    if run not in ZOO:
+        return {}, None
+    if env_id not in ZOO[run]:
+        raise SystemExit(f"{run} has RL Zoo settings for {', '.join(ZOO[run])}; not {env_id}")
+    kwargs = dict(ZOO[run][env_id])
+    n = kwargs.pop("n_timesteps")
+    lr = kwargs.get("learning_rate")
+    if isinstance(lr, tuple):  # the zoo's lin_X: X times the progress remaining
+        kwargs["learning_rate"] = lambda remaining, x=lr[1]: remaining * x
+    return kwargs, n
+
+
+def peer_model(run: str, env, seed: int, env_id: str = ""):
+    """The peer's model on ``env``, with its library's defaults (plus ``PEERS``' keywords and,
+    for DQN and QR-DQN, the RL Zoo's settings for ``env_id``)."""
     import importlib
 
     package, cls, kwargs = PEERS[run]
     module = importlib.import_module({"stable-baselines3": "stable_baselines3",
-                                      "sbx-rl": "sbx"}[package])
-    return getattr(module, cls)("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+                                      "sbx-rl": "sbx", "sb3-contrib": "sb3_contrib"}[package])
+    zoo, _ = zoo_settings(run, env_id)
+    return getattr(module, cls)("MlpPolicy", env, seed=seed, verbose=0, **kwargs, **zoo)
 
 
 def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
@@ -181,7 +244,9 @@ def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
     from stable_baselines3.common.callbacks import BaseCallback
 
     evaluator = _evaluator(env_id, seed)
-    model = peer_model(run, gym.make(env_id), seed)
+    model = peer_model(run, gym.make(env_id), seed, env_id)
+    # the zoo's schedules are fractions of its budget; the other peers have none
+    total = zoo_settings(run, env_id)[1] or 10**9
     rows = []
 
     class Budget(BaseCallback):
@@ -200,7 +265,7 @@ def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
             return (time.perf_counter() - self.start - self.eval_s < budget_s
                     and self.num_timesteps < max_steps)
 
-    model.learn(total_timesteps=10**9, callback=Budget())
+    model.learn(total_timesteps=total, callback=Budget())
     return rows or [_unevaluated(model.num_timesteps, budget_s)]
 
 
@@ -216,7 +281,10 @@ def random_policy_rows(env_id: str, seed: int, every: int) -> list[dict]:
     from dsact.envs import make_env
     space = make_env(env_id).action_space
     rng, evaluator = np.random.default_rng(seed), _evaluator(env_id, seed)
-    act = lambda obs: rng.uniform(space.low, space.high, (len(obs), *space.shape))  # noqa: E731
+    if hasattr(space, "n"):  # Discrete: uniform action indices
+        act = lambda obs: rng.integers(0, space.n, len(obs))  # noqa: E731
+    else:
+        act = lambda obs: rng.uniform(space.low, space.high, (len(obs), *space.shape))  # noqa: E731
     returns = np.concatenate([evaluator.run(act, index=k * every) for k in range(1, 6)])
     return [{"run": RANDOM, "seed": seed, **_row(0, 0.0, returns)}]
 

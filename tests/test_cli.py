@@ -17,7 +17,7 @@ def _run(*args, timeout=240):
 @pytest.mark.parametrize("args,needle", [
     (["train", "--bogus-option", "1"], "unrecognized arguments"),
     (["train", "--env", "NoSuchEnv-v9"], "NoSuchEnv-v9"),
-    (["train", "--env", "CartPole-v1"], "Discrete action space"),
+    (["train", "--env", "CartPole-v1", "--algo", "td3"], "td3 acts in a continuous action box"),
     (["train", "--env", "dsact-test/Unbounded-v0"], "unbounded action space"),
     (["train", "--iterations", "0"], "iterations must be a positive integer"),
     (["train", "--batch-size", "-3"], "batch_size must be a positive integer"),
@@ -48,7 +48,7 @@ def test_bad_input_is_one_line_and_exit_2(args, needle, capsys, tmp_path):
 
 
 def test_bad_input_in_a_subprocess_has_no_traceback():
-    p = _run("train", "--env", "CartPole-v1", "--out", "/tmp/dsact-cli-test")
+    p = _run("train", "--env", "CartPole-v1", "--algo", "td3", "--out", "/tmp/dsact-cli-test")
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
     assert [line for line in p.stderr.splitlines() if line.startswith("dsact: error:")]

@@ -195,6 +195,9 @@ class _OnlyProtocol:
     ("td3", dict(host_acting=False)),
     ("ppo", dict(rollout_steps=100, batch_size=50, ppo_epochs=2)),
     ("trpo", dict(rollout_steps=100, batch_size=100)),
+    # the categorical forms, on a Discrete action space
+    ("dsac-t", dict(env_id="CartPole-v1", bias_every=10, protocol="fast")),
+    ("sac", dict(env_id="CartPole-v1", host_acting=False)),
 ])
 def test_the_trainers_call_nothing_but_the_protocol(monkeypatch, tmp_path, tiny_hparams, name, extra):
     from dsact import training as train
@@ -207,8 +210,8 @@ def test_the_trainers_call_nothing_but_the_protocol(monkeypatch, tmp_path, tiny_
     hp = dict(tiny_hparams)
     if spec.on_policy:
         hp.pop("warmup")
-    cfg = build_config(env_id="dsact-test/Point-v0", algo=name, iterations=20, seed=1,
-                       checkpoint_every=10, **{**hp, **extra})
+    cfg = build_config(**{"env_id": "dsact-test/Point-v0", "algo": name, "iterations": 20,
+                          "seed": 1, "checkpoint_every": 10, **hp, **extra})
     t = train.make_trainer(cfg, tmp_path / "run")
     assert type(t) is spec.trainer_class()
     t.run(20)

@@ -403,8 +403,9 @@ def test_a_second_signal_aborts_at_once(tmp_path, tiny_hparams):
 
 # --- 15. failed starts leave nothing -------------------------------------------------------------------
 
-@pytest.mark.parametrize("args", [["--env", "NoSuchEnv-v9"], ["--env", "CartPole-v1"],
-                                  ["--seed", "-1"], ["--env", "dsact-test/Unbounded-v0"]])
+@pytest.mark.parametrize("args", [
+    ["--env", "NoSuchEnv-v9"], ["--env", "CartPole-v1", "--algo", "td3"], ["--seed", "-1"],
+    ["--env", "dsact-test/Unbounded-v0"]])
 def test_failed_start_creates_no_run_directory(args, tmp_path, capsys):
     assert main(["train", *args, "--out", str(tmp_path / "out"), "--run-name", "r"]) == 2
     out = capsys.readouterr().out

@@ -76,6 +76,7 @@ OUTPUTS = "runs/outputs.py"
 RUNTIME = "policy/runtime.py"
 EXPORT = "policy/export.py"
 ROBOT = "envs/robot.py"
+DISCRETE = "algos/discrete.py"
 RAY = "sampling/ray_samplers.py"
 LIMITER = "sampling/rate_limiter.py"
 POLICY = "policy/jax_policy.py"
@@ -560,6 +561,54 @@ MUTANTS = [
     M("runtime-forward-no-layer-norm", RUNTIME,
       '            h = layer_norm(h, layer["ln_scale"], layer["ln_bias"])', "            pass",
       "the numpy forward pass skips a hidden layer's LayerNorm"),
+    # --- discrete actions ((D1)-(D5)) ---------------------------------------------------------
+    M("discrete-target-max", DISCRETE,
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y_q",
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.max(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y_q",
+      "(D1) takes the twins' maximum"),
+    M("discrete-target-no-entropy", DISCRETE,
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y_q",
+      "        soft = jnp.sum(jnp.exp(next_logp) * jnp.min(q_next, axis=0),\n"
+      "                       axis=-1)\n        y_q",
+      "(D1) drops the entropy term"),
+    M("discrete-target-greedy", DISCRETE,
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y_q",
+      "        soft = jnp.max(jnp.min(q_next, axis=0) - alpha * next_logp,\n"
+      "                       axis=-1)\n        y_q",
+      "(D1) a greedy max instead of the expectation under pi"),
+    M("discrete-y-z-other-critic", DISCRETE,
+      "        _, y_z = self.soft_targets(pick(q_next, index), pick(std_next, index), logp_a,",
+      "        _, y_z = self.soft_targets(pick(q_next, index), pick(std_next[::-1], index), logp_a,",
+      "(D2) sigma of the other critic than i_bar"),
+    M("discrete-critic-wrong-action", DISCRETE,
+      "        index = batch.action[:, 0].astype(jnp.int32)\n",
+      "        index = (batch.action[:, 0].astype(jnp.int32) + 1) % self.n_actions\n",
+      "the critic's loss reads another action's Q and sigma"),
+    M("discrete-actor-no-probs", DISCRETE,
+      "            return jnp.mean(jnp.sum(jnp.exp(logp) * (alpha * logp - q_min), axis=-1)), logp",
+      "            return jnp.mean(jnp.sum(alpha * logp - q_min, axis=-1)), logp",
+      "(D3) sums over actions without weighting by pi"),
+    M("discrete-actor-ignores-risk", DISCRETE,
+      "            q = q - self.cfg.risk_lambda * sigma", "            q = q",
+      "(D3) risk_lambda does not reach the actor"),
+    M("discrete-temperature-sign", DISCRETE,
+      "        return entropy, entropy - self.target_entropy",
+      "        return entropy, self.target_entropy - entropy",
+      "(D4) alpha rises while the entropy is above its target"),
+    M("discrete-host-draw-off-by-one", "policy/runtime.py",
+      "    index = np.minimum((cdf < u).sum(axis=-1, keepdims=True), logits.shape[-1] - 1)",
+      "    index = np.minimum((cdf <= u).sum(axis=-1, keepdims=True) + 1, logits.shape[-1] - 1)",
+      "(D5) the host's draw is not pi"),
+    M("discrete-sac-target-policy", DISCRETE,
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y = ",
+      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.mean(q_next, axis=0) - alpha * next_logp),\n"
+      "                       axis=-1)\n        y = ",
+      "discrete SAC's target averages the twins"),
 ]
 
 #: Survivors that cannot change behaviour, with the reason. Left out of the catalogue as
@@ -611,9 +660,10 @@ TESTS = {
     RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",
              "overwrite or refused or lock or folder or locked or user_files or unique"],
     OUTPUTS: ["tests/test_user_files.py", "-k", "export or output or video or unwritable"],
-    RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "tests/test_networks.py", "-k",
-              "export or nan or numpy"],
+    RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "tests/test_networks.py",
+              "tests/test_discrete.py", "-k", "export or nan or numpy or cdf"],
     EXPORT: ["tests/test_export.py"],
+    DISCRETE: ["tests/test_discrete.py", "-k", "not resumes and not instance"],
     ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
     RAY: ["tests/test_ray.py", "-k", "store_what or reproduces or async"],
     LIMITER: ["tests/test_rate_limiter.py"],

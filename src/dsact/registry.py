@@ -46,6 +46,9 @@ class AlgoSpec:
     """one line for ``--help``"""
     images: bool = True
     """takes image observations (through the conv encoder)"""
+    discrete: str = ""
+    """the class that implements it on a Discrete action space (a categorical policy),
+    ``"module:Class"``; empty: continuous action boxes only"""
 
     @property
     def family(self) -> str:
@@ -57,8 +60,16 @@ class AlgoSpec:
         """The config class (:class:`dsact.config.DSACConfig`, ...)."""
         return _load(self.config_class)
 
-    def algorithm_class(self):
-        return _load(self.algorithm)
+    def algorithm_class(self, discrete: bool = False):
+        """The implementing class; ``discrete``: the one for a Discrete action space (a
+        :class:`ConfigError` naming the algorithms that have one, if this has none)."""
+        if not discrete:
+            return _load(self.algorithm)
+        if not self.discrete:
+            raise ConfigError(
+                f"{self.name} acts in a continuous action box; on a Discrete action space use"
+                f" {', '.join(names(discrete=True))}")
+        return _load(self.discrete)
 
     def trainer_class(self):
         return _load(self.trainer)
@@ -69,7 +80,7 @@ def _dsac(name: str, evs: bool, twin: bool, va: bool, summary: str) -> AlgoSpec:
     return AlgoSpec(name, "dsact.algos.dsac:DSAC", "dsact.config.schema:DSACConfig",
                     dict(expected_value_substitution=evs, twin_critics=twin,
                          variance_adjustment=va, **({} if va else {"critic_loss": "paper"})),
-                    summary=summary)
+                    summary=summary, discrete="dsact.algos.discrete:DiscreteDSAC")
 
 
 _ON_POLICY_BATCH = dict(rollout_steps=2000, batch_size=2000)  # spec section 6: "sample batch
@@ -85,7 +96,8 @@ ALGORITHMS: dict[str, AlgoSpec] = {s.name: s for s in [
     _dsac("dsac-t-no-va", True, True, False, "ablation: DSAC-T without the variance-based adjustment"),
     # Baselines: the same networks and shared hyperparameters (spec section 6).
     AlgoSpec("sac", "dsact.algos.sac:SAC", "dsact.config.schema:SACConfig", dict(twin_critics=True),
-             summary="SAC: twin Q, automatic temperature"),
+             summary="SAC: twin Q, automatic temperature",
+             discrete="dsact.algos.discrete:DiscreteSAC"),
     AlgoSpec("rac-sac", "dsact.algos.sac:SAC", "dsact.config.schema:SACConfig", dict(ensemble_size=10),
              summary="RAC-SAC: SAC with 10 Q functions and mean - beta * std", images=False),
     AlgoSpec("td3", "dsact.algos.td3:TD3", "dsact.config.schema:TD3Config",
@@ -110,16 +122,22 @@ def get(name: str) -> AlgoSpec:
     return spec
 
 
-def names(on_policy: bool | None = None) -> list[str]:
-    """Registered names, optionally only the on-policy (True) or off-policy (False) ones."""
-    return [n for n, s in ALGORITHMS.items() if on_policy is None or s.on_policy == on_policy]
+def names(on_policy: bool | None = None, discrete: bool = False) -> list[str]:
+    """Registered names, optionally only the on-policy (True) or off-policy (False) ones;
+    ``discrete``: only those with a form for Discrete action spaces."""
+    return [n for n, s in ALGORITHMS.items()
+            if (on_policy is None or s.on_policy == on_policy) and (s.discrete or not discrete)]
 
 
-def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high):
-    """An instance of algorithm ``name`` with config ``cfg`` for this env's shapes."""
+def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high, n_actions: int = 0):
+    """An instance of algorithm ``name`` with config ``cfg`` for this env's shapes:
+    ``act_low``/``act_high`` of a continuous box, or ``n_actions`` > 0 for a Discrete space
+    (then the algorithm's categorical form, built as ``(cfg, obs_dim, n_actions)``)."""
     spec = get(name)
     if not isinstance(cfg, spec.config):
         raise ConfigError(f"{name} takes a {spec.config.__name__}, not a {type(cfg).__name__}")
+    if n_actions:
+        return spec.algorithm_class(discrete=True)(cfg, obs_dim, int(n_actions))
     return spec.algorithm_class()(cfg, obs_dim, act_low, act_high)
 
 
@@ -129,7 +147,7 @@ def algorithm_for_run(config, spec):
     the algorithm settings the run adjusts (:func:`effective_algo_config`)."""
     obs = spec.obs_shape if len(spec.obs_shape) > 1 else spec.obs_dim
     return make_algorithm(config.run.algo, effective_algo_config(config), obs, spec.act_low,
-                          spec.act_high)
+                          spec.act_high, spec.n_actions)
 
 
 def effective_algo_config(config):

@@ -62,13 +62,15 @@ class SAC(OffPolicyAlgorithm):
         self.actor_tx = adam(cfg.actor_lr, cfg.adam_beta1)
         self.critic_tx = adam(cfg.critic_lr, cfg.adam_beta1)
         self.alpha_tx = adam(cfg.alpha_lr)
+        # (outputs, extra inputs) of the actor and of each critic
+        self.actor_io = (2 * self.act_dim, self.extra)
+        self.critic_io = (1, self.extra + self.act_dim)
 
     def init(self, key: jax.Array) -> SACState:
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
-        actor = self.init_net(k_actor, 2 * self.act_dim, self.extra)
-        critic = init_critics(k_critic, lambda k: self.init_net(k, 1, self.extra + self.act_dim,
-                                                                     critic=True),
+        actor = self.init_net(k_actor, *self.actor_io)
+        critic = init_critics(k_critic, lambda k: self.init_net(k, *self.critic_io, critic=True),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)
         return self.start_obs_stats(self.share_encoder(SACState(

@@ -61,6 +61,13 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # the env truncates at its own time limit (32 s = 1,607 steps on the 6 m path), which its
     # registration does not declare; without this, evaluation would cut at 1,000
     "MobileRobot": {"eval_max_steps": 2_000},
+    # budgets in iterations (env steps under the sample-efficient and fast protocols): those
+    # of the RL Zoo's tuned QR-DQN for the task (docs/benchmarks/discrete.md)
+    "CartPole": {"iterations": 50_000},
+    "Acrobot": {"iterations": 100_000},
+    "LunarLander": {"iterations": 100_000},
+    **{f"MinAtar-{game}": {"iterations": 100_000}
+       for game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")},
 }
 
 

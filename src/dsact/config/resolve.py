@@ -127,7 +127,8 @@ def validate(config: Config, settings: Mapping[str, Any] = (), env_spec=None,
     fields (:func:`check_run`), the algorithm's (:func:`check_algo`) and, of the explicit
     ``settings`` that made it, any the algorithm does not read with the others as they are
     (:func:`unread`). With the env's ``env_spec`` (:class:`dsact.envs.EnvSpec`), also what
-    depends on its observations (:func:`check_for_observations`); ``env_instance`` /
+    depends on its observations and actions (:func:`check_for_observations`,
+    :func:`check_for_actions`); ``env_instance`` /
     ``eval_env_instance``: the run trains / evaluates on the user's env object, not on envs
     made from the id (:func:`check_for_env_instance`). Every check of a configuration is
     here, so a trainer built from a config that passes does not refuse it later."""
@@ -142,6 +143,7 @@ def validate(config: Config, settings: Mapping[str, Any] = (), env_spec=None,
         raise ConfigError(f"{spec.name} does not read {_flag(name)} here: {why[name]}; remove it")
     if env_spec is not None:
         check_for_observations(config.run.algo, config.algo, env_spec.obs_shape)
+        check_for_actions(config.run.algo, config.algo, getattr(env_spec, "n_actions", 0))
     if env_instance or eval_env_instance:
         check_for_env_instance(config.run, env_instance, eval_env_instance)
     return config
@@ -195,6 +197,27 @@ def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
     if renorm or not getattr(algo, "target_networks", True):
         raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off take"
                           " flat observations only")
+
+
+def check_for_actions(algo_name: str, algo: AlgoConfig, n_actions: int) -> None:
+    """What an algorithm's settings need of a Discrete action space (``n_actions`` > 0; 0, a
+    continuous box, needs nothing): an algorithm with a categorical form (the DSAC family and
+    sac), and none of the settings that only a continuous action has a meaning for."""
+    if not n_actions:
+        return
+    if not registry.get(algo_name).discrete:
+        raise ConfigError(
+            f"{algo_name} acts in a continuous action box; this env's actions are Discrete"
+            f" ({n_actions}): use {', '.join(registry.names(discrete=True))}")
+    if getattr(algo, "caps_temporal", 0.0) or getattr(algo, "caps_spatial", 0.0):
+        raise ConfigError("caps_temporal / caps_spatial measure distances between continuous"
+                          " actions; a Discrete action space has none: leave them 0")
+    if algo.actor_network == "mlp" and algo.actor_norm == "batchrenorm":
+        raise ConfigError("actor_norm batchrenorm is the tanh-Gaussian actor's; a categorical"
+                          " policy on a Discrete action space takes actor_norm none")
+    if getattr(algo, "ensemble_size", 0):
+        raise ConfigError("rac-sac's ensemble has no categorical form; on a Discrete action"
+                          " space use sac or the DSAC family")
 
 
 def check_for_env_instance(run: RunConfig, env: bool = True, eval_env: bool = False) -> None:

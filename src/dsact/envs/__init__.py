@@ -1,8 +1,9 @@
 """Environment construction and the checks that keep bad envs out of a run.
 
 dsact accepts gymnasium envs with a flat Box observation space or a (height, width, channels)
-uint8 image one, and a *finite* Box action space. Everything else is refused before training starts, with a message that
-names the env and the problem.
+uint8 image one, and a *finite* Box action space or a Discrete one (the DSAC family and SAC
+act on it through a categorical policy, :mod:`dsact.algos.discrete`). Everything else is refused
+before training starts, with a message that names the env and the problem.
 """
 
 from __future__ import annotations
@@ -30,13 +31,21 @@ class EnvError(ConfigError):
 class EnvSpec:
     """What the algorithm needs to know about an env (saved with a model). ``wrappers``:
     for a run on an env *instance*, the wrappers it had beyond what ``gym.make(env_id)``
-    builds (:func:`instance_wrappers`), which ``dsact eval`` cannot rebuild from the id."""
+    builds (:func:`instance_wrappers`), which ``dsact eval`` cannot rebuild from the id.
+    ``n_actions``: the number of actions of a Discrete action space (0: a continuous box).
+    Everything downstream sees a Discrete space as a box of one action index, ``act_low``
+    (0,) and ``act_high`` (n_actions - 1,), stored in the replay buffer as one float."""
     env_id: str
     obs_shape: tuple[int, ...]
     obs_dtype: str
     act_low: tuple[float, ...]
     act_high: tuple[float, ...]
     wrappers: tuple[str, ...] = ()
+    n_actions: int = 0
+
+    @property
+    def discrete(self) -> bool:
+        return self.n_actions > 0
 
     @property
     def obs_dim(self) -> int:
@@ -49,13 +58,40 @@ class EnvSpec:
     def to_dict(self) -> dict:
         return {"env_id": self.env_id, "obs_shape": list(self.obs_shape), "obs_dtype": self.obs_dtype,
                 "act_low": list(self.act_low), "act_high": list(self.act_high),
-                **({"wrappers": list(self.wrappers)} if self.wrappers else {})}
+                **({"wrappers": list(self.wrappers)} if self.wrappers else {}),
+                **({"n_actions": self.n_actions} if self.n_actions else {})}
 
     @classmethod
     def from_dict(cls, d: dict) -> "EnvSpec":
         return cls(str(d["env_id"]), tuple(int(x) for x in d["obs_shape"]), str(d["obs_dtype"]),
                    tuple(float(x) for x in d["act_low"]), tuple(float(x) for x in d["act_high"]),
-                   tuple(str(w) for w in d.get("wrappers", ())))
+                   tuple(str(w) for w in d.get("wrappers", ())), int(d.get("n_actions", 0)))
+
+
+class IndexAction(gym.ActionWrapper):
+    """A Discrete(n, start) env stepped with an action index in any of the forms dsact's
+    pipeline holds it: a Python or numpy integer, or a float array of one element (a
+    replay row, a policy's (1,) output). The action space stays the env's own Discrete."""
+
+    def __init__(self, env: gym.Env):
+        if not isinstance(env.action_space, gym.spaces.Discrete):
+            raise EnvError(f"IndexAction takes a Discrete action space; got {env.action_space}")
+        super().__init__(env)
+
+    def action(self, action):
+        index = int(np.rint(np.asarray(action, np.float64).reshape(-1)[0]))
+        space = self.env.action_space
+        if not 0 <= index < space.n:
+            raise EnvError(f"action index {index} is outside this env's {space.n} actions")
+        return int(space.start) + index
+
+
+def index_actions(env: gym.Env) -> gym.Env:
+    """``env`` wrapped in :class:`IndexAction` if its action space is Discrete (and it is not
+    wrapped yet); any other env unchanged."""
+    if isinstance(env.action_space, gym.spaces.Discrete) and not _chain(env, IndexAction):
+        return IndexAction(env)
+    return env
 
 
 class ActionRepeat(gym.Wrapper):
@@ -236,9 +272,10 @@ def make_env(env_id: str, backend: str = "gymnasium", action_repeat: int = 1,
              **kwargs) -> gym.Env:
     """``gym.make`` (or, with ``backend="envpool"``, EnvPool's C++ env of that id, see
     :mod:`dsact.envs.envpool_env`) with errors turned into one clear :class:`EnvError`; then,
-    innermost first, :class:`EndWithoutReward` (counted in frames), :class:`ActionRepeat` and
+    innermost first, :class:`IndexAction` on a Discrete action space, then
+    :class:`EndWithoutReward` (counted in frames), :class:`ActionRepeat` and
     :class:`StackFrames` where their settings ask for them."""
-    env = _make_env(env_id, backend, **kwargs)
+    env = index_actions(_make_env(env_id, backend, **kwargs))
     if end_without_reward:
         env = EndWithoutReward(env, end_without_reward)
     if action_repeat != 1:
@@ -292,10 +329,17 @@ def with_action_bounds(env: gym.Env, low, high) -> gym.Env:
 
 def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
     """Validate the spaces and return the :class:`EnvSpec`; raises :class:`EnvError`."""
+    n_actions = 0
+    if isinstance(action_space, gym.spaces.Discrete):
+        n_actions = int(action_space.n)
+        if n_actions < 2:
+            raise EnvError(f"env {env_id!r} has a Discrete action space of {n_actions} action;"
+                           " there is nothing to choose")
+        action_space = gym.spaces.Box(0.0, n_actions - 1.0, (1,), np.float32)
     if not isinstance(action_space, gym.spaces.Box):
         raise EnvError(
             f"env {env_id!r} has a {type(action_space).__name__} action space; dsact's algorithms"
-            " need a continuous Box action space"
+            " need a continuous Box action space or a Discrete one"
         )
     low, high = np.asarray(action_space.low, np.float64), np.asarray(action_space.high, np.float64)
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
@@ -328,7 +372,8 @@ def env_spec(env_id: str, observation_space, action_space) -> EnvSpec:
             " gymnasium.wrappers.FlattenObservation)"
         )
     return EnvSpec(env_id, tuple(observation_space.shape), dtype.name,
-                   tuple(float(x) for x in low), tuple(float(x) for x in high))
+                   tuple(float(x) for x in low), tuple(float(x) for x in high),
+                   n_actions=n_actions)
 
 
 def check_finite_obs(obs: np.ndarray, env_id: str, step: int) -> None:

@@ -1,4 +1,5 @@
-"""The paper's 12 tasks in one table (spec section 7), and the wrappers two of them need.
+"""The paper's 12 tasks in one table (spec section 7), the discrete-action tasks beside them,
+and the wrappers two of them need.
 
 Each :class:`Task` names the gymnasium id dsact trains on (registered here when the paper's
 setting needs constructor arguments or a wrapper), the observation shape and action size it
@@ -91,6 +92,34 @@ def _make_ant_contact(**kwargs):
     return gym.make("Ant-v4", use_contact_forces=True, **kwargs)
 
 
+#: MinAtar's games (Young and Tian 2019, the ``minatar`` package): 10 x 10 grids of C boolean
+#: channels, the minimal action set, sticky actions (0.1) as the package has them.
+MINATAR_GAMES = {"Asterix": "asterix", "Breakout": "breakout", "Freeway": "freeway",
+                 "Seaquest": "seaquest", "SpaceInvaders": "space_invaders"}
+
+
+def _make_minatar(game: str, **kwargs):
+    """A MinAtar game with its 10 x 10 x C boolean grid as flat float32 features (0 or 1): the
+    conv encoder takes images of at least 96 x 96, so the grid goes to the MLP as it is."""
+    try:
+        from minatar.gym import BaseEnv
+    except ImportError:
+        from ..envs import EnvError
+        raise EnvError("the MinAtar tasks need the minatar package: pip install"
+                       " 'dsact[minatar]'") from None
+    env = BaseEnv(game, use_minimal_action_set=True, **kwargs)
+    size = int(np.prod(env.observation_space.shape))
+    env = gym.wrappers.TransformObservation(
+        env, lambda obs: np.asarray(obs, np.float32).reshape(-1),
+        gym.spaces.Box(0.0, 1.0, (size,), np.float32))
+    return gym.wrappers.TimeLimit(env, MINATAR_MAX_STEPS)
+
+
+#: Frames after which a MinAtar episode is truncated (the games bound themselves except
+#: Seaquest and Space Invaders, which a good policy can play on).
+MINATAR_MAX_STEPS = 10_000
+
+
 _REGISTERED = False
 
 
@@ -105,6 +134,10 @@ def register_tasks() -> None:
         gym.register("dsact/SlowPendulum-v1", entry_point=_make_slow_pendulum)
     if "dsact/CarRacing-2action-v3" not in gym.registry:
         gym.register("dsact/CarRacing-2action-v3", entry_point=_make_car_racing)
+    for name, game in MINATAR_GAMES.items():
+        if f"dsact/MinAtar-{name}-v1" not in gym.registry:
+            gym.register(f"dsact/MinAtar-{name}-v1", entry_point=_make_minatar,
+                         kwargs={"game": game})
     from .robot import register as register_robot
     register_robot()
     _REGISTERED = True
@@ -159,7 +192,26 @@ TASKS: dict[str, Task] = {t.name: t for t in [
               " iterations"),
     Task("MobileRobot", "dsact/MobileRobot-v0", (13,), 2, "path and obstacle relative states",
          None, note="the paper's application, simulated (dsact/envs/robot.py); not in its tables"),
+    # Discrete actions (not in the paper): gymnasium's classic tasks, act_dim the number of
+    # actions; the solve thresholds are gymnasium's reward thresholds
+    Task("CartPole", "CartPole-v1", (4,), 2, "4", None,
+         note="2 discrete actions; solved at 475"),
+    Task("Acrobot", "Acrobot-v1", (6,), 3, "6", None, note="3 discrete actions; solved at -100"),
+    Task("LunarLander", "LunarLander-v3", (8,), 4, "8", None,
+         note="4 discrete actions; solved at 200"),
+    *(Task(f"MinAtar-{name}", f"dsact/MinAtar-{name}-v1", (100 * channels,), actions,
+           f"10x10x{channels} booleans, flattened", None,
+           note=f"MinAtar's {game} ({actions} discrete actions, the minimal set); needs"
+                " pip install 'dsact[minatar]'")
+      for name, game, channels, actions in (
+          ("Asterix", "asterix", 4, 5), ("Breakout", "breakout", 4, 3),
+          ("Freeway", "freeway", 7, 3), ("Seaquest", "seaquest", 10, 6),
+          ("SpaceInvaders", "space_invaders", 6, 4))),
 ]}
+
+#: The tasks with a Discrete action space (their ``act_dim``: the number of actions).
+DISCRETE_TASKS = ("CartPole", "Acrobot", "LunarLander",
+                  *(f"MinAtar-{name}" for name in MINATAR_GAMES))
 
 
 def task_for_env(env_id: str) -> Task | None:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from .. import registry
 from ..config import ConfigError, task_overrides
-from ..envs.tasks import TASKS, resolve_task
+from ..envs.tasks import DISCRETE_TASKS, TASKS, resolve_task
 from .metrics import load_run
 
 PAPER_SEEDS = (12345, 22345, 32345, 42345, 52345)
@@ -52,7 +52,7 @@ class Experiment:
 
 # The paper's tables: CarRacing (pixels, 500k iterations) runs when named with --tasks;
 # MobileRobot is its application.
-_ALL_TASKS = tuple(t for t in TASKS if t not in ("CarRacing", "MobileRobot"))
+_ALL_TASKS = tuple(t for t in TASKS if t not in ("CarRacing", "MobileRobot", *DISCRETE_TASKS))
 _BENCH_ALGOS = ("dsac-t", "dsacv1", "sac", "td3", "ddpg", "ppo", "trpo")
 MUJOCO_100K = ("HalfCheetah", "Hopper", "Walker2d", "Ant", "Humanoid")
 
@@ -76,6 +76,11 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
     Experiment("mujoco-100k", "the MuJoCo 100k-env-step table of the sample-efficiency"
                " literature (fast preset)", MUJOCO_100K, ("dsac-t",), iterations=100_000,
                eval_every=5_000, seeds=(1, 2, 3, 4, 5), env_ids={"Ant": "Ant-v4"},
+               train_args=("--protocol", "fast", "--eval-episodes", "10")),
+    # Discrete actions: the categorical DSAC-T and discrete SAC at each task's budget (the
+    # RL Zoo's QR-DQN's); benchmarks/peers.py runs SB3's DQN and QR-DQN beside them.
+    Experiment("discrete", "DSAC-T and SAC on discrete actions (not in the paper)",
+               DISCRETE_TASKS, ("dsac-t", "sac"), eval_every=2_500, seeds=(1, 2, 3),
                train_args=("--protocol", "fast", "--eval-episodes", "10")),
 ]}
 

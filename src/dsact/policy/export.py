@@ -131,7 +131,8 @@ def deployable(policy: Policy | NumpyPolicy
             "obs_dim": spec.obs_dim, "act_low": list(spec.act_low), "act_high": list(spec.act_high),
             "iteration": policy.meta.get("iteration"), "env_steps": policy.meta.get("env_steps"),
             "env_settings": {k: getattr(cfg.run, k) for k in ENV_SETTINGS},
-            "env_wrappers": list(spec.wrappers)}
+            "env_wrappers": list(spec.wrappers),
+            **({"n_actions": spec.n_actions} if spec.discrete else {})}
     if conv:
         meta.update(obs_shape=list(spec.obs_shape), conv_strides=list(CONV_STRIDES))
     return layers, meta, conv, residual
@@ -140,7 +141,8 @@ def deployable(policy: Policy | NumpyPolicy
 def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write the numpy runtime's file, atomically (plain arrays and a JSON header; no pickle)."""
     layers, meta, conv, residual = deployable(policy)
-    version = 3 if residual else 2 if conv else 1  # the oldest format that holds it
+    # the oldest format that holds it
+    version = 4 if meta.get("n_actions") else 3 if residual else 2 if conv else 1
     meta = {**meta, "format": FORMAT, "version": version, "n_layers": len(layers),
             **({"n_conv": len(conv)} if conv else {}),
             **({"n_residual": len(residual)} if residual else {})}
@@ -237,10 +239,20 @@ class _OnnxGraph:
         self.nodes.append(self.helper.make_node(
             "Add", [squashed, self.const("center", (high + low) / 2)], ["action"], name="action"))
 
+    def categorical(self, logits):
+        """A categorical policy's head: ``action``, the most probable action's index (n,)
+        int64, and ``probabilities`` (n, n_actions), softmax(logits), to sample from."""
+        self.nodes.append(self.helper.make_node("ArgMax", [logits], ["action"], name="action",
+                                                axis=1, keepdims=0))
+        self.nodes.append(self.helper.make_node("Softmax", [logits], ["probabilities"],
+                                                name="probabilities", axis=1))
+
 
 def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     """Write an ONNX model: input ``obs`` (n, obs_dim) float32 -- image policies: (n, H, W, C)
-    pixels 0-255 as float32 -- output ``action`` (n, act_dim). Observations beyond
+    pixels 0-255 as float32 -- output ``action`` (n, act_dim); a categorical policy's
+    ``action`` is the most probable index (n,) int64, with ``probabilities`` (n, n_actions)
+    beside it. Observations beyond
     :data:`~dsact.policy.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them)."""
     try:
         import onnx
@@ -256,12 +268,21 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
                         g.const("obs_max", np.float32(OBS_LIMIT))], "obs_clipped")
     if conv:
         x = g.pixels(x, conv, meta["conv_strides"])
-    g.squash(g.trunk(x, layers, residual), act_dim, low, high)
+    out = g.trunk(x, layers, residual)
+    n_actions = meta.get("n_actions", 0)
+    if n_actions:
+        g.categorical(out)
+        outputs = [helper.make_tensor_value_info("action", TensorProto.INT64, ["n"]),
+                   helper.make_tensor_value_info("probabilities", TensorProto.FLOAT,
+                                                 ["n", n_actions])]
+    else:
+        g.squash(out, act_dim, low, high)
+        outputs = [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])]
     graph = helper.make_graph(
         g.nodes, f"dsact_{meta['algo']}_{meta['env_id']}",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT,
                                        ["n", *meta.get("obs_shape", [meta["obs_dim"]])])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["n", act_dim])], g.inits)
+        outputs, g.inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="dsact")
     model.ir_version = 8  # readable by onnxruntime 1.17 and later

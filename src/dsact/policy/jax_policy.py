@@ -55,6 +55,8 @@ class Policy:
         out = np.asarray(self._fns[deterministic](
             self.actor, obs[None] if single else obs, self._key, self._calls))
         check_action(out)
+        if self.spec.discrete:  # the action index, as the env's Discrete space takes it
+            out = np.rint(out[..., 0]).astype(np.int64)
         return (out[0] if single else out), state
 
     def __call__(self, obs) -> np.ndarray:

@@ -13,7 +13,9 @@ its blocks ``h + W2 act(W1 LN(h) + b1) + b2`` and a final LayerNorm between the 
 layer), which is the evaluation action of every dsact algorithm (the tanh-Gaussian mean for DSAC, SAC,
 PPO and TRPO; the deterministic policy for TD3 and DDPG). Inputs an algorithm appends to the
 observation with a fixed value (RAC-SAC's beta) are folded into the first layer's bias at
-export, so the runtime sees the observation only. This module imports numpy and the standard
+export, so the runtime sees the observation only. A categorical policy (a Discrete action
+space; header ``n_actions``) returns ``argmax(mlp(obs)[:n_actions])``, the action's index,
+and :meth:`NumpyPolicy.probabilities` the softmax to sample from. This module imports numpy and the standard
 library, nothing else (tested with JAX hidden), so it runs on a robot's small CPU.
 """
 
@@ -40,10 +42,11 @@ class ObservationError(ValueError):
 #: arithmetic can overflow into NaN actions, and no task observes such values (a sensor fault).
 OBS_LIMIT = 1e6
 
-#: 2: an optional conv encoder (image policies); 3: an optional residual actor. Files of an
+#: 2: an optional conv encoder (image policies); 3: an optional residual actor; 4: a
+#: categorical policy (``n_actions`` in the header; the action is an index). Files of an
 #: older version read unchanged.
-VERSION = 3
-READS = (1, 2, 3)
+VERSION = 4
+READS = (1, 2, 3, 4)
 #: The variance epsilon of LayerNorm (torch's and flax's default; the networks' too).
 LAYER_NORM_EPS = 1e-5
 
@@ -142,8 +145,28 @@ def conv_features(pixels: np.ndarray, conv, strides) -> np.ndarray:
     return x.reshape(len(x), -1)
 
 
+def softmax(logits: np.ndarray) -> np.ndarray:
+    """Probabilities of a categorical policy's logits (n, n_actions), row by row."""
+    z = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return z / z.sum(axis=-1, keepdims=True)
+
+
+def categorical_index(logits: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """One action index per row of ``logits`` (n, n_actions), drawn from softmax(logits) by
+    inverting its CDF at u = Phi(noise), ``noise`` (n, 1) standard normal: the draw host
+    acting makes from the same normal noise as the continuous policies (so a remote sampler
+    needs no second kind of random numbers). Returns (n, 1) float32 indices."""
+    cdf = np.cumsum(softmax(np.asarray(logits, np.float64)), axis=-1)
+    u = 0.5 * (1.0 + erf(np.asarray(noise, np.float64) * (1.0 / math.sqrt(2.0))))
+    index = np.minimum((cdf < u).sum(axis=-1, keepdims=True), logits.shape[-1] - 1)
+    return index.astype(np.float32)
+
+
 class NumpyPolicy:
-    """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
+    """``policy(obs) -> action`` for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``.
+    A categorical policy (header ``n_actions``, version 4) returns the most probable action's
+    index (an int64; (n,) for a batch), and :meth:`probabilities` the distribution to sample
+    from."""
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], meta: dict,
                  conv: list[tuple[np.ndarray, np.ndarray]] | None = None,
@@ -168,6 +191,7 @@ class NumpyPolicy:
         high = np.asarray(meta["act_high"], np.float32)
         self.center, self.half = (high + low) / 2, (high - low) / 2
         self.obs_dim, self.act_dim = int(meta["obs_dim"]), len(low)
+        self.n_actions = int(meta.get("n_actions", 0))
         if not self.conv and self.layers[0][0].shape[0] != self.obs_dim:
             raise ValueError(f"the first layer takes {self.layers[0][0].shape[0]} inputs; the"
                              f" header says obs_dim {self.obs_dim}")
@@ -209,6 +233,26 @@ class NumpyPolicy:
         return conv_features(x, self.conv, self.strides)
 
     def __call__(self, obs) -> np.ndarray:
+        out, single = self._outputs(obs)
+        if self.n_actions:
+            index = np.argmax(out[:, :self.n_actions], axis=-1).astype(np.int64)
+            return index[0] if single else index
+        a = self.center + self.half * np.tanh(out[:, :self.act_dim])
+        check_action(a)
+        return a[0] if single else a
+
+    def probabilities(self, obs) -> np.ndarray:
+        """A categorical policy's action probabilities, (n_actions,) or (n, n_actions)."""
+        if not self.n_actions:
+            raise ValueError("probabilities are a categorical policy's; this policy is"
+                             " continuous (its action is deterministic)")
+        out, single = self._outputs(obs)
+        p = softmax(out[:, :self.n_actions].astype(np.float64)).astype(np.float32)
+        return p[0] if single else p
+
+    def _outputs(self, obs) -> tuple[np.ndarray, bool]:
+        """The network's output on checked observations, as a batch, and whether ``obs`` was
+        one observation."""
         x = np.asarray(obs, np.float32)
         rank = len(self.obs_shape)
         single = x.ndim == rank
@@ -222,9 +266,8 @@ class NumpyPolicy:
         if self.conv:
             x = self.encode(x)
         out = forward(x, self._layer_dicts, self.act, self.residual)
-        a = self.center + self.half * np.tanh(out[:, :self.act_dim])
-        check_action(a)
-        return a[0] if single else a
+        check_action(out)
+        return out, single
 
 
 def check_finite(obs: np.ndarray) -> None:

@@ -44,17 +44,23 @@ class HostPolicy:
 
 @dataclass
 class UniformPolicy:
-    """The warm-up's uniform-random actions in [low, high]."""
+    """The warm-up's uniform-random actions in [low, high]; ``discrete``: action indices,
+    each of low..high equally likely."""
 
     low: np.ndarray
     high: np.ndarray
     rng: np.random.Generator
+    discrete: bool = False
 
     def __call__(self, obs):
         return self.draw(len(obs))
 
     def draw(self, n: int) -> np.ndarray:
-        return self.rng.uniform(self.low, self.high, size=(n, len(self.low))).astype(np.float32)
+        shape = (n, len(self.low))
+        if self.discrete:
+            low, high = self.low.astype(np.int64), self.high.astype(np.int64)
+            return self.rng.integers(low, high + 1, size=shape).astype(np.float32)
+        return self.rng.uniform(self.low, self.high, size=shape).astype(np.float32)
 
 
 class SingleEnv:

@@ -88,7 +88,7 @@ class TrainerBase(RunState, RunFiles):
         self.spec = env_spec(rc.env_id, probe.observation_space, probe.action_space)
         if env is not None:  # recorded, so that dsact eval can say what it cannot rebuild
             self.spec = replace(self.spec, wrappers=instance_wrappers(env))
-        if not (env is not None and probe is env):
+        if env is None:  # an instance (perhaps in IndexAction) is the user's, and trains
             probe.close()
         validate(config, env_spec=self.spec, env_instance=env is not None,
                  eval_env_instance=eval_env is not None)

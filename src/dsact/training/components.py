@@ -8,7 +8,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from ..envs import evaluation_copy, make_run_env
+from ..envs import evaluation_copy, index_actions, make_run_env
 from ..errors import ConfigError
 from ..sampling.replay import FrameReplayBuffer, ReplayBuffer, replay_memory_bytes
 from .session import say
@@ -17,16 +17,20 @@ from .session import say
 def env_factories(rc, env: gym.Env | None, eval_env: gym.Env | None):
     """Factories for the training envs and the evaluation envs: from the env id, or the user's
     env instance (evaluated on ``eval_env``, else on copies that read its observation
-    statistics: :func:`dsact.envs.evaluation_copy`)."""
+    statistics: :func:`dsact.envs.evaluation_copy`); a Discrete env instance is stepped
+    through :class:`dsact.envs.IndexAction`, as the envs made from an id are."""
     if env is None:
         make_run_env(rc).close()  # fail early, with a clear message, on an unknown id
         return ([lambda: make_run_env(rc) for _ in range(rc.num_envs)],
                 [lambda: make_run_env(rc) for _ in range(rc.eval_episodes)])
+    train = index_actions(env)
     if eval_env is not None:  # the user's eval env plays the K episodes in turn
-        return [lambda: env], [lambda: eval_env]
+        evaluation = index_actions(eval_env)
+        return [lambda: train], [lambda: evaluation]
     # the evaluator makes its envs while the trainer is built: a copy that cannot be made is
     # refused before the run directory is claimed
-    return [lambda: env], [lambda: evaluation_copy(env) for _ in range(rc.eval_episodes)]
+    return [lambda: train], [lambda: index_actions(evaluation_copy(env))
+                             for _ in range(rc.eval_episodes)]
 
 
 def make_replay_buffer(rc, spec):

@@ -47,7 +47,8 @@ class Trainer(TrainerBase):
         self.buffer = make_replay_buffer(rc, self.spec)
         self.act_rng = np.random.default_rng([rc.seed, 1])  # host-side exploration noise
         self._random_policy = UniformPolicy(np.array(self.spec.act_low),
-                                            np.array(self.spec.act_high), self.rng)
+                                            np.array(self.spec.act_high), self.rng,
+                                            discrete=self.spec.discrete)
         self._act = self.algo.make_act_fn(deterministic=False)
         # Host acting fetches the policy before each update, so the update may take over the
         # state's buffers (donate); the jitted act function would still need them.

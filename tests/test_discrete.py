@@ -1,0 +1,246 @@
+"""DSAC-T and SAC on Discrete action spaces: the maths (D1)-(D4) of docs/algorithm.md by hand,
+the host's categorical draw, the plumbing (warm-up, replay, checkpoints, policy files, npz and
+ONNX exports, evaluation) and the refusals."""
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dsact import DSACT, registry
+from dsact.algos.batch import Batch
+from dsact.algos.discrete import TARGET_ENTROPY_FRACTION, DiscreteDSAC, DiscreteSAC, pick
+from dsact.config import build_config
+from dsact.envs import IndexAction, env_spec, make_env
+from dsact.errors import ConfigError
+from dsact.policy.runtime import categorical_index
+from dsact.runs.checkpoint import list_checkpoints
+from dsact.sampling.vector import UniformPolicy
+from dsact.training import Trainer, make_trainer, resume_run
+
+from conftest import progress_rows
+
+OBS, N, B = 4, 3, 16
+
+
+def _algo(name="dsac-t", **kw):
+    cfg = build_config(algo=name, hidden_sizes=(16, 16), **kw).algo
+    return registry.make_algorithm(name, cfg, OBS, None, None, n_actions=N)
+
+
+def _batch(seed):
+    r = np.random.default_rng(seed)
+    return Batch(jnp.asarray(r.normal(size=(B, OBS)), jnp.float32),
+                 jnp.asarray(r.integers(0, N, (B, 1)), jnp.float32),
+                 jnp.asarray(r.normal(size=B), jnp.float32),
+                 jnp.asarray(r.normal(size=(B, OBS)), jnp.float32),
+                 jnp.asarray(r.uniform(size=B) < 0.25, jnp.float32))
+
+
+def test_a_discrete_space_is_one_action_index_and_its_algorithms_are_categorical():
+    env = make_env("CartPole-v1")
+    spec = env_spec("CartPole-v1", env.observation_space, env.action_space)
+    assert (spec.n_actions, spec.act_low, spec.act_high, spec.act_dim) == (2, (0.0,), (1.0,), 1)
+    assert isinstance(env, IndexAction)
+    for action in (1, np.int64(1), np.array([1.0], np.float32)):  # every form the pipeline holds
+        env.reset(seed=0)
+        env.step(action)
+    with pytest.raises(ConfigError, match="outside this env's 2 actions"):
+        env.step(np.array([2.0]))
+    assert type(_algo("dsac-t")) is DiscreteDSAC and type(_algo("sac")) is DiscreteSAC
+    assert _algo().target_entropy == pytest.approx(TARGET_ENTROPY_FRACTION * np.log(N))
+    assert spec.from_dict(spec.to_dict()) == spec
+    assert "n_actions" not in env_spec("Pendulum-v1", *(lambda e: (e.observation_space, e.action_space))(
+        gym.make("Pendulum-v1"))).to_dict()  # continuous files are unchanged
+
+
+def test_the_targets_are_the_exact_soft_value_and_one_sampled_return():
+    """(D1): y_q = r + gamma (1 - d) sum_a' pi(a') [min_i Q_i(s', a') - alpha log pi(a')];
+    (D2): y_z from one a' ~ pi and the critic i_bar = argmin_i Q_i(s', a') at it."""
+    algo = _algo(gamma=0.9)
+    r = np.random.default_rng(3)
+    q = r.normal(size=(2, B, N)).astype(np.float32)
+    sigma = r.uniform(0.5, 2.0, (2, B, N)).astype(np.float32)
+    logits = r.normal(size=(B, N))
+    logp = (logits - np.log(np.exp(logits).sum(-1, keepdims=True))).astype(np.float32)
+    reward, term = r.normal(size=B).astype(np.float32), (np.arange(B) % 4 == 0).astype(np.float32)
+    alpha, key = 0.3, jax.random.PRNGKey(7)
+    y_q, y_z = algo.expected_targets(jnp.asarray(q), jnp.asarray(sigma), jnp.asarray(logp),
+                                     jnp.asarray(reward), jnp.asarray(term), alpha, key)
+    p = np.exp(logp)
+    soft = (p * (q.min(axis=0) - alpha * logp)).sum(-1)
+    np.testing.assert_allclose(y_q, reward + 0.9 * (1 - term) * soft, rtol=1e-5, atol=1e-5)
+    # the draws the target makes, repeated here
+    k_act, k_z = jax.random.split(key)
+    a = np.asarray(jax.random.categorical(k_act, jnp.asarray(logp), axis=-1))
+    noise = np.clip(np.asarray(jax.random.normal(k_z, (B,))), -3.0, 3.0)
+    rows = np.arange(B)
+    i_bar = q[:, rows, a].argmin(axis=0)
+    z = q[i_bar, rows, a] + noise * sigma[i_bar, rows, a]
+    want = reward + 0.9 * (1 - term) * (z - alpha * logp[rows, a])
+    np.testing.assert_allclose(y_z, want, rtol=1e-5, atol=1e-5)
+    assert len(set(a.tolist())) > 1 and len(set(i_bar.tolist())) == 2  # both branches seen
+
+
+def test_the_critic_reads_the_action_taken_and_the_actor_the_exact_expectation():
+    algo = _algo(gamma=0.9)
+    state, batch = algo.init(jax.random.PRNGKey(0)), _batch(1)
+    q_a, sigma_a, *_ = algo.critic_values(state, state.critic, batch, jax.random.PRNGKey(1))
+    q, sigma = algo.tables(state.critic, batch.obs)
+    index = np.asarray(batch.action[:, 0]).astype(int)
+    np.testing.assert_allclose(q_a, np.asarray(q)[:, np.arange(B), index], rtol=1e-6)
+    np.testing.assert_allclose(sigma_a, np.asarray(sigma)[:, np.arange(B), index], rtol=1e-6)
+    # (D3): J = E_s sum_a pi(a|s) [alpha log pi(a|s) - min_i Q_i(s, a)], and (D4)
+    (_, _, log_alpha, _), m = algo._actor_update(state, state.critic, batch.obs,
+                                                 jax.random.PRNGKey(2))
+    logp = np.asarray(algo.log_policy(state.actor, batch.obs), np.float64)
+    alpha = float(np.exp(state.log_alpha))
+    p = np.exp(logp)
+    want = np.mean((p * (alpha * logp - np.asarray(q).min(axis=0))).sum(-1))
+    assert float(m["actor_loss"]) == pytest.approx(want, rel=1e-5)
+    entropy = np.mean(-(p * logp).sum(-1))
+    assert float(m["entropy"]) == pytest.approx(entropy, rel=1e-5)
+    # Adam's first step moves log alpha by lr against the sign of E[H] - H_bar
+    step = float(log_alpha - state.log_alpha)
+    assert step == pytest.approx(-3e-4 * np.sign(entropy - algo.target_entropy), rel=1e-3)
+    # the risk-averse actor ranks actions by Q - lambda sigma
+    risky = _algo(gamma=0.9, risk_lambda=1.0)
+    _, m_risk = risky._actor_update(state, state.critic, batch.obs, jax.random.PRNGKey(2))
+    q_risk = (np.asarray(q) - np.asarray(sigma)).min(axis=0)
+    assert float(m_risk["actor_loss"]) == pytest.approx(
+        np.mean((p * (alpha * logp - q_risk)).sum(-1)), rel=1e-5)
+
+
+def test_discrete_sac_targets_the_exact_soft_value_of_the_current_policy():
+    algo = _algo("sac", gamma=0.9)
+    state, batch = algo.init(jax.random.PRNGKey(0)), _batch(2)
+    q_a, y, _ = algo.critic_values(state, state.critic, batch, None, jax.random.PRNGKey(1))
+    from dsact.algos.discrete import head_outputs
+    q_next = np.asarray(head_outputs(state.critic_target, batch.next_obs, "gelu"))
+    logp = np.asarray(algo.log_policy(state.actor, batch.next_obs), np.float64)
+    alpha = float(np.exp(state.log_alpha))
+    soft = (np.exp(logp) * (q_next.min(axis=0) - alpha * logp)).sum(-1)
+    want = np.asarray(batch.reward) + 0.9 * (1 - np.asarray(batch.terminated)) * soft
+    np.testing.assert_allclose(y, want, rtol=1e-5, atol=1e-5)
+    q = np.asarray(head_outputs(state.critic, batch.obs, "gelu"))
+    np.testing.assert_allclose(q_a, q[:, np.arange(B), np.asarray(batch.action[:, 0]).astype(int)],
+                               rtol=1e-6)
+
+
+def test_pick_reads_each_rows_action():
+    table = jnp.arange(2 * 3 * 4, dtype=jnp.float32).reshape(2, 3, 4)
+    np.testing.assert_array_equal(pick(table, jnp.array([0, 3, 1])),
+                                  [[0, 7, 9], [12, 19, 21]])
+
+
+def test_host_acting_draws_from_the_policy_by_its_cdf():
+    logits = np.log(np.array([[0.2, 0.5, 0.3]]))
+    # Phi(z) below 0.2 -> 0, in [0.2, 0.7) -> 1, above -> 2 (Phi(-1) = 0.159, Phi(0) = 0.5,
+    # Phi(0.6) = 0.726)
+    for z, want in ((-1.0, 0), (0.0, 1), (0.6, 2)):
+        assert categorical_index(logits, np.array([[z]])).item() == want
+    rng = np.random.default_rng(0)
+    draws = categorical_index(np.repeat(logits, 20_000, 0), rng.standard_normal((20_000, 1)))
+    freq = np.bincount(draws[:, 0].astype(int), minlength=3) / 20_000
+    np.testing.assert_allclose(freq, [0.2, 0.5, 0.3], atol=0.015)
+    algo = _algo()
+    state = algo.init(jax.random.PRNGKey(0))
+    obs = np.random.default_rng(1).normal(size=(64, OBS)).astype(np.float32)
+    acts = algo.host_act(jax.device_get(state.actor), obs, np.random.default_rng(2))
+    assert acts.shape == (64, 1) and set(np.unique(acts)) <= {0.0, 1.0, 2.0}
+    greedy = np.asarray(algo.make_act_fn(True)(state.actor, obs, jax.random.PRNGKey(0), 1))
+    np.testing.assert_array_equal(greedy[:, 0], np.argmax(
+        np.asarray(algo.log_policy(state.actor, jnp.asarray(obs))), axis=-1))
+
+
+def test_the_warm_up_draws_every_index_equally():
+    u = UniformPolicy(np.array([0.0]), np.array([2.0]), np.random.default_rng(0), discrete=True)
+    draws = u.draw(30_000)[:, 0]
+    assert set(np.unique(draws)) == {0.0, 1.0, 2.0}
+    np.testing.assert_allclose(np.bincount(draws.astype(int)) / 30_000, [1 / 3] * 3, atol=0.015)
+
+
+def test_continuous_only_settings_are_refused_in_one_line(tmp_path):
+    for settings, words in [(dict(algo="td3"), "td3 acts in a continuous action box"),
+                            (dict(algo="ppo"), "ppo acts in a continuous action box"),
+                            (dict(algo="rac-sac"), "rac-sac acts in a continuous action box"),
+                            (dict(caps_temporal=0.1), "caps_temporal / caps_spatial"),
+                            (dict(actor_norm="batchrenorm"), "actor_norm batchrenorm")]:
+        with pytest.raises(ConfigError, match=words) as err:
+            make_trainer(build_config(env_id="CartPole-v1", progress=False, **settings),
+                    tmp_path / "run")
+        assert "\n" not in str(err.value)
+        assert not (tmp_path / "run").exists()  # refused before the run directory is claimed
+
+
+HP = dict(env_id="CartPole-v1", seed=3, hidden_sizes=[32, 32], batch_size=32, warmup=100,
+          eval_every=40, eval_episodes=2, checkpoint_every=40, progress=False,
+          tensorboard=False, samples_per_iteration=1, protocol="sample-efficient")
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    run = tmp_path_factory.mktemp("straight") / "run"
+    t = Trainer(build_config(iterations=120, **HP), run)
+    t.run(120)
+    t.close()
+    return run
+
+
+def test_a_discrete_run_resumes_exactly_and_its_policy_files_act_alike(tmp_path, straight):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=120, **HP), run)
+    t.run(120, callback=lambda info: info["iteration"] < 50)
+    t.close()
+    assert [p.name for p in list_checkpoints(run)] == ["ckpt_000000040.msgpack"]
+    resumed = resume_run(run)
+    resumed.run(120)
+    resumed.close()
+    assert progress_rows(run / "progress.csv") == progress_rows(straight / "progress.csv")
+
+    from dsact.policy.export import export_npz, export_onnx, load_any
+    policy = load_any(straight)
+    obs = np.random.default_rng(0).normal(size=(200, 4)).astype(np.float32)
+    actions = policy(obs)
+    assert actions.dtype == np.int64 and actions.shape == (200,)
+    assert 0 < actions.sum() < 200  # both actions occur on these observations
+    npz = load_any(export_npz(policy, tmp_path / "p.npz"))
+    np.testing.assert_array_equal(npz(obs), actions)
+    assert npz(obs[0]) == actions[0]
+    probs = npz.probabilities(obs)
+    np.testing.assert_allclose(probs.sum(-1), 1.0, rtol=1e-5)
+    np.testing.assert_array_equal(probs.argmax(-1), actions)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")))
+    onnx_actions, onnx_probs = session.run(None, {"obs": obs})
+    np.testing.assert_array_equal(onnx_actions, actions)
+    np.testing.assert_allclose(onnx_probs, probs, atol=1e-5)
+    # a categorical file is version 4: an older runtime refuses it instead of misreading it
+    assert npz.meta["version"] == 4 and npz.meta["n_actions"] == 2
+
+
+def test_a_discrete_env_instance_trains_and_evaluates(tmp_path):
+    from dsact import evaluate_policy
+    model = DSACT(gym.make("Acrobot-v1"), run_dir=tmp_path / "run", seed=1, progress=False,
+                  hidden_sizes=(32, 32), batch_size=32, warmup=64, eval_every=10_000,
+                  protocol="sample-efficient", tensorboard=False)
+    model.learn(total_timesteps=200)
+    mean, std = evaluate_policy(model.policy, gym.make("Acrobot-v1"), n_eval_episodes=1)
+    assert -500.0 <= mean <= 0.0
+
+
+def test_every_discrete_task_gives_the_spaces_its_table_row_states():
+    pytest.importorskip("minatar")
+    from dsact.envs.tasks import DISCRETE_TASKS, TASKS
+    assert {"CartPole", "Acrobot", "LunarLander", "MinAtar-Breakout"} <= set(DISCRETE_TASKS)
+    for name in DISCRETE_TASKS:
+        task = TASKS[name]
+        env = make_env(task.env_id)
+        spec = env_spec(task.env_id, env.observation_space, env.action_space)
+        assert (spec.obs_shape, spec.n_actions) == (task.obs_shape, task.act_dim), name
+        obs, _ = env.reset(seed=0)
+        obs, *_ = env.step(np.array([0.0], np.float32))
+        assert obs.dtype == np.float32 and obs.shape == task.obs_shape
+        if name.startswith("MinAtar"):  # the grid's booleans as 0/1 features, some set
+            assert set(np.unique(obs)) <= {0.0, 1.0} and obs.sum() > 0
