@@ -644,7 +644,8 @@ def main() -> None:
                 " <that run>+<variant>, e.g. dsact-sample-efficient+layernorm")
     if not args.summarise_only:
         import importlib.util
-        for package, module in (("stable-baselines3", "stable_baselines3"), ("sbx-rl", "sbx")):
+        for package, module in (("stable-baselines3", "stable_baselines3"), ("sbx-rl", "sbx"),
+                                ("sb3-contrib", "sb3_contrib")):
             needed = [n for n in args.runs if n in PEERS and PEERS[n][0] == package]
             if needed and importlib.util.find_spec(module) is None:
                 p.error(f"{package} is not installed (for {', '.join(needed)}):"

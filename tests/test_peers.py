@@ -175,9 +175,11 @@ def test_a_real_run_writes_csv_figure_and_table(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("run", list(MODULE.PEERS))
 def test_each_peer_kind_runs_a_few_hundred_steps(run, tmp_path):
-    package = {"stable-baselines3": "stable_baselines3", "sbx-rl": "sbx"}[MODULE.PEERS[run][0]]
+    package = {"stable-baselines3": "stable_baselines3", "sbx-rl": "sbx",
+               "sb3-contrib": "sb3_contrib"}[MODULE.PEERS[run][0]]
     pytest.importorskip(package)
-    p = subprocess.run([sys.executable, str(SCRIPT), "--one", run, "--env", "Pendulum-v1",
+    env = "CartPole-v1" if run in MODULE.ZOO else "Pendulum-v1"  # the DQNs take discrete actions
+    p = subprocess.run([sys.executable, str(SCRIPT), "--one", run, "--env", env,
                         "--minutes", "0.2", "--eval-every-steps", "100", "--seed", "1",
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -186,6 +188,12 @@ def test_each_peer_kind_runs_a_few_hundred_steps(run, tmp_path):
     assert steps and steps == list(range(100, 100 * len(steps) + 1, 100))  # every 100 steps
     walls = [r["train_wall_s"] for r in rows]
     assert walls == sorted(walls) and all(math.isfinite(r["eval_return_mean"]) for r in rows)
+    if run in MODULE.ZOO:  # the RL Zoo's settings for the task, its schedules over its budget
+        import gymnasium as gym
+        model = MODULE.peer_model(run, gym.make(env), 1, env)
+        assert model.learning_rate == MODULE.ZOO[run][env]["learning_rate"]
+        assert model.exploration_fraction == MODULE.ZOO[run][env]["exploration_fraction"]
+        assert MODULE.zoo_settings(run, env)[1] == MODULE.ZOO[run][env]["n_timesteps"]
     if run == "sbx-crossq-256":  # the [256, 256] critic, not SBX's default [1024, 1024]
         import gymnasium as gym
         model = MODULE.peer_model(run, gym.make("Pendulum-v1"), 1)
@@ -257,3 +265,18 @@ def test_env_steps_stop_a_run_at_a_fixed_budget_before_its_minutes(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     rows = json.loads(p.stdout.splitlines()[-1].removeprefix("ROWS "))
     assert [r["env_steps"] for r in rows] == [100, 200, 300, 400, 500, 600]
+
+
+def test_the_zoo_settings_hold_their_schedules_and_refuse_an_untuned_task():
+    kwargs, budget = MODULE.zoo_settings("sb3-qrdqn", "LunarLander-v3")
+    assert budget == 100_000 and "n_timesteps" not in kwargs
+    lr = kwargs["learning_rate"]  # the zoo's lin_1.5e-3: 1.5e-3 times the progress remaining
+    assert lr(1.0) == pytest.approx(1.5e-3) and lr(0.5) == pytest.approx(7.5e-4)
+    assert MODULE.zoo_settings("sbx-sac", "Pendulum-v1") == ({}, None)
+    with pytest.raises(SystemExit, match="sb3-dqn has RL Zoo settings for CartPole-v1"):
+        MODULE.zoo_settings("sb3-dqn", "Pendulum-v1")
+
+
+def test_the_random_policy_of_a_discrete_task_draws_action_indices():
+    rows = MODULE.random_policy_rows("CartPole-v1", 1, 100)
+    assert rows[0]["run"] == MODULE.RANDOM and 8 <= rows[0]["eval_return_mean"] <= 60

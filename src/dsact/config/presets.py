@@ -64,7 +64,11 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # budgets in iterations (env steps under the sample-efficient and fast protocols): those
     # of the RL Zoo's tuned QR-DQN for the task (docs/benchmarks/discrete.md)
     "CartPole": {"iterations": 50_000},
-    "Acrobot": {"iterations": 100_000},
+    # Acrobot pays -1 per step until the goal. With alpha starting at 1 the entropy bonus (up
+    # to log 3 = 1.1 per step) outweighs it, the soft return grows with the episode and the
+    # policy learns not to reach the goal (-500 to 30k env steps); from 0.1 it swings up
+    # within a few thousand (docs/benchmarks/discrete.md)
+    "Acrobot": {"iterations": 100_000, "init_log_alpha": -2.3},
     "LunarLander": {"iterations": 100_000},
     **{f"MinAtar-{game}": {"iterations": 100_000}
        for game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")},
