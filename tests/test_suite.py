@@ -1,6 +1,7 @@
 """The experiment suite: task registry, wrappers, metrics, the sweep runner, reports."""
 
 import csv
+import importlib.util
 import math
 import os
 import signal
@@ -25,10 +26,16 @@ from dsact.experiments.suite import plan, run_status, run_sweep
 
 
 def test_every_task_constructs_with_its_declared_shapes():
+    from dsact.envs.tasks import DISCRETE_TASKS
     for task in TASKS.values():
+        if task.name.startswith("MinAtar") and importlib.util.find_spec("minatar") is None:
+            continue  # an optional extra (make test installs it)
         env = make_env(task.env_id)
         assert env.observation_space.shape == task.obs_shape, task.name
-        assert env.action_space.shape == (task.act_dim,), task.name
+        if task.name in DISCRETE_TASKS:  # act_dim: the number of actions
+            assert env.action_space.n == task.act_dim, task.name
+        else:
+            assert env.action_space.shape == (task.act_dim,), task.name
         env.close()
     assert TASK_PRESETS["Hopper"] == {"gamma": 0.999}
 
