@@ -87,7 +87,7 @@ def test_the_critic_reads_the_action_taken_and_the_actor_the_exact_expectation()
     algo = _algo(gamma=0.9)
     state, batch = algo.init(jax.random.PRNGKey(0)), _batch(1)
     q_a, sigma_a, *_ = algo.critic_values(state, state.critic, batch, jax.random.PRNGKey(1))
-    q, sigma = algo.tables(state.critic, batch.obs)
+    (q, sigma), _ = algo.tables(state.critic, batch.obs)
     index = np.asarray(batch.action[:, 0]).astype(int)
     np.testing.assert_allclose(q_a, np.asarray(q)[:, np.arange(B), index], rtol=1e-6)
     np.testing.assert_allclose(sigma_a, np.asarray(sigma)[:, np.arange(B), index], rtol=1e-6)
@@ -117,13 +117,13 @@ def test_discrete_sac_targets_the_exact_soft_value_of_the_current_policy():
     state, batch = algo.init(jax.random.PRNGKey(0)), _batch(2)
     q_a, y, _ = algo.critic_values(state, state.critic, batch, None, jax.random.PRNGKey(1))
     from dsact.algos.discrete import head_outputs
-    q_next = np.asarray(head_outputs(state.critic_target, batch.next_obs, "gelu"))
+    q_next = np.asarray(head_outputs(state.critic_target, batch.next_obs, "gelu")[0])
     logp = np.asarray(algo.log_policy(state.actor, batch.next_obs), np.float64)
     alpha = float(np.exp(state.log_alpha))
     soft = (np.exp(logp) * (q_next.min(axis=0) - alpha * logp)).sum(-1)
     want = np.asarray(batch.reward) + 0.9 * (1 - np.asarray(batch.terminated)) * soft
     np.testing.assert_allclose(y, want, rtol=1e-5, atol=1e-5)
-    q = np.asarray(head_outputs(state.critic, batch.obs, "gelu"))
+    q = np.asarray(head_outputs(state.critic, batch.obs, "gelu")[0])
     np.testing.assert_allclose(q_a, q[:, np.arange(B), np.asarray(batch.action[:, 0]).astype(int)],
                                rtol=1e-6)
 

@@ -563,22 +563,16 @@ MUTANTS = [
       "the numpy forward pass skips a hidden layer's LayerNorm"),
     # --- discrete actions ((D1)-(D5)) ---------------------------------------------------------
     M("discrete-target-max", DISCRETE,
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y_q",
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.max(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y_q",
+      "    return jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp), axis=-1)",
+      "    return jnp.sum(jnp.exp(next_logp) * (jnp.max(q_next, axis=0) - alpha * next_logp), axis=-1)",
       "(D1) takes the twins' maximum"),
     M("discrete-target-no-entropy", DISCRETE,
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y_q",
-      "        soft = jnp.sum(jnp.exp(next_logp) * jnp.min(q_next, axis=0),\n"
-      "                       axis=-1)\n        y_q",
+      "    return jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp), axis=-1)",
+      "    return jnp.sum(jnp.exp(next_logp) * jnp.min(q_next, axis=0), axis=-1)",
       "(D1) drops the entropy term"),
     M("discrete-target-greedy", DISCRETE,
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y_q",
-      "        soft = jnp.max(jnp.min(q_next, axis=0) - alpha * next_logp,\n"
-      "                       axis=-1)\n        y_q",
+      "    return jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp), axis=-1)",
+      "    return jnp.max(jnp.min(q_next, axis=0) - alpha * next_logp, axis=-1)",
       "(D1) a greedy max instead of the expectation under pi"),
     M("discrete-y-z-other-critic", DISCRETE,
       "        _, y_z = self.soft_targets(pick(q_next, index), pick(std_next, index), logp_a,",
@@ -604,11 +598,9 @@ MUTANTS = [
       "    index = np.minimum((cdf <= u).sum(axis=-1, keepdims=True) + 1, logits.shape[-1] - 1)",
       "(D5) the host's draw is not pi"),
     M("discrete-sac-target-policy", DISCRETE,
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y = ",
-      "        soft = jnp.sum(jnp.exp(next_logp) * (jnp.mean(q_next, axis=0) - alpha * next_logp),\n"
-      "                       axis=-1)\n        y = ",
-      "discrete SAC's target averages the twins"),
+      "        next_logp = self.log_policy(state.actor, batch.next_obs)\n        soft = soft_value(",
+      "        next_logp = self.log_policy(state.actor, batch.obs)\n        soft = soft_value(",
+      "discrete SAC's target reads pi at s, not at s'"),
 ]
 
 #: Survivors that cannot change behaviour, with the reason. Left out of the catalogue as

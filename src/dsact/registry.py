@@ -60,15 +60,20 @@ class AlgoSpec:
         """The config class (:class:`dsact.config.DSACConfig`, ...)."""
         return _load(self.config_class)
 
-    def algorithm_class(self, discrete: bool = False):
-        """The implementing class; ``discrete``: the one for a Discrete action space (a
-        :class:`ConfigError` naming the algorithms that have one, if this has none)."""
-        if not discrete:
-            return _load(self.algorithm)
-        if not self.discrete:
+    def check_discrete(self, n_actions: int) -> None:
+        """A :class:`ConfigError` naming the algorithms that have a categorical form, if this
+        one has none and the env's actions are Discrete (``n_actions`` > 0)."""
+        if n_actions and not self.discrete:
             raise ConfigError(
-                f"{self.name} acts in a continuous action box; on a Discrete action space use"
-                f" {', '.join(names(discrete=True))}")
+                f"{self.name} acts in a continuous action box; this env's actions are Discrete"
+                f" ({n_actions}): use {', '.join(names(discrete=True))}")
+
+    def algorithm_class(self, n_actions: int = 0):
+        """The implementing class: for a Discrete action space of ``n_actions`` (> 0), the
+        categorical one (:meth:`check_discrete`)."""
+        if not n_actions:
+            return _load(self.algorithm)
+        self.check_discrete(n_actions)
         return _load(self.discrete)
 
     def trainer_class(self):
@@ -137,7 +142,7 @@ def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high, n_actions: i
     if not isinstance(cfg, spec.config):
         raise ConfigError(f"{name} takes a {spec.config.__name__}, not a {type(cfg).__name__}")
     if n_actions:
-        return spec.algorithm_class(discrete=True)(cfg, obs_dim, int(n_actions))
+        return spec.algorithm_class(n_actions)(cfg, obs_dim, int(n_actions))
     return spec.algorithm_class()(cfg, obs_dim, act_low, act_high)
 
 

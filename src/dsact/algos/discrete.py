@@ -51,9 +51,16 @@ def pick(table: jax.Array, index: jax.Array) -> jax.Array:
     return jnp.take_along_axis(table, idx, axis=-1)[..., 0]
 
 
+def soft_value(q_next, next_logp, alpha):
+    """(D1)'s soft value of s', (B,): sum_a' pi(a'|s') [min_i Q_i(s', a') - alpha log pi(a'|s')]
+    from the critics' tables ``q_next`` (n_critics, B, n_actions) and log pi(.|s')."""
+    return jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp), axis=-1)
+
+
 def head_outputs(critics, obs, activation: str, renorm=None, train_encoder: bool = False):
-    """Every critic's raw outputs on ``obs``: (n_critics, B, outputs); with ``renorm`` (batch
-    renormalisation's train mode, flat observations) ``(outputs, running)``."""
+    """``(outputs, running)``: every critic's raw outputs on ``obs``, (n_critics, B, outputs),
+    and with ``renorm`` (batch renormalisation's train mode, flat observations) their new
+    running statistics (None without it)."""
     if renorm is not None:
         outs = [nets.mlp(p, obs, activation, renorm) for p in critics]
         return jnp.stack([o for o, _ in outs]), tuple(r for _, r in outs)
@@ -61,7 +68,7 @@ def head_outputs(critics, obs, activation: str, renorm=None, train_encoder: bool
     for p in critics:
         x, layers = nets.embed(p, obs, train_encoder)
         outs.append(nets.mlp(layers, x, activation))
-    return jnp.stack(outs)
+    return jnp.stack(outs), None
 
 
 def gaussian_tables(out: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -133,6 +140,17 @@ class Categorical:
         index = jax.random.categorical(key, logp, axis=-1)
         return index, pick(logp, index)
 
+    def action_values(self, critics, obs):
+        """Q of every critic and action, (n_critics, B, n_actions)."""
+        raise NotImplementedError
+
+    def bias_probe(self, state, obs, key):
+        logp = self.log_policy(state.actor, obs)
+        index, logp_a = self.sampled_next(logp, key)
+        q = self.action_values(state.critic, obs)
+        return (index[:, None].astype(jnp.float32), logp_a, jnp.min(pick(q, index), axis=0),
+                jnp.exp(state.log_alpha))
+
 
 class DiscreteDSAC(Categorical, DSAC):
     """The DSAC family (DSAC-T, DSACv1, the ablations) with a categorical policy: (D1)-(D4)."""
@@ -144,12 +162,13 @@ class DiscreteDSAC(Categorical, DSAC):
         self.categorical_setup(n_actions, critic_outputs=2)
 
     def tables(self, critics, obs, renorm=None, train_encoder: bool = False):
-        """(Q, sigma) of every critic and action, (n_critics, B, n_actions) each; with
-        ``renorm``, ``((Q, sigma), running)``."""
-        out = head_outputs(critics, obs, self.cfg.activation, renorm, train_encoder)
-        if renorm is None:
-            return gaussian_tables(out)
-        return gaussian_tables(out[0]), out[1]
+        """``((Q, sigma), running)``: Q and sigma of every critic and action, (n_critics, B,
+        n_actions) each, and :func:`head_outputs`' running statistics."""
+        out, running = head_outputs(critics, obs, self.cfg.activation, renorm, train_encoder)
+        return gaussian_tables(out), running
+
+    def action_values(self, critics, obs):
+        return self.tables(critics, obs)[0][0]
 
     def expected_targets(self, q_next, std_next, next_logp, reward, terminated, alpha, key):
         """``(y_q, y_z)``, each (B,), from the critics' tables at s' (n, B, n_actions) and
@@ -158,9 +177,7 @@ class DiscreteDSAC(Categorical, DSAC):
         sigma, the same clipped noise)."""
         k_act, k_z = jax.random.split(key)
         discount = self.cfg.gamma * (1.0 - terminated)
-        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),
-                       axis=-1)
-        y_q = jax.lax.stop_gradient(reward + discount * soft)
+        y_q = jax.lax.stop_gradient(reward + discount * soft_value(q_next, next_logp, alpha))
         index, logp_a = self.sampled_next(next_logp, k_act)
         noise = jax.random.normal(k_z, reward.shape)
         _, y_z = self.soft_targets(pick(q_next, index), pick(std_next, index), logp_a, reward,
@@ -169,19 +186,16 @@ class DiscreteDSAC(Categorical, DSAC):
 
     def targets(self, state, batch, key):
         next_logp = self.log_policy(state.actor_target, batch.next_obs)
-        q_next, std_next = self.tables(state.critic_target, batch.next_obs)
+        (q_next, std_next), _ = self.tables(state.critic_target, batch.next_obs)
         return self.expected_targets(q_next, std_next, next_logp, batch.reward,
                                      batch.terminated, jnp.exp(state.log_alpha), key)
 
     def critic_values(self, state, critic, batch, key):
         """As :meth:`DSAC.critic_values`, the pairs being (s, the action taken): the critics'
         tables read at the batch's action indices."""
-        renorm = self.renorm_mode(state)
         obs = batch.obs if self.target_networks else jnp.concatenate([batch.obs, batch.next_obs])
-        if renorm is None:
-            (q, sigma), running = self.tables(critic, obs, train_encoder=True), None
-        else:
-            (q, sigma), running = self.tables(critic, obs, renorm)
+        (q, sigma), running = self.tables(critic, obs, self.renorm_mode(state),
+                                          train_encoder=True)
         n = batch.reward.shape[0]
         index = batch.action[:, 0].astype(jnp.int32)
         q_a, sigma_a = pick(q[:, :n], index), pick(sigma[:, :n], index)
@@ -196,7 +210,7 @@ class DiscreteDSAC(Categorical, DSAC):
 
     def _actor_update(self, state, critic, obs, key, next_obs=None):
         """(D3) against ``critic`` and (D4)."""
-        q, sigma = self.tables(critic, obs)
+        (q, sigma), _ = self.tables(critic, obs)
         if self.cfg.risk_lambda:
             q = q - self.cfg.risk_lambda * sigma
         q_min = jax.lax.stop_gradient(jnp.min(q, axis=0))  # (B, n_actions)
@@ -204,12 +218,6 @@ class DiscreteDSAC(Categorical, DSAC):
             state, q_min, obs)
         return (actor, actor_opt, log_alpha, alpha_opt), metrics
 
-    def bias_probe(self, state, obs, key):
-        logp = self.log_policy(state.actor, obs)
-        index, logp_a = self.sampled_next(logp, key)
-        q, _ = self.tables(state.critic, obs)
-        return (index[:, None].astype(jnp.float32), logp_a, jnp.min(pick(q, index), axis=0),
-                jnp.exp(state.log_alpha))
 
 
 class DiscreteSAC(Categorical, SAC):
@@ -225,27 +233,22 @@ class DiscreteSAC(Categorical, SAC):
     def critic_values(self, state, critic, batch, beta, key):
         """``(q, y, running)`` as :meth:`SAC.critic_values`, Q read at the actions taken and
         y = r + gamma (1 - d) sum_a' pi(a'|s') [min_i Q_i(s', a') - alpha log pi(a'|s')]."""
-        cfg, renorm = self.cfg, self.renorm_mode(state)
+        cfg = self.cfg
         obs = batch.obs if self.target_networks else jnp.concatenate([batch.obs, batch.next_obs])
-        if renorm is None:
-            q, running = head_outputs(critic, obs, cfg.activation, train_encoder=True), None
-        else:
-            q, running = head_outputs(critic, obs, cfg.activation, renorm)
+        q, running = head_outputs(critic, obs, cfg.activation, self.renorm_mode(state),
+                                  train_encoder=True)
         n = batch.reward.shape[0]
-        q_next = (head_outputs(state.critic_target, batch.next_obs, cfg.activation)
+        q_next = (self.action_values(state.critic_target, batch.next_obs)
                   if self.target_networks else q[:, n:])
         next_logp = self.log_policy(state.actor, batch.next_obs)
-        alpha = jnp.exp(state.log_alpha)
-        soft = jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp),
-                       axis=-1)
+        soft = soft_value(q_next, next_logp, jnp.exp(state.log_alpha))
         y = jax.lax.stop_gradient(batch.reward + cfg.gamma * (1.0 - batch.terminated) * soft)
         return pick(q[:, :n], batch.action[:, 0].astype(jnp.int32)), y, running
 
     def _actor_update(self, state, obs, beta, key, next_obs=None):
         """(D3) against the critics' Q tables and (D4); then the Polyak targets."""
         cfg = self.cfg
-        q_min = jax.lax.stop_gradient(jnp.min(head_outputs(state.critic, obs, cfg.activation),
-                                              axis=0))
+        q_min = jax.lax.stop_gradient(jnp.min(self.action_values(state.critic, obs), axis=0))
         actor, actor_opt, log_alpha, alpha_opt, metrics = self.categorical_actor_step(
             state, q_min, obs)
         state = state._replace(
@@ -255,9 +258,5 @@ class DiscreteSAC(Categorical, SAC):
             actor_steps=state.actor_steps + 1)
         return state, metrics
 
-    def bias_probe(self, state, obs, key):
-        logp = self.log_policy(state.actor, obs)
-        index, logp_a = self.sampled_next(logp, key)
-        q = head_outputs(state.critic, obs, self.cfg.activation)
-        return (index[:, None].astype(jnp.float32), logp_a, jnp.min(pick(q, index), axis=0),
-                jnp.exp(state.log_alpha))
+    def action_values(self, critics, obs):
+        return head_outputs(critics, obs, self.cfg.activation)[0]

@@ -205,10 +205,7 @@ def check_for_actions(algo_name: str, algo: AlgoConfig, n_actions: int) -> None:
     sac), and none of the settings that only a continuous action has a meaning for."""
     if not n_actions:
         return
-    if not registry.get(algo_name).discrete:
-        raise ConfigError(
-            f"{algo_name} acts in a continuous action box; this env's actions are Discrete"
-            f" ({n_actions}): use {', '.join(registry.names(discrete=True))}")
+    registry.get(algo_name).check_discrete(n_actions)
     if getattr(algo, "caps_temporal", 0.0) or getattr(algo, "caps_spatial", 0.0):
         raise ConfigError("caps_temporal / caps_spatial measure distances between continuous"
                           " actions; a Discrete action space has none: leave them 0")

@@ -93,9 +93,11 @@ def _make_ant_contact(**kwargs):
 
 
 #: MinAtar's games (Young and Tian 2019, the ``minatar`` package): 10 x 10 grids of C boolean
-#: channels, the minimal action set, sticky actions (0.1) as the package has them.
-MINATAR_GAMES = {"Asterix": "asterix", "Breakout": "breakout", "Freeway": "freeway",
-                 "Seaquest": "seaquest", "SpaceInvaders": "space_invaders"}
+#: channels, the minimal action set, sticky actions (0.1) as the package has them. Name ->
+#: (the package's game, channels C, actions in the minimal set).
+MINATAR_GAMES = {"Asterix": ("asterix", 4, 5), "Breakout": ("breakout", 4, 3),
+                 "Freeway": ("freeway", 7, 3), "Seaquest": ("seaquest", 10, 6),
+                 "SpaceInvaders": ("space_invaders", 6, 4)}
 
 
 def _make_minatar(game: str, **kwargs):
@@ -134,7 +136,7 @@ def register_tasks() -> None:
         gym.register("dsact/SlowPendulum-v1", entry_point=_make_slow_pendulum)
     if "dsact/CarRacing-2action-v3" not in gym.registry:
         gym.register("dsact/CarRacing-2action-v3", entry_point=_make_car_racing)
-    for name, game in MINATAR_GAMES.items():
+    for name, (game, _, _) in MINATAR_GAMES.items():
         if f"dsact/MinAtar-{name}-v1" not in gym.registry:
             gym.register(f"dsact/MinAtar-{name}-v1", entry_point=_make_minatar,
                          kwargs={"game": game})
@@ -203,10 +205,7 @@ TASKS: dict[str, Task] = {t.name: t for t in [
            f"10x10x{channels} booleans, flattened", None,
            note=f"MinAtar's {game} ({actions} discrete actions, the minimal set); needs"
                 " pip install 'dsact[minatar]'")
-      for name, game, channels, actions in (
-          ("Asterix", "asterix", 4, 5), ("Breakout", "breakout", 4, 3),
-          ("Freeway", "freeway", 7, 3), ("Seaquest", "seaquest", 10, 6),
-          ("SpaceInvaders", "space_invaders", 6, 4))),
+      for name, (game, channels, actions) in MINATAR_GAMES.items()),
 ]}
 
 #: The tasks with a Discrete action space (their ``act_dim``: the number of actions).

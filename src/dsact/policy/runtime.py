@@ -237,8 +237,8 @@ class NumpyPolicy:
         if self.n_actions:
             index = np.argmax(out[:, :self.n_actions], axis=-1).astype(np.int64)
             return index[0] if single else index
+        # out is finite (checked), so the squashed action is too
         a = self.center + self.half * np.tanh(out[:, :self.act_dim])
-        check_action(a)
         return a[0] if single else a
 
     def probabilities(self, obs) -> np.ndarray:
