@@ -104,6 +104,54 @@ ZOO = {
                                policy_kwargs=dict(net_arch=[256, 256], n_quantiles=170)),
     },
 }
+#: MinAtar has no RL Zoo entry: DQN as the MinAtar paper trains it (Young and Tian 2019: a
+#: replay of 100,000, batch 32, one update per env step after 5,000, the target network every
+#: 1,000, RMSprop lr 2.5e-4 alpha 0.95 eps 0.01 centred, one 3 x 3 conv of 16 channels and a
+#: layer of 128), except the exploration: the paper anneals epsilon 1 -> 0.1 over its first
+#: 100,000 frames of 5 million; here over the first 10% of the budget (SB3's default
+#: fraction), so that a 100k-step run exploits for most of it. QR-DQN the same, with
+#: sb3-contrib's 200 quantiles.
+MINATAR_STEPS = 100_000
+
+
+def _minatar_settings(quantiles: int = 0) -> dict:
+    kwargs = dict(features_extractor_class="minatar-conv", net_arch=[128],
+                  optimizer_class="rmsprop",
+                  optimizer_kwargs=dict(alpha=0.95, eps=0.01, centered=True))
+    if quantiles:
+        kwargs["n_quantiles"] = quantiles
+    return dict(n_timesteps=MINATAR_STEPS, policy="CnnPolicy", learning_rate=2.5e-4,
+                batch_size=32, buffer_size=100_000, learning_starts=5000, gamma=0.99,
+                target_update_interval=1000, train_freq=1, gradient_steps=1,
+                exploration_fraction=0.1, exploration_initial_eps=1.0,
+                exploration_final_eps=0.1, policy_kwargs=kwargs)
+
+
+for _game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders"):
+    ZOO["sb3-dqn"][f"dsact/MinAtar-{_game}-v1"] = _minatar_settings()
+    ZOO["sb3-qrdqn"][f"dsact/MinAtar-{_game}-v1"] = _minatar_settings(quantiles=200)
+
+
+def _minatar_conv():
+    """SB3's features extractor for MinAtar's 10 x 10 grids (SB3 gives the image channels
+    first, scaled to [0, 1]): the MinAtar paper's conv, 16 channels 3 x 3 stride 1, ReLU,
+    flattened; dsact's ``MinAtar-*`` tasks use the same encoder (their presets)."""
+    import torch
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    class MinAtarConv(BaseFeaturesExtractor):
+        def __init__(self, observation_space):
+            c, h, w = observation_space.shape
+            super().__init__(observation_space, 16 * (h - 2) * (w - 2))
+            self.net = torch.nn.Sequential(torch.nn.Conv2d(c, 16, 3, 1), torch.nn.ReLU(),
+                                           torch.nn.Flatten())
+
+        def forward(self, obs):
+            return self.net(obs)
+
+    return MinAtarConv
+
+
 PEERS.update({"sb3-dqn": ("stable-baselines3", "DQN", {}),
               "sb3-qrdqn": ("sb3-contrib", "QRDQN", {})})
 DSACT_RUNS = tuple(f"dsact-{p}" for p in PROTOCOL_PRESETS)
@@ -218,6 +266,12 @@ def zoo_settings(run: str, env_id: str) -> tuple[dict, int | None]:
         raise SystemExit(f"{run} has RL Zoo settings for {', '.join(ZOO[run])}; not {env_id}")
     kwargs = dict(ZOO[run][env_id])
     n = kwargs.pop("n_timesteps")
+    policy = dict(kwargs.get("policy_kwargs", {}))
+    if policy.get("features_extractor_class") == "minatar-conv":
+        import torch
+        policy.update(features_extractor_class=_minatar_conv(),
+                      optimizer_class={"rmsprop": torch.optim.RMSprop}[policy["optimizer_class"]])
+        kwargs["policy_kwargs"] = policy
     lr = kwargs.get("learning_rate")
     if isinstance(lr, tuple):  # the zoo's lin_X: X times the progress remaining
         kwargs["learning_rate"] = lambda remaining, x=lr[1]: remaining * x
@@ -233,7 +287,8 @@ def peer_model(run: str, env, seed: int, env_id: str = ""):
     module = importlib.import_module({"stable-baselines3": "stable_baselines3",
                                       "sbx-rl": "sbx", "sb3-contrib": "sb3_contrib"}[package])
     zoo, _ = zoo_settings(run, env_id)
-    return getattr(module, cls)("MlpPolicy", env, seed=seed, verbose=0, **kwargs, **zoo)
+    policy = zoo.pop("policy", "MlpPolicy")
+    return getattr(module, cls)(policy, env, seed=seed, verbose=0, **kwargs, **zoo)
 
 
 def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
@@ -243,6 +298,8 @@ def run_peer(run: str, env_id: str, seed: int, budget_s: float, every: int,
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from dsact.envs.tasks import register_tasks
+    register_tasks()  # the dsact/ ids (MinAtar's)
     evaluator = _evaluator(env_id, seed)
     model = peer_model(run, gym.make(env_id), seed, env_id)
     # the zoo's schedules are fractions of its budget; the other peers have none

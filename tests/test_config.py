@@ -235,7 +235,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
     assert cfg == fresh  # every value the algorithm reads is kept, the rest dropped
     defaults = type(cfg.algo)()
     for name, value in dataclasses.asdict(cfg.algo).items():
-        if name in ("encoder", "conv_channels", "critic_norm", "risk_lambda", "caps_temporal",
+        if name in ("encoder", "conv_channels", "conv_kernels", "conv_strides", "critic_norm",
+                    "risk_lambda", "caps_temporal",
                     "caps_spatial", "caps_sigma", "critic_network", "critic_width",
                     "critic_blocks", "renorm_momentum", "renorm_warmup", "target_networks",
                     "adam_beta1", "critic_hidden_sizes", "obs_norm", "actor_network",

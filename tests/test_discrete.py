@@ -241,6 +241,38 @@ def test_every_discrete_task_gives_the_spaces_its_table_row_states():
         assert (spec.obs_shape, spec.n_actions) == (task.obs_shape, task.act_dim), name
         obs, _ = env.reset(seed=0)
         obs, *_ = env.step(np.array([0.0], np.float32))
-        assert obs.dtype == np.float32 and obs.shape == task.obs_shape
-        if name.startswith("MinAtar"):  # the grid's booleans as 0/1 features, some set
-            assert set(np.unique(obs)) <= {0.0, 1.0} and obs.sum() > 0
+        assert obs.shape == task.obs_shape
+        if name.startswith("MinAtar"):  # the grid's booleans as a pixel image, some set
+            assert obs.dtype == np.uint8 and set(np.unique(obs)) <= {0, 255} and obs.max() == 255
+        else:
+            assert obs.dtype == np.float32
+
+
+def test_minatar_trains_through_its_small_encoder_and_its_policy_files_act_alike(tmp_path):
+    pytest.importorskip("minatar")
+    from dsact.policy.export import export_npz, export_onnx, load_any
+    # the fast form (batch renormalisation in the critics, no target networks) on images
+    model = DSACT("dsact/MinAtar-Breakout-v1", run_dir=tmp_path / "run", seed=1,
+                  progress=False, protocol="fast", hidden_sizes=(32, 32), batch_size=32,
+                  warmup=64, eval_every=10_000, tensorboard=False)
+    cfg = model.config.algo
+    assert (cfg.conv_channels, cfg.conv_kernels, cfg.conv_strides) == ((16,), (3,), (1,))
+    assert cfg.critic_norm == "batchrenorm" and not cfg.target_networks
+    model.learn(total_timesteps=160)
+    env = make_env("dsact/MinAtar-Breakout-v1")
+    obs = [env.reset(seed=0)[0]]
+    rng = np.random.default_rng(0)
+    for _ in range(59):
+        o, _, term, trunc, _ = env.step(rng.integers(3))
+        obs.append(env.reset()[0] if term or trunc else o)
+    obs = np.stack(obs)
+    policy = model.policy
+    actions = policy(obs)
+    assert actions.dtype == np.int64 and actions.shape == (60,)
+    npz = load_any(export_npz(policy, tmp_path / "p.npz"))
+    assert npz.meta["conv_strides"] == [1]
+    np.testing.assert_array_equal(npz(obs), actions)
+    ort = pytest.importorskip("onnxruntime")
+    session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")))
+    np.testing.assert_array_equal(session.run(None, {"obs": obs.astype(np.float32)})[0],
+                                  actions)

@@ -33,8 +33,8 @@ TINY_CHANNELS = (2, 2, 4, 4, 4, 8)
 IMG = (96, 96, 3)
 
 
-def _pixels(n, seed=0):
-    return np.random.default_rng(seed).integers(0, 256, (n, *IMG), dtype=np.uint8)
+def _pixels(n, seed=0, shape=IMG):
+    return np.random.default_rng(seed).integers(0, 256, (n, *shape), dtype=np.uint8)
 
 
 # --- the encoder -------------------------------------------------------------------------------
@@ -59,6 +59,23 @@ def test_encoder_takes_96x96x3_to_a_256_embedding_whose_field_is_the_whole_image
         assert float(jnp.max(jnp.abs(g[r, c]))) > 0.0, (r, c)
     with pytest.raises(ValueError, match="too small"):
         nets.conv_output_shape((95, 96, 3), PAPER_CHANNELS)
+
+
+def test_the_encoder_takes_its_kernels_and_strides_from_the_settings():
+    # the MinAtar paper's encoder on a 10 x 10 x 4 grid: 8 x 8 x 16 features; at stride 2, 4 x 4
+    assert nets.embedding_size((10, 10, 4), (16,), (3,), (1,)) == 8 * 8 * 16
+    assert nets.embedding_size((10, 10, 4), (16,), (3,), (2,)) == 4 * 4 * 16
+    conv = nets.init_conv(jax.random.PRNGKey(0), 4, (16,), (3,))
+    assert conv[0]["w"].shape == (3, 3, 4, 16)
+    px = _pixels(3, shape=(10, 10, 4))
+    for s, side in ((1, 8), (2, 4)):
+        out = nets.conv_encoder(conv, jnp.asarray(px), (s,))
+        assert out.shape == (3, side * side * 16)
+        # the numpy host encoder (the runtime's) strides alike
+        np.testing.assert_allclose(nets.conv_encoder_numpy(jax.device_get(conv), px, (s,)),
+                                   np.asarray(out), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="1 conv layers but 6 strides"):
+        nets.conv_encoder(conv, jnp.asarray(px), nets.CONV_STRIDES)
 
 
 def test_uint8_pixels_are_scaled_inside_and_numpy_host_encoder_agrees():
@@ -171,8 +188,18 @@ def test_what_takes_images_and_what_refuses_them():
         check_for_observations("dsac-t", build_config(encoder="shared").algo, 3)
     with pytest.raises(ConfigError, match="too small.*at least 96x96"):
         check_for_observations("dsac-t", build_config().algo, (64, 64, 3))
-    with pytest.raises(ConfigError, match="six positive"):
+    with pytest.raises(ConfigError, match="conv_kernels has 6 values but conv_channels 2"):
         build_config(conv_channels=(8, 16))
+    with pytest.raises(ConfigError, match="conv_strides must be positive"):
+        build_config(conv_channels=(16,), conv_kernels=(3,), conv_strides=(0,))
+    small = build_config(conv_channels=(16,), conv_kernels=(3,), conv_strides=(1,)).algo
+    check_for_observations("dsac-t", small, (10, 10, 4))  # MinAtar's grid and encoder
+    with pytest.raises(ConfigError, match="smaller encoder"):
+        check_for_observations("dsac-t", build_config().algo, (10, 10, 4))
+    with pytest.raises(ConfigError, match="conv_kernels / conv_strides apply to image"):
+        check_for_observations("dsac-t", small, 400)
+    with pytest.raises(ConfigError, match="actor_norm batchrenorm takes flat"):
+        check_for_observations("dsac-t", build_config(actor_norm="batchrenorm").algo, IMG)
 
 
 def test_conv_flops_are_counted_from_the_layer_shapes():

@@ -280,3 +280,29 @@ def test_the_zoo_settings_hold_their_schedules_and_refuse_an_untuned_task():
 def test_the_random_policy_of_a_discrete_task_draws_action_indices():
     rows = MODULE.random_policy_rows("CartPole-v1", 1, 100)
     assert rows[0]["run"] == MODULE.RANDOM and 8 <= rows[0]["eval_return_mean"] <= 60
+
+
+def test_the_minatar_peers_take_the_minatar_papers_network_and_settings():
+    pytest.importorskip("sb3_contrib")
+    pytest.importorskip("minatar")
+    import gymnasium as gym
+    import torch
+    from dsact.envs.tasks import register_tasks
+    register_tasks()
+    env_id = "dsact/MinAtar-Breakout-v1"
+    for run, quantiles in (("sb3-dqn", None), ("sb3-qrdqn", 200)):
+        model = MODULE.peer_model(run, gym.make(env_id), 1, env_id)
+        assert (model.batch_size, model.learning_starts, model.target_update_interval,
+                model.buffer_size) == (32, 5000, 1000, 100_000)
+        net = model.policy.q_net if run == "sb3-dqn" else model.policy.quantile_net
+        conv = net.features_extractor.net[0]
+        assert (conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride) == (
+            4, 16, (3, 3), (1, 1))
+        assert net.features_extractor.features_dim == 8 * 8 * 16
+        assert isinstance(model.policy.optimizer, torch.optim.RMSprop)
+        if quantiles:
+            assert model.policy.n_quantiles == quantiles
+        # the image reaches the network channels first, scaled to [0, 1]
+        obs, _ = gym.make(env_id).reset(seed=0)
+        tensor = model.policy.obs_to_tensor(obs)[0]
+        assert tuple(tensor.shape) == (1, 4, 10, 10)

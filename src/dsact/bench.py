@@ -23,20 +23,20 @@ from .runs.outputs import to_json
 from .algos import Batch
 from .algos.base import observation_shape
 from .config import AlgoConfig, ConfigError, build_config
-from .networks import CONV_KERNELS, CONV_STRIDES, conv_output_shape, embedding_size
+from .networks import conv_output_shape, embedding_size
 
 
 def _mlp_fwd(batch: int, sizes: list[int]) -> int:
     return sum(2 * batch * a * b for a, b in zip(sizes[:-1], sizes[1:]))
 
 
-def _conv_fwd(batch: int, obs_shape, channels) -> tuple[int, int]:
+def _conv_fwd(batch: int, obs_shape, channels, kernels, strides) -> tuple[int, int]:
     """(all layers, first layer) forward FLOPs of the conv encoder on ``batch`` images."""
     total, first, c_in = 0, 0, obs_shape[-1]
-    for i in range(len(CONV_KERNELS)):
-        h, w, c = conv_output_shape(obs_shape, channels[: i + 1], CONV_KERNELS[: i + 1],
-                                    CONV_STRIDES[: i + 1])
-        f = 2 * batch * h * w * c * CONV_KERNELS[i] ** 2 * c_in
+    for i in range(len(kernels)):
+        h, w, c = conv_output_shape(obs_shape, channels[: i + 1], kernels[: i + 1],
+                                    strides[: i + 1])
+        f = 2 * batch * h * w * c * kernels[i] ** 2 * c_in
         total, first, c_in = total + f, (f if i == 0 else first), c
     return total, first
 
@@ -64,8 +64,9 @@ def flops_per_iteration(cfg: AlgoConfig, obs_dim, act_dim: int, batch: int,
     image = np.ndim(obs_dim) != 0
     conv_f = conv_first = 0
     if image:
-        conv_f, conv_first = _conv_fwd(batch, tuple(obs_dim), tuple(cfg.conv_channels))
-        obs_dim = embedding_size(tuple(obs_dim), tuple(cfg.conv_channels))
+        encoder = tuple(cfg.conv_channels), tuple(cfg.conv_kernels), tuple(cfg.conv_strides)
+        conv_f, conv_first = _conv_fwd(batch, tuple(obs_dim), *encoder)
+        obs_dim = embedding_size(tuple(obs_dim), *encoder)
     conv_b = 2 * conv_f - conv_first  # weight gradients + input gradients but the first layer's
     family = registry.get(algo).family
     hidden = list(cfg.hidden_sizes)

@@ -70,12 +70,13 @@ _ACTIVATIONS: dict[str, Callable] = {
 _LOG_2 = math.log(2.0)
 
 
-def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu") -> np.ndarray:
+def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu",
+              strides: Sequence[int] = CONV_STRIDES) -> np.ndarray:
     """The same network in numpy, for acting on the host while the device runs an update:
     the deployment runtime's forward pass (:func:`dsact.policy.runtime.forward`, its activations),
     after its conv encoder for image networks."""
     act = runtime.ACTIVATIONS[activation]
-    x, params = embed_numpy(params, x)
+    x, params = embed_numpy(params, x, strides)
     if is_residual(params):
         return runtime.forward(x, [params[0], params[-1]], act, params[1:-1])
     return runtime.forward(x, params, act)
@@ -167,7 +168,10 @@ def batch_renorm(x: jax.Array, layer: dict, prefix: str, mode: RenormTrain | Non
 
 
 def with_running_stats(params: Params, running: Sequence[dict]) -> Params:
-    """``params`` with the running statistics :func:`mlp` returned in train mode."""
+    """``params`` with the running statistics :func:`mlp` returned in train mode (an image
+    network's: in its MLP after the encoder)."""
+    if isinstance(params, dict):
+        return {**params, "mlp": with_running_stats(params["mlp"], running)}
     return [{**layer, **new} for layer, new in zip(params, running)]
 
 
@@ -260,12 +264,11 @@ def mlp(params: Params, x: jax.Array, activation: str = "gelu",
 
 # --- the conv encoder for image observations ------------------------------------------------
 
-#: The paper's encoder (spec section 6): kernels and strides of its six conv layers.
 PIXEL_SCALE = 1.0 / 255.0  # uint8 pixels -> [0, 1], inside the network
 
 
-def embedding_size(obs_shape, channels) -> int:
-    return int(np.prod(conv_output_shape(obs_shape, channels)))
+def embedding_size(obs_shape, channels, kernels=CONV_KERNELS, strides=CONV_STRIDES) -> int:
+    return int(np.prod(conv_output_shape(obs_shape, channels, kernels, strides)))
 
 
 def init_conv(key: jax.Array, in_channels: int, channels: Sequence[int],
@@ -273,7 +276,7 @@ def init_conv(key: jax.Array, in_channels: int, channels: Sequence[int],
     """Conv layers ``{"w": (k, k, in, out) HWIO, "b": (out,)}``, initialised as torch's
     Conv2d (U(-1/sqrt(fan_in), 1/sqrt(fan_in)), fan_in = k * k * in)."""
     if len(channels) != len(kernels):
-        raise ValueError(f"the encoder has {len(kernels)} conv layers; got {len(channels)}"
+        raise ValueError(f"the encoder has {len(kernels)} kernel sizes but {len(channels)}"
                          f" channel counts {list(channels)}")
     layers, n_in = [], in_channels
     for k, (n_out, ksize) in zip(jax.random.split(key, len(kernels)), zip(channels, kernels)):
@@ -299,6 +302,8 @@ def conv_encoder(layers: Params, obs: jax.Array, strides=CONV_STRIDES,
     is matmuls too: 0.67x lax.conv's forward + backward time, though 1.83x its forward alone
     (the whole DSAC-T update: 1.33x faster than lax.conv everywhere). NCHW was no faster than
     NHWC (1.02x forward, 1.00x forward + backward) and needs transposes."""
+    if len(strides) != len(layers):
+        raise ValueError(f"{len(layers)} conv layers but {len(strides)} strides {list(strides)}")
     lead = obs.shape[:-3]
     x = obs.reshape((-1, *obs.shape[-3:])).astype(jnp.float32) * PIXEL_SCALE
     for layer, s in zip(layers, strides):
@@ -320,12 +325,14 @@ def _patches(x: jax.Array, k: int, s: int) -> jax.Array:
                             for i in range(k) for j in range(k)], axis=-1)
 
 
-def embed(params, obs: jax.Array, train_encoder: bool = False):
+def embed(params, obs: jax.Array, train_encoder: bool = False, strides=CONV_STRIDES):
     """``(features, mlp_layers)`` of a network: the conv features of image observations, or
     the flat observation itself. ``train_encoder``: the caller differentiates the encoder (the
-    formulation with the faster backward, see :func:`conv_encoder`; same values)."""
+    formulation with the faster backward, see :func:`conv_encoder`; same values).
+    ``strides``: the encoder's (``conv_strides``; its kernels are its weights' shapes)."""
     if isinstance(params, dict):
-        return conv_encoder(params["conv"], obs, trained=train_encoder), params["mlp"]
+        return (conv_encoder(params["conv"], obs, strides, trained=train_encoder),
+                params["mlp"])
     return obs, params
 
 
@@ -336,48 +343,58 @@ def conv_encoder_numpy(layers, obs: np.ndarray, strides=CONV_STRIDES) -> np.ndar
     return conv_features(x, conv, strides).reshape((*np.shape(obs)[:-3], -1))
 
 
-def embed_numpy(params, obs: np.ndarray):
+def embed_numpy(params, obs: np.ndarray, strides=CONV_STRIDES):
     if isinstance(params, dict):
-        return conv_encoder_numpy(params["conv"], obs), params["mlp"]
+        return conv_encoder_numpy(params["conv"], obs, strides), params["mlp"]
     return obs, params
 
 
 # --- value distribution ----------------------------------------------------------------------
 
 def critic_apply(params: Params, obs: jax.Array, act: jax.Array, activation: str = "gelu",
-                 train_encoder: bool = False):
+                 train_encoder: bool = False, strides=CONV_STRIDES):
     """Z(s, a) = N(Q, sigma^2): returns ``(Q, sigma)``, each of shape ``act.shape[:-1]``."""
-    x, layers = embed(params, obs, train_encoder)
+    x, layers = embed(params, obs, train_encoder, strides)
     out = mlp(layers, jnp.concatenate([x, act], axis=-1), activation)
     return out[..., 0], jax.nn.softplus(out[..., 1])
 
 
-def critics_apply(critics, obs, act, activation: str = "gelu", train_encoder: bool = False):
+def critics_apply(critics, obs, act, activation: str = "gelu", train_encoder: bool = False,
+                  strides=CONV_STRIDES):
     """All critics (a tuple of parameter trees, see ``algos.base.init_critics``):
     ``(Q, sigma)`` of shape (n, B)."""
-    outs = [critic_apply(p, obs, act, activation, train_encoder) for p in critics]
+    outs = [critic_apply(p, obs, act, activation, train_encoder, strides) for p in critics]
     return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
 
-def critics_apply_train(critics, obs, act, activation: str, renorm: RenormTrain):
-    """:func:`critics_apply` with batch renormalisation in train mode (flat observations):
-    ``((Q, sigma), running)``, ``running`` a tuple of each critic's new statistics
-    (:func:`with_running_stats`)."""
-    x = jnp.concatenate([obs, act], axis=-1)
-    outs = [mlp(p, x, activation, renorm) for p in critics]
+def critics_apply_train(critics, obs, act, activation: str, renorm: RenormTrain,
+                        strides=CONV_STRIDES):
+    """:func:`critics_apply` with batch renormalisation in train mode: ``((Q, sigma),
+    running)``, ``running`` a tuple of each critic's new statistics (:func:`with_running_stats`;
+    on images the MLP after the encoder is renormalised, the encoder trained as it is)."""
+    outs = [renorm_head(p, obs, act, activation, renorm, strides) for p in critics]
     q = jnp.stack([o[..., 0] for o, _ in outs])
     sigma = jnp.stack([jax.nn.softplus(o[..., 1]) for o, _ in outs])
     return (q, sigma), tuple(r for _, r in outs)
 
 
+def renorm_head(params, obs, act, activation: str, renorm: RenormTrain, strides=CONV_STRIDES):
+    """``(outputs, running)``: the network on (s, a) (``act`` None: on s) with batch
+    renormalisation in train mode, the encoder (images) trained."""
+    x, layers = embed(params, obs, True, strides)
+    return mlp(layers, x if act is None else jnp.concatenate([x, act], axis=-1), activation,
+               renorm)
+
+
 # --- tanh-Gaussian policy --------------------------------------------------------------------
 
 def policy_apply(params: Params, obs, activation: str, log_std_min: float, log_std_max: float,
-                 train_encoder: bool = False, renorm: RenormTrain | None = None):
+                 train_encoder: bool = False, renorm: RenormTrain | None = None,
+                 strides=CONV_STRIDES):
     """``(mean, log_std)`` of the pre-tanh Gaussian; log_std clamped to [min, max].
     ``renorm``: the actor's batch renormalisation in train mode (``actor_norm``); then
     ``(mean, log_std, running)``, as :func:`mlp` returns the running statistics."""
-    x, layers = embed(params, obs, train_encoder)
+    x, layers = embed(params, obs, train_encoder, strides)
     out, running = (mlp(layers, x, activation), None) if renorm is None else mlp(
         layers, x, activation, renorm)
     mean, log_std = jnp.split(out, 2, axis=-1)
@@ -405,43 +422,49 @@ def squash(u, center, half_range):
 
 
 def sample_action(params, obs, key, bounds, activation, log_std_min, log_std_max,
-                  train_encoder: bool = False, renorm: RenormTrain | None = None):
+                  train_encoder: bool = False, renorm: RenormTrain | None = None,
+                  strides=CONV_STRIDES):
     """Reparameterised sample: returns ``(action, log_prob)``; gradients flow through both.
     ``renorm`` (train-mode batch renormalisation): ``(action, log_prob, running)``."""
     center, half_range = bounds
-    out = policy_apply(params, obs, activation, log_std_min, log_std_max, train_encoder, renorm)
+    out = policy_apply(params, obs, activation, log_std_min, log_std_max, train_encoder, renorm,
+                       strides)
     mean, log_std = out[:2]
     u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
     sample = squash(u, center, half_range), tanh_gaussian_log_prob(u, mean, log_std, half_range)
     return sample if renorm is None else (*sample, out[2])
 
 
-def deterministic_action(params, obs, bounds, activation, log_std_min, log_std_max):
+def deterministic_action(params, obs, bounds, activation, log_std_min, log_std_max,
+                         strides=CONV_STRIDES):
     """The evaluation action tanh(mean), rescaled to the bounds."""
     center, half_range = bounds
-    mean, _ = policy_apply(params, obs, activation, log_std_min, log_std_max)
+    mean, _ = policy_apply(params, obs, activation, log_std_min, log_std_max, strides=strides)
     return squash(mean, center, half_range)
 
 
 # --- plain Q-functions and deterministic policies (baselines) ------------------------------
 
-def q_values(critics, obs, act, activation: str = "gelu", train_encoder: bool = False) -> jax.Array:
+def q_values(critics, obs, act, activation: str = "gelu", train_encoder: bool = False,
+             strides=CONV_STRIDES) -> jax.Array:
     """Q(s, a) of each critic: (n, B). ``critics``: a tuple of parameter trees (run one
     after another) or, for large ensembles, one tree stacked on a leading axis (run as
     ``vmap``); see ``algos.base.init_critics``."""
     def one(p):
-        x, layers = embed(p, obs, train_encoder)
+        x, layers = embed(p, obs, train_encoder, strides)
         return mlp(layers, jnp.concatenate([x, act], axis=-1), activation)[..., 0]
     if isinstance(critics, tuple):
         return jnp.stack([one(p) for p in critics])
     return jax.vmap(one)(critics)
 
 
-def q_values_train(critics, obs, act, activation: str, renorm: RenormTrain):
-    """:func:`q_values` with batch renormalisation in train mode (flat observations):
-    ``(Q, running)``, ``running`` each critic's new statistics (stacked for ensembles)."""
-    x = jnp.concatenate([obs, act], axis=-1)
-    one = lambda p: (lambda out: (out[0][..., 0], out[1]))(mlp(p, x, activation, renorm))  # noqa: E731
+def q_values_train(critics, obs, act, activation: str, renorm: RenormTrain,
+                   strides=CONV_STRIDES):
+    """:func:`q_values` with batch renormalisation in train mode: ``(Q, running)``,
+    ``running`` each critic's new statistics (stacked for ensembles)."""
+    def one(p):
+        out, running = renorm_head(p, obs, act, activation, renorm, strides)
+        return out[..., 0], running
     if isinstance(critics, tuple):
         outs = [one(p) for p in critics]
         return jnp.stack([q for q, _ in outs]), tuple(r for _, r in outs)
@@ -449,8 +472,8 @@ def q_values_train(critics, obs, act, activation: str, renorm: RenormTrain):
 
 
 def deterministic_policy(params: Params, obs, bounds, activation: str,
-                         train_encoder: bool = False) -> jax.Array:
+                         train_encoder: bool = False, strides=CONV_STRIDES) -> jax.Array:
     """TD3/DDPG's policy: a = center + half_range * tanh(mlp(s))."""
     center, half_range = bounds
-    x, layers = embed(params, obs, train_encoder)
+    x, layers = embed(params, obs, train_encoder, strides)
     return squash(mlp(layers, x, activation), center, half_range)

@@ -191,6 +191,6 @@ class SharedEncoder:
         # images); copies, so that no two state leaves alias one (donated) buffer
         copy = lambda critic: jax.tree_util.tree_map(jnp.copy, critic[0]["conv"])  # noqa: E731
         new = {"actor": {**state.actor, "conv": copy(state.critic)}}
-        if hasattr(state, "actor_target"):
+        if getattr(state, "actor_target", None) is not None:  # None: no target networks
             new["actor_target"] = {**state.actor_target, "conv": copy(state.critic_target)}
         return state._replace(**new)

@@ -76,6 +76,7 @@ class OffPolicyAlgorithm(UpdateProgram, SharedEncoder, Caps, ObsNorm, CrossQ):
         self.obs_shape = observation_shape(obs_dim)
         self.obs_dim = int(np.prod(self.obs_shape))
         self.image = len(self.obs_shape) == 3
+        self.conv_strides = tuple(cfg.conv_strides)  # static: the encoder's, read by every pass
         self.act_dim, self.bounds = action_bounds(act_low, act_high)  # (center, half_range)
         self.shared_encoder = self._encoder_setting()
         # CrossQ's pieces (read in this order, so a simba network never reads its *_norm)
@@ -107,9 +108,9 @@ class OffPolicyAlgorithm(UpdateProgram, SharedEncoder, Caps, ObsNorm, CrossQ):
         if not self.image:
             return head(key, self.obs_dim + extra_inputs)
         k_conv, k_mlp = jax.random.split(key)
-        channels = tuple(cfg.conv_channels)
-        feats = nets.embedding_size(self.obs_shape, channels)
-        return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels),
+        channels, kernels = tuple(cfg.conv_channels), tuple(cfg.conv_kernels)
+        feats = nets.embedding_size(self.obs_shape, channels, kernels, self.conv_strides)
+        return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels, kernels),
                 "mlp": head(k_mlp, feats + extra_inputs)}
 
     def actor_sample(self, state, actor, obs, key):
@@ -159,7 +160,7 @@ class OffPolicyAlgorithm(UpdateProgram, SharedEncoder, Caps, ObsNorm, CrossQ):
         update: on XLA's CPU backend a jitted act call would queue behind the in-flight update.
         Default: the tanh-Gaussian policy of DSAC and SAC."""
         c = self.cfg
-        out = nets.mlp_numpy(actor_params, obs, c.activation)
+        out = nets.mlp_numpy(actor_params, obs, c.activation, self.conv_strides)
         # slices, not np.split: 1.12-1.15x the host actions/s at HalfCheetah's shape
         # (`dsact bench actor --obs-dim 17 --act-dim 6`)
         mean, log_std = out[..., :self.act_dim], out[..., self.act_dim:]
@@ -198,5 +199,6 @@ class OffPolicyAlgorithm(UpdateProgram, SharedEncoder, Caps, ObsNorm, CrossQ):
     def _policy_kw(self):
         c = self.cfg
         return dict(bounds=self.bounds, activation=c.activation,
-                    log_std_min=c.log_std_min, log_std_max=c.log_std_max)
+                    log_std_min=c.log_std_min, log_std_max=c.log_std_max,
+                    strides=self.conv_strides)
 

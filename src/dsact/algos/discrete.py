@@ -57,16 +57,17 @@ def soft_value(q_next, next_logp, alpha):
     return jnp.sum(jnp.exp(next_logp) * (jnp.min(q_next, axis=0) - alpha * next_logp), axis=-1)
 
 
-def head_outputs(critics, obs, activation: str, renorm=None, train_encoder: bool = False):
+def head_outputs(critics, obs, activation: str, renorm=None, train_encoder: bool = False,
+                 strides=nets.CONV_STRIDES):
     """``(outputs, running)``: every critic's raw outputs on ``obs``, (n_critics, B, outputs),
-    and with ``renorm`` (batch renormalisation's train mode, flat observations) their new
-    running statistics (None without it)."""
+    and with ``renorm`` (batch renormalisation's train mode; the encoder, on images, trained)
+    their new running statistics (None without it). ``strides``: the conv encoder's."""
     if renorm is not None:
-        outs = [nets.mlp(p, obs, activation, renorm) for p in critics]
+        outs = [nets.renorm_head(p, obs, None, activation, renorm, strides) for p in critics]
         return jnp.stack([o for o, _ in outs]), tuple(r for _, r in outs)
     outs = []
     for p in critics:
-        x, layers = nets.embed(p, obs, train_encoder)
+        x, layers = nets.embed(p, obs, train_encoder, strides)
         outs.append(nets.mlp(layers, x, activation))
     return jnp.stack(outs), None
 
@@ -94,7 +95,7 @@ class Categorical:
 
     def log_policy(self, actor, obs, train_encoder: bool = False) -> jax.Array:
         """log pi(.|s): (B, n_actions)."""
-        x, layers = nets.embed(actor, obs, train_encoder)
+        x, layers = nets.embed(actor, obs, train_encoder, self.conv_strides)
         return jax.nn.log_softmax(nets.mlp(layers, x, self.cfg.activation), axis=-1)
 
     def act(self, actor_params, obs, key, deterministic: bool):
@@ -107,7 +108,7 @@ class Categorical:
     def host_act(self, actor_params, obs, rng):
         """A draw from pi on the host (numpy), by inverting its CDF at Phi(z), z the one
         standard normal per observation that host acting draws for a 1-d action."""
-        logits = nets.mlp_numpy(actor_params, obs, self.cfg.activation)
+        logits = nets.mlp_numpy(actor_params, obs, self.cfg.activation, self.conv_strides)
         return categorical_index(logits, rng.standard_normal((obs.shape[0], 1), np.float32))
 
     def entropy_and_grad(self, logp):
@@ -164,7 +165,8 @@ class DiscreteDSAC(Categorical, DSAC):
     def tables(self, critics, obs, renorm=None, train_encoder: bool = False):
         """``((Q, sigma), running)``: Q and sigma of every critic and action, (n_critics, B,
         n_actions) each, and :func:`head_outputs`' running statistics."""
-        out, running = head_outputs(critics, obs, self.cfg.activation, renorm, train_encoder)
+        out, running = head_outputs(critics, obs, self.cfg.activation, renorm, train_encoder,
+                                    self.conv_strides)
         return gaussian_tables(out), running
 
     def action_values(self, critics, obs):
@@ -236,7 +238,7 @@ class DiscreteSAC(Categorical, SAC):
         cfg = self.cfg
         obs = batch.obs if self.target_networks else jnp.concatenate([batch.obs, batch.next_obs])
         q, running = head_outputs(critic, obs, cfg.activation, self.renorm_mode(state),
-                                  train_encoder=True)
+                                  train_encoder=True, strides=self.conv_strides)
         n = batch.reward.shape[0]
         q_next = (self.action_values(state.critic_target, batch.next_obs)
                   if self.target_networks else q[:, n:])
@@ -259,4 +261,4 @@ class DiscreteSAC(Categorical, SAC):
         return state, metrics
 
     def action_values(self, critics, obs):
-        return head_outputs(critics, obs, self.cfg.activation)[0]
+        return head_outputs(critics, obs, self.cfg.activation, strides=self.conv_strides)[0]

@@ -122,7 +122,8 @@ class DSAC(OffPolicyAlgorithm):
 
     def bias_probe(self, state, obs, key):
         act, logp = nets.sample_action(state.actor, obs, key, **self._policy_kw())
-        q, _ = nets.critics_apply(state.critic, obs, act, self.cfg.activation)
+        q, _ = nets.critics_apply(state.critic, obs, act, self.cfg.activation,
+                                  strides=self.conv_strides)
         return act, logp, jnp.min(q, axis=0), jnp.exp(state.log_alpha)
 
     # --- targets (eqs. (3)-(5)) --------------------------------------------------------------
@@ -132,7 +133,8 @@ class DSAC(OffPolicyAlgorithm):
         next_act, next_logp = nets.sample_action(
             state.actor_target, batch.next_obs, k_act, **self._policy_kw())
         q_next, std_next = nets.critics_apply(
-            state.critic_target, batch.next_obs, next_act, self.cfg.activation)  # (n, B)
+            state.critic_target, batch.next_obs, next_act, self.cfg.activation,
+            strides=self.conv_strides)  # (n, B)
         noise = jax.random.normal(k_z, batch.reward.shape)
         return self.soft_targets(q_next, std_next, next_logp, batch.reward, batch.terminated,
                                  jnp.exp(state.log_alpha), noise)
@@ -215,10 +217,11 @@ class DSAC(OffPolicyAlgorithm):
             act = jnp.concatenate([act, jax.lax.stop_gradient(next_act)])
         if renorm is None:
             (q, sigma), running = nets.critics_apply(critic, obs, act, cfg.activation,
-                                                     train_encoder=True), None
+                                                     train_encoder=True,
+                                                     strides=self.conv_strides), None
         else:
             (q, sigma), running = nets.critics_apply_train(critic, obs, act, cfg.activation,
-                                                           renorm)
+                                                           renorm, self.conv_strides)
         if self.target_networks:
             y_q, y_z = self.targets(state, batch, key)
             return q, sigma, y_q, y_z, running
@@ -290,7 +293,8 @@ class DSAC(OffPolicyAlgorithm):
 
         def actor_loss(actor):
             act, logp, running = self.actor_sample(state, actor, obs, key)
-            q, sigma = nets.critics_apply(critic, obs, act, cfg.activation)
+            q, sigma = nets.critics_apply(critic, obs, act, cfg.activation,
+                                          strides=self.conv_strides)
             if cfg.risk_lambda:  # compiled in only when set: the paper's update is unchanged
                 q = q - cfg.risk_lambda * sigma
             q_min = jnp.min(q, axis=0)  # the twin minimum

@@ -109,7 +109,7 @@ class SAC(OffPolicyAlgorithm):
             beta = jnp.full(obs.shape[:1], self.cfg.rac_act_beta, jnp.float32)
             obs = self.with_beta(obs, beta)
         act, logp = nets.sample_action(state.actor, obs, key, **self._policy_kw())
-        q = nets.q_values(state.critic, obs, act, self.cfg.activation)
+        q = nets.q_values(state.critic, obs, act, self.cfg.activation, strides=self.conv_strides)
         return act, logp, self.aggregate(q, beta), jnp.exp(state.log_alpha)
 
     def extra_policy_inputs(self) -> tuple[float, ...]:
@@ -125,7 +125,8 @@ class SAC(OffPolicyAlgorithm):
     def td_target(self, state: SACState, batch: Batch, beta, key):
         next_obs = self.with_beta(batch.next_obs, beta)
         next_act, next_logp = nets.sample_action(state.actor, next_obs, key, **self._policy_kw())
-        q_next = nets.q_values(state.critic_target, next_obs, next_act, self.cfg.activation)
+        q_next = nets.q_values(state.critic_target, next_obs, next_act, self.cfg.activation,
+                               strides=self.conv_strides)
         soft = self.aggregate(q_next, beta) - jnp.exp(state.log_alpha) * next_logp
         return jax.lax.stop_gradient(
             batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * soft)
@@ -145,9 +146,11 @@ class SAC(OffPolicyAlgorithm):
             obs = jnp.concatenate([obs, next_obs])
             act = jnp.concatenate([act, jax.lax.stop_gradient(next_act)])
         if renorm is None:
-            q, running = nets.q_values(critic, obs, act, cfg.activation, train_encoder=True), None
+            q, running = nets.q_values(critic, obs, act, cfg.activation, train_encoder=True,
+                                       strides=self.conv_strides), None
         else:
-            q, running = nets.q_values_train(critic, obs, act, cfg.activation, renorm)
+            q, running = nets.q_values_train(critic, obs, act, cfg.activation, renorm,
+                                               self.conv_strides)
         if self.target_networks:
             return q, self.td_target(state, batch, beta, key), running
         n = batch.reward.shape[0]
@@ -185,7 +188,7 @@ class SAC(OffPolicyAlgorithm):
 
         def actor_loss(actor):
             act, logp, running = self.actor_sample(state, actor, obs, key)
-            q = nets.q_values(state.critic, obs, act, cfg.activation)
+            q = nets.q_values(state.critic, obs, act, cfg.activation, strides=self.conv_strides)
             smooth = self.smoothness_penalty(self.mean_action(actor), obs, next_obs, key)
             return jnp.mean(alpha * logp - self.aggregate(q, beta)) + smooth, (logp, running)
 

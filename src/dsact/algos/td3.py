@@ -67,7 +67,8 @@ class TD3(OffPolicyAlgorithm):
             step=jnp.zeros((), jnp.int32), actor_steps=jnp.zeros((), jnp.int32), key=key)))
 
     def act(self, actor_params, obs, key, deterministic: bool):
-        a = nets.deterministic_policy(actor_params, obs, self.bounds, self.cfg.activation)
+        a = nets.deterministic_policy(actor_params, obs, self.bounds, self.cfg.activation,
+                                      strides=self.conv_strides)
         if deterministic:
             return a
         noise = self.cfg.exploration_noise * self.bounds[1] * jax.random.normal(key, a.shape)
@@ -75,20 +76,22 @@ class TD3(OffPolicyAlgorithm):
 
     def bias_probe(self, state, obs, key):
         act = self.act(state.actor, obs, key, deterministic=False)  # the exploration policy
-        q = nets.q_values(state.critic, obs, act, self.cfg.activation)
+        q = nets.q_values(state.critic, obs, act, self.cfg.activation, strides=self.conv_strides)
         zero = jnp.zeros(obs.shape[:1], jnp.float32)
         return act, zero, jnp.min(q, axis=0), jnp.zeros((), jnp.float32)
 
     def host_act(self, actor_params, obs, rng):
         center, half = self.bounds
-        a = center + half * np.tanh(nets.mlp_numpy(actor_params, obs, self.cfg.activation))
+        a = center + half * np.tanh(nets.mlp_numpy(actor_params, obs, self.cfg.activation,
+                                                   self.conv_strides))
         a = a + self.cfg.exploration_noise * half * rng.standard_normal(a.shape, np.float32)
         return np.clip(a, self.low, self.high).astype(np.float32)
 
     def target_action(self, actor_target, next_obs, key):
         """pi_bar(s') plus TD3's clipped smoothing noise (none for DDPG), inside the box."""
         cfg = self.cfg
-        a = nets.deterministic_policy(actor_target, next_obs, self.bounds, cfg.activation)
+        a = nets.deterministic_policy(actor_target, next_obs, self.bounds, cfg.activation,
+                                      strides=self.conv_strides)
         if not cfg.target_policy_smoothing:
             return a
         eps = jnp.clip(cfg.target_noise * jax.random.normal(key, a.shape),
@@ -97,7 +100,8 @@ class TD3(OffPolicyAlgorithm):
 
     def td_target(self, state: TD3State, batch: Batch, key):
         next_act = self.target_action(state.actor_target, batch.next_obs, key)
-        q_next = nets.q_values(state.critic_target, batch.next_obs, next_act, self.cfg.activation)
+        q_next = nets.q_values(state.critic_target, batch.next_obs, next_act, self.cfg.activation,
+                               strides=self.conv_strides)
         y = batch.reward + self.cfg.gamma * (1.0 - batch.terminated) * jnp.min(q_next, axis=0)
         return jax.lax.stop_gradient(y)
 
@@ -108,7 +112,7 @@ class TD3(OffPolicyAlgorithm):
 
         def critic_loss(critic):
             q = nets.q_values(critic, batch.obs, batch.action, cfg.activation,
-                              train_encoder=True)
+                              train_encoder=True, strides=self.conv_strides)
             return jnp.sum(0.5 * jnp.mean((q - y) ** 2, axis=-1)), q
 
         (loss, q), grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
@@ -132,10 +136,11 @@ class TD3(OffPolicyAlgorithm):
         def actor_loss(actor):
             mu = lambda o: nets.deterministic_policy(  # noqa: E731
                 self.actor_in_loss(actor), o, self.bounds, cfg.activation,
-                train_encoder=not self.shared_encoder)
+                train_encoder=not self.shared_encoder, strides=self.conv_strides)
             a = mu(obs)
             smooth = self.smoothness_penalty(mu, obs, next_obs, key)
-            return -jnp.mean(nets.q_values(first, obs, a, cfg.activation)) + smooth
+            q = nets.q_values(first, obs, a, cfg.activation, strides=self.conv_strides)
+            return -jnp.mean(q) + smooth
 
         loss, grads = jax.value_and_grad(actor_loss)(state.actor)
         updates, actor_opt = self.actor_tx.update(grads, state.actor_opt, state.actor)

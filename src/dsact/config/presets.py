@@ -52,6 +52,14 @@ PROTOCOL_PRESETS: dict[str, dict[str, Any]] = {
 #: (docs/benchmarks/mujoco-100k.md, "Hopper's stand-still").
 PROTOCOL_OVER_TASK: dict[str, frozenset[str]] = {"fast": frozenset({"gamma"})}
 
+#: The MinAtar tasks' networks (their presets): the MinAtar paper's encoder, one 3 x 3 conv
+#: of 16 channels at stride 1 (Young and Tian 2019), then 2 x 128 (its DQN: one layer of 128),
+#: on batches of 128. Its 8 x 8 x 16 = 1,024 features make the first layer the update's
+#: largest: the fast update at 2 x 256 and batch 256 takes 90 ms on one core of the 2-core
+#: AMD EPYC, at 2 x 128 and batch 128 23 ms (the flat 400-value grid at 2 x 256, batch 256: 25).
+MINATAR_ENCODER = {"conv_channels": (16,), "conv_kernels": (3,), "conv_strides": (1,),
+                   "hidden_sizes": (128, 128), "batch_size": 128}
+
 #: Per-task values that differ from the defaults, by the task's name in
 #: :data:`dsact.envs.tasks.TASKS` (any version of its env id: ``Hopper-v4`` and ``Hopper-v5``).
 TASK_PRESETS: dict[str, dict[str, Any]] = {
@@ -70,7 +78,9 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # within a few thousand (docs/benchmarks/discrete.md)
     "Acrobot": {"iterations": 100_000, "init_log_alpha": -2.3},
     "LunarLander": {"iterations": 100_000},
-    **{f"MinAtar-{game}": {"iterations": 100_000}
+    # MinAtar's 10 x 10 grids through the MinAtar paper's encoder (Young and Tian 2019: one
+    # 3 x 3 conv of 16 channels, stride 1; the paper's six-layer encoder needs 96 x 96)
+    **{f"MinAtar-{game}": {"iterations": 100_000, **MINATAR_ENCODER}
        for game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")},
 }
 

@@ -23,7 +23,8 @@ from .. import registry
 from ..errors import ConfigError
 from . import presets
 from .presets import PROTOCOL_PRESETS
-from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, conv_output_shape, CRITIC_LOSSES,
+from .schema import (ACTIVATIONS, BIAS_TAILS, CONFIG_VERSION, CONV_CHANNELS, CONV_KERNELS,
+                     CONV_STRIDES, conv_output_shape, CRITIC_LOSSES,
                      NETWORKS, CRITIC_NORMS, ACTOR_NORMS, EVALUATORS, INIT_ALPHA_SCALINGS,
                      OFF_POLICY_RUN_FIELDS, ON_POLICY_RUN_FIELDS, SAMPLERS, AlgoConfig, Config,
                      DSACConfig, RunConfig, SACConfig, TD3Config, field_kinds, field_names)
@@ -161,15 +162,18 @@ def observation_shape(obs_dim) -> tuple[int, ...]:
 def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
     """What an algorithm's settings need of the observations (``obs_dim``: a flat size or an
     image shape): the conv encoder's settings apply to images of at least its field; CAPS's
-    spatial noise, SimBa's actor, obs_norm, CrossQ's pieces and RAC-SAC's beta input take flat
-    vectors. Every algorithm is built through this (:func:`dsact.registry.make_algorithm`)."""
+    spatial noise, SimBa's actor, obs_norm, the actor's batch renormalisation and RAC-SAC's
+    beta input take flat vectors. Every algorithm is built through this (:func:`dsact.registry.make_algorithm`)."""
     shape = observation_shape(obs_dim)
     if len(shape) == 1:
         if hasattr(algo, "encoder") and (algo.encoder != "separate"
-                                         or tuple(algo.conv_channels) != CONV_CHANNELS):
+                                         or tuple(algo.conv_channels) != CONV_CHANNELS
+                                         or tuple(algo.conv_kernels) != CONV_KERNELS
+                                         or tuple(algo.conv_strides) != CONV_STRIDES):
             raise ConfigError(
-                f"encoder / conv_channels apply to image observations; this env's"
-                f" observations are flat ({shape[0]} values): leave them at their defaults")
+                f"encoder / conv_channels / conv_kernels / conv_strides apply to image"
+                f" observations; this env's observations are flat ({shape[0]} values): leave"
+                f" them at their defaults")
         return
     if getattr(algo, "ensemble_size", 0) > 0:
         raise ConfigError("RAC-SAC appends its beta to the observation, so it takes flat"
@@ -178,9 +182,11 @@ def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
         raise ConfigError(f"{algo_name} takes flat observations; for image observations (shape"
                           f" {shape}) use an off-policy algorithm: dsac-t, sac, td3 or ddpg")
     try:
-        conv_output_shape(shape, algo.conv_channels)
-    except ValueError as exc:  # an image smaller than the encoder's 96-pixel field
-        raise ConfigError(f"{exc}; the paper's encoder takes images of at least 96x96") from None
+        conv_output_shape(shape, algo.conv_channels, algo.conv_kernels, algo.conv_strides)
+    except ValueError as exc:  # an image smaller than the encoder's field
+        raise ConfigError(f"{exc}; the paper's encoder takes images of at least 96x96, smaller"
+                          f" ones take a smaller encoder (conv_channels / conv_kernels /"
+                          f" conv_strides, e.g. MinAtar's 16 / 3 / 1)") from None
     if getattr(algo, "caps_spatial", 0.0):
         raise ConfigError("caps_spatial perturbs flat observations; on images use"
                           " caps_temporal only")
@@ -190,13 +196,10 @@ def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
     if getattr(algo, "obs_norm", False):
         raise ConfigError("obs_norm normalises flat observations; image pixels are"
                           " scaled to [0, 1] by the encoder (leave obs_norm off)")
-    renorm = ((getattr(algo, "critic_network", "mlp") == "mlp"
-               and getattr(algo, "critic_norm", "none") == "batchrenorm")
-              or (getattr(algo, "actor_network", "mlp") == "mlp"
-                  and getattr(algo, "actor_norm", "none") == "batchrenorm"))
-    if renorm or not getattr(algo, "target_networks", True):
-        raise ConfigError("critic_norm / actor_norm batchrenorm and target_networks off take"
-                          " flat observations only")
+    if (getattr(algo, "actor_network", "mlp") == "mlp"
+            and getattr(algo, "actor_norm", "none") == "batchrenorm"):
+        raise ConfigError("actor_norm batchrenorm takes flat observations only (on images the"
+                          " critics' batch renormalisation, critic_norm batchrenorm, applies)")
 
 
 def check_for_actions(algo_name: str, algo: AlgoConfig, n_actions: int) -> None:
@@ -508,11 +511,16 @@ def _one_of(choices):
     return check
 
 
-def _conv_channels(obj, name: str) -> None:
-    value = getattr(obj, name)
-    if len(value) != 6 or any(c < 1 for c in value):
-        raise ConfigError(f"{name} must be six positive integers (one per conv layer); got"
+def _conv_layers(obj, name: str) -> None:
+    """conv_channels, conv_kernels, conv_strides: positive integers, one per conv layer,
+    as many of each as of conv_channels."""
+    value, layers = getattr(obj, name), len(obj.conv_channels)
+    if not value or any(int(c) != c or c < 1 for c in value):
+        raise ConfigError(f"{name} must be positive integers, one per conv layer; got"
                           f" {list(value)}")
+    if len(value) != layers:
+        raise ConfigError(f"{name} has {len(value)} values but conv_channels {layers} layers:"
+                          f" give one per conv layer (the paper's encoder: 6)")
 
 
 #: Range checks by field name, applied to whichever of these fields a config has.
@@ -526,7 +534,7 @@ _RULES = {
                      "renorm_warmup"), _positive),
     **dict.fromkeys(("renorm_momentum", "adam_beta1"),
                     _in_range(0.0, 1.0, lo_open=False, hi_open=True)),
-    "conv_channels": _conv_channels,
+    **dict.fromkeys(("conv_channels", "conv_kernels", "conv_strides"), _conv_layers),
     "gamma": _in_range(0.0, 1.0, lo_open=False, hi_open=True),
     "tau": _in_range(0.0, 1.0, lo_open=True, hi_open=False),
     "gae_lambda": _in_range(0.0, 1.0, lo_open=False, hi_open=False),
@@ -614,4 +622,5 @@ def _tuples(values: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-_TUPLE_FIELDS = ("hidden_sizes", "critic_hidden_sizes", "conv_channels")
+_TUPLE_FIELDS = ("hidden_sizes", "critic_hidden_sizes", "conv_channels", "conv_kernels",
+                 "conv_strides")

@@ -229,8 +229,8 @@ class AlgoConfig:
     """hidden activation: gelu (exact), relu, tanh or elu"""
 
 
-#: The conv encoder's default channels (image observations), and its fixed kernels and
-#: strides ('valid' padding; :func:`dsact.networks.init_conv`).
+#: The paper's conv encoder (spec section 6; 'valid' padding, :func:`dsact.networks.init_conv`):
+#: the defaults of ``conv_channels``, ``conv_kernels`` and ``conv_strides``.
 CONV_CHANNELS = (8, 16, 32, 64, 128, 256)
 CONV_KERNELS = (4, 3, 3, 3, 3, 3)
 CONV_STRIDES = (2, 2, 2, 2, 1, 1)
@@ -300,8 +300,12 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """image observations: 'separate' conv encoders per network (the authors' code) or
     'shared' (the actor reads critic 1's encoder, trained by the critic's gradient only)"""
     conv_channels: tuple[int, ...] = CONV_CHANNELS
-    """image observations: channels of the six conv layers (kernels 4,3,3,3,3,3, strides
-    2,2,2,2,1,1); the last is the embedding size when the image is 96x96"""
+    """image observations: channels of the conv layers, one per layer (the paper's six: 8 16
+    32 64 128 256; the last is the embedding size when the image is 96x96)"""
+    conv_kernels: tuple[int, ...] = CONV_KERNELS
+    """image observations: kernel size of each conv layer (the paper's: 4 3 3 3 3 3)"""
+    conv_strides: tuple[int, ...] = CONV_STRIDES
+    """image observations: stride of each conv layer (the paper's: 2 2 2 2 1 1); saved and exported policies carry them"""
 
 
 @dataclass

@@ -101,8 +101,8 @@ MINATAR_GAMES = {"Asterix": ("asterix", 4, 5), "Breakout": ("breakout", 4, 3),
 
 
 def _make_minatar(game: str, **kwargs):
-    """A MinAtar game with its 10 x 10 x C boolean grid as flat float32 features (0 or 1): the
-    conv encoder takes images of at least 96 x 96, so the grid goes to the MLP as it is."""
+    """A MinAtar game with its 10 x 10 x C boolean grid as a uint8 image, 0 or 255 (a pixel
+    image, which the conv encoder scales to [0, 1]; 100 C bytes a frame in the buffer)."""
     try:
         from minatar.gym import BaseEnv
     except ImportError:
@@ -110,10 +110,10 @@ def _make_minatar(game: str, **kwargs):
         raise EnvError("the MinAtar tasks need the minatar package: pip install"
                        " 'dsact[minatar]'") from None
     env = BaseEnv(game, use_minimal_action_set=True, **kwargs)
-    size = int(np.prod(env.observation_space.shape))
+    shape = tuple(env.observation_space.shape)
     env = gym.wrappers.TransformObservation(
-        env, lambda obs: np.asarray(obs, np.float32).reshape(-1),
-        gym.spaces.Box(0.0, 1.0, (size,), np.float32))
+        env, lambda obs: np.asarray(obs, np.uint8) * np.uint8(255),
+        gym.spaces.Box(0, 255, shape, np.uint8))
     return gym.wrappers.TimeLimit(env, MINATAR_MAX_STEPS)
 
 
@@ -201,8 +201,8 @@ TASKS: dict[str, Task] = {t.name: t for t in [
     Task("Acrobot", "Acrobot-v1", (6,), 3, "6", None, note="3 discrete actions; solved at -100"),
     Task("LunarLander", "LunarLander-v3", (8,), 4, "8", None,
          note="4 discrete actions; solved at 200"),
-    *(Task(f"MinAtar-{name}", f"dsact/MinAtar-{name}-v1", (100 * channels,), actions,
-           f"10x10x{channels} booleans, flattened", None,
+    *(Task(f"MinAtar-{name}", f"dsact/MinAtar-{name}-v1", (10, 10, channels), actions,
+           f"10x10x{channels} booleans as a uint8 image", None,
            note=f"MinAtar's {game} ({actions} discrete actions, the minimal set); needs"
                 " pip install 'dsact[minatar]'")
       for name, (game, channels, actions) in MINATAR_GAMES.items()),

@@ -102,7 +102,6 @@ def deployable(policy: Policy | NumpyPolicy
     a residual actor's blocks and final LayerNorm (:func:`dsact.networks.init_residual`'s
     middle layers, between ``layers``' two), else empty. An exported npz gives back what it
     holds (so it can be exported to ONNX too)."""
-    from ..config.schema import CONV_STRIDES
     from .runtime import is_residual
 
     if isinstance(policy, NumpyPolicy):
@@ -134,7 +133,8 @@ def deployable(policy: Policy | NumpyPolicy
             "env_wrappers": list(spec.wrappers),
             **({"n_actions": spec.n_actions} if spec.discrete else {})}
     if conv:
-        meta.update(obs_shape=list(spec.obs_shape), conv_strides=list(CONV_STRIDES))
+        meta.update(obs_shape=list(spec.obs_shape),
+                    conv_strides=[int(x) for x in policy.algo.conv_strides])
     return layers, meta, conv, residual
 
 
