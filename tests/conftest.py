@@ -141,29 +141,37 @@ gym.register("dsact-test/PointTerminating-v0", entry_point=PointEnv,
 
 
 class PixelPointEnv(PointEnv):
-    """PointEnv seen as a 96x96x3 uint8 image (the smallest the paper's encoder takes): a
-    bright column at the point's position, a row whose brightness is the time. Its
-    observation at each step is a pure function of (x, t), so tests can check next frames."""
+    """PointEnv seen as a ``size`` x ``size`` x 3 uint8 image (96: the smallest the paper's
+    encoder takes): a bright column at the point's position, a row whose brightness is the
+    time. Its observation at each step is a pure function of (x, t), so tests can check next
+    frames."""
 
-    def __init__(self, terminate_at: int | None = None):
+    def __init__(self, terminate_at: int | None = None, size: int = 96):
         super().__init__(terminate_at)
-        self.observation_space = gym.spaces.Box(0, 255, (96, 96, 3), np.uint8)
+        self.size = size
+        self.observation_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
 
     @staticmethod
-    def render_state(x: float, t: int) -> np.ndarray:
-        img = np.zeros((96, 96, 3), np.uint8)
-        col = int(np.clip((x + 2.0) / 4.0 * 95, 0, 95))
+    def render_state(x: float, t: int, size: int = 96) -> np.ndarray:
+        img = np.zeros((size, size, 3), np.uint8)
+        col = int(np.clip((x + 2.0) / 4.0 * (size - 1), 0, size - 1))
         img[:, max(col - 2, 0):col + 3, 0] = 255
         img[0:4, :, 1] = np.uint8(min(t, 40) * 6)
         return img
 
     def _obs(self):
-        return self.render_state(self.x, self.t)
+        return self.render_state(self.x, self.t, self.size)
 
 
 gym.register("dsact-test/PixelPoint-v0", entry_point=PixelPointEnv)
 gym.register("dsact-test/PixelPointTerminating-v0", entry_point=PixelPointEnv,
              kwargs={"terminate_at": 5})
+# the plumbing's tests on a small image through a small encoder (the paper's encoder and its
+# 96x96 field have tests of their own): the same paths, a fraction of the compile and compute
+gym.register("dsact-test/SmallPixelPointTerminating-v0", entry_point=PixelPointEnv,
+             kwargs={"terminate_at": 5, "size": 24})
+SMALL_IMG = (24, 24, 3)
+SMALL_ENCODER = dict(conv_channels=(8, 16), conv_kernels=(4, 3), conv_strides=(2, 2))
 
 
 class UnboundedEnv(PointEnv):

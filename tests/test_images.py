@@ -26,7 +26,7 @@ from dsact.sampling.replay import FrameReplayBuffer, ReplayBuffer, replay_memory
 from dsact.sampling.vector import VectorSampler
 from dsact.training import Trainer, resume_run
 
-from conftest import PixelPointEnv, progress_rows
+from conftest import SMALL_ENCODER, SMALL_IMG, PixelPointEnv, progress_rows
 
 PAPER_CHANNELS = (8, 16, 32, 64, 128, 256)
 TINY_CHANNELS = (2, 2, 4, 4, 4, 8)
@@ -110,16 +110,19 @@ def test_the_two_encoder_formulations_agree_in_value_and_gradient():
 
 
 def _image_algo(name="dsac-t", **settings):
-    # the paper's channels: with 2-4 channels a layer is often dead (ReLU) at initialisation
-    cfg = build_config(algo=name, hidden_sizes=(16,), **settings).algo
-    return registry.make_algorithm(name, cfg, IMG, -np.ones(2), np.ones(2))
+    # a small image through a small encoder of 8 and 16 channels (with 2-4 channels a layer is
+    # often dead (ReLU) at initialisation); which gradient trains which encoder does not
+    # depend on the encoder's size
+    cfg = build_config(algo=name, hidden_sizes=(16,), **SMALL_ENCODER, **settings).algo
+    return registry.make_algorithm(name, cfg, SMALL_IMG, -np.ones(2), np.ones(2))
 
 
 def _image_batch(n=8):
     r = np.random.default_rng(0)
-    return Batch(jnp.asarray(_pixels(n)), jnp.asarray(r.uniform(-1, 1, (n, 2)), jnp.float32),
-                 jnp.asarray(r.normal(size=n), jnp.float32), jnp.asarray(_pixels(n, 1)),
-                 jnp.zeros(n, jnp.float32))
+    return Batch(jnp.asarray(_pixels(n, shape=SMALL_IMG)),
+                 jnp.asarray(r.uniform(-1, 1, (n, 2)), jnp.float32),
+                 jnp.asarray(r.normal(size=n), jnp.float32),
+                 jnp.asarray(_pixels(n, 1, shape=SMALL_IMG)), jnp.zeros(n, jnp.float32))
 
 
 @pytest.mark.slow
@@ -131,7 +134,8 @@ def test_the_critic_gradient_trains_the_critic_encoders_and_only_those():
     y_q, y_z = algo.targets(state, batch, jax.random.PRNGKey(2))
 
     def loss(critic):
-        q, sigma = nets.critics_apply(critic, batch.obs, batch.action)
+        q, sigma = nets.critics_apply(critic, batch.obs, batch.action,
+                                      strides=SMALL_ENCODER["conv_strides"])
         b = jnp.full((2,), 3.0)
         return algo.critic_surrogate(q, sigma, y_q, y_z, b, jnp.ones(2))
 
@@ -437,13 +441,14 @@ def test_frames_are_stacked_oldest_first_and_gray_is_the_luminance():
 @pytest.mark.slow
 def test_pixel_training_on_stacked_gray_frames(tmp_path):
     cfg = build_config(algo="dsac-t", iterations=12, frame_stack=2, grayscale=True,
-                       action_repeat=2, end_without_reward=3, **{**PIXEL_HP, "checkpoint_every": 0})
+                       action_repeat=2, end_without_reward=3,
+                       **{**SMALL_PIXEL_HP, "checkpoint_every": 0})
     t = Trainer(cfg, tmp_path / "run")
     t.run(12)
-    assert t.spec.obs_shape == (96, 96, 2)
+    assert t.spec.obs_shape == (24, 24, 2)
     assert np.isfinite(t.history[-1]["eval_return_mean"])
     batch = t.buffer.sample(np.random.default_rng(0), 8)
-    assert batch["obs"].shape == (8, 96, 96, 2) and batch["obs"].dtype == np.uint8
+    assert batch["obs"].shape == (8, 24, 24, 2) and batch["obs"].dtype == np.uint8
     t.close()
 
 
@@ -505,28 +510,33 @@ PIXEL_HP = dict(env_id="dsact-test/PixelPointTerminating-v0", hidden_sizes=(16,)
                 conv_channels=TINY_CHANNELS, batch_size=16, warmup=64, eval_every=10,
                 eval_episodes=2, checkpoint_every=10, buffer_size=300, progress=False,
                 tensorboard=False, seed=2)
+#: The same on a 24 x 24 image through a two-layer encoder.
+SMALL_PIXEL_HP = {**PIXEL_HP, "env_id": "dsact-test/SmallPixelPointTerminating-v0",
+                  **SMALL_ENCODER}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["dsac-t", "td3"])
-def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, capsys):
-    straight = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "a")
+@pytest.mark.parametrize("algo, hp", [("dsac-t", PIXEL_HP), ("td3", SMALL_PIXEL_HP)],
+                         ids=["dsac-t-paper-encoder", "td3-small-encoder"])
+def test_pixel_training_runs_checkpoints_and_resumes_exactly(tmp_path, algo, hp, capsys):
+    straight = Trainer(build_config(algo=algo, iterations=30, **hp), tmp_path / "a")
     straight.run(30)
     straight.close()
     assert "each frame stored once" in capsys.readouterr().err
-    stopped = Trainer(build_config(algo=algo, iterations=30, **PIXEL_HP), tmp_path / "b")
+    stopped = Trainer(build_config(algo=algo, iterations=30, **hp), tmp_path / "b")
     stopped.run(30, callback=lambda info: info["iteration"] < 15)
     stopped.close()
     assert [p.name for p in list_checkpoints(tmp_path / "b")] == ["ckpt_000000010.msgpack"]
     resumed = resume_run(tmp_path / "b")
     assert isinstance(resumed.buffer, FrameReplayBuffer)
     resumed.run(30)
-    obs = np.stack([PixelPointEnv.render_state(x, 3) for x in (-1.0, 0.0, 1.5)])
+    shape = resumed.spec.obs_shape
+    obs = np.stack([PixelPointEnv.render_state(x, 3, shape[0]) for x in (-1.0, 0.0, 1.5)])
     want = resumed.predict(obs)
     resumed.close()
     assert progress_rows(tmp_path / "b" / "progress.csv") == progress_rows(tmp_path / "a" / "progress.csv")
     policy, meta = load_policy(tmp_path / "b" / "policy_final.msgpack")
-    assert meta["env"]["obs_shape"] == list(IMG)
+    assert meta["env"]["obs_shape"] == list(shape)
     np.testing.assert_allclose(policy(obs), want, atol=1e-6)
 
 
