@@ -182,9 +182,9 @@ def test_crossq_pieces_are_refused_where_they_do_not_apply():
         cfg = dataclasses.replace(build_config(algo="td3").algo, **kw)  # past the config's check
         with pytest.raises(ConfigError, match="td3/ddpg keep their target networks"):
             registry.make_algorithm("td3", cfg, OBS, LOW, HIGH)
-        cfg = build_config(algo="dsac-t", **kw).algo
-        with pytest.raises(ConfigError, match="flat observations only"):
-            check_for_observations("dsac-t", cfg, (96, 96, 3))
+        # the critics' renormalisation and CrossQ's form take images (the MLP after the
+        # encoder is renormalised); the actor's does not (test below)
+        check_for_observations("dsac-t", build_config(algo="dsac-t", **kw).algo, (96, 96, 3))
     with pytest.raises(ConfigError, match="renorm_momentum"):
         build_config(algo="dsac-t", renorm_momentum=0.9)  # without batchrenorm: not read
 
