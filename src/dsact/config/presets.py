@@ -78,8 +78,7 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # within a few thousand (docs/benchmarks/discrete.md)
     "Acrobot": {"iterations": 100_000, "init_log_alpha": -2.3},
     "LunarLander": {"iterations": 100_000},
-    # MinAtar's 10 x 10 grids through the MinAtar paper's encoder (Young and Tian 2019: one
-    # 3 x 3 conv of 16 channels, stride 1; the paper's six-layer encoder needs 96 x 96)
+    # MinAtar's 10 x 10 grids through the MinAtar paper's network (MINATAR_ENCODER)
     **{f"MinAtar-{game}": {"iterations": 100_000, **MINATAR_ENCODER}
        for game in ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")},
 }

@@ -163,7 +163,8 @@ def check_for_observations(algo_name: str, algo: AlgoConfig, obs_dim) -> None:
     """What an algorithm's settings need of the observations (``obs_dim``: a flat size or an
     image shape): the conv encoder's settings apply to images of at least its field; CAPS's
     spatial noise, SimBa's actor, obs_norm, the actor's batch renormalisation and RAC-SAC's
-    beta input take flat vectors. Every algorithm is built through this (:func:`dsact.registry.make_algorithm`)."""
+    beta input take flat vectors. Every algorithm is built through this
+    (:func:`dsact.registry.make_algorithm`)."""
     shape = observation_shape(obs_dim)
     if len(shape) == 1:
         if hasattr(algo, "encoder") and (algo.encoder != "separate"
