@@ -578,6 +578,36 @@ def test_the_v4_tracking_cost_applies_in_the_clear_by_hand():
         RewardWeights(clear_gap=0.0)
 
 
+def test_the_v5_proximity_and_clearance_count_closing_obstacles_only_by_hand():
+    from dsact.envs.robot import ENV_ID_V5, PASSING_WEIGHTS, TRACK_WEIGHTS, V4_PREVIEW
+    w = PASSING_WEIGHTS
+    assert replace(w, lateral_clear=1.0, closing_only=False) == TRACK_WEIGHTS  # v4's otherwise
+    radii = P.robot_radius + P.obstacle_radius
+    # a still obstacle just passed: behind the robot (which drives +x at v_ref), 0.2 m beside its line
+    behind = Obstacle(np.array([0.5, 0.3 + radii + 0.2]), np.zeros(2), 0.0, P.obstacle_radius)
+    e5 = _env_at(y=0.3, weights=w, obstacle=behind)
+    e4 = _env_at(y=0.3, weights=replace(w, closing_only=False), obstacle=behind)
+    r5, r4 = e5.step(np.zeros(2))[1], e4.step(np.zeros(2))[1]
+    g = e4.min_gap()
+    assert 0.2 < g < w.safe_gap
+    assert e4.predicted_gap(w.horizon) == pytest.approx(g, abs=1e-12)  # receding: the gap now
+    assert e5.predicted_gap(w.horizon, closing_only=True) == math.inf   # left out
+    off = np.hypot(0.3, w.l1_width) - w.l1_width
+    near, clear = 1.0 - g / w.safe_gap, g / w.clear_gap
+    # v5 charges no proximity and the whole lateral_clear cost; v4's form charges both by the gap
+    assert r5 - r4 == pytest.approx(w.proximity * near**2 - w.lateral_clear * (1 - clear) * off,
+                                    abs=1e-9)
+    assert near > 0.3 and clear < 0.3  # v4's form charged proximity, excused most of the error
+    # the same obstacle ahead is closing in: both forms charge alike
+    ahead = Obstacle(np.array([1.5, 0.3 + radii + 0.2]), np.zeros(2), 0.0, P.obstacle_radius)
+    e5 = _env_at(y=0.3, weights=w, obstacle=ahead)
+    e4 = _env_at(y=0.3, weights=replace(w, closing_only=False), obstacle=ahead)
+    assert e5.step(np.zeros(2))[1] == pytest.approx(e4.step(np.zeros(2))[1], abs=1e-12)
+    assert e5.predicted_gap(w.horizon, closing_only=True) == pytest.approx(0.2, abs=1e-9)
+    env = make_env(ENV_ID_V5).unwrapped
+    assert env.weights == w and env.family == "random" and env.preview == V4_PREVIEW
+
+
 def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, capsys):
     from dsact.experiments.robot import policy_observation
     assert main(["robot", "eval", "--controller", "classical", "--path", "heldout",

@@ -105,6 +105,8 @@ class RewardWeights:
     """weight of the smoothed absolute lateral cost while no obstacle is near, scaled by clear = min(1, predicted gap / clear_gap) (1 with none present): tracking pays in full where nothing needs avoiding and not at all at contact, so the detour stays cheap and the way back dear; :data:`TRACK_WEIGHTS`"""
     clear_gap: float = 1.5
     """m; the predicted gap at and beyond which ``lateral_clear`` applies in full"""
+    closing_only: bool = False
+    """the proximity cost and ``lateral_clear``'s gap count only obstacles closing in (the relative velocity points at the robot): one that has passed and moves away costs nothing and no longer excuses a lateral error, so the way back pays from the moment it is safe (v4's gap counted a receding obstacle until it was 0.5 m clear, charging the return while it lay beside the path); :data:`PASSING_WEIGHTS`"""
     action_rate: float = 0.0
     """weight of the squared change of each action since the previous step, in units of its bound (((a_t - a_{t-1}) / a_max)^2 + the same for alpha): a cost on chatter itself, which the magnitude costs ``acc`` and ``alpha`` leave cheap when the mean action is small; the first step's previous action is zero (at rest); :data:`SMOOTH_WEIGHTS`"""
 
@@ -444,7 +446,7 @@ class MobileRobotEnv(gym.Env):
         head = float(wrap(self.state[2] - path_heading))
         v_along = self.state[3] * math.cos(head)  # speed along the path: circling is not progress
         gap = self.min_gap()
-        ahead = self.predicted_gap(wts.horizon)
+        ahead = self.predicted_gap(wts.horizon, closing_only=wts.closing_only)
         near = min(1.0, max(0.0, 1.0 - ahead / wts.safe_gap)) if wts.safe_gap > 0 else 0.0
         reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
@@ -500,10 +502,11 @@ class MobileRobotEnv(gym.Env):
         """Smallest distance between the robot's and a present obstacle's circles (inf if none)."""
         return self.predicted_gap(0.0)
 
-    def predicted_gap(self, horizon: float) -> float:
+    def predicted_gap(self, horizon: float, closing_only: bool = False) -> float:
         """Smallest gap between the robot's and a present obstacle's circles within
         ``horizon`` s if both kept their current velocities (inf if none is present); with
-        ``horizon`` 0, the gap now."""
+        ``horizon`` 0, the gap now. ``closing_only``: obstacles moving apart from the robot
+        (relative velocity away from it) are left out, as if absent."""
         x, y, th, v, _ = self.state
         own = v * np.array([math.cos(th), math.sin(th)])
         best = math.inf
@@ -512,6 +515,8 @@ class MobileRobotEnv(gym.Env):
                 continue
             d0 = o.position(self.t) - np.array([x, y])
             dv = o.velocity - own
+            if closing_only and float(d0 @ dv) >= 0.0:
+                continue
             t_star = float(np.clip(-(d0 @ dv) / max(float(dv @ dv), 1e-12), 0.0, horizon))
             best = min(best, float(np.hypot(*(d0 + dv * t_star))) - o.radius - self.p.robot_radius)
         return best
@@ -637,6 +642,14 @@ TRACK_WEIGHTS = replace(SMOOTH_WEIGHTS, lateral_clear=1.0)
 ENV_ID_V4 = "dsact/MobileRobot-v4"
 V4_PREVIEW = (0.5, 1.0, 2.0)
 
+#: The v5 reward: v4's with the proximity cost and ``lateral_clear``'s gap on closing obstacles
+#: only (``closing_only``) and ``lateral_clear`` 2.0 (0.3 m off the path once the obstacle has
+#: passed costs 0.5 per step): v4's seeds either avoided and stayed out (lateral 0.35 m, rejoined
+#: 0.2) or tracked and collided (0.2 collisions); the return now pays from the moment it is safe.
+PASSING_WEIGHTS = replace(TRACK_WEIGHTS, lateral_clear=2.0, closing_only=True)
+#: v5: v4's paths and observation, the v5 reward.
+ENV_ID_V5 = "dsact/MobileRobot-v5"
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
@@ -646,6 +659,8 @@ def register() -> None:
                            (ENV_ID_V2, {"weights": END_REJOIN_WEIGHTS}),
                            (ENV_ID_V3, {"weights": SMOOTH_WEIGHTS}),
                            (ENV_ID_V4, {"weights": TRACK_WEIGHTS, "path": "random",
+                                        "preview": V4_PREVIEW}),
+                           (ENV_ID_V5, {"weights": PASSING_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
