@@ -116,6 +116,8 @@ def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
     assert int(state.step) == delay * k
     assert int(state.actor_steps) == k
     assert changes == {name: k for name in changes}
+    if use_phase:  # every phase without the actor step runs one compiled program
+        assert sorted(algo._phased) == [(False, False), (False, True)]
 
 
 @pytest.mark.slow

@@ -72,6 +72,14 @@ def test_train_then_eval_and_render(tmp_path):
     res = json.loads(p.stdout.strip().splitlines()[0])
     assert res["episodes"] == 2 and len(res["returns"]) == 2
     assert (tmp_path / "v.gif").stat().st_size > 1000
+    # --video-steps records the episode's first N steps only (every second frame in the GIF)
+    from PIL import Image
+    assert main(["eval", str(run), "--episodes", "1", "--render-video", str(tmp_path / "short.gif"),
+                 "--video-steps", "10"]) == 0
+    with Image.open(tmp_path / "short.gif") as gif:
+        assert gif.n_frames == 5
+    with Image.open(tmp_path / "v.gif") as gif:
+        assert gif.n_frames == 100  # Pendulum's 200 steps
 
 
 def test_eval_refuses_a_corrupted_policy(tmp_path):

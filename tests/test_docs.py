@@ -59,7 +59,7 @@ BUDGET = {
     ("train", "--env"): ["--iterations", "30", "--eval-every", "15", "--eval-episodes", "1",
                          "--checkpoint-every", "15", "--warmup", "300", "--no-progress"],
     ("train", "--resume"): ["--iterations", "45"],
-    ("eval",): ["--episodes", "1"],
+    ("eval",): ["--episodes", "1", "--video-steps", "20"],
     ("suite", "run"): ["--dry-run"],
     ("deploy", "run"): ["--seconds", "2"],
     ("deploy", "bench"): ["--calls", "1000"],

@@ -179,13 +179,16 @@ def test_each_peer_kind_runs_a_few_hundred_steps(run, tmp_path):
                "sb3-contrib": "sb3_contrib"}[MODULE.PEERS[run][0]]
     pytest.importorskip(package)
     env = "CartPole-v1" if run in MODULE.ZOO else "Pendulum-v1"  # the DQNs take discrete actions
+    # past each peer's learning start (100 for SB3's and SBX's defaults, 1,000 for the Zoo's
+    # QR-DQN on CartPole, whose first 128 gradient steps come at 1,024), so its update runs
+    steps = 1100 if run == "sb3-qrdqn" else 400
     p = subprocess.run([sys.executable, str(SCRIPT), "--one", run, "--env", env,
-                        "--minutes", "0.2", "--eval-every-steps", "100", "--seed", "1",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+                        "--minutes", "10", "--env-steps", str(steps), "--eval-every-steps", "100",
+                        "--seed", "1", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = json.loads(p.stdout.splitlines()[-1].removeprefix("ROWS "))
-    steps = [r["env_steps"] for r in rows]
-    assert steps and steps == list(range(100, 100 * len(steps) + 1, 100))  # every 100 steps
+    assert [r["env_steps"] for r in rows] == list(range(100, steps + 1, 100))  # every 100 steps
     walls = [r["train_wall_s"] for r in rows]
     assert walls == sorted(walls) and all(math.isfinite(r["eval_return_mean"]) for r in rows)
     if run in MODULE.ZOO:  # the RL Zoo's settings for the task, its schedules over its budget

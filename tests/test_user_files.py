@@ -322,6 +322,7 @@ def test_eval_checks_the_video_file_before_rendering(point_run, capsys, monkeypa
     _refused(capsys, ["eval", str(point_run), "--render-video", "/nonexistent/x.gif"],
              "does not exist")
     _refused(capsys, ["eval", str(point_run), "--render-video", "/tmp/x.mp4"], ".gif")
+    _refused(capsys, ["eval", str(point_run), "--video-steps", "10"], "--video-steps needs --render-video")
 
 
 def test_export_to_an_unwritable_place_is_one_line(robot_policy, capsys):

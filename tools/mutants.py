@@ -241,6 +241,8 @@ MUTANTS = [
       "return state.step % self.cfg.policy_delay == 1", "policy delay: actor on the odd steps"),
     M("delay-phase-off-by-one", PROGRAM, "return phase % self.cfg.policy_delay == 0",
       "return phase % self.cfg.policy_delay == 1", "policy delay (host phase) off by one"),
+    M("phase-programs-swapped", PROGRAM, "p=0 if slot[1] else 1", "p=1 if slot[1] else 0",
+      "the phases due an actor step run the program without it, and the others with it"),
     M("adam-betas", BASE, "def adam(lr: float, b1: float = 0.9)", "def adam(lr: float, b1: float = 0.5)",
       "Adam's beta1 not the paper's"),
     M("host-act-no-clip", BASE, "log_std = np.clip(log_std, c.log_std_min, c.log_std_max)",

@@ -1,6 +1,6 @@
 """How an off-policy update is compiled and run, apart from what it computes: one jitted
-program per call shape (one update, k updates in a loop, one per position in the
-policy-delay cycle), with and without buffer donation. The losses are the algorithm's
+program per call shape (one update, k updates in a loop, one with and one without the
+delayed actor step), with and without buffer donation. The losses are the algorithm's
 ``_step``; this module only decides how often and in which compiled form it runs (Brax's
 ``train.py`` to its ``losses.py``)."""
 
@@ -28,7 +28,7 @@ class UpdateProgram:
         self._loop = (jax.jit(self._update_loop), jax.jit(self._update_loop, donate_argnums=0))
         self._single = (jax.jit(single), jax.jit(single, donate_argnums=0))
         self._one = np.int32(1)
-        self._phased: dict[tuple[bool, int], Any] = {}
+        self._phased: dict[tuple[bool, bool], Any] = {}
 
     def step(self, state, batch: Batch, donate: bool = False, phase: int | None = None):
         """One update: ``(state, batch) -> (state, metrics)``, jitted.
@@ -36,16 +36,17 @@ class UpdateProgram:
         ``donate=True`` lets the update reuse ``state``'s memory: faster, but ``state`` must
         not be used afterwards. ``phase``: the number of updates ``state`` has had (its
         ``step``), if the caller knows it without asking the device, as the trainer does.
-        Then the delayed actor step is compiled in or out (one program per position in the
-        policy-delay cycle) instead of being chosen by ``lax.cond`` on the device, which
-        spares copying every untouched array through the conditional (1.07x more at the
-        Humanoid shape, benchmarks/learner_ab.py). A wrong ``phase`` puts the actor steps on
+        Then the delayed actor step is compiled in or out (two programs, whatever the
+        delay: the losses read the phase only through :meth:`actor_due`, so every phase
+        without the actor step is one program) instead of being chosen by ``lax.cond`` on
+        the device, which spares copying every untouched array through the conditional
+        (1.07x more at the Humanoid shape, benchmarks/learner_ab.py). A wrong ``phase`` puts the actor steps on
         the wrong iterations."""
         if phase is None:
             return self._single[donate](state, batch, self._one)
-        slot = (bool(donate), int(phase) % self.cfg.policy_delay)
+        slot = (bool(donate), self.actor_due(state, int(phase)))
         if slot not in self._phased:
-            fn = lambda state, batch, p=slot[1]: self._train_step(  # noqa: E731
+            fn = lambda state, batch, p=0 if slot[1] else 1: self._train_step(  # noqa: E731
                 state, Batch(*(jnp.asarray(x, jnp.float32) for x in batch)), phase=p)
             self._phased[slot] = jax.jit(fn, donate_argnums=0 if donate else ())
         return self._phased[slot](state, batch)

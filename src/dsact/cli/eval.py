@@ -20,6 +20,10 @@ def add_parser(sub) -> None:
                         " SeedSequence([SEED, 0])")
     e.add_argument("--render-video", type=Path, default=None, metavar="FILE",
                    help="write the first episode as an animated GIF (FILE must end in .gif)")
+    e.add_argument("--video-steps", type=positive_int, default=None, metavar="N",
+                   help="record only the episode's first N env steps in the video (default:"
+                        " all of them; software OpenGL renders a MuJoCo frame in about 0.1 s"
+                        " of CPU, so a 1,000-step episode takes minutes)")
     e.add_argument("--overwrite", action="store_true",
                    help="replace an existing --render-video file")
     e.add_argument("--json", action="store_true", help="print the results as one JSON line")
@@ -35,6 +39,8 @@ def run(args) -> int:
     from ..runs.outputs import check_output_file, to_json
 
     check_seed(args.seed, "--seed")
+    if args.video_steps is not None and args.render_video is None:
+        raise ConfigError("--video-steps needs --render-video FILE.gif")
     if args.render_video is not None:
         check_output_file(args.render_video, "--render-video", (".gif",),
                           overwrite=args.overwrite)
@@ -50,9 +56,14 @@ def run(args) -> int:
               " other tracks)", file=sys.stderr, flush=True)
     written = 0
     if args.render_video is not None:
-        frames = []
+        frames, most = [], args.video_steps or float("inf")
         env = make_run_env(rc, render_mode="rgb_array")
-        evaluate_policy(act, env, 1, args.seed, on_frame=lambda t: frames.append(env.render()))
+
+        def record(t):
+            if len(frames) < most:
+                frames.append(env.render())
+
+        evaluate_policy(act, env, 1, args.seed, on_frame=record)
         env.close()
         written = _write_gif(args.render_video, frames)
     returns = evaluate_policy(act, None, args.episodes, args.seed, return_episode_rewards=True)
