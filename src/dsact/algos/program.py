@@ -40,8 +40,8 @@ class UpdateProgram:
         delay: the losses read the phase only through :meth:`actor_due`, so every phase
         without the actor step is one program) instead of being chosen by ``lax.cond`` on
         the device, which spares copying every untouched array through the conditional
-        (1.07x more at the Humanoid shape, benchmarks/learner_ab.py). A wrong ``phase`` puts the actor steps on
-        the wrong iterations."""
+        (1.07x more at the Humanoid shape, benchmarks/learner_ab.py). A wrong ``phase`` puts
+        the actor steps on the wrong iterations."""
         if phase is None:
             return self._single[donate](state, batch, self._one)
         slot = (bool(donate), self.actor_due(state, int(phase)))

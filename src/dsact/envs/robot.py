@@ -645,7 +645,9 @@ V4_PREVIEW = (0.5, 1.0, 2.0)
 #: The v5 reward: v4's with the proximity cost and ``lateral_clear``'s gap on closing obstacles
 #: only (``closing_only``) and ``lateral_clear`` 2.0 (0.3 m off the path once the obstacle has
 #: passed costs 0.5 per step): v4's seeds either avoided and stayed out (lateral 0.35 m, rejoined
-#: 0.2) or tracked and collided (0.2 collisions); the return now pays from the moment it is safe.
+#: 0.2) or tracked and collided (0.2 collisions); here the return pays from the moment it is
+#: safe. Measured (docs/robot.md, "v5"): two seeds track at 0.06-0.11 m and collide on 0.30-0.56
+#: of the drives, so v5 is no candidate; it stays for the comparison.
 PASSING_WEIGHTS = replace(TRACK_WEIGHTS, lateral_clear=2.0, closing_only=True)
 #: v5: v4's paths and observation, the v5 reward.
 ENV_ID_V5 = "dsact/MobileRobot-v5"
