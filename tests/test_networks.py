@@ -95,6 +95,19 @@ def test_initialisation_is_torchs_uniform():
         assert w.std() == pytest.approx(bound / np.sqrt(3.0), rel=0.05)  # U(-bound, bound)
 
 
+@pytest.mark.parametrize("shape", [(1,), (5,), (17, 64), (64, 64), (3, 3, 3, 8), (8, 8, 3, 32)])
+def test_initial_draws_are_jax_uniforms_own_numbers(shape):
+    """The bucketed draw (a power-of-two vector, cut) gives exactly jax.random.uniform's numbers
+    for that shape, so initial networks (and every result after them) are as before; and the
+    same under a trace (a jitted init)."""
+    key, bound = jax.random.PRNGKey(7), 1.0 / math.sqrt(shape[0])
+    want = np.asarray(jax.random.uniform(key, shape, jnp.float32, -bound, bound))
+    np.testing.assert_array_equal(np.asarray(nets.uniform_init(key, shape, bound)), want)
+    jitted = jax.jit(lambda k: nets.uniform_init(k, shape, bound))(key)
+    np.testing.assert_array_equal(np.asarray(jitted), want)
+    assert jax.config.jax_threefry_partitionable  # the bucketing path ran, not the fallback
+
+
 @pytest.mark.slow
 def test_gelu_and_its_closed_form_derivative_match_float64_references():
     """The exact GELU x Phi(x) (torch's erf form) and the derivative its custom JVP supplies,

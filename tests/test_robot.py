@@ -606,6 +606,12 @@ def test_the_v5_proximity_and_clearance_count_closing_obstacles_only_by_hand():
     assert e5.predicted_gap(w.horizon, closing_only=True) == pytest.approx(0.2, abs=1e-9)
     env = make_env(ENV_ID_V5).unwrapped
     assert env.weights == w and env.family == "random" and env.preview == V4_PREVIEW
+    from dsact.envs.robot import CLOSING_WEIGHTS, ENV_ID_V6
+    # v6: the closing-only gap with v4's clearance weight, nothing else of v5
+    assert CLOSING_WEIGHTS == replace(w, lateral_clear=TRACK_WEIGHTS.lateral_clear)
+    assert CLOSING_WEIGHTS.lateral_clear == 1.0 and CLOSING_WEIGHTS.closing_only
+    env = make_env(ENV_ID_V6).unwrapped
+    assert env.weights == CLOSING_WEIGHTS and env.family == "random" and env.preview == V4_PREVIEW
 
 
 def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, capsys):

@@ -11,6 +11,8 @@ import sys
 import time
 
 import gymnasium as gym
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -162,6 +164,14 @@ def test_guard_ignores_a_non_finite_diagnostic_but_not_a_used_metric(tmp_path, t
         assert t.guard.check(t.state, [good, good], t.iteration)["td_error"] == 1.0
         with pytest.raises(TrainingDivergedError, match="non-finite td_error"):
             t.guard.check(t.state, [good, {**good, "td_error": np.float32(np.nan)}], t.iteration)
+        # one non-finite weight anywhere in the state stops it too; integer leaves are not judged
+        bad = t.state._replace(critic_target=jax.tree_util.tree_map(
+            lambda x: x.at[(0,) * x.ndim].set(np.inf), t.state.critic_target))
+        with pytest.raises(TrainingDivergedError, match="non-finite parameters"):
+            t.guard.check(bad, [good], t.iteration)
+        with pytest.raises(TrainingDivergedError, match="non-finite parameters"):
+            t.guard.require_finite(t.state._replace(log_alpha=jnp.float32(np.nan)), t.iteration)
+        t.guard.require_finite(t.state._replace(step=jnp.int32(-1)), t.iteration)
     finally:
         t.close()
 

@@ -84,6 +84,7 @@ LIFECYCLE = "training/lifecycle.py"
 REALTIME = "experiments/realtime.py"
 RESOLVE = "config/resolve.py"
 PRESETS = "config/presets.py"
+GUARD = "training/guard.py"
 
 _RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
                 "        return {k: v[idx] for k, v in self._data.items()}")
@@ -314,6 +315,11 @@ MUTANTS = [
       "return jnp.sum(gauss - log_one_minus_tanh_sq(u), axis=-1)", "rescaling Jacobian dropped"),
     M("nets-gauss-no-logstd", NETS, "gauss = -0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)",
       "gauss = -0.5 * z**2 - 0.5 * math.log(2 * math.pi)", "Gaussian log-density without log std"),
+    M("nets-init-draw-cut-wrong", NETS, "return jnp.asarray(np.asarray(flat)[:n].reshape(shape))",
+      "return jnp.asarray(np.asarray(flat)[-n:].reshape(shape))",
+      "the bucketed initial draw is not jax.random.uniform's for the shape"),
+    M("guard-one-bad-weight-passes", GUARD, "return all(np.isfinite(x).all() for x in",
+      "return all(np.isfinite(x).any() for x in", "one non-finite weight does not stop a run"),
     M("nets-squash-no-center", NETS, "return center + half_range * jnp.tanh(u)",
       "return half_range * jnp.tanh(u)", "asymmetric bounds lose their centre"),
     M("nets-log-std-unclamped", NETS, "    log_std = jnp.clip(log_std, log_std_min, log_std_max)\n    return (mean",
@@ -674,6 +680,7 @@ TESTS = {
     REALTIME: ["tests/test_user_files.py", "-k", "late_wake or hz_sets"],
     LIFECYCLE: ["tests/test_lifecycle.py"],
     PRESETS: ["tests/test_config.py"],
+    GUARD: ["tests/test_runs.py", "-k", "guard"],
     RESOLVE: ["tests/test_obs_norm.py", "tests/test_images.py", "-k", "refuse or checks_the_config"],
 }
 

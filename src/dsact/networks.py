@@ -82,6 +82,21 @@ def mlp_numpy(params: Params, x: np.ndarray, activation: str = "gelu",
     return runtime.forward(x, params, act)
 
 
+def uniform_init(key: jax.Array, shape: tuple[int, ...], bound: float) -> jax.Array:
+    """``jax.random.uniform(key, shape, float32, -bound, bound)``, the same numbers, drawn as a
+    flat vector of the next power of two and cut on the host: JAX compiles one program per
+    shape it draws, 0.3-3 CPU-s each on the 2-core dev machine (a (3, 3, 3, 8) kernel 2.8 s,
+    its flat 216 draw 0.3 s), so every layer of every new size paid a compilation; buckets
+    share a handful. The counter-based threefry (``jax_threefry_partitionable``, JAX's default)
+    gives element i the same bits whatever the shape; without it, and inside a traced function
+    (one program either way), the direct draw is used."""
+    if not jax.config.jax_threefry_partitionable or isinstance(key, jax.core.Tracer):
+        return jax.random.uniform(key, shape, jnp.float32, -bound, bound)
+    n = math.prod(shape)
+    flat = jax.random.uniform(key, (1 << max(0, n - 1).bit_length(),), jnp.float32, -bound, bound)
+    return jnp.asarray(np.asarray(flat)[:n].reshape(shape))
+
+
 def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
              batch_renorm: bool = False) -> Params:
     """Layers for ``sizes = [in, h1, ..., out]``, initialised as torch.nn.Linear does
@@ -95,13 +110,14 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
         kw, kb = jax.random.split(k)
         bound = 1.0 / math.sqrt(n_in)
         layers.append({
-            "w": jax.random.uniform(kw, (n_in, n_out), jnp.float32, -bound, bound),
-            "b": jax.random.uniform(kb, (n_out,), jnp.float32, -bound, bound),
+            "w": uniform_init(kw, (n_in, n_out), bound),
+            "b": uniform_init(kb, (n_out,), bound),
         })
     if layer_norm:
         for layer in layers[:-1]:
             n = layer["b"].shape[0]
-            layer.update(ln_scale=jnp.ones((n,), jnp.float32), ln_bias=jnp.zeros((n,), jnp.float32))
+            layer.update(ln_scale=jnp.asarray(np.ones(n, np.float32)),
+                         ln_bias=jnp.asarray(np.zeros(n, np.float32)))
     if batch_renorm:
         layers[0].update(_renorm_init("in_", sizes[0]))
         for layer in layers[:-1]:
@@ -130,7 +146,8 @@ class RenormTrain(NamedTuple):
 
 def _renorm_init(prefix: str, n: int) -> dict:
     # four arrays, never one shared by two leaves (a donated state may hold no alias)
-    one, zero = (lambda: jnp.ones((n,), jnp.float32)), (lambda: jnp.zeros((n,), jnp.float32))
+    # built on the host: jnp.ones compiles a program per size
+    one, zero = (lambda: jnp.asarray(np.ones(n, np.float32))), (lambda: jnp.asarray(np.zeros(n, np.float32)))
     return {prefix + "scale": one(), prefix + "bias": zero(), prefix + "mean": zero(),
             prefix + "var": one()}
 
@@ -283,8 +300,8 @@ def init_conv(key: jax.Array, in_channels: int, channels: Sequence[int],
         kw, kb = jax.random.split(k)
         bound = 1.0 / math.sqrt(ksize * ksize * n_in)
         layers.append({
-            "w": jax.random.uniform(kw, (ksize, ksize, n_in, n_out), jnp.float32, -bound, bound),
-            "b": jax.random.uniform(kb, (n_out,), jnp.float32, -bound, bound),
+            "w": uniform_init(kw, (ksize, ksize, n_in, n_out), bound),
+            "b": uniform_init(kb, (n_out,), bound),
         })
         n_in = n_out
     return layers

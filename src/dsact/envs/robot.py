@@ -652,6 +652,12 @@ PASSING_WEIGHTS = replace(TRACK_WEIGHTS, lateral_clear=2.0, closing_only=True)
 #: v5: v4's paths and observation, the v5 reward.
 ENV_ID_V5 = "dsact/MobileRobot-v5"
 
+#: The v6 reward: v4's with ``closing_only`` alone (``lateral_clear`` stays 1.0): v5 changed the
+#: gap, the clearance weight and (in its runs) gamma at once; this one changes the gap only.
+CLOSING_WEIGHTS = replace(TRACK_WEIGHTS, closing_only=True)
+#: v6: v4's paths and observation, the v6 reward.
+ENV_ID_V6 = "dsact/MobileRobot-v6"
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
@@ -663,6 +669,8 @@ def register() -> None:
                            (ENV_ID_V4, {"weights": TRACK_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW}),
                            (ENV_ID_V5, {"weights": PASSING_WEIGHTS, "path": "random",
+                                        "preview": V4_PREVIEW}),
+                           (ENV_ID_V6, {"weights": CLOSING_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,

@@ -21,6 +21,7 @@ library, nothing else (tested with JAX hidden), so it runs on a robot's small CP
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -50,10 +51,16 @@ READS = (1, 2, 3, 4)
 #: The variance epsilon of LayerNorm (torch's and flax's default; the networks' too).
 LAYER_NORM_EPS = 1e-5
 
-try:  # the exact erf where scipy is installed (it is with dsact: training acts with it)
-    from scipy.special import erf as _exact_erf
-except ImportError:  # a numpy-only robot computer
-    _exact_erf = None
+@functools.cache
+def _exact_erf():
+    """scipy's erf where scipy is installed (it is with dsact: training acts with it), else
+    None (a numpy-only robot computer). Looked up on the first GELU, not at import: importing
+    scipy.special costs ~0.3 CPU-s, paid by every command that never evaluates a GELU."""
+    try:
+        from scipy.special import erf
+    except ImportError:
+        return None
+    return erf
 
 # Abramowitz & Stegun 7.1.26: |erf error| <= 1.5e-7, enough for actions equal to the JAX
 # policy's (exact erf) to 1e-5; vectorised numpy, unlike math.erf.
@@ -62,7 +69,8 @@ _P, _A = 0.3275911, (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061
 
 def erf(x: np.ndarray) -> np.ndarray:
     """scipy's exact erf when scipy is importable, else :func:`approximate_erf`."""
-    return _exact_erf(x) if _exact_erf is not None else approximate_erf(x)
+    exact = _exact_erf()
+    return exact(x) if exact is not None else approximate_erf(x)
 
 
 def approximate_erf(x: np.ndarray) -> np.ndarray:

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Callable, NoReturn
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..errors import TrainingDivergedError
@@ -35,15 +34,12 @@ def mean_metrics(pending: list[dict]) -> tuple[dict[str, float], list[str]]:
 
 
 def all_finite(tree) -> bool:
-    """Whether every floating leaf of ``tree`` is finite (one device call)."""
-    leaves = [x for x in jax.tree_util.tree_leaves(tree)
-              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
-    return bool(jax.device_get(_finite(leaves)))
-
-
-@jax.jit
-def _finite(leaves):
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    """Whether every floating leaf of ``tree`` is finite: one transfer, checked on the host (a
+    jitted check compiled a program per state layout, ~1 CPU-s each, for a check made once per
+    log row and checkpoint)."""
+    leaves = jax.device_get(jax.tree_util.tree_leaves(tree))
+    return all(np.isfinite(x).all() for x in map(np.asarray, leaves)
+               if np.issubdtype(x.dtype, np.floating))
 
 
 class DivergenceGuard:
