@@ -116,8 +116,7 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
     if layer_norm:
         for layer in layers[:-1]:
             n = layer["b"].shape[0]
-            layer.update(ln_scale=jnp.asarray(np.ones(n, np.float32)),
-                         ln_bias=jnp.asarray(np.zeros(n, np.float32)))
+            layer.update(ln_scale=_filled(n, 1.0), ln_bias=_filled(n, 0.0))
     if batch_renorm:
         layers[0].update(_renorm_init("in_", sizes[0]))
         for layer in layers[:-1]:
@@ -144,12 +143,16 @@ class RenormTrain(NamedTuple):
     warmup: int
 
 
+def _filled(n: int, value: float) -> jax.Array:
+    """A new float32 vector of ``n`` ``value``s, built on the host (``jnp.ones`` compiles a
+    program per size); a new buffer each call, never one shared by two leaves (a donated state
+    may hold no alias)."""
+    return jnp.asarray(np.full(n, value, np.float32))
+
+
 def _renorm_init(prefix: str, n: int) -> dict:
-    # four arrays, never one shared by two leaves (a donated state may hold no alias)
-    # built on the host: jnp.ones compiles a program per size
-    one, zero = (lambda: jnp.asarray(np.ones(n, np.float32))), (lambda: jnp.asarray(np.zeros(n, np.float32)))
-    return {prefix + "scale": one(), prefix + "bias": zero(), prefix + "mean": zero(),
-            prefix + "var": one()}
+    return {prefix + "scale": _filled(n, 1.0), prefix + "bias": _filled(n, 0.0),
+            prefix + "mean": _filled(n, 0.0), prefix + "var": _filled(n, 1.0)}
 
 
 def batch_renorm(x: jax.Array, layer: dict, prefix: str, mode: RenormTrain | None):
