@@ -614,6 +614,22 @@ def test_the_v5_proximity_and_clearance_count_closing_obstacles_only_by_hand():
     assert env.weights == CLOSING_WEIGHTS and env.family == "random" and env.preview == V4_PREVIEW
 
 
+def test_the_v7_lateral_excess_charges_only_beyond_its_start_by_hand():
+    from dsact.envs.robot import CLOSING_WEIGHTS, ENV_ID_V7, NARROW_WEIGHTS, V4_PREVIEW
+    w = NARROW_WEIGHTS
+    assert replace(w, action_rate=0.05, lateral_excess=0.0) == CLOSING_WEIGHTS  # v6's otherwise
+    assert w.action_rate == 0.2 and w.lateral_excess == 1.0 and w.excess_start == 0.7
+    for y in (0.0, 0.5, 0.69, 0.9, -1.2):
+        r6 = _env_at(y=y, weights=replace(w, lateral_excess=0.0)).step(np.zeros(2))[1]
+        r7 = _env_at(y=y, weights=w).step(np.zeros(2))[1]
+        cost = {0.0: 0.0, 0.5: 0.0, 0.69: 0.0, 0.9: 0.2, -1.2: 0.5}[y]  # by hand: |y| - 0.7 m
+        assert r7 == pytest.approx(r6 - cost, abs=1e-9)
+    env = make_env(ENV_ID_V7).unwrapped
+    assert env.weights == w and env.family == "random" and env.preview == V4_PREVIEW
+    with pytest.raises(ValueError, match="excess_start must be >= 0"):
+        RewardWeights(excess_start=-0.1)
+
+
 def test_robot_eval_takes_the_path_families_and_the_policys_preview(tmp_path, capsys):
     from dsact.experiments.robot import policy_observation
     assert main(["robot", "eval", "--controller", "classical", "--path", "heldout",

@@ -107,12 +107,18 @@ class RewardWeights:
     """m; the predicted gap at and beyond which ``lateral_clear`` applies in full"""
     closing_only: bool = False
     """the proximity cost and ``lateral_clear``'s gap count only obstacles closing in (the relative velocity points at the robot): one that has passed and moves away costs nothing and no longer excuses a lateral error, so the way back pays from the moment it is safe (v4's gap counted a receding obstacle until it was 0.5 m clear, charging the return while it lay beside the path); :data:`PASSING_WEIGHTS`"""
+    lateral_excess: float = 0.0
+    """weight of the lateral error beyond ``excess_start``, max(0, |e| - excess_start), per m and step: a cap on the detour's width that the squared and clearance costs leave cheap while an obstacle is near (v6's policy swerved 0.8-1.5 m wide where the classical controller passes at 0.75 m); :data:`NARROW_WEIGHTS`"""
+    excess_start: float = 0.7
+    """m; the lateral error from which ``lateral_excess`` charges (the classical controller's widest detour on the straight test set is 0.74 m)"""
     action_rate: float = 0.0
     """weight of the squared change of each action since the previous step, in units of its bound (((a_t - a_{t-1}) / a_max)^2 + the same for alpha): a cost on chatter itself, which the magnitude costs ``acc`` and ``alpha`` leave cheap when the mean action is small; the first step's previous action is zero (at rest); :data:`SMOOTH_WEIGHTS`"""
 
     def __post_init__(self):
         if not self.end_distance > 0:
             raise ValueError(f"end_distance must be positive (m); got {self.end_distance}")
+        if not self.excess_start >= 0:
+            raise ValueError(f"excess_start must be >= 0 (m); got {self.excess_start}")
         if not self.clear_gap > 0:
             raise ValueError(f"clear_gap must be positive (m); got {self.clear_gap}")
 
@@ -455,6 +461,8 @@ class MobileRobotEnv(gym.Env):
             change = (command - self._previous_command) / [p.a_max, p.alpha_max]
             reward -= wts.action_rate * float(change @ change)
         self._previous_command = command
+        if wts.lateral_excess:
+            reward -= wts.lateral_excess * max(0.0, abs(lat) - wts.excess_start)
         if wts.lateral_l1 or wts.end_lateral or wts.lateral_clear:
             off = math.hypot(lat, wts.l1_width) - wts.l1_width
             ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
@@ -658,6 +666,16 @@ CLOSING_WEIGHTS = replace(TRACK_WEIGHTS, closing_only=True)
 #: v6: v4's paths and observation, the v6 reward.
 ENV_ID_V6 = "dsact/MobileRobot-v6"
 
+#: The v7 reward: v6's with a four times dearer action rate (``action_rate`` 0.2: a jump from
+#: one bound to the other costs 0.8 in that step, the same change spread over 8 steps 0.1) and a
+#: cap on the detour's width (``lateral_excess`` 1.0 beyond 0.7 m: 0.9 m off the path costs 0.2
+#: more per step). v6's best seeds were behind the classical controller on the action rates
+#: (1/3-1/2 of its rates, not 1/4: a full-scale angular step when the obstacle appears) and on
+#: the widest detour (0.91-1.51 m against 0.74 m).
+NARROW_WEIGHTS = replace(CLOSING_WEIGHTS, action_rate=0.2, lateral_excess=1.0)
+#: v7: v4's paths and observation, the v7 reward.
+ENV_ID_V7 = "dsact/MobileRobot-v7"
+
 
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
@@ -671,6 +689,8 @@ def register() -> None:
                            (ENV_ID_V5, {"weights": PASSING_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW}),
                            (ENV_ID_V6, {"weights": CLOSING_WEIGHTS, "path": "random",
+                                        "preview": V4_PREVIEW}),
+                           (ENV_ID_V7, {"weights": NARROW_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
