@@ -667,3 +667,20 @@ def test_the_robot_table_names_each_row_a_policy_falls_behind_on(capsys):
                           "--scenarios", "2"], capture_output=True, text=True, timeout=300,
                          check=True).stdout
     assert out.count("| classical | straight |") == 3 and out.count("| classical | random |") == 3
+
+
+def test_the_reward_terms_of_a_drive_add_up_and_price_standing_by_hand(monkeypatch):
+    """benchmarks/robot_reward_terms.py: a drive's return split by term; standing at rest on
+    the path for 10 steps costs the speed term 20 x 0.28^2 per step and nothing else of note."""
+    from conftest import benchmark_script
+
+    from dsact.envs.robot import NARROW_WEIGHTS
+    bench, _ = benchmark_script("robot_reward_terms")
+    kw = {"path": "straight"}
+    t = bench.terms_of(np.zeros((10, 2)), NARROW_WEIGHTS, 10_000, kw)
+    assert t["speed"] == pytest.approx(-10 * NARROW_WEIGHTS.speed * P.v_ref**2, rel=1e-9)
+    assert t["lateral"] == t["heading"] == t["action_rate"] == t["lateral_excess"] == 0.0
+    assert t["total"] == pytest.approx(sum(v for k, v in t.items() if k != "total"), abs=1e-9)
+    monkeypatch.setattr(bench, "TERMS", tuple(x for x in bench.TERMS if x != "speed"))
+    with pytest.raises(AssertionError, match="do not add up"):
+        bench.terms_of(np.zeros((10, 2)), NARROW_WEIGHTS, 10_000, kw)
