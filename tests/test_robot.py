@@ -352,13 +352,48 @@ def test_the_v0_policy_keeps_its_measured_success_rate():
     assert res["accel_rate_m_s3"] <= 1.03 and res["angular_accel_rate_rad_s3"] <= 2.4, res
 
 
+#: The shipped policy's table on the first 20 test scenarios of each path family (measured with
+#: ``dsact robot eval policies/MobileRobot-v2_dsac-t.msgpack --path P --scenarios 20``): success,
+#: collisions, mean lateral error (m), rejoined within 0.1 m, action rates (m/s^3, rad/s^3).
+SHIPPED_TABLE = {
+    "straight": (1.00, 0.00, 0.516, 0.15, 0.140, 0.435),
+    "curved": (0.80, 0.00, 0.485, 0.05, 0.555, 1.328),
+    "random": (1.00, 0.00, 0.528, 0.05, 0.255, 0.719),
+    "heldout": (0.95, 0.00, 0.474, 0.10, 0.286, 0.811),
+}
+
+
+def _assert_pinned(res: dict, pinned: tuple) -> None:
+    """Within drift across machines: 3 of 20 drives on the rates of outcomes, 1 on collisions,
+    10% on the lateral error, a quarter on the action rates."""
+    success, collision, lateral, rejoined, accel, angular = pinned
+    assert abs(res["success_rate"] - success) <= 0.15, res
+    assert abs(res["collision_rate"] - collision) <= 0.05, res
+    assert abs(res["mean_lateral_error_m"] - lateral) <= 0.1 * lateral, res
+    assert abs(res["rejoined_rate"] - rejoined) <= 0.15, res
+    assert abs(res["accel_rate_m_s3"] - accel) <= 0.25 * accel, res
+    assert abs(res["angular_accel_rate_rad_s3"] - angular) <= 0.25 * angular, res
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", ["curved", "random", "heldout"])
+def test_the_shipped_policy_keeps_its_table_on_each_path_family(path):
+    from pathlib import Path
+
+    from dsact.experiments.robot import evaluate
+    from dsact.policy.jax_policy import Policy
+
+    policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack")
+    _assert_pinned(evaluate(lambda obs, env: policy(obs), 20, path=path), SHIPPED_TABLE[path])
+
+
 @pytest.mark.slow
 def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path):
     """policies/MobileRobot-v2_dsac-t.msgpack (DSAC-T, seed 1, trained on the v2 reward from
     the v1 run's 200,000-iteration checkpoint, 250,000 iterations) succeeded in all of the first
     20 scenarios with no collision, its actions changing at 0.140 m/s^3 and 0.435 rad/s^3 (the
-    v0 policy 0.82 and 1.93); three scenarios and a quarter on the rates of drift across
-    machines allowed. Its npz and ONNX exports act as it does on a drive's observations."""
+    v0 policy 0.82 and 1.93): :data:`SHIPPED_TABLE`'s straight row. Its npz and ONNX exports
+    act as it does on a drive's observations."""
     from pathlib import Path
 
     from dsact.experiments.robot import evaluate
@@ -367,8 +402,7 @@ def test_the_shipped_policy_keeps_its_figures_and_its_exports_act_alike(tmp_path
     policy = Policy.load(Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack")
     assert policy.spec.env_id == "dsact/MobileRobot-v2"
     res = evaluate(lambda obs, env: policy(obs), 20)
-    assert res["success_rate"] >= 0.85 and res["collision_rate"] <= 0.05, res
-    assert res["accel_rate_m_s3"] <= 0.175 and res["angular_accel_rate_rad_s3"] <= 0.545, res
+    _assert_pinned(res, SHIPPED_TABLE["straight"])
     env = MobileRobotEnv()
     obs, _ = env.reset(seed=10_000)
     seen = []
