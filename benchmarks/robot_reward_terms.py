@@ -22,8 +22,7 @@ import gymnasium as gym
 
 from dsact.envs.robot import MobileRobotEnv, register
 from dsact.errors import ConfigError
-from dsact.experiments.robot import (PurePursuit, check_robot_policy, policy_controller,
-                                     policy_observation, run_scenario)
+from dsact.experiments.robot import controller_from_spec, run_scenario
 
 #: The weighted terms of :class:`dsact.envs.robot.RewardWeights` (the other fields shape them).
 TERMS = ("lateral", "heading", "speed", "acc", "alpha", "proximity", "lateral_l1", "end_lateral",
@@ -67,20 +66,11 @@ def main() -> None:
     weights = gym.registry[args.env].kwargs.get("weights", MobileRobotEnv().weights)
     rows = []
     for spec in args.controllers:
-        if spec == "classical":
-            name, controller, seen = "classical", PurePursuit(), {}
-        else:
-            name, sep, source = spec.partition("=")
-            if not sep or not name or not source:
-                raise SystemExit(f"error: {spec!r}: a controller is classical or NAME=POLICY")
-            from dsact.policy.export import load_any
-            try:
-                act = load_any(source, "final")
-                seen = policy_observation(act)
-                check_robot_policy(act, source, path=args.path, **seen)
-            except (ConfigError, FileNotFoundError, ValueError) as e:
-                raise SystemExit(f"error: {name}: {e}")
-            controller = policy_controller(act)
+        try:
+            name, make, seen = controller_from_spec(spec, path=args.path)
+        except (ConfigError, FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"error: {e}")
+        controller = make()
         drive = run_scenario(controller, args.seed, path=args.path, **seen)
         rows.append((name, drive, terms_of(drive["actions"], weights, args.seed,
                                            {"path": args.path, **seen})))

@@ -29,8 +29,8 @@ from pathlib import Path
 
 from dsact.bench import machine
 from dsact.envs.robot import perturbation
-from dsact.experiments.robot import (PurePursuit, check_robot_policy, evaluate, policy_controller,
-                                     policy_observation)
+from dsact.errors import ConfigError
+from dsact.experiments.robot import controller_from_spec, evaluate
 
 DEFAULT_PERTURBATIONS = ["nominal", "action_delay=2", "obs_noise=0.02", "accel_scale=0.7",
                          "speed_gain=0.8", "obstacle_speed_change=0.5", "action_delay=3"]
@@ -45,20 +45,6 @@ ROWS = [("success_rate", "success", "higher"), ("collision_rate", "collision", "
         ("mean_time_to_complete_s", "time (s)", "lower"),
         ("accel_rate_m_s3", "accel rate (m/s^3)", "quarter"),
         ("angular_accel_rate_rad_s3", "angular accel rate (rad/s^3)", "quarter")]
-
-
-def controller(spec: str):
-    """``(name, make_controller, env settings of its observation)``."""
-    if spec == "classical":
-        return "classical", PurePursuit, {}
-    name, sep, path = spec.partition("=")
-    if not sep:
-        raise SystemExit(f"{spec}: give classical or NAME=POLICY")
-    from dsact.policy.export import load_any
-    act = load_any(Path(path))
-    seen = policy_observation(act)
-    check_robot_policy(act, path, **seen)
-    return name, lambda: policy_controller(act), seen
 
 
 def perturb(spec: str) -> dict:
@@ -103,7 +89,10 @@ def main() -> None:
     p.add_argument("--scenarios", type=int, default=100)
     p.add_argument("--json", type=Path)
     args = p.parse_args()
-    controllers = [controller(c) for c in args.controllers]
+    try:
+        controllers = [controller_from_spec(c) for c in args.controllers]
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"error: {e}")
     rows = []
     for path in args.paths:
         for spec in args.perturbations:

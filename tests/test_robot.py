@@ -718,3 +718,28 @@ def test_the_reward_terms_of_a_drive_add_up_and_price_standing_by_hand(monkeypat
     monkeypatch.setattr(bench, "TERMS", tuple(x for x in bench.TERMS if x != "speed"))
     with pytest.raises(AssertionError, match="do not add up"):
         bench.terms_of(np.zeros((10, 2)), NARROW_WEIGHTS, 10_000, kw)
+
+
+def test_a_controller_on_a_command_line_is_classical_or_name_equals_policy(tmp_path):
+    """experiments.robot.controller_from_spec, the one parser the robot benchmarks share: the
+    classical controller, a policy by name, and every malformed spec refused in one line
+    before any drive starts."""
+    from pathlib import Path
+
+    from dsact.errors import ConfigError
+    from dsact.experiments.robot import PurePursuit, controller_from_spec
+    from dsact.policy.jax_policy import Policy
+
+    assert controller_from_spec("classical") == ("classical", PurePursuit, {})
+    for bad in ("pure-pursuit", "=policies/p.msgpack", "v2="):
+        with pytest.raises(ConfigError, match="a controller is classical or NAME=POLICY"):
+            controller_from_spec(bad)
+    with pytest.raises(ConfigError, match="does not exist"):
+        controller_from_spec(f"v9={tmp_path / 'none.msgpack'}")
+    shipped = Path(__file__).parents[1] / "policies" / "MobileRobot-v2_dsac-t.msgpack"
+    with pytest.raises(ValueError, match="unknown path 'spiral'"):
+        controller_from_spec(f"v2={shipped}", path="spiral")
+    name, make, seen = controller_from_spec(f"v2={shipped}", path="curved")
+    assert name == "v2" and seen == {}  # v2 was trained without a preview of the path
+    obs = MobileRobotEnv(path="curved").reset(seed=3)[0]
+    np.testing.assert_array_equal(make()(obs, None), Policy.load(shipped)(obs))

@@ -142,16 +142,12 @@ def _robot_controller(args):
     """``(controller(obs, env) -> action, description, observation)`` for --controller
     dsac|classical; ``observation``: the env settings the policy's observation needs (its
     env version's preview of the path)."""
-    from ..experiments.robot import (PurePursuit, check_robot_policy, policy_controller,
-                                     policy_observation)
-    from ..policy.export import load_any
+    from ..experiments.robot import PurePursuit, load_robot_policy, policy_controller
 
     if args.controller == "classical":
         return PurePursuit(), "classical (pure pursuit + reactive avoidance)", {}
     if args.policy is None:
         raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
                           " policy_*.msgpack or an exported .npz)")
-    act = load_any(args.policy, which(args, args.policy))
-    seen = policy_observation(act)
-    check_robot_policy(act, args.policy, path=args.path, **seen)
+    act, seen = load_robot_policy(args.policy, which(args, args.policy), path=args.path)
     return policy_controller(act), str(args.policy), seen

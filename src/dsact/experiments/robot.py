@@ -199,6 +199,36 @@ def policy_controller(act: Callable) -> Callable:
     return lambda obs, env: act(obs)
 
 
+def load_robot_policy(source, which: str = "final", path: str | None = None):
+    """``(act, observation)``: the policy at ``source`` (anything
+    :func:`dsact.policy.export.load_any` opens) and the env settings its observation needs
+    (:func:`policy_observation`), refused in one line before any drive starts if it is not a
+    robot policy (:class:`ConfigError`) or ``path`` is not a path (``ValueError``)."""
+    from ..policy.export import load_any
+
+    act = load_any(source, which)
+    seen = policy_observation(act)
+    check_robot_policy(act, source, **({"path": path} if path else {}), **seen)
+    return act, seen
+
+
+def controller_from_spec(spec: str, path: str | None = None):
+    """``(name, make_controller, observation)`` for a controller named on a command line:
+    ``classical`` (:class:`PurePursuit`) or ``NAME=POLICY`` (a run directory, policy file,
+    checkpoint or exported ``.npz``, as :func:`load_robot_policy` opens). ``make_controller()``
+    gives a fresh controller for each evaluation; ``observation`` goes to the env with the
+    path. A spec of neither form is a :class:`ConfigError`."""
+    from ..errors import ConfigError
+
+    if spec == "classical":
+        return "classical", PurePursuit, {}
+    name, sep, source = spec.partition("=")
+    if not (sep and name and source):
+        raise ConfigError(f"{spec!r}: a controller is classical or NAME=POLICY")
+    act, seen = load_robot_policy(source, path=path)
+    return name, (lambda: policy_controller(act)), seen
+
+
 # --- the paper's figures -------------------------------------------------------------------------
 
 KEY_TIMES = (0.0, 4.0, 8.0, 12.0, 16.0)  # s: the paper's key frames
