@@ -7,9 +7,11 @@ SB3's SAC side by side, in interleaved rounds.
 Runs, each in its own worker process (PyTorch's idle threads and JAX's never share a process)
 continued round after round, one at a time (so a machine that drifts over minutes affects all
 alike): ``dsact-se`` (DSAC-T, the ``sample-efficient`` preset with its own 3 x 256 GELU
-networks), ``dsact-se-256relu`` (the same with 2 x 256 ReLU, the peers' default), ``sbx-sac``
-and ``sb3-sac`` (their libraries' defaults: 2 x 256 ReLU, one update per env step, learning
-starts 100). Each run first does ``--warmup-steps`` untimed env steps (start-up, compiling and
+networks), ``dsact-se-256relu`` (the same with 2 x 256 ReLU, the peers' default),
+``dsact-fast`` (the ``fast`` preset: CrossQ's critic, batch renormalisation, no target
+networks), ``sbx-sac`` and ``sb3-sac`` (their libraries' defaults: 2 x 256 ReLU, one update per
+env step, learning starts 100) and ``sbx-crossq-256`` (SBX's CrossQ with a [256, 256] critic,
+as ``benchmarks/peers.py`` builds it: ``fast``'s like-for-like peer). Each run first does ``--warmup-steps`` untimed env steps (start-up, compiling and
 the warm-up cancel, as the time of 3,000 minus 1,000 steps would); then each round times
 ``--steps`` env steps from inside the loop (a callback marks the first and last), and the named
 parts of the loop by wrappers around the functions that do them:
@@ -25,7 +27,8 @@ parts of the loop by wrappers around the functions that do them:
 
 ``other`` is the round's time not in a named part; ``covered`` (named / measured) checks the
 wrappers account for the loop. Prints a table per env (medians over rounds, ms per env step)
-and the env steps per second with their ratios to ``sbx-sac`` measured in the same rounds;
+and the env steps per second with their ratios to ``--reference`` (``sbx-sac`` unless named)
+measured in the same rounds;
 then the update against the roofline: its dense-layer GFLOP per update (from the networks'
 shapes), the GFLOP/s it reached as a fraction of the matmul peak measured in the same run, and
 the env steps/s the loop would reach with the update at that peak -- the ceiling no loop
@@ -48,10 +51,10 @@ import numpy as np
 
 from dsact.bench import cpu_ticks, flops_per_iteration, machine, matmul_peak_gflops, steal_fraction
 
-RUNS = ("dsact-se", "dsact-se-256relu", "sbx-sac", "sb3-sac")
+RUNS = ("dsact-se", "dsact-se-256relu", "dsact-fast", "sbx-sac", "sbx-crossq-256", "sb3-sac")
 PARTS = ("env step", "acting", "buffer add", "minibatch", "update dispatch", "update wait",
          "update", "hooks")
-REFERENCE = "sbx-sac"
+REFERENCE = "sbx-sac"  # the default; --reference names another
 
 
 class Timers:
@@ -98,13 +101,13 @@ class Window:
 
 
 class DsactRun:
-    def __init__(self, env_id: str, seed: int, equal_nets: bool):
+    def __init__(self, env_id: str, seed: int, protocol: str, equal_nets: bool):
         from dsact.sampling import vector as sampling
         from dsact.config import build_config
         from dsact.training.lifecycle import start_run
 
         nets = dict(hidden_sizes=(256, 256), activation="relu") if equal_nets else {}
-        cfg = build_config(env_id=env_id, protocol="sample-efficient", seed=seed,
+        cfg = build_config(env_id=env_id, protocol=protocol, seed=seed,
                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
                            progress=False, tensorboard=False, **nets)
         self._dir = tempfile.TemporaryDirectory()
@@ -167,7 +170,8 @@ class PeerRun:
 
 def make_run(name: str, env_id: str, seed: int):
     if name.startswith("dsact"):
-        return DsactRun(env_id, seed, equal_nets=name.endswith("256relu"))
+        return DsactRun(env_id, seed, "fast" if name == "dsact-fast" else "sample-efficient",
+                        equal_nets=name.endswith("256relu"))
     return PeerRun(name, env_id, seed)
 
 
@@ -217,16 +221,19 @@ def serve(name: str, env_id: str, seed: int, warmup_steps: int) -> None:
 def update_gflop(name: str, env_id: str) -> float:
     """Dense-layer GFLOP of one update of ``name`` (:func:`dsact.bench.flops_per_iteration`
     from its networks' shapes, minibatch 256): DSAC-T's with the preset's networks or 2 x 256
-    ReLU; SBX's and SB3's SAC as dsact's SAC at their defaults (2 x 256 ReLU, twin critics,
-    the actor every update)."""
+    ReLU or ``fast``'s; SBX's and SB3's SAC and SBX's CrossQ-256 as dsact's SAC at their
+    defaults (2 x 256 ReLU, twin critics, the actor every update; CrossQ's joint pass over s
+    and s' costs what a critic and a target critic forward do)."""
     import gymnasium as gym
     from dsact.config import build_config
 
     space = gym.make(env_id)
     obs_dim, act_dim = int(np.prod(space.observation_space.shape)), int(space.action_space.shape[0])
     algo = "dsac-t" if name.startswith("dsact") else "sac"
-    nets = {} if name == "dsact-se" else dict(hidden_sizes=(256, 256), activation="relu")
-    cfg = build_config(algo=algo, env_id=env_id, protocol="sample-efficient", **nets)
+    nets = {} if name in ("dsact-se", "dsact-fast") else dict(hidden_sizes=(256, 256),
+                                                              activation="relu")
+    protocol = "fast" if name == "dsact-fast" else "sample-efficient"
+    cfg = build_config(algo=algo, env_id=env_id, protocol=protocol, **nets)
     return flops_per_iteration(cfg.algo, obs_dim, act_dim, cfg.run.batch_size,
                                algo)["per_iteration"] / 1e9
 
@@ -260,7 +267,7 @@ def update_ms(rnd: dict) -> float:
     return 1e3 * total / rnd["steps"]
 
 
-def roofline(result: dict, goal: float = 1.5) -> list[str]:
+def roofline(result: dict, goal: float = 1.5, reference: str = REFERENCE) -> list[str]:
     """Whether the update's arithmetic leaves room for a faster loop: per run, the update's
     ms per env step (median over rounds), its GFLOP, the GFLOP/s it reached as a fraction of
     the matmul peak, and the env steps/s the loop would reach if the update ran at that peak
@@ -277,23 +284,23 @@ def roofline(result: dict, goal: float = 1.5) -> list[str]:
         at_peak = 1e3 / (rest + 1e3 * gflop / peak)
         lines.append(f"| {name} | {upd:.2f} | {gflop:.3f} | {gflop / upd * 1e3:.1f} |"
                      f" {gflop / upd * 1e3 / peak:.2f} | {at_peak:.1f} |")
-    ref = rounds.get(REFERENCE)
+    ref = rounds.get(reference)
     if ref:
         rate = float(np.median([x["steps"] / x["wall_s"] for x in ref]))
-        lines += ["", f"{goal:g}x {REFERENCE}'s {rate:.1f} env steps/s is {1e3 / (goal * rate):.2f}"
+        lines += ["", f"{goal:g}x {reference}'s {rate:.1f} env steps/s is {1e3 / (goal * rate):.2f}"
                       f" ms per env step in all."]
     return lines
 
 
-def summarise(result: dict) -> list[str]:
+def summarise(result: dict, reference: str = REFERENCE) -> list[str]:
     """The table: per run, median over rounds of each part in ms per env step, other,
     covered, env steps/s and its ratio to the reference (per round, then the median)."""
     rounds = result["rounds"]
     found = {k for r in rounds.values() for x in r for k in x["parts_s"]}
     names = [k for k in PARTS if k in found] + sorted(found - set(PARTS))
     lines = [f"| run | {' | '.join(names)} | other | ms per env step | covered"
-             f" | env steps/s | vs {REFERENCE} |", "|" + "---|" * (len(names) + 6)]
-    ref = rounds.get(REFERENCE)
+             f" | env steps/s | vs {reference} |", "|" + "---|" * (len(names) + 6)]
+    ref = rounds.get(reference)
     for name, rs in rounds.items():
         per = lambda x, k: 1e3 * x["parts_s"].get(k, 0.0) / x["steps"]  # noqa: E731
         cells = [f"{np.median([per(x, k) for x in rs]):.2f}" for k in names]
@@ -302,7 +309,7 @@ def summarise(result: dict) -> list[str]:
         other = np.median([t - n for t, n in zip(total, named)])
         covered = np.median([n / t for t, n in zip(total, named)])
         rate = [x["steps"] / x["wall_s"] for x in rs]
-        ratio = ("--" if ref is None or name == REFERENCE else
+        ratio = ("--" if ref is None or name == reference else
                  f"{np.median([a / (b['steps'] / b['wall_s']) for a, b in zip(rate, ref)]):.2f}")
         lines.append(f"| {name} | {' | '.join(cells)} | {other:.2f} | {np.median(total):.2f} |"
                      f" {covered:.2f} | {np.median(rate):.1f} | {ratio} |")
@@ -322,6 +329,8 @@ def main() -> None:
     p.add_argument("--warmup-steps", type=int, default=1000,
                    help="untimed env steps per run before the rounds")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--reference", choices=RUNS, default=REFERENCE,
+                   help="the run the env steps/s ratios compare each run with")
     p.add_argument("--json", type=Path, default=None, help="also write every round here")
     p.add_argument("--worker", choices=RUNS, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -337,10 +346,10 @@ def main() -> None:
         results.append(res)
         print(f"\n{env_id} ({args.rounds} rounds of {args.steps} env steps per run; medians,"
               " ms per env step):")
-        print("\n".join(summarise(res)))
+        print("\n".join(summarise(res, args.reference)))
         print("\nThe update against the matmul peak (dense-layer FLOPs; elementwise work, Adam and"
               " Polyak not counted):")
-        print("\n".join(roofline(res)))
+        print("\n".join(roofline(res, reference=args.reference)))
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "results": results}, indent=1,
                                         default=lambda x: None if isinstance(x, float)

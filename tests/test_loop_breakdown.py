@@ -33,6 +33,9 @@ def test_the_table_gives_ms_per_env_step_other_covered_and_the_ratio():
     ref = dict(zip(head, _cells(lines[3])))
     assert ref[f"vs {MODULE.REFERENCE}"] == "--" and ref["update"] == "16.00"
     assert lines[-1] == "steal_fraction per round: 0.010"
+    other = MODULE.summarise(result, reference="dsact-se")  # the ratios against another run
+    assert _cells(other[0])[-1] == "vs dsact-se"
+    assert _cells(other[2])[-1] == "--" and _cells(other[3])[-1] == "0.75"  # median of 50/100, 50/50
 
 
 def test_a_timer_counts_only_while_on():
@@ -45,7 +48,7 @@ def test_a_timer_counts_only_while_on():
 
 @pytest.mark.slow
 def test_the_named_parts_account_for_the_measured_time():
-    runs = ["dsact-se-256relu"] + (["sbx-sac"] if importlib.util.find_spec("sbx") else [])
+    runs = ["dsact-fast"] + (["sbx-crossq-256"] if importlib.util.find_spec("sbx") else [])
     res = MODULE.measure("Pendulum-v1", runs, rounds=1, steps=60, warmup_steps=300, seed=1)
     for name in runs:
         (r,) = res["rounds"][name]
