@@ -222,8 +222,8 @@ def update_gflop(name: str, env_id: str) -> float:
     """Dense-layer GFLOP of one update of ``name`` (:func:`dsact.bench.flops_per_iteration`
     from its networks' shapes, minibatch 256): DSAC-T's with the preset's networks or 2 x 256
     ReLU or ``fast``'s; SBX's and SB3's SAC and SBX's CrossQ-256 as dsact's SAC at their
-    defaults (2 x 256 ReLU, twin critics, the actor every update; CrossQ's joint pass over s
-    and s' costs what a critic and a target critic forward do)."""
+    defaults (2 x 256 ReLU, twin critics, the actor every update, CrossQ's every third;
+    CrossQ's joint pass over s and s' costs what a critic and a target critic forward do)."""
     import gymnasium as gym
     from dsact.config import build_config
 
@@ -233,6 +233,8 @@ def update_gflop(name: str, env_id: str) -> float:
     nets = {} if name in ("dsact-se", "dsact-fast") else dict(hidden_sizes=(256, 256),
                                                               activation="relu")
     protocol = "fast" if name == "dsact-fast" else "sample-efficient"
+    if name == "sbx-crossq-256":
+        nets["policy_delay"] = 3  # CrossQ's actor steps every third update, as fast's does
     cfg = build_config(algo=algo, env_id=env_id, protocol=protocol, **nets)
     return flops_per_iteration(cfg.algo, obs_dim, act_dim, cfg.run.batch_size,
                                algo)["per_iteration"] / 1e9
