@@ -11,9 +11,9 @@ networks), ``dsact-se-256relu`` (the same with 2 x 256 ReLU, the peers' default)
 ``dsact-fast`` (the ``fast`` preset: CrossQ's critic, batch renormalisation, no target
 networks), ``sbx-sac`` and ``sb3-sac`` (their libraries' defaults: 2 x 256 ReLU, one update per
 env step, learning starts 100) and ``sbx-crossq-256`` (SBX's CrossQ with a [256, 256] critic,
-as ``benchmarks/peers.py`` builds it: ``fast``'s like-for-like peer). Each run first does ``--warmup-steps`` untimed env steps (start-up, compiling and
-the warm-up cancel, as the time of 3,000 minus 1,000 steps would); then each round times
-``--steps`` env steps from inside the loop (a callback marks the first and last), and the named
+as ``benchmarks/peers.py`` builds it: ``fast``'s like-for-like peer). Each run first does
+``--warmup-steps`` untimed env steps (start-up, compiling and the warm-up cancel, as the time
+of 3,000 minus 1,000 steps would); then each round times ``--steps`` env steps from inside the loop (a callback marks the first and last), and the named
 parts of the loop by wrappers around the functions that do them:
 
 * dsact: ``env step`` (the gymnasium env's step), ``acting`` (the numpy policy on the host),
@@ -55,6 +55,10 @@ RUNS = ("dsact-se", "dsact-se-256relu", "dsact-fast", "sbx-sac", "sbx-crossq-256
 PARTS = ("env step", "acting", "buffer add", "minibatch", "update dispatch", "update wait",
          "update", "hooks")
 REFERENCE = "sbx-sac"  # the default; --reference names another
+RELU_256 = dict(hidden_sizes=(256, 256), activation="relu")  # the peers' default networks
+#: dsact's runs: (protocol, network settings over the preset's)
+DSACT_RUNS = {"dsact-se": ("sample-efficient", {}),
+              "dsact-se-256relu": ("sample-efficient", RELU_256), "dsact-fast": ("fast", {})}
 
 
 class Timers:
@@ -101,12 +105,12 @@ class Window:
 
 
 class DsactRun:
-    def __init__(self, env_id: str, seed: int, protocol: str, equal_nets: bool):
+    def __init__(self, name: str, env_id: str, seed: int):
         from dsact.sampling import vector as sampling
         from dsact.config import build_config
         from dsact.training.lifecycle import start_run
 
-        nets = dict(hidden_sizes=(256, 256), activation="relu") if equal_nets else {}
+        protocol, nets = DSACT_RUNS[name]
         cfg = build_config(env_id=env_id, protocol=protocol, seed=seed,
                            iterations=10**9, eval_every=10**9, checkpoint_every=0,
                            progress=False, tensorboard=False, **nets)
@@ -169,9 +173,8 @@ class PeerRun:
 
 
 def make_run(name: str, env_id: str, seed: int):
-    if name.startswith("dsact"):
-        return DsactRun(env_id, seed, "fast" if name == "dsact-fast" else "sample-efficient",
-                        equal_nets=name.endswith("256relu"))
+    if name in DSACT_RUNS:
+        return DsactRun(name, env_id, seed)
     return PeerRun(name, env_id, seed)
 
 
@@ -229,12 +232,10 @@ def update_gflop(name: str, env_id: str) -> float:
 
     space = gym.make(env_id)
     obs_dim, act_dim = int(np.prod(space.observation_space.shape)), int(space.action_space.shape[0])
-    algo = "dsac-t" if name.startswith("dsact") else "sac"
-    nets = {} if name in ("dsact-se", "dsact-fast") else dict(hidden_sizes=(256, 256),
-                                                              activation="relu")
-    protocol = "fast" if name == "dsact-fast" else "sample-efficient"
+    algo = "dsac-t" if name in DSACT_RUNS else "sac"
+    protocol, nets = DSACT_RUNS.get(name, ("sample-efficient", RELU_256))
     if name == "sbx-crossq-256":
-        nets["policy_delay"] = 3  # CrossQ's actor steps every third update, as fast's does
+        nets = dict(nets, policy_delay=3)  # CrossQ's actor steps every third update, as fast's
     cfg = build_config(algo=algo, env_id=env_id, protocol=protocol, **nets)
     return flops_per_iteration(cfg.algo, obs_dim, act_dim, cfg.run.batch_size,
                                algo)["per_iteration"] / 1e9
