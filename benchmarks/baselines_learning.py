@@ -78,7 +78,6 @@ def main() -> None:
         t0 = time.perf_counter()
         trainer = start_run(cfg, Path(args.out) / algo, overwrite=True)  # a rerun replaces it
         trainer.run(iters)
-        trainer.plot()
         trainer.close()
         wall = time.perf_counter() - t0
         last5 = float(np.mean([r["eval_return_mean"] for r in trainer.history[-5:]]))

@@ -325,13 +325,16 @@ def summarise(result: dict, reference: str = REFERENCE) -> list[str]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--envs", nargs="+", default=["Pendulum-v1", "HalfCheetah-v5"])
-    p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS)
-    p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--envs", nargs="+", default=["Pendulum-v1", "HalfCheetah-v5"],
+                   help="gymnasium env ids, each timed in turn")
+    p.add_argument("--runs", nargs="+", default=list(RUNS), choices=RUNS,
+                   help="the training loops timed: dsact's protocols and SBX's / SB3's SAC")
+    p.add_argument("--rounds", type=int, default=4,
+                   help="rounds of every run, interleaved (medians over them are reported)")
     p.add_argument("--steps", type=int, default=500, help="timed env steps per run and round")
     p.add_argument("--warmup-steps", type=int, default=1000,
                    help="untimed env steps per run before the rounds")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="seed of every run")
     p.add_argument("--reference", choices=RUNS, default=REFERENCE,
                    help="the run the env steps/s ratios compare each run with")
     p.add_argument("--json", type=Path, default=None, help="also write every round here")
@@ -339,6 +342,13 @@ def main() -> None:
     args = p.parse_args()
     if args.worker:
         return serve(args.worker, args.envs[0], args.seed, args.warmup_steps)
+    import importlib.util
+    for package, module, prefix in (("sbx-rl", "sbx", "sbx-"),
+                                    ("stable-baselines3", "stable_baselines3", "sb")):
+        needed = [r for r in args.runs if r.startswith(prefix)]
+        if needed and importlib.util.find_spec(module) is None:
+            p.error(f"{package} is not installed (for {', '.join(needed)}): pip install -e"
+                    " '.[bench]', or leave them out of --runs")
     if args.rounds < 1 or args.steps < 10 or args.warmup_steps < 300:
         p.error("--rounds must be >= 1, --steps >= 10 and --warmup-steps >= 300 (past the"
                 " warm-ups, so every timed step updates)")

@@ -108,8 +108,9 @@ ZOO = {
 #: replay of 100,000, batch 32, one update per env step after 5,000, the target network every
 #: 1,000, RMSprop lr 2.5e-4 alpha 0.95 eps 0.01 centred, one 3 x 3 conv of 16 channels and a
 #: layer of 128), except the exploration: the paper anneals epsilon 1 -> 0.1 over its first
-#: 100,000 frames of 5 million; here over the first 10% of the budget (SB3's default
-#: fraction), so that a 100k-step run exploits for most of it. QR-DQN the same, with
+#: 100,000 frames of 5 million; here over the first 10% of MINATAR_STEPS (SB3's default
+#: fraction: 10,000 env steps, whatever --env-steps is), so that a 100k-step run exploits for
+#: most of it. QR-DQN the same, with
 #: sb3-contrib's 200 quantiles.
 MINATAR_STEPS = 100_000
 
@@ -659,7 +660,8 @@ def main() -> None:
                    help="also stop each run after this many env steps (default: no limit)")
     p.add_argument("--eval-every-steps", type=int, default=2000)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    p.add_argument("--out", default="docs/benchmarks", help="where the CSV, PNG and table go")
+    p.add_argument("--out", default="runs/peers",
+                   help="where the CSV, PNG and table go (the shipped ones: docs/benchmarks)")
     p.add_argument("--runs-dir", default="runs",
                    help="where the dsact runs' directories go (RUNS_DIR/peers_<env>/<preset>-s<seed>)")
     p.add_argument("--runs", nargs="+", default=None, choices=RUNS,

@@ -15,9 +15,9 @@ Cases:
   kill -9 at start-up            SIGKILL before the first checkpoint, then `--overwrite`
   kill -9 inside a checkpoint    the process dies half-way through writing a checkpoint, then
                                  `--resume`
-  SIGINT, then resume            checkpoint and exit 130, then `--resume`; rows logged before
-                                 the stop must survive (later ones differ from the reference:
-                                 the stop's checkpoint restarts the episodes)
+  SIGINT, then resume            checkpoint and exit 130, then `--resume`; every row, those
+                                 after the stop included, must equal the reference's (the
+                                 stop's checkpoint keeps the episodes under way)
   second run, same directory     started while the first runs: must exit 2; the first's rows
   train into a finished run      must exit 2; the old run stays intact
   resume to a smaller total      must exit 2; the run stays intact
@@ -28,6 +28,13 @@ Cases:
                                  --overwrite`: must exit 2; the source run stays intact
   export onto another export     `dsact export P` when P's default .npz already holds another
                                  policy's export: must exit 2; the file stays intact
+  sweep over a checkpointless    `suite run` with another --iterations over a finished run
+  finished run                   whose checkpoints were deleted and which holds a user's notes:
+                                 must exit 2 and leave it intact (with and without --overwrite)
+  full disk, every writer        `export` (npz, ONNX), `robot figures`, `robot eval --out`,
+                                 `eval --render-video`, `suite report` where no file may grow
+                                 past a few kB (RLIMIT_FSIZE: writes fail as on a full disk):
+                                 each must exit 2 with one line and leave no file behind
 """
 
 from __future__ import annotations
@@ -93,6 +100,31 @@ def finish(run: Path) -> str:
     if p.returncode != 0:
         raise RuntimeError(f"{how} failed: {p.stderr[-500:]}")
     return how
+
+
+def _small_files() -> None:
+    """In the child: no file may grow past 4 kB, so every write of an output fails (EFBIG) as
+    it would on a full disk."""
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+
+def full_disk_cases(work: Path, run: Path) -> list[tuple[str, list[str], Path | None]]:
+    """Every command that writes an output: (name, argv, the folder it writes; None: the
+    current directory)."""
+    policy = str(run / "policy_final.msgpack")
+    sweep = work / "sweep"
+    return [("export npz", ["export", policy, "--out", "p.npz"], None),
+            ("export onnx", ["export", policy, "--format", "onnx", "--out", "p.onnx"], None),
+            ("robot figures", ["robot", "figures", "--controller", "classical", "--out", "."],
+             None),
+            ("robot eval --out", ["robot", "eval", "--controller", "classical", "--scenarios",
+                                  "1", "--no-progress", "--out", "r.json"], None),
+            ("eval --render-video", ["eval", policy, "--episodes", "1", "--render-video",
+                                     "v.gif"], None),
+            ("suite report", ["suite", "report", str(sweep)], sweep / "report")]
 
 
 def main() -> None:
@@ -184,13 +216,13 @@ def main() -> None:
             if p.returncode == 130:
                 finish(work / name)
             after = rows(work / name)
-            # The SIGINT checkpoint restarts the episodes at another iteration than a straight
-            # run would, so rows after it differ from the reference; none logged may be lost.
-            n = lost(before, after)
+            # The stop's checkpoint keeps the episodes under way and the resume replays them:
+            # every row, those after the stop too, is the straight run's.
+            n = lost(reference, after)
             total_lost += n
-            fails += n > 0 or len(after) != ITER // 10
+            fails += n > 0 or len(after) != ITER // 10 or lost(before, after) > 0
         record("SIGINT, then resume", args.trials, fails, total_lost,
-               "exit 130 with a checkpoint; rows logged before the stop kept, run completed")
+               "exit 130 with a checkpoint; every row, after the stop too, the straight run's")
 
         # a second run into the same directory while the first runs
         first = train(work, "dup", wait=False)
@@ -251,6 +283,40 @@ def main() -> None:
         intact = made.returncode == 0 and other.read_bytes() == before_other
         record("export onto another export", 1, int(p.returncode != 2 or not intact), 0,
                f"exit {p.returncode}, {other.name} {'intact' if intact else 'CHANGED'}")
+
+        # a sweep rerun over a finished run without checkpoints that holds a user's notes
+        sweep = work / "sweep"
+        one = ["suite", "run", "benchmark", "--tasks", "Reacher", "--algos", "dsac-t",
+               "--seeds", "7", "--eval-every", "10", "--out", str(sweep),
+               "--train-args", "--hidden-sizes 32 32 --batch-size 32 --warmup 200"
+               " --eval-episodes 2 --no-tensorboard"]
+        made = dsact(*one, "--iterations", "20")
+        run = next((sweep / "runs").iterdir())
+        shutil.rmtree(run / "checkpoints")
+        (run / "NOTES.txt").write_text("my notes")
+        before = snapshot(run)
+        codes = [dsact(*one, "--iterations", "30", *flag).returncode for flag in ([], ["--overwrite"])]
+        intact = snapshot(run) == before
+        record("sweep rerun over a checkpointless finished run", 2,
+               int(made.returncode != 0) + sum(c != 2 for c in codes) + int(not intact), 0,
+               f"exits {codes}, run {'intact' if intact else 'CHANGED'}")
+
+        # a full disk under every writer
+        fails, notes = 0, []
+        for what, argv, written in full_disk_cases(work, source):
+            out = work / "disk"
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            written = written or out
+            before = snapshot(written) if written.is_dir() else {}
+            p = subprocess.run([sys.executable, "-m", "dsact", *argv], capture_output=True,
+                               text=True, cwd=out, preexec_fn=_small_files, timeout=600)
+            lines = [line for line in p.stderr.splitlines() if line.strip()]
+            left = sorted(set(snapshot(written)) - set(before)) if written.is_dir() else []
+            ok = p.returncode == 2 and len(lines) == 1 and "could not write" in lines[0] and not left
+            fails += not ok
+            notes.append(f"{what} {'ok' if ok else f'exit {p.returncode}, left {left}'}")
+        record("full disk, every writer", len(notes), fails, 0, "; ".join(notes))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:

@@ -83,11 +83,15 @@ def table(rows: list[dict], keys: list[tuple[str, str]]) -> list[str]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("controllers", nargs="+")
-    p.add_argument("--paths", nargs="+", default=["straight"])
-    p.add_argument("--perturbations", nargs="+", default=DEFAULT_PERTURBATIONS)
-    p.add_argument("--scenarios", type=int, default=100)
-    p.add_argument("--json", type=Path)
+    p.add_argument("controllers", nargs="+",
+                   help="classical, or NAME=POLICY (a run directory, policy file, checkpoint"
+                        " or exported .npz)")
+    p.add_argument("--paths", nargs="+", default=["straight"],
+                   help="straight, curved, a path family or a JSON file of (x, y) points")
+    p.add_argument("--perturbations", nargs="+", default=DEFAULT_PERTURBATIONS,
+                   help="nominal or NAME=VALUE, one row of the table each")
+    p.add_argument("--scenarios", type=int, default=100, help="scenarios per row (seeds)")
+    p.add_argument("--json", type=Path, help="also write every row here")
     args = p.parse_args()
     try:
         controllers = [controller_from_spec(c) for c in args.controllers]

@@ -2,16 +2,19 @@
 
 import os
 import pickle
+import signal
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 from dsact import DSACT
 from dsact.runs.checkpoint import list_checkpoints
 from dsact.config import build_config
-from dsact.runs.serialization import FileFormatError, load_arrays
+from dsact.errors import TrainingInterrupted
+from dsact.runs.serialization import FileFormatError, load_arrays, read_meta
 from dsact.training import Trainer, resume_run
 
 from conftest import progress_rows
@@ -42,6 +45,97 @@ def test_stop_and_resume_equals_straight_through(tmp_path, straight):
     rows = progress_rows(run / "progress.csv")
     assert len(rows) == 3 and rows == straight
     assert len(list_checkpoints(run)) == 2  # keep_checkpoints=2: 20 and 30
+
+
+def _stop_at(iteration: int):
+    """A callback that sends this process SIGINT after ``iteration`` (a user's Ctrl-C)."""
+    def callback(info):
+        if info["iteration"] == iteration:
+            os.kill(os.getpid(), signal.SIGINT)
+        return True
+    return callback
+
+
+def test_ctrl_c_then_resume_equals_straight_through(tmp_path, straight):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    with pytest.raises(TrainingInterrupted):
+        t.run(30, callback=_stop_at(15))  # between scheduled checkpoints, mid-episode
+    t.close()
+    ckpt = list_checkpoints(run)[-1]
+    assert ckpt.name == "ckpt_000000016.msgpack" and read_meta(ckpt)["episodes"] == "kept"
+    resumed = resume_run(run)
+    assert resumed.iteration == 16
+    resumed.run(30)
+    resumed.close()
+    assert progress_rows(run / "progress.csv") == straight  # the rows after the stop too
+
+
+def test_ctrl_c_in_the_warmup_of_vector_envs_then_resume_equals_straight_through(
+        tmp_path, monkeypatch):
+    from dsact.training import offpolicy
+
+    hp = {**HP, "env_id": "CartPole-v1", "num_envs": 2, "samples_per_iteration": 8,
+          "warmup": 400}  # episodes end in the warm-up and after it, in both envs
+    t = Trainer(build_config(iterations=20, **hp), tmp_path / "straight")
+    t.run(20)
+    t.close()
+    monkeypatch.setattr(offpolicy, "_WARMUP_CHUNK", 50)
+    t = Trainer(build_config(iterations=20, **hp), tmp_path / "run")
+    collect = t.sampler.collect
+
+    def collect_then_stop(*a, **k):  # the signal arrives during the warm-up's third chunk
+        if t.sampler.env_steps == 200:
+            t.signals.received = "SIGINT"
+        return collect(*a, **k)
+    t.sampler.collect = collect_then_stop
+    with pytest.raises(TrainingInterrupted):
+        t.run(20)
+    t.close()
+    assert int(load_arrays(list_checkpoints(tmp_path / "run")[-1])[0]["buffer/total_added"]) == 300
+    resumed = resume_run(tmp_path / "run")
+    resumed.run(20)
+    resumed.close()
+    assert progress_rows(tmp_path / "run") == progress_rows(tmp_path / "straight")
+
+
+class _Drifting(gym.Env):
+    """Pendulum-like, but each instance's dynamics differ: replaying it cannot arrive at the
+    same state (the case an env that is not deterministic given seed and actions stands for)."""
+    made = 0
+    observation_space = gym.spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self):
+        _Drifting.made += 1
+        self.drift = 0.01 * _Drifting.made
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        return self.x, {}
+
+    def step(self, action):
+        self.x = np.clip(self.x + 0.1 * float(action[0]) + self.drift, -10, 10).astype(np.float32)
+        return self.x, -float(self.x @ self.x), False, False, {}
+
+
+gym.register("dsact-test/Drifting-v0", entry_point=_Drifting, max_episode_steps=1000)
+
+
+def test_a_stopped_run_whose_env_cannot_be_replayed_restarts_and_says_so(tmp_path, capsys):
+    hp = {**HP, "env_id": "dsact-test/Drifting-v0", "warmup": 100}
+    t = Trainer(build_config(iterations=20, **hp), tmp_path / "run")
+    with pytest.raises(TrainingInterrupted):
+        t.run(20, callback=_stop_at(5))
+    t.close()
+    resumed = resume_run(tmp_path / "run")
+    err = capsys.readouterr().err
+    assert "replayed to another state" in err and "not bit-identically" in err
+    assert resumed.sampler._ep_len.tolist() == [0]  # restarted, as after a scheduled checkpoint
+    resumed.run(20)
+    resumed.close()
+    assert [int(r["iteration"]) for r in progress_rows(tmp_path / "run")] == [10, 20]
 
 
 @pytest.mark.slow
@@ -316,3 +410,43 @@ def test_the_cli_starts_a_run_from_a_checkpoint(tmp_path, capsys):
     assert [int(r["iteration"]) for r in progress_rows(tmp_path / "fork")] == [20]
     assert main(["train", "--resume", str(run), "--init-from", str(ckpt)]) == 2
     assert "--resume takes only --iterations" in capsys.readouterr().err
+
+
+def test_a_truncated_newest_checkpoint_falls_back_to_the_one_before(tmp_path, straight, capsys):
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    t.run(30, callback=lambda info: info["iteration"] < 20)  # checkpoints at 10 and 20
+    t.close()
+    ten, twenty = list_checkpoints(run)
+    twenty.write_bytes(twenty.read_bytes()[:1000])  # a torn copy, a disk error
+    config_before = (run / "config.json").read_bytes()
+    with pytest.raises(ValueError, match="cannot be 5"):
+        resume_run(run, iterations=5)  # refused: nothing changes, not even the damaged file
+    assert (run / "config.json").read_bytes() == config_before and twenty.is_file()
+    resumed = resume_run(run, iterations=30)
+    err = capsys.readouterr().err
+    assert twenty.name in err and f"resuming from {ten.name} instead" in err
+    assert resumed.iteration == 10 and not twenty.exists()
+    assert (twenty.parent / (twenty.name + ".damaged")).is_file()  # kept to look at
+    resumed.run(30)
+    resumed.close()
+    assert progress_rows(run) == straight
+
+
+def test_resume_at_the_stop_point_writes_the_final_policy(tmp_path, capsys):
+    from dsact.cli import main
+
+    run = tmp_path / "run"
+    t = Trainer(build_config(iterations=30, **HP), run)
+    with pytest.raises(TrainingInterrupted):
+        t.run(30, callback=_stop_at(12))
+    t.close()
+    assert not (run / "policy_final.msgpack").exists()
+    assert main(["eval", str(run), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "ckpt_000000013.msgpack" in err and "--resume" in err and "--policy" not in err
+    assert main(["train", "--resume", str(run), "--iterations", "13"]) == 0
+    assert "wrote policy_final.msgpack" in capsys.readouterr().out
+    assert (run / "policy_final.msgpack").is_file() and (run / "learning_curve.png").is_file()
+    assert main(["train", "--resume", str(run), "--env", "CartPole-v1"]) == 2
+    assert "(got --env)" in capsys.readouterr().err

@@ -102,10 +102,10 @@ def test_the_runtime_runs_without_jax(tmp_path):
     path = export_npz(_policy("dsac-t"), tmp_path / "p.npz")
     obs = _obs(4)
     np.save(tmp_path / "obs.npy", obs)
-    # scipy hidden too: a numpy-only robot computer, where the runtime's GELU takes the
-    # approximate erf
+    # scipy and gymnasium hidden too: a numpy-only robot computer, where the runtime's GELU
+    # takes the approximate erf and `import dsact` has no env ids to register
     code = ("import sys; sys.modules['jax'] = None; sys.modules['jaxlib'] = None\n"
-            "sys.modules['scipy'] = None\n"
+            "sys.modules['scipy'] = None; sys.modules['gymnasium'] = None\n"
             "import numpy as np\n"
             "from dsact.policy.runtime import NumpyPolicy\n"
             f"p = NumpyPolicy.load({str(path)!r})\n"
@@ -113,7 +113,9 @@ def test_the_runtime_runs_without_jax(tmp_path):
             "print(sorted(m for m in sys.modules if m.startswith(('jax', 'dsact.'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "['dsact.policy', 'dsact.policy.runtime', 'jax', 'jaxlib']"  # the lazy package, the None stubs
+    # the lazy package, its aliases of the old module paths, the None stubs
+    assert out.stdout.strip() == ("['dsact._moved', 'dsact.policy', 'dsact.policy.runtime',"
+                                  " 'jax', 'jaxlib']")
     np.testing.assert_allclose(np.load(tmp_path / "out.npy"), _policy("dsac-t")(obs), atol=1e-5)
 
 

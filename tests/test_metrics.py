@@ -136,3 +136,20 @@ def test_report_shows_both_value_bias_estimators_of_rollout_runs(tmp_path):
     assert cells[0] == "**11.50 ± 0.50**" and float(cells[1]) == TASKS["Hopper"].paper_bias
     assert _cells(rep / "table_bias_rollout.md", "Hopper") == ["**0.75 ± 0.25**"]
     assert "completed past the time limit" in (rep / "table_bias_rollout.md").read_text()
+
+
+def test_a_report_of_a_sweep_under_way_names_its_missing_and_short_runs(tmp_path):
+    env_id = TASKS["Hopper"].env_id
+    for seed in (1, 2):
+        _fake_run(tmp_path, f"Hopper_s{seed}", env_id, "dsac-t", seed, returns=[1.0, 2.0, 3.0],
+                  bias=[0.0] * 3, wall=[1.0, 2.0, 3.0], evals=[0.0] * 3)
+    short = tmp_path / "runs" / "Hopper_s2" / "progress.csv"
+    short.write_text("\n".join(short.read_text().splitlines()[:2]) + "\n")  # stopped at 500
+    planned = [{"name": f"Hopper_s{s}", "env_id": env_id, "algo": "dsac-t", "seed": s,
+                "reward_scale": 1.0, "iterations": 1000} for s in (1, 2, 3)]
+    (tmp_path / "sweep.json").write_text(json.dumps({"experiment": "benchmark", "runs": planned}))
+    write_report(tmp_path)
+    table = (tmp_path / "report" / "table_return.md").read_text()
+    assert _cells(tmp_path / "report" / "table_return.md", "Hopper")[0] == (
+        "**3.0 ± 0.0 (1 of 3 seeds: s2 at 500 of 1,000 iterations, s3 missing)**")
+    assert "says which are missing or short" in table

@@ -364,10 +364,10 @@ def test_an_onnx_file_is_named_as_such_by_every_loader(point_policy, tmp_path, c
 
     onnx_file = tmp_path / "p.onnx"
     assert main(["export", str(point_policy), "--out", str(onnx_file)]) == 0
-    for argv in (["deploy", "bench", str(onnx_file)], ["deploy", "run", str(onnx_file)],
-                 ["eval", str(onnx_file)]):
+    for argv in (["deploy", "run", str(onnx_file)], ["eval", str(onnx_file)]):
         line = _refused(capsys, argv, "an ONNX model", "onnxruntime")
         assert "truncated" not in line
+    # deploy bench times an ONNX file itself (in onnxruntime alone: tests/test_faults.py)
     with pytest.raises(FileFormatError, match="an ONNX model"):
         load_policy(onnx_file)
 

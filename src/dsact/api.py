@@ -158,7 +158,6 @@ class DSACT:
         more = int(n) if iterations is not None else trainer.iterations_for_env_steps(int(n))
         trainer.run(trainer.iteration + more, callback, hooks)
         self._state = trainer.state
-        trainer.plot()
         return self
 
     @property

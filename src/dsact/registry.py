@@ -134,13 +134,22 @@ def names(on_policy: bool | None = None, discrete: bool = False) -> list[str]:
             if (on_policy is None or s.on_policy == on_policy) and (s.discrete or not discrete)]
 
 
+#: what every algorithm's settings must pass against the observations before it is built
+OBSERVATION_CHECK = "dsact.config.resolve:check_for_observations"
+
+
 def make_algorithm(name: str, cfg, obs_dim: int, act_low, act_high, n_actions: int = 0):
     """An instance of algorithm ``name`` with config ``cfg`` for this env's shapes:
     ``act_low``/``act_high`` of a continuous box, or ``n_actions`` > 0 for a Discrete space
-    (then the algorithm's categorical form, built as ``(cfg, obs_dim, n_actions)``)."""
+    (then the algorithm's categorical form, built as ``(cfg, obs_dim, n_actions)``). The
+    settings are checked against the observations first
+    (:func:`~dsact.config.resolve.check_for_observations`), as ``dsact train`` checks them,
+    whoever builds the algorithm (``Policy.load``, ``DSACT.load``, a benchmark); named by
+    its path, as everything above the table is."""
     spec = get(name)
     if not isinstance(cfg, spec.config):
         raise ConfigError(f"{name} takes a {spec.config.__name__}, not a {type(cfg).__name__}")
+    _load(OBSERVATION_CHECK)(name, cfg, obs_dim)
     if n_actions:
         return spec.algorithm_class(n_actions)(cfg, obs_dim, int(n_actions))
     return spec.algorithm_class()(cfg, obs_dim, act_low, act_high)

@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     from ..runs.serialization import FileFormatError
 
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_joined_train_args(sys.argv[1:] if argv is None else argv))
         return COMMANDS[args.command].run(args)
     except (UsageError, ConfigError, FileFormatError, PolicyFileError) as exc:
         print(f"dsact: error: {exc}", file=sys.stderr)
@@ -48,6 +48,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dsact: interrupted", file=sys.stderr)
         return 130
+
+
+def _joined_train_args(argv: list[str]) -> list[str]:
+    """``--train-args '--no-tensorboard'`` as ``--train-args=--no-tensorboard``: argparse
+    takes a value that starts with ``-`` for a flag of its own, and a quoted string of
+    flags is what ``--train-args`` is for."""
+    argv = list(argv)
+    for i, a in enumerate(argv[:-1]):
+        if a == "--train-args":
+            argv[i:i + 2] = [f"--train-args={argv[i + 1]}"]
+            break
+    return argv
 
 
 if __name__ == "__main__":

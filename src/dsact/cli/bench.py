@@ -20,6 +20,11 @@ def add_parser(sub) -> None:
     bl.add_argument("--algo", default="dsac-t", choices=registry.names(),
                     help="whose update is timed")
     bl.add_argument("--batch-size", type=positive_int, default=256, help="minibatch size")
+    for name, what in (("channels", "channels"), ("kernels", "kernel sizes"),
+                       ("strides", "strides")):
+        bl.add_argument(f"--conv-{name}", type=positive_int, nargs="+", default=None,
+                        metavar="N", help=f"with --obs-shape: the conv encoder's {what} per layer"
+                        " (default: the paper's; MinAtar's 10x10 takes 16 / 3 / 1)")
     bl.add_argument("--json", action="store_true", help="print the results as one JSON line")
     ba = bsub.add_parser("actor", help="single-observation action throughput (sampling side)",
                          formatter_class=HELP_FORMAT)
@@ -43,7 +48,14 @@ def run(args) -> int:
         res = bench_actor(args.obs_dim, args.act_dim, args.seconds, args.algo, args.env)
         print(format_result(res, args.json), flush=True)
         return 0
+    from ..errors import ConfigError
+
+    conv = {f"conv_{k}": tuple(getattr(args, f"conv_{k}")) for k in ("channels", "kernels", "strides")
+            if getattr(args, f"conv_{k}") is not None}
+    if conv and not args.obs_shape:
+        raise ConfigError("--conv-channels / --conv-kernels / --conv-strides shape the encoder"
+                          " of image observations: give --obs-shape H W C")
     obs = tuple(args.obs_shape) if args.obs_shape else args.obs_dim
-    res = bench_learner(obs, args.act_dim, args.seconds, args.algo, args.batch_size)
+    res = bench_learner(obs, args.act_dim, args.seconds, args.algo, args.batch_size, **conv)
     print(format_result(res, args.json), flush=True)
     return 0

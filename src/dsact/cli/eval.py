@@ -86,9 +86,13 @@ def _write_gif(path: Path, frames) -> int:
     holds (read back: the GIF writer merges identical consecutive frames)."""
     from PIL import Image
 
+    from ..runs.outputs import writing
+
     if not frames:
         raise ConfigError("the env rendered no frames")
     images = [Image.fromarray(f) for f in frames[::2]]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=40, loop=0)
+    with writing(path) as f:
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=40,
+                       loop=0)
     with Image.open(path) as gif:
         return gif.n_frames

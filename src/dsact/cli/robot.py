@@ -88,7 +88,7 @@ def robot_perturbation(pairs: list[str]) -> dict:
 def run(args) -> int:
     from ..config import check_seed
     from ..experiments.robot import FIGURE_FILES, evaluate
-    from ..runs.outputs import check_output_file, to_json
+    from ..runs.outputs import check_output_file, to_json, write_output
 
     path = robot_path(args.path)
     env = {"path": path, "perturb": robot_perturbation(args.perturb)}
@@ -121,7 +121,7 @@ def run(args) -> int:
            **evaluate(controller, args.scenarios, args.first_seed,
                       progress=not (args.no_progress or args.json), **env)}
     if args.out is not None:
-        args.out.write_text(to_json(res, indent=1) + "\n")
+        write_output(args.out, to_json(res, indent=1) + "\n")
     if args.json:
         print(to_json(res), flush=True)
     else:

@@ -15,7 +15,7 @@ def add_parser(sub) -> None:
     st.add_argument("--json", action="store_true", help="print the tasks as one JSON list")
     sr = ssub.add_parser("run", help="run (or continue) an experiment's sweep", formatter_class=HELP_FORMAT)
     sr.add_argument("experiment", help="benchmark, bias, ablation-stability,"
-                    " ablation-reward-scale, cost or mujoco-100k")
+                    " ablation-reward-scale, cost, mujoco-100k or discrete")
     sr.add_argument("--tasks", nargs="+", default=None, help="task names (default: the experiment's)")
     sr.add_argument("--algos", nargs="+", default=None, help="algo names (default: the experiment's)")
     sr.add_argument("--seeds", nargs="+", type=int, default=None,
@@ -28,7 +28,12 @@ def add_parser(sub) -> None:
                     help="runs at a time (processes); with 2 or more, each is pinned to a core"
                          " of its own with one XLA thread")
     sr.add_argument("--out", type=Path, default=None, help="default: runs/suite-EXPERIMENT")
-    sr.add_argument("--dry-run", action="store_true", help="list the runs and their status only")
+    sr.add_argument("--dry-run", action="store_true",
+                    help="list the runs (status, env, budget, flags) and start none")
+    sr.add_argument("--overwrite", action="store_true",
+                    help="start again the runs whose directory holds a finished run without"
+                         " a checkpoint (another --iterations, checkpoints deleted); refused"
+                         " otherwise, as the sweep cannot rebuild what they hold")
     sr.add_argument("--train-args", default=None, metavar="'FLAGS'",
                     help="extra `dsact train` flags for every run, in one quoted string"
                          " (--train-args='--batch-size 64'); not those the sweep sets (--env,"
@@ -62,8 +67,10 @@ def run(args) -> int:
         for path in write_report(args.directory):
             print(path)
         return 0
-    from ..experiments.suite import plan, run_status, run_sweep
+    from ..experiments.suite import core_slots, keeps, plan, run_status, run_sweep
+    import os
     import shlex
+    import sys
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {args.jobs}")
     try:
@@ -73,13 +80,26 @@ def run(args) -> int:
     _check_train_args(extra)
     runs = plan(args.experiment, args.tasks, args.algos, args.seeds, args.iterations,
                 args.eval_every, extra)
+    _check_train_args(extra, runs)
     out = args.out or Path("runs") / f"suite-{args.experiment}"
     _check_sweep_commands(runs, out)
+    if args.jobs > 1 and core_slots(args.jobs) is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
+        print(f"dsact: --jobs {args.jobs} is more than the {cores} cores this process may use:"
+              " the runs are not pinned and share the cores (each with XLA's threads)",
+              file=sys.stderr, flush=True)
     if args.dry_run:
         for r in runs:
-            print(f"{run_status(out / 'runs' / r.name, r.iterations):9s} {r.name}")
+            status = run_status(r.run_dir(out), r.iterations)
+            if status == "partial":
+                why = keeps(r.run_dir(out))
+                status += (" (no checkpoint: starts again)" if why is None else
+                           f" (no checkpoint; holds {why}: refused without --overwrite)")
+            print(f"{status:9s} {r.name}: {r.env_id}, {r.algo}, seed {r.seed},"
+                  f" {r.iterations:,} iterations; {' '.join(r.extra)}")
         return 0
-    counts = run_sweep(runs, out, args.jobs, experiment=args.experiment)
+    counts = run_sweep(runs, out, args.jobs, experiment=args.experiment,
+                       overwrite=args.overwrite)
     return 130 if counts["stopped"] else 1 if counts["failed"] else 0
 
 
@@ -90,24 +110,41 @@ SWEEP_OWNS = {
     "out": "suite run --out", "run_name": "the sweep (one directory per run)",
     "resume": "the sweep (it resumes unfinished runs itself)",
     "init_from": "the sweep (each run starts from scratch)",
-    "overwrite": "the sweep (it restarts runs that have no checkpoint)"}
+    "overwrite": "suite run --overwrite (finished runs without a checkpoint start again)"}
 
 
-def _check_train_args(extra: list[str]) -> None:
-    """Refuse ``--train-args`` flags the sweep sets for each run: given there they would
-    give every run of the grid the same seed (or directory, or task)."""
+def _given(argv: list[str]) -> dict:
+    """The ``dsact train`` settings that ``argv`` sets (those left at None are not given)."""
     from . import train
 
     try:
-        given = vars(train.standalone_parser().parse_args(extra))
+        given = vars(train.standalone_parser().parse_args(argv))
     except UsageError as exc:
         raise ConfigError(f"--train-args: {exc}") from None
-    owned = [name for name in SWEEP_OWNS
-             if name in given and given[name] not in (None, False)]
+    return {k: v for k, v in given.items() if v not in (None, False)}
+
+
+def _check_train_args(extra: list[str], runs=()) -> None:
+    """Refuse ``--train-args`` flags the sweep sets for each run (given there they would give
+    every run of the grid the same seed, or directory, or task) and, for each of ``runs``,
+    the flags its experiment puts on its command (mujoco-100k's ``--protocol fast`` and
+    ``--eval-episodes 10``): given twice, the later value would win
+    and make another experiment under the same name. ``--checkpoint-every`` (when the run
+    saves) stays the user's."""
+    given = _given(extra)
+    owned = [name for name in SWEEP_OWNS if name in given]
     if owned:
         name = owned[0]
         raise ConfigError(f"--train-args sets --{name.replace('_', '-')}, which the sweep sets"
                           f" for each run; use {SWEEP_OWNS[name]}")
+    for r in runs[:1]:  # every run of a sweep carries the same flags
+        own = r.extra[:len(r.extra) - len(extra)]
+        for name in sorted(set(given) & set(_given(own)) - {"checkpoint_every"}):
+            flag = "--" + name.replace("_", "-")
+            raise ConfigError(
+                f"--train-args sets {flag}, which the experiment sets for each run"
+                f" ({' '.join(own)}); another value makes another experiment: run it with"
+                f" `dsact train`, or as a sweep of its own with --out elsewhere")
 
 
 def _check_sweep_commands(runs, out: Path) -> None:

@@ -124,7 +124,8 @@ def _add_config_flags(p: argparse.ArgumentParser) -> None:
             kind = kinds[f.name][0]
             default = f.default if f.default is not dataclasses.MISSING else None
             doc = _algo_help() if f.name == "algo" else docs.get(f.name, "")
-            help_ = f"{doc} (default: {default}{_preset_defaults(f.name, default)})".strip()
+            help_ = (doc if default is None and "default:" in doc else  # the doc says it
+                     f"{doc} (default: {default}{_preset_defaults(f.name, default)})".strip())
             kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_.replace("%", "%%"))
             if kind is bool:
                 group.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
@@ -236,8 +237,12 @@ def _resume(args) -> int:
         "init_from")) + (["overwrite"] if args.overwrite else []) + (
         ["init-from"] if args.init_from is not None else [])
     if extra:
+        flags = {a.dest: a.option_strings[-1] for a in standalone_parser()._actions
+                 if a.option_strings}
+        named = [flags.get(k, k if k.startswith("-") else "--" + k.replace("_", "-"))
+                 for k in extra]
         raise ConfigError(f"--resume takes only --iterations; the run's config.json fixes the rest"
-                          f" (got {', '.join('--' + k.replace('_', '-') for k in extra)})")
+                          f" (got {', '.join(named)})")
     t0 = time.perf_counter()
     model = DSACT.resume(args.resume, getattr(args, "iterations", None))
     total = model.config.run.iterations
@@ -246,8 +251,16 @@ def _resume(args) -> int:
           f" {time.perf_counter() - t0:.2f} s", flush=True)
     more = total - model.iteration
     if more == 0:
-        model.close()
-        print(f"dsact: {args.resume} is already at {total} iterations; nothing to train"
+        final = model.run_dir / "policy_final.msgpack"
+        had_final = final.is_file()
+        try:
+            if not had_final:  # stopped exactly at its total: write what its end writes
+                model._trainer.run(total)
+        finally:
+            model.close()
+        wrote = "" if had_final else (f"; wrote {final.name} and the learning curve from"
+                                      " its checkpoint")
+        print(f"dsact: {args.resume} is already at {total} iterations; nothing to train{wrote}"
               " (give a larger --iterations to go on)", flush=True)
         return 0
     code = _guarded_run(lambda: model.learn(iterations=more, callback=_report), model.close,

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -219,6 +220,23 @@ def check_for_actions(algo_name: str, algo: AlgoConfig, n_actions: int) -> None:
     if getattr(algo, "ensemble_size", 0):
         raise ConfigError("rac-sac's ensemble has no categorical form; on a Discrete action"
                           " space use sac or the DSAC family")
+    moved = [name for name in ("log_std_min", "log_std_max") if hasattr(algo, name)
+             and getattr(algo, name) != _default(type(algo), name)]
+    if moved:
+        raise ConfigError(f"{' / '.join(moved)} clamp{'s' if len(moved) == 1 else ''} the"
+                          " tanh-Gaussian actor's log standard"
+                          " deviation; a categorical policy on a Discrete action space has"
+                          " none: leave them at their defaults")
+    target = getattr(algo, "target_entropy", None)
+    if target is not None and not target <= math.log(n_actions):
+        raise ConfigError(f"target_entropy {target:g} cannot be met: a policy over"
+                          f" {n_actions} actions has an entropy of at most log {n_actions} ="
+                          f" {math.log(n_actions):.3f} (the default is half of it)")
+
+
+def _default(cls, name: str):
+    """The dataclass default of field ``name`` of ``cls``."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}[name]
 
 
 def check_for_env_instance(run: RunConfig, env: bool = True, eval_env: bool = False) -> None:
@@ -263,6 +281,7 @@ def check_run(run: RunConfig) -> RunConfig:
                  "eval_episodes", "rollout_steps", "keep_checkpoints"):
         _positive_int(run, name)
     check_seed(run.seed)
+    check_run_name(run.run_name)
     if run.eval_max_steps < 0:
         raise ConfigError(f"eval_max_steps must be >= 0 (0 = the env's own limit); got"
                           f" {run.eval_max_steps}")
@@ -356,6 +375,18 @@ def renorm_reads(algo: AlgoConfig) -> bool:
     """Whether a network of ``algo`` has batch renormalisation (so renorm_* are read)."""
     critic = algo.critic_network == "mlp" and algo.critic_norm == "batchrenorm"
     return critic or (algo.actor_network == "mlp" and algo.actor_norm == "batchrenorm")
+
+
+def check_run_name(name) -> None:
+    """A run name is one path component under ``--out`` (None: the default name): not empty,
+    no separator, not ``.`` or ``..``, so a run directory never lands outside ``--out``."""
+    if name is None:
+        return
+    bad = (not isinstance(name, str) or name.strip() == "" or name in (".", "..")
+           or "/" in name or (os.sep != "/" and os.sep in name) or "\0" in name)
+    if bad:
+        raise ConfigError(f"run_name must be one directory name under --out (no '/', not"
+                          f" empty, not '.' or '..'); got {name!r}: use --out for the folder")
 
 
 def check_seed(seed, name: str = "seed") -> int:

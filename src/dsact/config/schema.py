@@ -333,7 +333,7 @@ class _Temperature:
     init_alpha_scaling: str = "down"
     """how the initial alpha exp(init_log_alpha) scales with the reward_scale c: down (times min(1, c): small rewards get a small alpha, the scale-1 balance; large ones keep exp(init_log_alpha), which learned better at c = 10), follow (times c), fixed (not at all, as the authors' code); nothing changes at c = 1"""
     target_entropy: float | None = None
-    """entropy the temperature steers the policy to (default: -dim(A))"""
+    """entropy the temperature steers the policy to (default: -dim(A) for a continuous action box, 0.5 log n for n discrete actions)"""
 
 
 @dataclass

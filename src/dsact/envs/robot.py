@@ -200,6 +200,8 @@ class PolylinePath:
         pts = np.asarray(points, np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
             raise ValueError(f"a path needs at least 2 points (x, y); got shape {pts.shape}")
+        if len(pts) > MAX_PATH_POINTS:
+            raise ValueError(f"a path has at most {MAX_PATH_POINTS:,} points; got {len(pts):,}")
         seg = np.diff(pts, axis=0)
         length = np.hypot(seg[:, 0], seg[:, 1])
         keep = np.concatenate([[True], length > 1e-9])
@@ -211,6 +213,9 @@ class PolylinePath:
         self.seg_dir = seg / self.seg_len[:, None]
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum[-1])
+        if self.length > MAX_PATH_LENGTH:
+            raise ValueError(f"the path is {self.length:,.1f} m long; at most {MAX_PATH_LENGTH:g} m"
+                             f" (a drive at 0.28 m/s takes 6 min per 100 m): check its units")
 
     def project(self, xy) -> tuple[float, float, float]:
         """``(s, lateral_error, path_heading)`` at the nearest point: arc length s (m), the
@@ -241,6 +246,13 @@ class PolylinePath:
 #: :meth:`MobileRobotEnv._spawn` requires (measured: 7 of 1,000 seeds fail at 3.0 m, 1 at
 #: 3.2 m, none at 3.5 m).
 MIN_PATH_LENGTH = 3.5
+#: The longest path and the most points a path may have: 100 m is 6 min at 0.28 m/s (a drive's
+#: time limit is 1.5x that, about 27,000 control steps, each projecting onto every segment), so
+#: a drive, its figures and its GIF stay within seconds and megabytes.
+MAX_PATH_LENGTH = 100.0
+MAX_PATH_POINTS = 10_000
+#: The longest drive a time limit may ask for, s.
+MAX_TIME_LIMIT = 3600.0
 
 
 def make_path(kind: str | Sequence = "straight") -> PolylinePath:
@@ -371,6 +383,8 @@ class MobileRobotEnv(gym.Env):
                              " crosses it 3 s or more ahead, appearing 1.5 m clear of the"
                              " robot)")
         self.obstacle_speed = tuple(obstacle_speed)
+        if time_limit is not None and not 0 < time_limit <= MAX_TIME_LIMIT:
+            raise ValueError(f"time_limit must be in (0, {MAX_TIME_LIMIT:g}] s; got {time_limit}")
         self.time_limit = time_limit or 1.5 * self.path.length / params.v_ref
         self.render_mode = render_mode
         n = len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed + 2 * len(self.preview)

@@ -37,6 +37,7 @@ from .metrics import (RunRecord, aligned_curves, average_final_return, bootstrap
                       confidence_band, final_bias, iqm, load_run, mean_range, mean_std,
                       return_at_env_steps, seconds_per_1000_iterations)
 from .suite import recorded_machines
+from ..runs.outputs import save_figure, write_output
 
 ENV_STEP_MARKS = (25_000, 50_000, 100_000)
 PAPER_COST = {"dsac-t": 35.51, "dsacv1": 29.00, "sac": 35.02, "td3": 31.41, "ddpg": 25.20}
@@ -66,9 +67,40 @@ def _fmt(mean: float, std: float, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
+def incomplete_cells(directory: Path, records: list[RunRecord]) -> dict[tuple[str, str], str]:
+    """Per (task, algo) cell of the sweep in ``directory`` whose planned runs (sweep.json)
+    are not all complete, which are not: ``"1 of 3 seeds: s2 at 200 of 300 iterations, s3
+    missing"``. A report of a sweep under way says so in each cell it shows."""
+    import json
+
+    try:
+        planned = json.loads((Path(directory) / "sweep.json").read_text()).get("runs", [])
+    except (OSError, ValueError):
+        return {}
+    reached = {r.path.name: (int(r.progress["iteration"][-1]), r.iterations) for r in records}
+    cells: dict[tuple[str, str], list] = defaultdict(list)
+    for run in planned:
+        if float(run.get("reward_scale", 1.0)) != 1.0:
+            continue
+        at = reached.get(run["name"])
+        why = ("missing" if at is None else
+               f"at {at[0]:,} of {int(run['iterations']):,} iterations"
+               if at[0] < int(run["iterations"]) else None)
+        cells[(_task_name(run["env_id"]), run["algo"])].append((run["seed"], why))
+    notes = {}
+    for cell, seeds in cells.items():
+        short = [f"s{seed} {why}" for seed, why in seeds if why is not None]
+        if short:
+            notes[cell] = (f"{len(seeds) - len(short)} of {len(seeds)} seeds:"
+                           f" {', '.join(short)}")
+    return notes
+
+
 def _table(cells: dict, tasks: list[str], algos: list[str], paper_cols: dict[str, dict],
-           higher_is_better: bool | None, digits: int, caption: str):
-    """(markdown, latex) of a tasks x algos table of (mean, std, n) cells."""
+           higher_is_better: bool | None, digits: int, caption: str,
+           notes: dict | None = None):
+    """(markdown, latex) of a tasks x algos table of (mean, std, n) cells; ``notes``: a cell's
+    remark after its value (:func:`incomplete_cells`)."""
     head = ["Task", *algos, *paper_cols]
     md = [f"*{caption}*", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     tex = [r"\begin{table}[t]", r"\centering", rf"\caption{{{caption}}}",
@@ -86,6 +118,8 @@ def _table(cells: dict, tasks: list[str], algos: list[str], paper_cols: dict[str
         for a in algos:
             m, s, _ = cells.get((task, a), (math.nan, math.nan, 0))
             text = _fmt(m, s, digits)
+            if notes and (task, a) in notes:
+                text += f" ({notes[(task, a)]})"
             row_md.append(f"**{text}**" if a == best else text)
             t = text.replace("±", r"$\pm$")
             row_tex.append(rf"\textbf{{{t}}}" if a == best else t)
@@ -149,9 +183,12 @@ def write_report(directory: Path) -> list[Path]:
 
     paper_ret = {"paper DSAC-T": {t: TASKS[t].paper_dsac_t for t in tasks if t in TASKS},
                  "paper SAC": {t: TASKS[t].paper_sac for t in tasks if t in TASKS}}
+    notes = incomplete_cells(directory, records)
+    if notes:
+        budget += "; a cell whose runs are not all complete says which are missing or short"
     md, tex = _table(ret_cells, tasks, algos, paper_ret, True, 1,
                      f"Average final return (max evaluation in the final 10% of iterations),"
-                     f" mean ± std over seeds; {budget}")
+                     f" mean ± std over seeds; {budget}", notes)
     written += _write(out, "table_return", md, tex)
     paper_bias = {"paper DSAC-T": {t: TASKS[t].paper_bias for t in tasks if t in TASKS}}
     for name, cells, paper, what in (
@@ -165,24 +202,25 @@ def write_report(directory: Path) -> list[Path]:
                                               for t in tasks)]
         md, tex = _table(cells, tasks, bias_algos, paper, None, 2,
                          f"Value-estimation bias (twin-minimum Q minus {what}), mean over the"
-                         f" final 10% of iterations, ± std over seeds; {budget}")
+                         f" final 10% of iterations, ± std over seeds; {budget}", notes)
         written += _write(out, name, md, tex)
     md, _ = _table(cost_cells, tasks, algos, {}, False, 2,
-                   f"Seconds per 1000 iterations (training only), mean ± std over runs; {budget}")
+                   f"Seconds per 1000 iterations (training only), mean ± std over runs; {budget}",
+                   notes)
     md += "\nPaper (Humanoid, their hardware): " + ", ".join(
         f"{a} {v} s" for a, v in PAPER_COST.items()) + "\n"
-    (out / "table_cost.md").write_text(md)
+    write_output(out / "table_cost.md", md)
     written.append(out / "table_cost.md")
 
     table = _env_steps_table(groups, tasks, algos, recorded_machines(directory))
     if table:
-        (out / "table_env_steps.md").write_text(table)
+        write_output(out / "table_env_steps.md", table)
         written.append(out / "table_env_steps.md")
     written += _curves(out, groups, tasks, algos, budget)
     written += _reward_scale(out, groups, budget)
     agg = _aggregate(ret_cells, tasks, algos)
     if agg:
-        (out / "aggregate.md").write_text(agg)
+        write_output(out / "aggregate.md", agg)
         written.append(out / "aggregate.md")
     return written
 
@@ -212,8 +250,8 @@ def _env_steps_table(groups, tasks, algos, machines: list[str]) -> str | None:
 
 
 def _write(out: Path, stem: str, md: str, tex: str) -> list[Path]:
-    (out / f"{stem}.md").write_text(md)
-    (out / f"{stem}.tex").write_text(tex)
+    write_output(out / f"{stem}.md", md)
+    write_output(out / f"{stem}.tex", tex)
     return [out / f"{stem}.md", out / f"{stem}.tex"]
 
 
@@ -251,7 +289,7 @@ def _curves(out: Path, groups, tasks, algos, budget) -> list[Path]:
         fig.suptitle(budget, fontsize=8)
         fig.tight_layout()
         path = out / f"curves_{task}.png"
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
         plt.close(fig)
         written.append(path)
     cols = min(4, len(tasks))
@@ -267,7 +305,7 @@ def _curves(out: Path, groups, tasks, algos, budget) -> list[Path]:
     fig.suptitle(f"Learning curves, mean and 95% CI; {budget}", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     path = out / "curves_grid.png"
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return written + [path]
 
@@ -304,7 +342,7 @@ def _reward_scale(out: Path, groups, budget) -> list[Path]:
     fig.suptitle(budget, fontsize=9)
     fig.tight_layout()
     path = out / "reward_scale.png"
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return [path]
 

@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from ..envs.robot import MobileRobotEnv, wrap
+from ..runs.outputs import save_figure, writing
 
 FREE_GAP = 1.0  # m: "free stretches" are the steps with every obstacle this far away or more
 REJOINED = 0.1  # m: a drive ends back on the path when its last lateral error is this or less
@@ -260,7 +261,7 @@ def drive_figures(controller: Callable, out_dir, seed: int = 10_000, title: str 
     for draw, key, dpi in ((_trajectory_figure, "trajectory", 120), (_states_figure, "states", 120),
                            (_keyframes_figure, "keyframes", 100)):
         fig = draw(plt, r, params, name)
-        fig.savefig(paths[key], dpi=dpi)
+        save_figure(fig, paths[key], dpi=dpi)
         plt.close(fig)
     _drive_gif(r, params, gif_every, paths["gif"])
     return {k: str(v) for k, v in paths.items()} | {"outcome": outcome, "time_s": r["time_s"]}
@@ -339,4 +340,6 @@ def _drive_gif(r: dict, params, every: float, path) -> None:
     from PIL import Image
 
     gif = [Image.fromarray(_frame(r, params, t)) for t in np.arange(0.0, r["time_s"] + 1e-9, every)]
-    gif[0].save(path, save_all=True, append_images=gif[1:], duration=int(every * 1000), loop=0)
+    with writing(path) as f:
+        gif[0].save(f, format="GIF", save_all=True, append_images=gif[1:],
+                    duration=int(every * 1000), loop=0)

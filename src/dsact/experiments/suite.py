@@ -6,7 +6,10 @@ process, ``jobs`` at a time, into ``OUT/runs/<task>__<algo>__s<seed>[__rs<scale>
 normal run directory. The sweep is restartable: a run whose progress.csv already reaches its
 iteration target (with its final policy written) is skipped; an unfinished run with a
 checkpoint is resumed with ``dsact train --resume``; an unfinished run without one is started
-again from scratch (its directory is cleared first), so no run is counted twice or lost.
+again (``dsact train --overwrite``, which removes only a run's own files), and a directory
+whose content that would lose (a finished run whose checkpoints were deleted, a user's files)
+is refused unless ``--overwrite`` (:func:`check_partial_runs`), so no run is counted twice or
+lost.
 ``OUT/sweep.json`` records the experiment and the grid.
 """
 
@@ -16,7 +19,6 @@ import contextlib
 import json
 import os
 import queue
-import shutil
 import signal
 import subprocess
 import sys
@@ -27,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .. import registry
+from ..runs import serialization
 from ..config import ConfigError, task_overrides
 from ..envs.tasks import DISCRETE_TASKS, TASKS, resolve_task
 from .metrics import load_run
@@ -235,28 +238,72 @@ def _machines(out: Path) -> list[str]:
     return seen + [m for m in [machine()] if m not in seen]
 
 
+def keeps(run_dir: Path) -> str | None:
+    """What a run directory without a checkpoint holds that starting its run again would
+    lose (None: nothing; a run stopped before its first checkpoint, which the same command
+    rebuilds exactly): a user's files, or a finished run's results (its final policy, at
+    another iteration target or with its checkpoints deleted)."""
+    from ..runs.rundir import RUN_ENTRIES, run_files
+
+    names = run_files(run_dir)
+    foreign = [n for n in names if n not in RUN_ENTRIES]
+    if foreign:
+        return "files a run does not write: " + ", ".join(foreign[:3]) + (
+            ", ..." if len(foreign) > 3 else "")
+    if "policy_final.msgpack" in names:
+        rec = load_run(run_dir)
+        at = "" if rec is None else f" at iteration {int(rec.progress['iteration'][-1]):,}"
+        return f"a run finished{at}, its checkpoints gone"
+    return None
+
+
+def check_partial_runs(runs: list[RunSpec], out: Path, overwrite: bool = False) -> None:
+    """Refuse a sweep that would have to remove run directories it cannot continue (no
+    checkpoint) and whose content it cannot rebuild (:func:`keeps`): a user's files always
+    (``--overwrite`` removes only a run's own), a finished run's results unless
+    ``overwrite``. Nothing is changed by a refusal."""
+    kept = [(r, why) for r in runs if run_status(r.run_dir(out), r.iterations) == "partial"
+            for why in [keeps(r.run_dir(out))] if why is not None]
+    foreign = [(r, why) for r, why in kept if why.startswith("files")]
+    if foreign or (kept and not overwrite):
+        shown = "; ".join(f"{r.run_dir(out)} ({why})" for r, why in (foreign or kept)[:3])
+        more = "; ..." if len(foreign or kept) > 3 else ""
+        n = len(foreign or kept)
+        what = ("move those files away (--overwrite removes only a run's own files)"
+                if foreign else "move them away to keep them, or give --overwrite to"
+                " remove them and start those runs again")
+        raise ConfigError(
+            f"{n} run director{'y' if n == 1 else 'ies'} of this sweep cannot be continued (no"
+            f" checkpoint) and hold{'s' if n == 1 else ''} what starting again would lose:"
+            f" {shown}{more}. Nothing was changed; {what}")
+
+
 def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experiment: str = "",
-              heartbeat_s: float = HEARTBEAT_S) -> dict:
+              heartbeat_s: float = HEARTBEAT_S, overwrite: bool = False) -> dict:
     """Run what is not done yet, ``jobs`` processes at a time; returns counts per outcome.
     Each run's start is logged, and every ``heartbeat_s`` seconds where each run under way
     stands (its newest evaluation). With ``jobs`` > 1 each run is pinned to a core of its own
-    with one XLA thread (:func:`core_slots`). SIGINT/SIGTERM stop the sweep: the runs under way get
-    SIGTERM (each checkpoints and exits), no further run starts, and ``stopped`` counts the
-    runs left for a rerun."""
+    with one XLA thread (:func:`core_slots`). A finished run directory without a checkpoint
+    is started again only with ``overwrite`` (:func:`check_partial_runs`).
+    SIGINT/SIGTERM stop the sweep: the runs under way get SIGTERM (each checkpoints and exits;
+    they run in sessions of their own, so a terminal's Ctrl-C reaches them once, through the
+    sweep), no further run starts, and ``stopped`` counts the runs left for a rerun."""
     if jobs < 1:
         raise ConfigError(f"--jobs must be positive; got {jobs}")
     out = Path(out)
+    check_partial_runs(runs, out, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     for runs_dir in {r.run_dir(out).parent for r in runs}:
         runs_dir.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.json").write_text(json.dumps(
+    serialization.atomic_write_bytes(out / "sweep.json", (json.dumps(
         {"experiment": experiment, "machines": _machines(out), "runs": [asdict(r) for r in runs]},
-        indent=1) + "\n")
+        indent=1) + "\n").encode())
     todo, counts = [], {"skipped": 0, "resumed": 0, "started": 0, "failed": 0, "stopped": 0}
     for r in runs:
         status = run_status(r.run_dir(out), r.iterations)
         if status == "done":
             counts["skipped"] += 1
+            _complete_files(r.run_dir(out))
         else:
             todo.append((r, status))
     log(f"sweep {experiment}: {len(runs)} runs, {counts['skipped']} already done,"
@@ -273,6 +320,16 @@ def run_sweep(runs: list[RunSpec], out: Path, jobs: int = 1, log=print, experime
         log(f"sweep {experiment} stopped by a signal: the runs under way were told to checkpoint"
             " and stop; rerun the same command to continue")
     return counts
+
+
+def _complete_files(run_dir: Path) -> None:
+    """The learning curve of a finished run that lacks it (a run stopped while writing its
+    last files): drawn again from its progress.csv."""
+    if not (run_dir / "learning_curve.png").is_file():
+        from ..runs.logger import plot_learning_curve
+
+        rec = load_run(run_dir)
+        plot_learning_curve(run_dir, f"{rec.algo} on {rec.env_id}" if rec else None)
 
 
 class _Sweep:
@@ -294,10 +351,10 @@ class _Sweep:
             cmd = [sys.executable, "-m", "dsact", "train", "--resume", str(run_dir),
                    "--iterations", str(r.iterations), "--no-progress"]
             outcome = "resumed"
-        else:
-            if run_dir.exists():
-                shutil.rmtree(run_dir)  # a partial run without a checkpoint starts over
+        else:  # an unfinished run without a checkpoint (or one --overwrite gave up) starts over
             cmd, outcome = r.command(run_dir.parent), "started"
+            if status == "partial":
+                cmd.append("--overwrite")  # removes only a run's own files (runs.md)
         core = self.slots.get() if self.slots else None
         try:
             return self._run(r, cmd, outcome, core)
@@ -313,8 +370,10 @@ class _Sweep:
             with self.lock:
                 if self.stopping.is_set():
                     return "stopped"
+                # A session of its own: a terminal's Ctrl-C goes to the sweep alone, which
+                # passes one SIGTERM on (a run that got both would abort its checkpoint).
                 p = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env,
-                                     preexec_fn=pin)
+                                     preexec_fn=pin, start_new_session=True)
                 self.procs.add(p)
             where = "" if core is None else f" on core {core}"
             self.log(f"  {'resuming' if outcome == 'resumed' else 'starting'} {name}{where}"
@@ -329,8 +388,8 @@ class _Sweep:
             with self.lock:
                 self.procs.discard(p)
         done = run_status(run_dir, r.iterations) == "done"
-        if self.stopping.is_set() and not done:
-            self.log(f"  stopped  {name} (exit {code})")
+        if self.stopping.is_set() and (code != 0 or not done):
+            self.log(f"  stopped  {name} (exit {code}); a rerun continues it")
             return "stopped"
         if code != 0 or not done:
             self.log(f"  FAILED {name} (exit {code}); see {log_path}")

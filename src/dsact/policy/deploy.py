@@ -38,18 +38,71 @@ def summary(prefix: str, ms: np.ndarray) -> dict:
             f"{prefix}_max_ms": round(float(np.max(ms)), 4)}
 
 
+def _observations(shape: tuple[int, ...]) -> np.ndarray:
+    """256 observations to time a policy on: pixels 0-255 for images, else standard normal."""
+    rng = np.random.default_rng(0)
+    if len(shape) == 3:  # pixels
+        return rng.integers(0, 256, (256, *shape)).astype(np.float32)
+    return rng.normal(size=(256, *shape)).astype(np.float32)
+
+
+def _onnx_session(path: Path):
+    """An onnxruntime session on one intra-op thread (as a controller runs it)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def _bench_onnx_file(source: Path, calls: int) -> dict:
+    """The latency of an exported ``.onnx`` file in onnxruntime alone (the numpy runtime
+    reads ``.npz`` exports, not ONNX)."""
+    from ..errors import ConfigError
+
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        raise ConfigError(f"timing {source} needs onnxruntime: pip install 'dsact[export]'") from None
+    try:
+        session = _onnx_session(source)
+    except Exception as exc:  # onnxruntime's own error types
+        raise ConfigError(f"{source}: not an ONNX model onnxruntime can run"
+                          f" ({str(exc).splitlines()[0][:200]})") from None
+    shape = tuple(session.get_inputs()[0].shape[1:])
+    if not all(isinstance(d, int) for d in shape):
+        raise ConfigError(f"{source}: its input {session.get_inputs()[0].shape} has no fixed"
+                          " observation shape to time it on")
+    name = session.get_modelmeta().graph_name  # dsact's exports: dsact_<algo>_<env id>
+    _, algo, env_id = name.split("_", 2) if name.count("_") >= 2 else ("", "?", name or "?")
+    obs = _observations(shape)
+    out = session.get_outputs()[0].shape
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        run = lambda o: session.run(None, {"obs": o[None]})[0]  # noqa: E731
+        res = {"policy": str(source), "env_id": env_id, "algo": algo,
+               "obs_dim": int(np.prod(shape)), "act_dim": out[1] if len(out) > 1 else 1,
+               "calls": calls, "machine": platform.processor() or platform.machine(),
+               "numpy": "an .onnx file: only onnxruntime is timed (export the policy as .npz"
+                        " to time the numpy runtime)",
+               **summary("onnx", _latencies(run, obs, calls))}
+    finally:
+        os.sched_setaffinity(0, cpus)
+    res["budget_50hz_ms"] = 20.0
+    return res
+
+
 def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
     """Latency of one action call of the policy in ``source`` (a run directory, a
     ``policy_*.msgpack`` or an exported ``.npz``) in the numpy runtime and, where
-    onnxruntime is installed, in its ONNX export; milliseconds, on one pinned core."""
+    onnxruntime is installed, in its ONNX export; an exported ``.onnx`` in onnxruntime
+    alone. Milliseconds, on one pinned core."""
+    if Path(source).suffix.lower() == ".onnx" and Path(source).is_file():
+        return _bench_onnx_file(Path(source), calls)
     policy = load_any(source, which)
     info = player_info(policy)
-    shape = tuple(info["obs_shape"])
-    rng = np.random.default_rng(0)
-    if len(shape) == 3:  # pixels
-        obs = rng.integers(0, 256, (256, *shape)).astype(np.float32)
-    else:
-        obs = rng.normal(size=(256, *shape)).astype(np.float32)
+    obs = _observations(tuple(info["obs_shape"]))
     cpus = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(cpus)})
     try:
@@ -57,7 +110,7 @@ def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") 
             runtime = (policy if isinstance(policy, NumpyPolicy) else
                        NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz")))
             res = {"policy": str(source), "env_id": info["env_id"], "algo": info["algo"],
-                   "obs_dim": int(np.prod(shape)), "act_dim": runtime.act_dim, "calls": calls,
+                   "obs_dim": int(np.prod(obs.shape[1:])), "act_dim": runtime.act_dim, "calls": calls,
                    "machine": platform.processor() or platform.machine()}
             res.update(summary("numpy", _latencies(runtime, obs, calls)))
             try:
@@ -65,10 +118,8 @@ def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") 
             except ImportError:
                 res["onnx"] = "onnxruntime is not installed (pip install 'dsact[export]')"
             else:
-                options = ort.SessionOptions()
-                options.intra_op_num_threads = options.inter_op_num_threads = 1
-                session = ort.InferenceSession(str(export_onnx(policy, Path(d) / "policy.onnx")),
-                                               options, providers=["CPUExecutionProvider"])
+                del ort
+                session = _onnx_session(export_onnx(policy, Path(d) / "policy.onnx"))
                 run = lambda o: session.run(None, {"obs": o[None]})[0]  # noqa: E731
                 res.update(summary("onnx", _latencies(run, obs, calls)))
     finally:
@@ -79,11 +130,13 @@ def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") 
 
 def format_result(res: dict) -> str:
     line = (f"{res['algo']} on {res['env_id']} ({res['obs_dim']} -> {res['act_dim']}), one core,"
-            f" {res['calls']} calls: numpy runtime median {res['numpy_median_ms']} ms, p99"
-            f" {res['numpy_p99_ms']} ms, max {res['numpy_max_ms']} ms")
+            f" {res['calls']} calls: ")
+    line += (f"numpy runtime median {res['numpy_median_ms']} ms, p99 {res['numpy_p99_ms']} ms,"
+             f" max {res['numpy_max_ms']} ms; " if "numpy_p99_ms" in res else
+             f"numpy runtime: {res['numpy']}; ")
     if "onnx_p99_ms" in res:
-        line += (f"; onnxruntime median {res['onnx_median_ms']} ms, p99 {res['onnx_p99_ms']} ms,"
+        line += (f"onnxruntime median {res['onnx_median_ms']} ms, p99 {res['onnx_p99_ms']} ms,"
                  f" max {res['onnx_max_ms']} ms")
     else:
-        line += f"; ONNX: {res['onnx']}"
+        line += f"ONNX: {res['onnx']}"
     return line + " (50 Hz budget: 20 ms)"

@@ -14,7 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ..runs import serialization
+from ..runs.outputs import writing, write_output
 from ..config import ConfigError
 from .jax_policy import Policy
 from .runtime import FORMAT, LAYER_NORM_EPS, OBS_LIMIT, NumpyPolicy
@@ -49,8 +49,14 @@ def load_any(path: str | Path, which: str = "final") -> Policy | NumpyPolicy:
         return NumpyPolicy.load(path)
     file = policy_file(path, which)
     if not file.is_file():
+        from ..runs.checkpoint import list_checkpoints
+
+        run = file.parent
+        kept = list_checkpoints(run)
+        instead = (f"give its newest checkpoint ({kept[-1]}), or finish the run with"
+                   f" `dsact train --resume {run}`" if kept else f"give {POLICY_SOURCES}")
         raise ConfigError(f"{file} does not exist: the run has not written its policy_{which}"
-                          f" yet; give another --policy or {POLICY_SOURCES}")
+                          f" (stopped before its end?); {instead}")
     return Policy.load(file)
 
 
@@ -155,7 +161,7 @@ def export_npz(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
         for k, v in layer.items():
             arrays[f"residual_{i}_{k}"] = v
     path = Path(path)
-    with serialization.atomic_file(path) as f:
+    with writing(path) as f:
         np.savez(f, **arrays)
     NumpyPolicy.load(path)  # refuse to leave a file the runtime cannot read
     return path
@@ -253,7 +259,9 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     pixels 0-255 as float32 -- output ``action`` (n, act_dim); a categorical policy's
     ``action`` is the most probable index (n,) int64, with ``probabilities`` (n, n_actions)
     beside it. Observations beyond
-    :data:`~dsact.policy.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them)."""
+    :data:`~dsact.policy.runtime.OBS_LIMIT` are clipped to it (the runtimes refuse them); one
+    holding NaN makes the runtime fail (at the node ``observation_has_nan_refused``) rather
+    than return a NaN action."""
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
@@ -263,8 +271,19 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     act_dim = len(meta["act_low"])
     low, high = np.asarray(meta["act_low"], np.float32), np.asarray(meta["act_high"], np.float32)
     g = _OnnxGraph(helper, numpy_helper, meta["activation"])
-    # a graph cannot refuse an observation as the runtimes do: it clips it to their limit
-    x = g.node("Clip", ["obs", g.const("obs_min", np.float32(-OBS_LIMIT)),
+    rank = 1 + len(meta.get("obs_shape", [meta["obs_dim"]]))
+    # A graph has no "raise": an observation holding NaN gets a shape no tensor can take
+    # (every dimension -1), so the runtime fails on the node named for it instead of
+    # returning a NaN action; values beyond the runtimes' limit are clipped to it.
+    nan = g.node("ReduceMax", [g.node("Cast", [g.node("IsNaN", ["obs"], "obs_isnan")],
+                                      "obs_nan_flags", to=TensorProto.FLOAT)],
+                 "obs_nan_max", keepdims=0)
+    shape = g.node("Where", [g.node("Greater", [nan, g.const("zero", np.float32(0.0))],
+                                    "obs_has_nan"),
+                             g.const("no_shape", np.full(rank, -1, np.int64)),
+                             g.node("Shape", ["obs"], "obs_shape")], "obs_shape_or_none")
+    x = g.node("Reshape", ["obs", shape], "observation_has_nan_refused")
+    x = g.node("Clip", [x, g.const("obs_min", np.float32(-OBS_LIMIT)),
                         g.const("obs_max", np.float32(OBS_LIMIT))], "obs_clipped")
     if conv:
         x = g.pixels(x, conv, meta["conv_strides"])
@@ -288,5 +307,5 @@ def export_onnx(policy: Policy | NumpyPolicy, path: str | Path) -> Path:
     model.ir_version = 8  # readable by onnxruntime 1.17 and later
     onnx.checker.check_model(model)
     path = Path(path)
-    serialization.atomic_write_bytes(path, model.SerializeToString())
+    write_output(path, model.SerializeToString())
     return path

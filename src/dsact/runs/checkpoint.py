@@ -9,8 +9,10 @@ host-side counters, the numpy RNG state and the evaluation history. It is writte
 :func:`dsact.runs.serialization.save_arrays` (temp file + fsync + rename), so a crash mid-write
 leaves the previous checkpoint intact; the newest ``keep`` are kept.
 
-Exactness: a checkpoint ends the current training episodes (the envs are reset from a seed
-derived from the iteration), in a straight-through run as in a resumed one. With the buffer
+Exactness: a scheduled checkpoint ends the current training episodes (the envs are reset from
+a seed derived from the iteration), in a straight-through run as in a resumed one; the
+checkpoint of a stopped run keeps them instead, and resuming replays them
+(:mod:`dsact.training.state`). With the buffer
 included, a stopped-and-resumed run then produces the same progress.csv rows as one that ran
 straight through (apart from wall_s and eval_s). Without the buffer, learning continues from the saved
 networks but the minibatches differ.
@@ -42,12 +44,13 @@ def list_checkpoints(run_dir: Path) -> list[Path]:
     return sorted(p for p in d.iterdir() if _NAME.match(p.name))
 
 
-def save_checkpoint(trainer, keep: int, include_buffer: bool | None = None) -> tuple[Path, int]:
-    """Write ``trainer.state_dict(include_buffer)`` to the run's next checkpoint file and keep
-    the newest ``keep``; returns ``(path, bytes)``."""
+def save_checkpoint(trainer, keep: int, include_buffer: bool | None = None,
+                    episodes: bool = False) -> tuple[Path, int]:
+    """Write ``trainer.state_dict(include_buffer, episodes)`` to the run's next checkpoint
+    file and keep the newest ``keep``; returns ``(path, bytes)``."""
     d = checkpoint_dir(trainer.run_dir)
     d.mkdir(parents=True, exist_ok=True)
-    arrays, meta = trainer.state_dict(include_buffer)
+    arrays, meta = trainer.state_dict(include_buffer, episodes=episodes)
     meta = {"kind": "checkpoint", **meta}
     path = d / f"ckpt_{trainer.iteration:09d}.msgpack"
     if os.environ.get("DSACT_TEST_KILL_IN_CHECKPOINT") == str(trainer.iteration):
@@ -58,11 +61,49 @@ def save_checkpoint(trainer, keep: int, include_buffer: bool | None = None) -> t
     return path, size
 
 
-def load_checkpoint(trainer, path: Path) -> None:
-    """Restore ``trainer`` (built from the same config) from the checkpoint at ``path``."""
+def read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """A checkpoint's ``(arrays, meta)``, sizes and checksums checked; a file that is not a
+    complete dsact checkpoint raises :class:`FileFormatError`."""
     arrays, meta = serialization.load_arrays(path)
     if meta.get("kind") != "checkpoint":
         raise FileFormatError(f"{path}: not a dsact checkpoint (kind={meta.get('kind')!r})")
+    return arrays, meta
+
+
+def newest_intact_checkpoint(run_dir: Path) -> tuple[Path, dict, dict, list[tuple[Path, str]]]:
+    """The newest checkpoint of ``run_dir`` that reads back whole, as ``(path, arrays, meta,
+    damaged)``; ``damaged``: the newer ones that do not, with why (a truncated write, a disk
+    error). Raises :class:`FileFormatError` naming each file when none is intact."""
+    damaged = []
+    for path in reversed(list_checkpoints(run_dir)):
+        try:
+            arrays, meta = read_checkpoint(path)
+        except (FileFormatError, OSError) as exc:
+            damaged.append((path, str(exc)))
+            continue
+        return path, arrays, meta, damaged
+    raise FileFormatError(f"{run_dir}: no checkpoint reads back whole ("
+                          + "; ".join(why for _, why in damaged) + ")")
+
+
+def set_damaged_aside(damaged: list[tuple[Path, str]], used: Path) -> list[Path]:
+    """Rename each damaged checkpoint ``ckpt_N.msgpack`` to ``ckpt_N.msgpack.damaged`` (kept
+    to look at, no longer the newest) and say so on stderr; returns the new paths."""
+    import sys
+
+    moved = []
+    for path, why in damaged:
+        aside = path.with_name(path.name + ".damaged")
+        os.replace(path, aside)
+        moved.append(aside)
+        print(f"dsact: {why}; resuming from {used.name} instead (the damaged file is kept as"
+              f" {aside.name})", file=sys.stderr, flush=True)
+    return moved
+
+
+def load_checkpoint(trainer, path: Path) -> None:
+    """Restore ``trainer`` (built from the same config) from the checkpoint at ``path``."""
+    arrays, meta = read_checkpoint(path)
     trainer.load_state_dict(arrays, meta, where=str(path))
 
 

@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 from typing import Mapping
 
+from .outputs import save_figure
+
 #: progress.csv always starts with these; training metrics follow in sorted order. ``wall_s``
 #: is the run's wall-clock time when this evaluation started, ``eval_s`` the part of it spent
 #: in earlier evaluations (so ``wall_s - eval_s`` is the training time).
@@ -95,6 +97,6 @@ def plot_learning_curve(run_dir: Path, title: str | None = None) -> Path:
         axes[0].legend(loc="lower right")
     fig.suptitle(title or run_dir.name)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out

@@ -8,12 +8,18 @@ writes, not be one of the command's inputs (the same file after resolving links)
 exist already unless the command was given ``--overwrite`` -- whether the user named the file
 or the command chose it (``dsact export``'s default beside the policy).
 
+Every output is then written through :func:`writing` (or :func:`write_output`,
+:func:`save_figure`): into a temp file beside the target, renamed over it only once complete,
+so a full disk or a lost mount leaves no truncated file and costs one line
+(:class:`OutputWriteError`, exit 2), never a traceback.
+
 JSON that a command prints or writes holds no NaN or infinity (not JSON): :func:`to_json`
 writes them as ``null``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -21,6 +27,43 @@ import tempfile
 from pathlib import Path
 
 from ..errors import ConfigError
+from . import serialization
+
+
+class OutputWriteError(ConfigError):
+    """An output that could not be written (a full disk, a read-only or lost directory);
+    nothing was left at its path. The command line prints it as one line, exit 2."""
+
+
+@contextlib.contextmanager
+def writing(path: str | os.PathLike):
+    """A binary file handle whose content replaces ``path`` only once complete
+    (:func:`dsact.runs.serialization.atomic_file`); an ``OSError`` while writing becomes an
+    :class:`OutputWriteError` naming the file, with nothing left at ``path``."""
+    path = Path(path)
+    try:
+        with serialization.atomic_file(path) as f:
+            yield f
+    except OSError as exc:
+        raise OutputWriteError(
+            f"could not write {path} ({exc.strerror or exc}); nothing was written there: free"
+            " space, or write elsewhere") from None
+
+
+def write_output(path: str | os.PathLike, data: bytes | str) -> Path:
+    """``data`` (text is UTF-8) as the whole content of ``path``, through :func:`writing`."""
+    with writing(path) as f:
+        f.write(data.encode() if isinstance(data, str) else data)
+    return Path(path)
+
+
+def save_figure(fig, path: str | os.PathLike, **savefig_kwargs) -> Path:
+    """A matplotlib figure saved to ``path`` (its format from the suffix), through
+    :func:`writing`."""
+    path = Path(path)
+    with writing(path) as f:
+        fig.savefig(f, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
+    return path
 
 
 def check_output_file(path: str | os.PathLike, flag: str, suffixes: tuple[str, ...] = (),

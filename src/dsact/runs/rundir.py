@@ -124,6 +124,11 @@ def claim(run_dir: Path, mode: str = "new", inputs: tuple[Path, ...] = ()) -> Ru
         run_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as exc:
+        if mode == "resume":
+            raise ConfigError(
+                f"run directory {run_dir} is not writable ({exc.strerror}); a resumed run"
+                " writes into its own directory: make it writable, or continue a copy with"
+                " `dsact train --init-from CHECKPOINT --out ELSEWHERE`") from None
         raise ConfigError(f"output directory {run_dir} is not writable ({exc.strerror});"
                           " choose another with --out") from None
     try:

@@ -3,7 +3,9 @@
 The protocol every sampler follows (so EnvPool or Ray samplers can replace this one):
 ``collect(steps_per_env, policy) -> dict of arrays`` with fields obs, action, reward,
 next_obs, terminated (leading axis steps_per_env * num_envs), plus ``env_steps`` and
-``pop_episode_returns()`` for logging. The off-policy trainer's policies are
+``pop_episode_returns()`` for logging; ``episode_state()`` / ``load_episode_state()`` carry
+the episodes under way across a checkpoint where a sampler can (:class:`VectorSampler`
+replays them). The off-policy trainer's policies are
 :class:`HostPolicy` / :class:`UniformPolicy` objects, so that a remote sampler
 (:mod:`dsact.sampling.ray_samplers`) can run them elsewhere with the random numbers drawn here.
 """
@@ -63,21 +65,62 @@ class UniformPolicy:
         return self.rng.uniform(self.low, self.high, size=shape).astype(np.float32)
 
 
+#: the longest episode (env steps) whose actions a sampler keeps to replay it after a resume
+MAX_REPLAY_STEPS = 100_000
+
+
+def _reset_record(env: gym.Env, seed) -> dict | None:
+    """How a reset of ``env`` can be done again: its seed, or (a reset without one) the state
+    of the env's random generator just before it; None when the env has no generator."""
+    if seed is not None:
+        return {"seed": int(seed)}
+    rng = getattr(env.unwrapped, "_np_random", None)
+    if not isinstance(rng, np.random.Generator):
+        return None
+    return {"rng": rng.bit_generator.state}
+
+
+def _reset_as_recorded(env: gym.Env, record: dict):
+    """Reset ``env`` as :func:`_reset_record` recorded; returns the observation."""
+    if "seed" in record:
+        return env.reset(seed=record["seed"])[0]
+    state = record["rng"]
+    bits = getattr(np.random, state["bit_generator"])()
+    bits.state = state
+    env.unwrapped._np_random = np.random.Generator(bits)
+    return env.reset()[0]
+
+
+class NotedResets(gym.Wrapper):
+    """Notes how each reset of the env it wraps was done (:func:`_reset_record`) in
+    ``record``, so that a vector env's autoresets can be replayed."""
+
+    record: dict | None = None
+
+    def reset(self, *, seed=None, options=None):
+        self.record = _reset_record(self.env, seed)
+        return self.env.reset(seed=seed, options=options)
+
+
 class SingleEnv:
     """One env behind the slice of ``SyncVectorEnv``'s interface the sampler uses (batched
     reset/step, same-step autoreset with ``info["final_obs"]``), without its per-step
     bookkeeping: the paper's protocol steps one env, and at Humanoid the vector wrapper cost
-    about 18% of the env's step time. Same seeds and resets, so the same transitions."""
+    about 18% of the env's step time. Same seeds and resets, so the same transitions.
+    ``records``: how the current episode's reset was done (:func:`_reset_record`)."""
 
     def __init__(self, env_fn: Callable[[], gym.Env]):
         self.env = env_fn()
         self._dtype = self.env.observation_space.dtype
+        self.records: list[dict | None] = [None]
 
     def _batch(self, obs):
         return np.asarray(obs, dtype=self._dtype)[None]
 
     def reset(self, seed=None):
-        obs, info = self.env.reset(seed=None if seed is None else seed[0])
+        seed = None if seed is None else seed[0]
+        self.records = [_reset_record(self.env, seed)]
+        obs, info = self.env.reset(seed=seed)
         return self._batch(obs), info
 
     def step(self, action):
@@ -85,6 +128,7 @@ class SingleEnv:
         info = {}
         if terminated or truncated:
             info = {"final_obs": self._batch(obs)}
+            self.records = [_reset_record(self.env, None)]
             obs, _ = self.env.reset()
         return (self._batch(obs), np.array([reward], np.float64), np.array([terminated]),
                 np.array([truncated]), info)
@@ -120,6 +164,17 @@ class EpisodeCounters:
         done, self._finished = self._finished, []
         return done
 
+    def episode_state(self) -> tuple[dict[str, np.ndarray], dict] | None:
+        """The episodes under way, as ``(arrays, meta)`` that :meth:`load_episode_state`
+        continues, or None where this sampler cannot carry them (then a checkpoint restarts
+        them)."""
+        return None
+
+    def load_episode_state(self, arrays: dict[str, np.ndarray], meta: dict) -> str | None:
+        """Continue the episodes :meth:`episode_state` saved; returns None when they continue
+        exactly, else why not (the caller restarts them)."""
+        return f"{type(self).__name__} cannot continue episodes under way"
+
 
 class VectorSampler(EpisodeCounters):
     """N gymnasium envs in a ``SyncVectorEnv`` with same-step autoreset (one env: a
@@ -139,14 +194,26 @@ class VectorSampler(EpisodeCounters):
             self.envs = SingleEnv(env_fns[0])
         else:
             self.envs = gym.vector.SyncVectorEnv(
-                list(env_fns), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+                [lambda fn=fn: NotedResets(fn()) for fn in env_fns],
+                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         self.reward_scale = float(reward_scale)
-        self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
         self._ep_return = np.zeros(self.num_envs)
         self._ep_len = np.zeros(self.num_envs, np.int64)
         self._finished: list[float] = []
         self.env_steps = 0
-        self._check_obs(self.obs, 0)
+        self._reset(seed)
+
+    def _reset(self, seed: int) -> None:
+        self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
+        self._begun = self._records()
+        self._actions: list[list[np.ndarray] | None] = [[] for _ in range(self.num_envs)]
+        self._check_obs(self.obs, self.env_steps)
+
+    def _records(self) -> list[dict | None]:
+        """How each env's current episode began (:func:`_reset_record`)."""
+        if isinstance(self.envs, SingleEnv):
+            return list(self.envs.records)
+        return [e.record for e in self.envs.envs]
 
     def collect(self, steps_per_env: int, policy: Callable[[np.ndarray], np.ndarray],
                 with_done: bool = False):
@@ -184,20 +251,71 @@ class VectorSampler(EpisodeCounters):
                 out["done"].append(done.astype(np.float32))
             self._ep_return += reward
             self._ep_len += 1
-            for i in np.flatnonzero(done):
-                self._finished.append(float(self._ep_return[i]))
-                self._ep_return[i] = 0.0
-                self._ep_len[i] = 0
+            for i, log in enumerate(self._actions):  # kept to replay the episode (a resume)
+                if log is not None:
+                    log.append(action[i])
+                    if len(log) > MAX_REPLAY_STEPS:
+                        self._actions[i] = None
+            if done.any():
+                records = self._records()
+                for i in np.flatnonzero(done):
+                    self._finished.append(float(self._ep_return[i]))
+                    self._ep_return[i] = 0.0
+                    self._ep_len[i] = 0
+                    self._begun[i], self._actions[i] = records[i], []
             self.obs = next_obs
         return {k: np.concatenate(v, axis=0) for k, v in out.items()}
 
     def restart(self, seed: int) -> None:
         """End the current episodes and reset every env from ``seed + i`` (checkpoints do
         this, so a resumed run sees the same env states as one that ran straight through)."""
-        self.obs, _ = self.envs.reset(seed=[seed + i for i in range(self.num_envs)])
         self._ep_return[:] = 0.0
         self._ep_len[:] = 0
-        self._check_obs(self.obs, self.env_steps)
+        self._reset(seed)
+
+    def episode_state(self) -> tuple[dict[str, np.ndarray], dict] | None:
+        """The episodes under way: how each began (a seed, or its env's random state before
+        an autoreset), the actions since, the current observations and return counters.
+        None where an env's episode cannot be replayed (no random generator to restore, or
+        longer than :data:`MAX_REPLAY_STEPS`)."""
+        if any(b is None for b in self._begun) or any(a is None for a in self._actions):
+            return None
+        arrays = {"episodes/obs": np.asarray(self.obs)}
+        for i, log in enumerate(self._actions):
+            arrays[f"episodes/actions_{i}"] = np.stack(log) if log else np.zeros(0, np.float32)
+        meta = {"begun": self._begun, "returns": self._ep_return.tolist(),
+                "lengths": self._ep_len.tolist()}
+        return arrays, meta
+
+    def load_episode_state(self, arrays: dict[str, np.ndarray], meta: dict) -> str | None:
+        """Replay each env's episode under way (reset as it began, then its actions) and
+        check that it arrives at the saved observation and return; on any difference the
+        envs restart as after a scheduled checkpoint and the reason is returned."""
+        if len(meta["begun"]) != self.num_envs:
+            return f"it had {len(meta['begun'])} envs, this run {self.num_envs}"
+        subs = [self.envs.env] if isinstance(self.envs, SingleEnv) else self.envs.envs
+        dtype = np.asarray(self.obs).dtype
+        for i, env in enumerate(subs):
+            actions = arrays[f"episodes/actions_{i}"]
+            try:
+                obs, total = _reset_as_recorded(env, meta["begun"][i]), 0.0
+                for a in actions:
+                    obs, reward, terminated, truncated, _ = env.step(a)
+                    total += float(reward)
+                    if terminated or truncated:
+                        return f"env {i}'s episode ended early when replayed"
+            except Exception as exc:  # an env that cannot be reset or stepped this way
+                return f"env {i} could not be replayed ({type(exc).__name__}: {exc})"
+            same = np.array_equal(np.asarray(obs, dtype), arrays["episodes/obs"][i])
+            if not same or total != meta["returns"][i]:
+                return (f"env {i} replayed to another state (the env is not deterministic"
+                        " given its seed and actions)")
+        self.obs = np.array(arrays["episodes/obs"], dtype)
+        self._ep_return = np.array(meta["returns"], np.float64)
+        self._ep_len = np.array(meta["lengths"], np.int64)
+        self._begun = list(meta["begun"])
+        self._actions = [list(arrays[f"episodes/actions_{i}"]) for i in range(self.num_envs)]
+        return None
 
     def _check_obs(self, obs, step: int) -> None:
         """Finite, and of the shape the observation space declares (else a clear EnvError

@@ -193,6 +193,10 @@ class TrainerBase(RunState, RunFiles):
             self._loop(iterations, callback, hooks)
             self.wall_s = time.perf_counter() - self._t0
             self.log.finished(self, wait=True)
+            # Still under the signal handlers: a SIGTERM now (a sweep stopping) waits for the
+            # run's last files instead of killing the process half-way through them.
+            self.save_policy(self.run_dir / "policy_final.msgpack")
+            self.plot()
         except Exception as exc:
             if not isinstance(exc, TrainingInterrupted) and self._nothing_to_keep():
                 self._discard_run()
@@ -206,7 +210,6 @@ class TrainerBase(RunState, RunFiles):
             if bar is not None:
                 bar.close()
             self.signals.restore()
-        self.save_policy(self.run_dir / "policy_final.msgpack")
 
     def _loop(self, iterations: int, callback: Callback | None, hooks: list[Hook]) -> None:
         """Iterate up to ``iterations``, calling :meth:`_after_iteration` after each iteration

@@ -72,7 +72,9 @@ class Progress(Hook):
 class Checkpoints(Hook):
     """At a safe point: a full-state checkpoint when one is ``due`` or a stopping signal
     arrived (then the run stops with :class:`TrainingInterrupted`); the checkpoint's figures
-    go into ``info``. Reads ``run.checkpoint()`` and ``run.buffered_in_checkpoint()``."""
+    go into ``info``. A checkpoint only the signal asked for keeps the episodes under way
+    (the run that never stopped does not restart them there). Reads ``run.checkpoint()`` and
+    ``run.buffered_in_checkpoint()``."""
 
     def __init__(self, signals: Signals):
         self.signals = signals
@@ -80,7 +82,7 @@ class Checkpoints(Hook):
     def safe_point(self, run, info: dict, due: bool) -> None:
         if not (due or self.signals.received is not None):
             return
-        path, size, secs = run.checkpoint()
+        path, size, secs = run.checkpoint(keep_episodes=not due)
         info["checkpoint"] = {"path": str(path), "bytes": size, "seconds": secs,
                               "buffer_transitions": run.buffered_in_checkpoint()}
         if self.signals.received is not None:

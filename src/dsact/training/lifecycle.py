@@ -88,32 +88,42 @@ def start_run(config: Config, run_dir: Path, origin: Origin = NEW, *,
 
 def resume_run(run_dir: Path, iterations: int | None = None) -> TrainerBase:
     """The trainer of the run in ``run_dir`` (off- or on-policy, as its config.json says),
-    restored from its newest complete checkpoint. ``iterations``: a new total for the run
-    (not fewer than the checkpoint's)."""
-    from ..runs.checkpoint import list_checkpoints, load_checkpoint
+    restored from its newest complete checkpoint: one that does not read back whole (a
+    truncated write) is set aside as ``*.damaged`` and the next newest is used, with a line
+    on stderr. ``iterations``: a new total for the run (not fewer than the checkpoint's).
+    The checkpoint is read, and every refusal made, before anything in ``run_dir``
+    changes."""
+    from ..runs.checkpoint import list_checkpoints, newest_intact_checkpoint, set_damaged_aside
 
     run_dir = Path(run_dir)
-    ckpts = list_checkpoints(run_dir)
     if not (run_dir / "config.json").is_file():
         raise ConfigError(f"{run_dir} is not a run directory (it has no config.json)")
-    if not ckpts:
+    if not list_checkpoints(run_dir):
         raise ConfigError(f"{run_dir} has no checkpoint to resume from (a run writes one"
                           " every --checkpoint-every iterations and at its end); start it"
                           " again with --overwrite")
+    written = (run_dir / "config.json").read_bytes()
     try:
-        data = json.loads((run_dir / "config.json").read_text())
+        data = json.loads(written)
     except ValueError as exc:
         raise ConfigError(f"{run_dir / 'config.json'}: not valid JSON ({exc})") from None
     config = config_from_dict(data)
+    path, arrays, meta, damaged = newest_intact_checkpoint(run_dir)
     if iterations is not None:
-        done = int(serialization.read_meta(ckpts[-1]).get("iteration", 0))
+        done = int(meta.get("iteration", 0))
         if iterations < done:
             raise ConfigError(
-                f"{run_dir} is at iteration {done} (checkpoint {ckpts[-1].name});"
+                f"{run_dir} is at iteration {done} (checkpoint {path.name});"
                 f" --iterations is the run's total and cannot be {iterations}: give"
                 f" {done} or more")
         config = validate(replace(config, run=replace(config.run, iterations=iterations)))
     trainer = make_trainer(config, run_dir, mode="resume")
-    load_checkpoint(trainer, ckpts[-1])
-    trainer.resumed_from = ckpts[-1]
+    try:
+        trainer.load_state_dict(arrays, meta, where=str(path))
+    except BaseException:
+        serialization.atomic_write_bytes(run_dir / "config.json", written)  # as it was
+        trainer.close()
+        raise
+    set_damaged_aside(damaged, path)
+    trainer.resumed_from = path
     return trainer

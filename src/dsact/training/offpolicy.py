@@ -119,9 +119,9 @@ class Trainer(TrainerBase):
             for chunk in self._collect_async(lambda: self.sampler.drain(version)):
                 self.buffer.add(chunk)
 
-    def state_dict(self, include_buffer: bool | None = None):
+    def state_dict(self, include_buffer: bool | None = None, episodes: bool = False):
         self._settle()
-        return super().state_dict(include_buffer)
+        return super().state_dict(include_buffer, episodes)
 
     def _minibatch(self, k: int) -> Batch:
         """One minibatch from the buffer, or k of them stacked for ``multi_step``."""
@@ -204,12 +204,15 @@ class Trainer(TrainerBase):
         rc = self.config.run
         policy = self._random_policy if self.random_warmup else self._policy(self.algo.policy_actor(self.state))
         steps = self.warmup_steps_left() // rc.num_envs
+        if steps == 0:  # done (a resumed run): the returns since are the training's to log
+            return
         while steps > 0:
             chunk = min(steps, _WARMUP_CHUNK)
             self.buffer.add(self._collect(chunk, policy))
             steps -= chunk
             if self.signals.received is not None:
-                raise TrainingInterrupted(self.signals.received, self.checkpoint()[0])
+                raise TrainingInterrupted(self.signals.received,
+                                          self.checkpoint(keep_episodes=True)[0])
         self.sampler.pop_episode_returns()
 
     def iterations_for_env_steps(self, env_steps: int) -> int:

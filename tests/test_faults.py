@@ -1,0 +1,232 @@
+"""What a user's mistake or a machine's fault costs: one line and exit 2, never a file lost,
+half-written or silently wrong. Sweeps that would remove what they cannot rebuild, flags that
+would change an experiment under its name, run names that escape --out, a full disk under
+every writer, NaN through the ONNX export, unbounded robot paths, settings nothing reads."""
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dsact.cli import main
+from dsact.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT_POLICY = ROOT / "policies" / "MobileRobot-v2_dsac-t.msgpack"
+
+
+def _refused(capsys, argv, *needles) -> str:
+    """``dsact ARGV`` exits 2 with one error line holding every needle; returns the line."""
+    capsys.readouterr()
+    assert main(argv) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("dsact: error:"), lines
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+# --- a sweep never removes what it cannot rebuild ---------------------------------------------
+
+def _finished_run(run: Path, iterations: int, env_id: str = "Reacher-v5", algo: str = "sac",
+                  seed: int = 1) -> None:
+    """A run directory as a finished run leaves it, without its checkpoints (deleted to free
+    disk): config.json, progress.csv to ``iterations``, the final policy."""
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"run": {
+        "env_id": env_id, "algo": algo, "seed": seed, "reward_scale": 1.0,
+        "iterations": iterations}, "algo": {}}))
+    (run / "progress.csv").write_text(
+        "iteration,env_steps,wall_s,eval_s,eval_return_mean,eval_return_std\n"
+        f"{iterations // 2},{iterations // 2},1.0,0.1,-9.0,1.0\n"
+        f"{iterations},{iterations},2.0,0.1,-5.0,1.0\n")
+    (run / "policy_final.msgpack").write_bytes(b"policy")
+
+
+def _sweep(tmp_path, *extra) -> list[str]:
+    return ["suite", "run", "benchmark", "--tasks", "Reacher", "--algos", "sac", "--seeds", "1",
+            "--eval-every", "10", "--out", str(tmp_path / "s"), *extra]
+
+
+def test_a_sweep_refuses_to_restart_a_finished_run_whose_checkpoints_are_gone(tmp_path, capsys):
+    run = tmp_path / "s" / "runs" / "Reacher__sac__s1"
+    _finished_run(run, 20)
+    before = _tree(run)
+    assert main(_sweep(tmp_path, "--iterations", "30", "--dry-run")) == 0
+    out = capsys.readouterr().out
+    assert "partial" in out and "a run finished at iteration 20" in out and "--overwrite" in out
+    _refused(capsys, _sweep(tmp_path, "--iterations", "30"), str(run),
+             "a run finished at iteration 20", "Nothing was changed", "--overwrite")
+    assert _tree(run) == before and not (tmp_path / "s" / "sweep.json").exists()
+    (run / "NOTES.txt").write_text("my notes")  # a user's file: --overwrite does not remove it
+    before = _tree(run)
+    _refused(capsys, _sweep(tmp_path, "--iterations", "30", "--overwrite"), "NOTES.txt",
+             "move those files away")
+    assert _tree(run) == before
+
+
+def test_a_finished_run_missing_its_curve_gets_it_from_a_rerun(tmp_path):
+    from dsact.experiments.suite import plan, run_sweep
+
+    runs = plan("benchmark", ["Reacher"], ["sac"], [1], 20, 10, [])
+    run = runs[0].run_dir(tmp_path)
+    _finished_run(run, 20)
+    counts = run_sweep(runs, tmp_path, log=lambda *a: None)
+    assert counts["skipped"] == 1 and (run / "learning_curve.png").stat().st_size > 1000
+
+
+# --- --train-args cannot change what the experiment fixes -------------------------------------
+
+def test_train_args_cannot_change_the_experiments_own_settings(tmp_path, capsys):
+    sweep = ["suite", "run", "mujoco-100k", "--tasks", "Hopper", "--seeds", "1", "--dry-run",
+             "--out", str(tmp_path / "s")]
+    _refused(capsys, [*sweep, "--train-args", "--protocol paper"], "--protocol",
+             "the experiment sets", "--protocol fast")
+    _refused(capsys, [*sweep, "--train-args", "--eval-episodes 3"], "--eval-episodes")
+    # the form cli.md prints, with one flag; and a flag the experiment leaves to the user
+    assert main([*sweep, "--train-args", "--no-tensorboard"]) == 0
+    assert main([*sweep, "--train-args", "--checkpoint-every 2000 --batch-size 64"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "Hopper-v4, dsac-t, seed 1, 100,000 iterations" in line and "--protocol fast" in line
+    assert main([*sweep, "--jobs", str(len(os.sched_getaffinity(0)) + 1)]) == 0
+    assert "are not pinned" in capsys.readouterr().err
+
+
+# --- run names are one directory under --out ---------------------------------------------------
+
+@pytest.mark.parametrize("name", ["../escape", "/abs/path", "a/b", "", ".", ".."])
+def test_a_run_name_is_one_directory_under_out(name, tmp_path, capsys):
+    out = tmp_path / "out"
+    _refused(capsys, ["train", "--env", "Pendulum-v1", "--iterations", "1", "--out", str(out),
+                      "--run-name", name], "run_name must be one directory name")
+    assert list(tmp_path.iterdir()) == []  # nothing written, inside --out or beside it
+
+
+# --- a full disk under every writer: one line, exit 2, no partial file ------------------------
+
+def _with_file_size_limit(limit: int, argv: list[str], cwd: Path):
+    """``dsact ARGV`` where no file may grow past ``limit`` bytes (writes past it fail with
+    EFBIG, as on a full disk)."""
+    def limit_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return subprocess.run([sys.executable, "-m", "dsact", *argv], capture_output=True,
+                          text=True, cwd=cwd, preexec_fn=limit_files, timeout=300)
+
+
+@pytest.mark.parametrize("argv,written", [
+    (["export", str(ROBOT_POLICY), "--out", "p.npz"], "p.npz"),
+    (["export", str(ROBOT_POLICY), "--format", "onnx", "--out", "p.onnx"], "p.onnx"),
+    (["robot", "figures", "--controller", "classical", "--out", "figs"], "figs"),
+    (["robot", "eval", "--controller", "classical", "--scenarios", "1", "--no-progress",
+      "--out", "r.json"], "r.json")])
+def test_a_full_disk_costs_one_line_and_leaves_no_partial_file(argv, written, tmp_path):
+    if written == "figs":
+        (tmp_path / "figs").mkdir()
+    p = _with_file_size_limit(200 if written == "r.json" else 2000, argv, tmp_path)
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert len(lines) == 1 and "could not write" in lines[0] and "File too large" in lines[0]
+    left = [f for f in tmp_path.rglob("*") if f.is_file()]
+    assert left == [], left  # neither a truncated output nor a temp file
+
+
+# --- ONNX refuses NaN, as the other runtimes do ------------------------------------------------
+
+def test_the_onnx_export_fails_on_a_nan_observation_instead_of_acting(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    from dsact.policy.export import export_onnx, load_any
+
+    path = export_onnx(load_any(ROBOT_POLICY), tmp_path / "p.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    obs = np.zeros((3, session.get_inputs()[0].shape[1]), np.float32)
+    assert np.isfinite(session.run(None, {"obs": obs})[0]).all()
+    obs[1, 2] = np.nan
+    with pytest.raises(Exception, match="observation_has_nan_refused"):
+        session.run(None, {"obs": obs})
+    obs[1, 2] = np.inf  # beyond the limit: clipped to it, as documented
+    assert np.isfinite(session.run(None, {"obs": obs})[0]).all()
+
+
+def test_deploy_bench_times_an_onnx_file(tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    from dsact.policy.export import export_onnx, load_any
+
+    path = export_onnx(load_any(ROBOT_POLICY), tmp_path / "p.onnx")
+    assert main(["deploy", "bench", str(path), "--calls", "1000", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["obs_dim"] == 13 and res["act_dim"] == 2 and res["onnx_p99_ms"] > 0
+    assert res["env_id"] == "dsact/MobileRobot-v2" and "numpy_p99_ms" not in res
+
+
+# --- bounded input -----------------------------------------------------------------------------
+
+def test_a_robot_path_of_kilometres_is_refused_at_once(tmp_path, capsys):
+    long = tmp_path / "long.json"
+    long.write_text("[[0, 0], [1e9, 0]]")
+    _refused(capsys, ["robot", "eval", "--path", str(long), "--scenarios", "1"],
+             "1,000,000,000.0 m long", "at most 100 m")
+    many = tmp_path / "many.json"
+    many.write_text(json.dumps([[0.001 * i, 0.0] for i in range(20_001)]))
+    _refused(capsys, ["robot", "eval", "--path", str(many)], "at most 10,000 points")
+
+
+# --- every algorithm built is checked, not only those dsact train builds -----------------------
+
+def test_an_algorithm_built_directly_gets_the_observation_checks():
+    from dsact import registry
+    from dsact.config import build_config
+
+    image = (96, 96, 3)
+    with pytest.raises(ConfigError, match="flat"):
+        registry.make_algorithm("dsac-t", build_config(obs_norm=True).algo, image, [-1.0], [1.0])
+    with pytest.raises(ConfigError, match="ppo takes flat observations"):
+        registry.make_algorithm("ppo", build_config(algo="ppo").algo, image, [-1.0], [1.0])
+    registry.make_algorithm("dsac-t", build_config().algo, image, [-1.0], [1.0])  # fine
+
+
+# --- discrete actions: settings nothing reads, targets nothing can meet ------------------------
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--log-std-min", "-5"], "log_std_min clamps"), (["--log-std-max", "1"], "log_std_max"),
+    (["--target-entropy", "5"], "at most log 2 = 0.693")])
+def test_discrete_settings_that_nothing_reads_or_that_cannot_be_met(flags, needle, tmp_path,
+                                                                     capsys):
+    _refused(capsys, ["train", "--env", "CartPole-v1", *flags, "--iterations", "1",
+                      "--out", str(tmp_path / "o")], needle)
+    assert not (tmp_path / "o").exists()
+
+
+# --- the old module paths and the env ids, as a user's script imports them ---------------------
+
+def test_the_old_module_paths_still_import_with_a_deprecation_warning():
+    import dsact.policy.runtime
+
+    sys.modules.pop("dsact.runtime", None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        from dsact.runtime import NumpyPolicy
+    assert NumpyPolicy is dsact.policy.runtime.NumpyPolicy
+    assert any(issubclass(w.category, DeprecationWarning) and "dsact.policy.runtime"
+               in str(w.message) for w in caught)
+
+
+def test_import_dsact_registers_its_envs_with_gymnasium():
+    code = ("import dsact, gymnasium as gym, sys; e = gym.make('dsact/MobileRobot-v2');"
+            " print(e.observation_space.shape, 'jax' in sys.modules)")
+    p = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True,
+                       text=True, timeout=120, cwd="/tmp")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["(13,)", "False"]  # and JAX is still not imported
