@@ -15,7 +15,8 @@ Cases:
   kill -9 at start-up            SIGKILL before the first checkpoint, then `--overwrite`
   kill -9 inside a checkpoint    the process dies half-way through writing a checkpoint, then
                                  `--resume`
-  SIGINT, then resume            checkpoint and exit 130, then `--resume`; every row, those
+  SIGINT, then resume            SIGINT after a random row of 1-8 (of 10): checkpoint and
+                                 exit 130, then `--resume`; every row, those
                                  after the stop included, must equal the reference's (the
                                  stop's checkpoint keeps the episodes under way)
   second run, same directory     started while the first runs: must exit 2; the first's rows
@@ -33,7 +34,7 @@ Cases:
                                  must exit 2 and leave it intact (with and without --overwrite)
   full disk, every writer        `export` (npz, ONNX), `robot figures`, `robot eval --out`,
                                  `eval --render-video`, `suite report` where no file may grow
-                                 past a few kB (RLIMIT_FSIZE: writes fail as on a full disk):
+                                 past 200 bytes (RLIMIT_FSIZE: writes fail as on a full disk):
                                  each must exit 2 with one line and leave no file behind
 """
 
@@ -103,12 +104,12 @@ def finish(run: Path) -> str:
 
 
 def _small_files() -> None:
-    """In the child: no file may grow past 4 kB, so every write of an output fails (EFBIG) as
-    it would on a full disk."""
+    """In the child: no file may grow past 200 bytes, smaller than any output, so every write
+    of one fails (EFBIG) as it would on a full disk."""
     import resource
 
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (200, 200))
 
 
 def full_disk_cases(work: Path, run: Path) -> list[tuple[str, list[str], Path | None]]:
@@ -202,14 +203,21 @@ def main() -> None:
                "torn temp file ignored, previous checkpoint resumed")
 
         # SIGINT then resume
-        fails, total_lost = 0, 0
+        fails, total_lost, codes = 0, 0, []
         for k in range(args.trials):
             name = f"sigint{k}"
             p = train(work, name, wait=False)
-            first_checkpoint(p, work / name)
-            time.sleep(rnd.uniform(0.0, 0.8) * training)
+            # mid-run, between scheduled checkpoints: after a random row of 1-8 (of 10)
+            # and a random part of the next 10 iterations
+            after_row = rnd.randint(1, 8)
+            while p.poll() is None and len(rows(work / name)) < after_row:
+                time.sleep(0.01)
+            time.sleep(rnd.uniform(0.0, 0.1))
             p.send_signal(signal.SIGINT)
-            p.communicate()
+            _, err = p.communicate()
+            codes.append(p.returncode)
+            if p.returncode not in (0, 130):
+                print(f"  {name}: exit {p.returncode}: {err.strip()[-300:]}", file=sys.stderr)
             before = rows(work / name)
             if p.returncode not in (0, 130):
                 fails += 1
@@ -222,7 +230,8 @@ def main() -> None:
             total_lost += n
             fails += n > 0 or len(after) != ITER // 10 or lost(before, after) > 0
         record("SIGINT, then resume", args.trials, fails, total_lost,
-               "exit 130 with a checkpoint; every row, after the stop too, the straight run's")
+               f"exits {codes} (0: it had finished), then resumed; every row, after the stop"
+               " too, the straight run's")
 
         # a second run into the same directory while the first runs
         first = train(work, "dup", wait=False)
@@ -313,7 +322,10 @@ def main() -> None:
                                text=True, cwd=out, preexec_fn=_small_files, timeout=600)
             lines = [line for line in p.stderr.splitlines() if line.strip()]
             left = sorted(set(snapshot(written)) - set(before)) if written.is_dir() else []
-            ok = p.returncode == 2 and len(lines) == 1 and "could not write" in lines[0] and not left
+            # dsact's own output: one error line, last (SDL may say something of its own first)
+            ok = (p.returncode == 2 and "Traceback" not in p.stderr and lines
+                  and lines[-1].startswith("dsact: error: could not write")
+                  and sum(line.startswith("dsact:") for line in lines) == 1 and not left)
             fails += not ok
             notes.append(f"{what} {'ok' if ok else f'exit {p.returncode}, left {left}'}")
         record("full disk, every writer", len(notes), fails, 0, "; ".join(notes))

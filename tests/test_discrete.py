@@ -276,3 +276,81 @@ def test_minatar_trains_through_its_small_encoder_and_its_policy_files_act_alike
     session = ort.InferenceSession(str(export_onnx(policy, tmp_path / "p.onnx")))
     np.testing.assert_array_equal(session.run(None, {"obs": obs.astype(np.float32)})[0],
                                   actions)
+
+
+# --- the targets against their definitions, with targets unlike the online networks -----------
+
+def _np_mlp(layers, x, activation="relu"):
+    """The MLP written out: affine layers, the activation between them (none after the last)."""
+    act = {"relu": lambda h: np.maximum(h, 0.0), "tanh": np.tanh}[activation]
+    for i, layer in enumerate(layers):
+        x = x @ np.asarray(layer["w"], np.float64) + np.asarray(layer["b"], np.float64)
+        if i < len(layers) - 1:
+            x = act(x)
+    return x
+
+
+def _log_softmax(z):
+    z = z - z.max(-1, keepdims=True)
+    return z - np.log(np.exp(z).sum(-1, keepdims=True))
+
+
+def _moved(tree, seed):
+    """``tree`` with every leaf shifted by noise: a target network unlike the online one (at
+    init they are copies, so a test there cannot tell them apart)."""
+    keys = iter(jax.random.split(jax.random.PRNGKey(seed), len(jax.tree_util.tree_leaves(tree))))
+    return jax.tree_util.tree_map(lambda x: x + 0.3 * jax.random.normal(next(keys), x.shape), tree)
+
+
+@pytest.mark.parametrize("name", ["dsac-t", "sac"])
+@pytest.mark.parametrize("target_networks", [True, False])
+def test_the_discrete_targets_are_their_definitions_on_two_states_and_three_actions(
+        name, target_networks):
+    """(D1) for both families: y = r + gamma (1 - d) sum_a' pi(a'|s') [min_i Q_i(s', a') -
+    alpha log pi(a'|s')], with Q from the target critics (DSAC-T: and pi from the target
+    actor; SAC: the current actor) or, without target networks (CrossQ's form), from the
+    online critics on s' -- the second half of the joint pass -- and the online actor. DSAC-T's
+    critics are per-action Gaussians: Q the first n outputs, sigma softplus of the last n;
+    (D2)'s y_z samples a' ~ pi and the critic i_bar = argmin_i Q_i(s', a')."""
+    cfg = build_config(algo=name, hidden_sizes=(5,), activation="relu", gamma=0.9,
+                       target_networks=target_networks).algo
+    algo = registry.make_algorithm(name, cfg, 2, None, None, n_actions=3)
+    state = algo.init(jax.random.PRNGKey(0))
+    state = state._replace(log_alpha=jnp.asarray(np.log(0.4), jnp.float32),
+                           actor=_moved(state.actor, 1), critic=_moved(state.critic, 2))
+    if target_networks:
+        state = state._replace(critic_target=_moved(state.critic, 3))
+        if getattr(state, "actor_target", None) is not None:
+            state = state._replace(actor_target=_moved(state.actor, 4))
+    obs = np.array([[0.5, -1.0], [2.0, 0.3]], np.float32)
+    next_obs = np.array([[-0.7, 1.5], [0.1, -2.0]], np.float32)
+    reward, terminated = np.array([1.0, -0.5], np.float32), np.array([0.0, 1.0], np.float32)
+    batch = Batch(jnp.asarray(obs), jnp.asarray([[2.0], [0.0]]), jnp.asarray(reward),
+                  jnp.asarray(next_obs), jnp.asarray(terminated))
+    key = jax.random.PRNGKey(5)
+    critics = state.critic_target if target_networks else state.critic
+    dsac = name == "dsac-t"
+    actor = state.actor_target if (dsac and target_networks) else state.actor
+    out = np.stack([_np_mlp(c, next_obs.astype(np.float64)) for c in critics])
+    q_next = out[..., :3]
+    sigma_next = np.log1p(np.exp(out[..., 3:])) if dsac else None
+    logp = _log_softmax(_np_mlp(actor, next_obs.astype(np.float64)))
+    alpha, pi = 0.4, np.exp(logp)
+    soft = (pi * (q_next.min(axis=0) - alpha * logp)).sum(-1)
+    want_y = reward + 0.9 * (1.0 - terminated) * soft
+    if dsac:
+        _, _, y_q, y_z, _ = algo.critic_values(state, state.critic, batch, key)
+        np.testing.assert_allclose(y_q, want_y, rtol=1e-5, atol=1e-5)
+        k_act, k_z = jax.random.split(key)
+        a = np.asarray(jax.random.categorical(k_act, jnp.asarray(logp, jnp.float32), axis=-1))
+        eps = np.clip(np.asarray(jax.random.normal(k_z, (2,))), -cfg.target_sample_clip,
+                      cfg.target_sample_clip)
+        rows = np.arange(2)
+        i_bar = q_next[:, rows, a].argmin(axis=0)
+        z = q_next[i_bar, rows, a] + eps * sigma_next[i_bar, rows, a]
+        np.testing.assert_allclose(
+            y_z, reward + 0.9 * (1.0 - terminated) * (z - alpha * logp[rows, a]),
+            rtol=1e-5, atol=1e-5)
+    else:
+        _, y, _ = algo.critic_values(state, state.critic, batch, None, key)
+        np.testing.assert_allclose(y, want_y, rtol=1e-5, atol=1e-5)

@@ -230,3 +230,50 @@ def test_import_dsact_registers_its_envs_with_gymnasium():
                        text=True, timeout=120, cwd="/tmp")
     assert p.returncode == 0, p.stderr
     assert p.stdout.split() == ["(13,)", "False"]  # and JAX is still not imported
+
+
+# --- messages that send the user to a flag that exists -----------------------------------------
+
+def test_a_read_only_run_directory_on_resume_names_what_works(tmp_path, monkeypatch):
+    import errno
+
+    from dsact.runs import rundir
+
+    run = tmp_path / "run"
+    run.mkdir()
+    real_open = os.open
+
+    def read_only(path, *a, **k):
+        if str(path).endswith(rundir.LOCK_NAME):
+            raise PermissionError(errno.EACCES, "Permission denied")
+        return real_open(path, *a, **k)
+    monkeypatch.setattr(rundir.os, "open", read_only)
+    with pytest.raises(ConfigError, match="make it writable, or continue a copy with `dsact"
+                                          " train --init-from") as e:
+        rundir.claim(run, "resume")
+    assert "--out" not in str(e.value).split("--init-from")[0]  # no flag --resume refuses
+
+
+def test_bench_learner_takes_minatars_encoder(capsys):
+    assert main(["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "3",
+                 "--seconds", "1", "--conv-channels", "16", "--conv-kernels", "3",
+                 "--conv-strides", "1", "--batch-size", "32", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["obs_shape"] == [10, 10, 4] and res["updates_per_s"] > 0
+    _refused(capsys, ["bench", "learner", "--obs-dim", "4", "--act-dim", "1",
+                      "--conv-channels", "16"], "give --obs-shape")
+    _refused(capsys, ["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "1"],
+             "too small for the conv encoder")
+
+
+def test_loop_breakdown_names_a_missing_peer_package_in_one_line(tmp_path):
+    shim = tmp_path / "shim"
+    shim.mkdir()  # a sitecustomize that hides SBX, as on a machine without the bench extra
+    (shim / "sitecustomize.py").write_text(
+        "import importlib.util as u\n_find = u.find_spec\n"
+        "u.find_spec = lambda name, *a: None if name == 'sbx' else _find(name, *a)\n")
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks/loop_breakdown.py"), "--runs",
+                        "sbx-sac", "--envs", "Pendulum-v1"], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": str(shim)})
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "sbx-rl is not installed (for sbx-sac)" in p.stderr.strip().splitlines()[-1]

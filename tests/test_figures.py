@@ -131,3 +131,18 @@ def test_the_hopper_variants_table_is_the_report_rule_on_its_runs():
         want = [f"{return_at_env_steps(rec.progress, m):,.0f}" for m in (25_000, 50_000, 100_000)]
         (cells,) = _rows(page, label)
         assert cells[1:4] == want, label
+
+
+def test_the_deployment_latencies_are_their_file():
+    data = json.loads((DOCS / "robot/deploy_latency.json").read_text())
+    page = (DOCS / "robot.md").read_text()
+    for res in data["bench"]:
+        cells = [" / ".join(f"{res[f'{kind}_{q}_ms']:.3f}" for q in ("median", "p99", "max"))
+                 for kind in ("numpy", "onnx")]
+        assert f"{res['obs_dim']} -> {res['act_dim']} | {cells[0]} | {cells[1]} |" in page, res
+    drive = data["drive"]
+    assert (f"{drive['cycles']} cycles, **{drive['missed_deadlines']} missed deadlines**, cycle"
+            f" jitter {drive['jitter_ms']:.3f} ms" in " ".join(page.split()))
+    assert f"action latency median {drive['action_median_ms']:.3f} / p99" in " ".join(page.split())
+    assert f"steal_fraction\n{data['steal_fraction']:g}" in page or \
+        f"steal_fraction {data['steal_fraction']:g}" in " ".join(page.split())

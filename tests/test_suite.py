@@ -390,3 +390,31 @@ def test_parallel_sweep_jobs_each_get_a_core_and_one_xla_thread():
     out = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
                          env=env, preexec_fn=pin, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str([cores[1]])
+
+
+def test_a_sweep_plans_seed_major_so_a_short_sweep_has_every_task_at_its_first_seeds():
+    runs = plan("benchmark", tasks=["Reacher", "Hopper"], algos=["sac", "dsac-t"],
+                seeds=[3, 1, 2], iterations=20, eval_every=10)
+    first = runs[:4]  # cut after one seed: every task and algorithm has run once
+    assert {(r.task, r.algo) for r in first} == {(t, a) for t in ("Reacher", "Hopper")
+                                                for a in ("sac", "dsac-t")}
+    assert [r.seed for r in runs] == [3] * 4 + [1] * 4 + [2] * 4
+
+
+@pytest.mark.parametrize("name", sorted(__import__("dsact.cli.suite", fromlist=["x"]).SWEEP_OWNS))
+def test_every_flag_the_sweep_owns_is_refused_in_train_args(name, tmp_path, capsys):
+    from dsact.cli import main
+    from dsact.cli.train import standalone_parser
+
+    action = next(a for a in standalone_parser()._actions if a.dest == name)
+    flag = action.option_strings[0]
+    value = [] if action.nargs == 0 else ["HalfCheetah-v5" if name == "env_id" else
+                                          "sac" if name == "algo" else
+                                          str(tmp_path) if name in ("out", "resume", "init_from")
+                                          else "x" if name == "run_name" else "7"]
+    code = main(["suite", "run", "benchmark", "--tasks", "Reacher", "--algos", "sac", "--seeds",
+                 "1", "--out", str(tmp_path / "s"), "--dry-run",
+                 f"--train-args={' '.join([flag, *value])}"])
+    err = capsys.readouterr().err
+    assert code == 2 and "which the sweep sets" in err, (flag, err)
+    assert not (tmp_path / "s").exists()

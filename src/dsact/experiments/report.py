@@ -28,6 +28,9 @@ Every table's header says how many seeds and iterations the numbers come from.
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -161,8 +164,22 @@ def write_report(directory: Path) -> list[Path]:
     records = collect(directory)
     if not records:
         raise ConfigError(f"{directory} holds no run directories with progress.csv")
-    out = directory / "report"
-    out.mkdir(exist_ok=True)
+    final = directory / "report"
+    final.mkdir(exist_ok=True)
+    # Written into a folder beside it and moved in once complete: a report that fails half-way
+    # (a full disk) leaves the previous one as it was, not a mix of the two.
+    out = Path(tempfile.mkdtemp(prefix=".report-", dir=directory))
+    try:
+        written = _write_all(directory, records, out)
+        for path in written:
+            os.replace(path, final / path.name)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return [final / path.name for path in written]
+
+
+def _write_all(directory: Path, records: list[RunRecord], out: Path) -> list[Path]:
+    """Every table and figure of :func:`write_report` into ``out``; returns their paths."""
     written: list[Path] = []
     groups = _groups(records)
     unit = [r for r in records if r.reward_scale == 1.0] or records
