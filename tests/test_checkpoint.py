@@ -64,6 +64,10 @@ def test_ctrl_c_then_resume_equals_straight_through(tmp_path, straight):
     t.close()
     ckpt = list_checkpoints(run)[-1]
     assert ckpt.name == "ckpt_000000016.msgpack" and read_meta(ckpt)["episodes"] == "kept"
+    fork = DSACT.load(ckpt, run_dir=tmp_path / "fork")  # a new run from it trains alike
+    fork.learn(iterations=14)
+    fork.close()
+    assert progress_rows(tmp_path / "fork") == straight[1:]
     resumed = resume_run(run)
     assert resumed.iteration == 16
     resumed.run(30)
@@ -71,8 +75,9 @@ def test_ctrl_c_then_resume_equals_straight_through(tmp_path, straight):
     assert progress_rows(run / "progress.csv") == straight  # the rows after the stop too
 
 
-def test_ctrl_c_in_the_warmup_of_vector_envs_then_resume_equals_straight_through(
-        tmp_path, monkeypatch):
+@pytest.mark.parametrize("when", ["warm-up", "training"])
+def test_ctrl_c_with_vector_envs_then_resume_equals_straight_through(when, tmp_path,
+                                                                     monkeypatch):
     from dsact.training import offpolicy
 
     hp = {**HP, "env_id": "CartPole-v1", "num_envs": 2, "samples_per_iteration": 8,
@@ -88,11 +93,16 @@ def test_ctrl_c_in_the_warmup_of_vector_envs_then_resume_equals_straight_through
         if t.sampler.env_steps == 200:
             t.signals.received = "SIGINT"
         return collect(*a, **k)
-    t.sampler.collect = collect_then_stop
-    with pytest.raises(TrainingInterrupted):
-        t.run(20)
+    if when == "warm-up":
+        t.sampler.collect = collect_then_stop
+        with pytest.raises(TrainingInterrupted):
+            t.run(20)
+        held = int(load_arrays(list_checkpoints(tmp_path / "run")[-1])[0]["buffer/total_added"])
+        assert held == 300
+    else:  # between rows: the returns of episodes finished since the last row carry over
+        with pytest.raises(TrainingInterrupted):
+            t.run(20, callback=_stop_at(13))
     t.close()
-    assert int(load_arrays(list_checkpoints(tmp_path / "run")[-1])[0]["buffer/total_added"]) == 300
     resumed = resume_run(tmp_path / "run")
     resumed.run(20)
     resumed.close()

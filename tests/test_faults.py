@@ -277,3 +277,68 @@ def test_loop_breakdown_names_a_missing_peer_package_in_one_line(tmp_path):
                        timeout=120, env={**os.environ, "PYTHONPATH": str(shim)})
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert "sbx-rl is not installed (for sbx-sac)" in p.stderr.strip().splitlines()[-1]
+
+
+# --- the one loader: which file of a run, and the observation bound on both sides --------------
+
+def test_which_best_opens_the_best_policy_and_the_bound_holds_below_zero(tmp_path):
+    from dsact.policy.export import export_npz, load_any
+    from dsact.policy.runtime import NumpyPolicy, ObservationError
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    (run / "policy_final.msgpack").write_bytes(ROBOT_POLICY.read_bytes())
+    (run / "policy_best.msgpack").write_bytes(
+        (ROOT / "policies" / "MobileRobot-v0_dsac-t.msgpack").read_bytes())
+    assert load_any(run).spec.env_id == "dsact/MobileRobot-v2"
+    assert load_any(run, "best").spec.env_id == "dsact/MobileRobot-v0"
+    policy = load_any(run)
+    runtime = NumpyPolicy.load(export_npz(policy, tmp_path / "p.npz"))
+    for value in (3e38, -3e38, 2e6, -2e6):
+        obs = np.zeros(13, np.float32)
+        obs[4] = value
+        for act in (policy, runtime):
+            with pytest.raises(ObservationError, match=r"beyond \+-1e\+06.*flat index 4"):
+                act(obs)
+
+
+def test_a_run_input_reached_by_a_link_or_a_relative_path_is_still_inside_the_run(
+        tmp_path, monkeypatch):
+    from dsact.runs import rundir
+
+    run = tmp_path / "out" / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    ckpt = run / "checkpoints" / "ckpt_000000010.msgpack"
+    ckpt.write_bytes(b"checkpoint")
+    link = tmp_path / "elsewhere.msgpack"
+    link.symlink_to(ckpt)
+    monkeypatch.chdir(tmp_path / "out")
+    for given in (link, Path("run/checkpoints/ckpt_000000010.msgpack"),
+                  Path("../out/run/checkpoints/../checkpoints/ckpt_000000010.msgpack")):
+        for mode in ("new", "overwrite"):
+            with pytest.raises(ConfigError, match="which this command reads"):
+                rundir.claim(Path("run"), mode, inputs=(given,))
+    assert ckpt.read_bytes() == b"checkpoint" and (run / "config.json").is_file()
+
+
+def test_every_statistics_wrapper_is_frozen_while_a_policy_plays_and_restored_after():
+    import gymnasium as gym
+    from gymnasium.wrappers import NormalizeObservation, NormalizeReward
+
+    from dsact import evaluate_policy
+    from dsact.policy.export import load_any
+
+    env = NormalizeReward(NormalizeObservation(NormalizeObservation(
+        gym.make("dsact/MobileRobot-v2"))))
+    inner, outer = env.env.env, env.env
+    before = [(w.obs_rms.count, w.obs_rms.mean.copy()) for w in (inner, outer)]
+    reward_count = env.return_rms.count
+    inner.update_running_mean = False  # the user's own switch, as they left it
+    evaluate_policy(load_any(ROBOT_POLICY), env, n_eval_episodes=1)
+    for w, (count, mean) in zip((inner, outer), before):
+        assert w.obs_rms.count == count and np.array_equal(w.obs_rms.mean, mean)
+    assert env.return_rms.count == reward_count
+    assert (inner.update_running_mean, outer.update_running_mean, env.update_running_mean) == (
+        False, True, True)  # each switch as it was

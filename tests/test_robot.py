@@ -558,6 +558,28 @@ def test_the_path_families_draw_what_their_docstrings_say():
     np.testing.assert_array_equal(a.points, b.points)  # a seed is one path
 
 
+def test_the_training_family_bends_both_ways_as_specified():
+    """Arcs of curvature +-[0.1, 0.4] 1/m and S-curves whose heading swings +-[0.2, 0.6] rad
+    first to either side: each kind is drawn turning left and turning right."""
+    from dsact.envs.robot import training_path
+    seen = set()
+    for seed in range(300):
+        path = training_path(np.random.default_rng(seed))
+        if len(path.points) <= 6:
+            continue  # straight or a polyline
+        k = _curvatures(path)
+        seg = np.diff(path.points, axis=0)
+        heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        if np.ptp(k) < 1e-3:  # an arc
+            assert 0.1 - 1e-3 <= abs(k.mean()) <= 0.4 + 1e-3
+            seen.add(("arc", np.sign(k.mean())))
+        else:  # an S-curve: heading A sin(2 pi s / L), its peak within the first 2 m
+            peak = heading[np.argmax(np.abs(heading))]
+            assert 0.2 - 0.01 <= abs(peak) <= 0.6 + 1e-6
+            seen.add(("s-curve", np.sign(heading[np.argmax(np.abs(heading) > 0.01)])))
+    assert seen == {("arc", 1.0), ("arc", -1.0), ("s-curve", 1.0), ("s-curve", -1.0)}
+
+
 def test_a_family_env_draws_its_path_from_the_episode_seed():
     env = MobileRobotEnv(path="random")
     env.reset(seed=3)

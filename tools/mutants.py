@@ -1,6 +1,7 @@
 """Mutation testing: do the tests fail when a formula, or the plumbing around it, is wrong?
 
     python tools/mutants.py [--module NAME ...] [--only ID ...] [--list] [--json FILE]
+    python tools/mutants.py --unguarded REV     (changed functions no mutant touches)
     make mutants
 
 Each mutant below is one named, plausible mistake (in the maths: a sign flip, a swapped
@@ -85,6 +86,11 @@ REALTIME = "experiments/realtime.py"
 RESOLVE = "config/resolve.py"
 PRESETS = "config/presets.py"
 GUARD = "training/guard.py"
+SUITE = "experiments/suite.py"
+OFFPOLICY = "training/offpolicy.py"
+REGISTRY = "registry.py"
+CLI_SUITE = "cli/suite.py"
+REPORT = "experiments/report.py"
 
 _RING_SAMPLE = ("        idx = rng.integers(0, self.size, size=batch_size)\n"
                 "        return {k: v[idx] for k, v in self._data.items()}")
@@ -633,6 +639,73 @@ MUTANTS = [
       "                  if self.target_networks else q[:, n:])",
       "                  if self.target_networks else q[:, :n])",
       "discrete SAC in CrossQ's form: the target reads the joint pass's first half"),
+    # --- exact resume after a signal, sweeps, inputs, wrappers, robot paths, outputs ---------
+    M("interrupt-checkpoint-restarts", HOOKS,
+      "        path, size, secs = run.checkpoint(keep_episodes=not due)",
+      "        path, size, secs = run.checkpoint()",
+      "a signal's checkpoint restarts the episodes the straight run keeps"),
+    M("replay-drops-the-return", SAMPLING,
+      '        self._ep_return = np.array(meta["returns"], np.float64)',
+      "        self._ep_return = np.zeros(self.num_envs)",
+      "a replayed episode's return starts from zero"),
+    M("replay-skips-the-check", SAMPLING,
+      '            if not same or total != meta["returns"][i]:',
+      "            if False:",
+      "an env that replays to another state is taken as continued"),
+    M("resume-no-fallback", CKPT,
+      "            damaged.append((path, str(exc)))\n            continue",
+      "            damaged.append((path, str(exc)))\n            raise",
+      "a truncated newest checkpoint stops the resume instead of the one before"),
+    M("plan-task-major", SUITE,
+      "    return sorted(runs, key=lambda r: seeds.index(r.seed))", "    return runs",
+      "a sweep cut short has all seeds of a few tasks"),
+    M("sweep-restarts-a-finished-run", SUITE,
+      '    if foreign or (kept and not overwrite):', '    if foreign:',
+      "a finished run without checkpoints is started again without --overwrite"),
+    M("train-args-experiment-flags-pass", CLI_SUITE,
+      "    for r in runs[:1]:  # every run of a sweep carries the same flags",
+      "    for r in runs[:0]:  # every run of a sweep carries the same flags",
+      "--train-args overrides the experiment's own --protocol"),
+    M("report-says-nothing-of-missing-runs", REPORT,
+      "            if notes and (task, a) in notes:", "            if False:",
+      "a half-finished sweep's cells do not say which runs are missing"),
+    M("input-link-not-resolved", RUNDIR,
+      "        return path.resolve().is_relative_to(folder.resolve())",
+      "        return path.absolute().is_relative_to(folder.absolute())",
+      "an input reached through a link into the run directory is not seen as inside it"),
+    M("reward-statistics-not-frozen", ENVS,
+      "    wrappers = [] if env is None else (_chain(env, NormalizeObservation)\n"
+      "                                       + _chain(env, NormalizeReward))",
+      "    wrappers = [] if env is None else _chain(env, NormalizeObservation)",
+      "evaluating moves NormalizeReward's statistics"),
+    M("robot-arcs-one-way", ROBOT,
+      "        k = float(rng.uniform(0.1, 0.4)) * float(rng.choice([-1.0, 1.0]))",
+      "        k = float(rng.uniform(0.1, 0.4))", "the training family's arcs all turn left"),
+    M("robot-path-unbounded", ROBOT,
+      "        if self.length > MAX_PATH_LENGTH:", "        if False:",
+      "a path of kilometres is taken"),
+    M("output-written-in-place", OUTPUTS,
+      "        with serialization.atomic_file(path) as f:\n            yield f",
+      '        with open(path, "wb") as f:\n            yield f',
+      "an output is written in place: a full disk leaves a truncated file"),
+    M("resumed-warmup-drops-returns", OFFPOLICY,
+      "        if steps == 0:  # done (a resumed run): the returns since are the training's to log\n"
+      "            return\n", "",
+      "a resumed run drops the training returns finished before its checkpoint"),
+    M("autoreset-not-recorded", SAMPLING,
+      "            self.records = [_reset_record(self.env, None)]\n", "",
+      "an episode begun by an autoreset is replayed from the first episode's seed"),
+    M("onnx-nan-passes", EXPORT,
+      '    x = g.node("Reshape", ["obs", shape], "observation_has_nan_refused")',
+      '    x = "obs"', "the ONNX export returns NaN actions for a NaN observation"),
+    M("run-name-unchecked", RESOLVE, "    check_run_name(run.run_name)\n", "",
+      "--run-name ../x writes outside --out"),
+    M("discrete-log-std-accepted", RESOLVE,
+      "    if moved:\n        raise ConfigError(f\"{' / '.join(moved)} clamp",
+      "    if False:\n        raise ConfigError(f\"{' / '.join(moved)} clamp",
+      "--log-std-min/max accepted on a Discrete action space, where nothing reads them"),
+    M("algorithm-built-unchecked", REGISTRY, "    _load(OBSERVATION_CHECK)(name, cfg, obs_dim)",
+      "    pass", "an algorithm built directly skips the observation checks"),
     M("discrete-sac-target-policy", DISCRETE,
       "        next_logp = self.log_policy(state.actor, batch.next_obs)\n        soft = soft_value(",
       "        next_logp = self.log_policy(state.actor, batch.obs)\n        soft = soft_value(",
@@ -672,8 +745,9 @@ TESTS = {
     SAMPLING: ["tests/test_training.py", "tests/test_checkpoint.py", "tests/test_plumbing.py",
                "-k", "not kill and not pickle"],
     ENVS: ["tests/test_images.py", "tests/test_runs.py", "tests/test_user_files.py",
-           "tests/test_plumbing.py", "-k", "repeat or without_a_positive or stack or gray or"
-           " unbounded or bounds or normalize or wrapper or plumbing"],
+           "tests/test_plumbing.py", "tests/test_faults.py", "-k", "repeat or without_a_positive"
+           " or stack or gray or unbounded or bounds or normalize or wrapper or plumbing or"
+           " frozen_while"],
     SERIAL: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     MIGRATE: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
     CKPT: ["tests/test_checkpoint.py", "tests/test_plumbing.py", "-k", "not kill"],
@@ -683,17 +757,30 @@ TESTS = {
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
     RUNFILES: ["tests/test_training.py", "tests/test_plumbing.py",
                 "tests/test_user_files.py::test_a_nan_env_leaves_no_half_run_behind"],
-    HOOKS: ["tests/test_training.py", "tests/test_plumbing.py"],
+    HOOKS: ["tests/test_training.py", "tests/test_plumbing.py",
+            "tests/test_checkpoint.py::test_ctrl_c_then_resume_equals_straight_through"],
+    SUITE: ["tests/test_suite.py", "tests/test_faults.py", "-k",
+            "seed_major or sweep_owns or restart or curve"],
+    CLI_SUITE: ["tests/test_faults.py", "tests/test_newer_surfaces.py", "-k", "train_args"],
+    REPORT: ["tests/test_metrics.py", "-k", "report"],
     COMPONENTS: ["tests/test_user_files.py", "tests/test_plumbing.py", "-k",
                  "warm or budget or banner or plumbing"],
-    RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "-k",
-             "overwrite or refused or lock or folder or locked or user_files or unique"],
-    OUTPUTS: ["tests/test_user_files.py", "-k", "export or output or video or unwritable"],
+    RUNDIR: ["tests/test_runs.py", "tests/test_user_files.py", "tests/test_faults.py", "-k",
+             "overwrite or refused or lock or folder or locked or user_files or unique"
+             " or link_or or read_only"],
+    OUTPUTS: ["tests/test_user_files.py", "tests/test_faults.py", "-k",
+              "export or output or video or unwritable or full_disk"],
     RUNTIME: ["tests/test_export.py", "tests/test_user_files.py", "tests/test_networks.py",
               "tests/test_discrete.py", "-k", "export or nan or numpy or cdf"],
-    EXPORT: ["tests/test_export.py"],
+    EXPORT: ["tests/test_export.py",
+             "tests/test_faults.py::test_the_onnx_export_fails_on_a_nan_observation_instead_of_acting"],
+    OFFPOLICY: ["tests/test_checkpoint.py", "-k", "ctrl_c"],
+    REGISTRY: ["tests/test_faults.py::test_an_algorithm_built_directly_gets_the_observation_checks",
+               "tests/test_registry.py"],
     DISCRETE: ["tests/test_discrete.py", "-k", "not resumes and not instance"],
-    ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py", "-k", "not shipped"],
+    ROBOT: ["tests/test_robot.py", "tests/test_plumbing.py",
+            "tests/test_faults.py::test_a_robot_path_of_kilometres_is_refused_at_once", "-k",
+            "not shipped"],
     RAY: ["tests/test_ray.py", "-k", "store_what or reproduces or async"],
     LIMITER: ["tests/test_rate_limiter.py"],
     POLICY: ["tests/test_user_files.py", "tests/test_api.py", "-k", "nan or predict"],
@@ -701,7 +788,8 @@ TESTS = {
     LIFECYCLE: ["tests/test_lifecycle.py"],
     PRESETS: ["tests/test_config.py"],
     GUARD: ["tests/test_runs.py", "-k", "guard"],
-    RESOLVE: ["tests/test_obs_norm.py", "tests/test_images.py", "-k", "refuse or checks_the_config"],
+    RESOLVE: ["tests/test_obs_norm.py", "tests/test_images.py", "tests/test_faults.py", "-k",
+              "refuse or checks_the_config or run_name or discrete_settings"],
 }
 
 
@@ -735,8 +823,53 @@ def scratch_copy(into: Path) -> Path:
     return into / "src"
 
 
+def unguarded(rev: str) -> list[str]:
+    """The functions of ``src/dsact`` that ``git diff REV`` changes and that no mutant of the
+    catalogue touches (no mutant's source text lies inside them): what a change's tests are
+    not shown to guard. One ``module: function (lines)`` per entry."""
+    import ast
+    import re
+
+    diff = subprocess.run(["git", "diff", "-U0", rev, "--", "src/dsact"], cwd=ROOT,
+                          capture_output=True, text=True, check=True).stdout
+    changed: dict[str, set[int]] = {}
+    module = None
+    for line in diff.splitlines():
+        if line.startswith("+++ "):
+            name = line[4:].removeprefix("b/")
+            module = name.removeprefix("src/dsact/") if name.endswith(".py") else None
+        elif line.startswith("@@") and module:
+            m = re.match(r"@@ -\S+ \+(\d+)(?:,(\d+))? @@", line)
+            start, count = int(m.group(1)), int(m.group(2) or 1)
+            changed.setdefault(module, set()).update(range(start, start + max(count, 1)))
+    out = []
+    for module, lines in sorted(changed.items()):
+        path = SRC / module
+        if not path.is_file():
+            continue
+        text = path.read_text()
+        covered = []
+        for m in MUTANTS:
+            if m.module == module and m.old in text:
+                first = text[:text.index(m.old)].count("\n") + 1
+                covered.append(range(first, first + m.old.count("\n") + 1))
+        for node in ast.walk(ast.parse(text)):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            span = range(node.lineno, node.end_lineno + 1)
+            inner = [n for n in ast.walk(node) if n is not node
+                     and isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+            own = set(span) - {i for n in inner for i in range(n.lineno, n.end_lineno + 1)}
+            if own & lines and not any(set(r) & set(span) for r in covered):
+                out.append(f"{module}: {node.name} (lines {node.lineno}-{node.end_lineno})")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--unguarded", metavar="REV", default=None,
+                    help="list the functions `git diff REV` changes that no mutant touches,"
+                         " and exit")
     ap.add_argument("--module", nargs="+", default=None, help="e.g. algos/dsac.py networks.py")
     ap.add_argument("--only", nargs="+", default=None, help="mutant ids")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
@@ -744,6 +877,10 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2, help="mutants tested at a time")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args()
+    if args.unguarded is not None:
+        found = unguarded(args.unguarded)
+        print("\n".join(found) if found else "every changed function has a mutant")
+        return 0
     chosen = [m for m in MUTANTS if (args.module is None or m.module in args.module)
               and (args.only is None or m.id in args.only)]
     ids = [m.id for m in MUTANTS]

@@ -98,15 +98,15 @@ class RunState:
         self._continue_episodes(arrays, meta, where, fork)
 
     def _continue_episodes(self, arrays, meta, where: str, fork: bool) -> None:
-        """The episodes under way at a stopped run's checkpoint, replayed; anything else (a
-        scheduled checkpoint, a fork, a replay that fails) restarts them, and a stopped run
-        that cannot continue exactly says so."""
+        """The episodes under way at a stopped run's checkpoint, replayed (in a resumed run
+        and in a fork alike); anything else (a scheduled checkpoint, a replay that fails)
+        restarts them, and a stopped run that cannot continue exactly says so."""
         why = None
-        if meta.get("episodes") == "kept" and not fork:
+        if meta.get("episodes") == "kept":  # a fork too: it trains as the resumed run would
             why = self.sampler.load_episode_state(arrays, json.loads(meta["episode_state"]))
             if why is None:
                 return
-        elif meta.get("episodes") == "restarted" and not fork:
+        elif meta.get("episodes") == "restarted":
             why = "its sampler could not keep them"
         self.restart_episodes()
         if why is not None:
