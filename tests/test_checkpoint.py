@@ -1,5 +1,6 @@
 """Checkpoints: exact resume, crash in the middle of a write, unsafe or damaged files."""
 
+import json
 import os
 import pickle
 import signal
@@ -73,6 +74,23 @@ def test_ctrl_c_then_resume_equals_straight_through(tmp_path, straight):
     resumed.run(30)
     resumed.close()
     assert progress_rows(run / "progress.csv") == straight  # the rows after the stop too
+
+
+def test_an_episode_begun_by_an_autoreset_is_replayed_from_its_own_start(tmp_path):
+    hp = {**HP, "checkpoint_every": 0}  # no scheduled checkpoint restarts the episodes
+    t = Trainer(build_config(iterations=20, **hp), tmp_path / "straight")
+    t.run(20)
+    t.close()
+    t = Trainer(build_config(iterations=20, **hp), tmp_path / "run")
+    with pytest.raises(TrainingInterrupted):
+        t.run(20, callback=_stop_at(14))  # 200 + 15 x 20 env steps: the third episode
+    t.close()
+    begun = json.loads(read_meta(list_checkpoints(tmp_path / "run")[-1])["episode_state"])["begun"]
+    assert "rng" in begun[0]  # begun by an autoreset: its generator's state, not a seed
+    resumed = resume_run(tmp_path / "run")
+    resumed.run(20)
+    resumed.close()
+    assert progress_rows(tmp_path / "run") == progress_rows(tmp_path / "straight")
 
 
 @pytest.mark.parametrize("when", ["warm-up", "training"])
