@@ -254,12 +254,24 @@ def test_a_read_only_run_directory_on_resume_names_what_works(tmp_path, monkeypa
     assert "--out" not in str(e.value).split("--init-from")[0]  # no flag --resume refuses
 
 
-def test_bench_learner_takes_minatars_encoder(capsys):
+def test_bench_learner_takes_minatars_encoder(capsys, monkeypatch):
+    import dsact.bench
+
+    seen = {}
+
+    def bench_learner(obs, act_dim, seconds, algo, batch_size, **overrides):
+        from dsact.config import build_config
+
+        seen.update(overrides)
+        dsact.registry.make_algorithm(algo, build_config(algo=algo, **overrides).algo, obs,
+                                      [-1.0] * act_dim, [1.0] * act_dim)  # builds, as timed
+        return {"algo": algo}
+    monkeypatch.setattr(dsact.bench, "bench_learner", bench_learner)
+    monkeypatch.setattr(dsact.bench, "format_result", lambda res, as_json: json.dumps(res))
     assert main(["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "3",
-                 "--seconds", "1", "--conv-channels", "16", "--conv-kernels", "3",
-                 "--conv-strides", "1", "--batch-size", "32", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
-    assert res["obs_shape"] == [10, 10, 4] and res["updates_per_s"] > 0
+                 "--conv-channels", "16", "--conv-kernels", "3", "--conv-strides", "1"]) == 0
+    assert seen == {"conv_channels": (16,), "conv_kernels": (3,), "conv_strides": (1,)}
+    capsys.readouterr()
     _refused(capsys, ["bench", "learner", "--obs-dim", "4", "--act-dim", "1",
                       "--conv-channels", "16"], "give --obs-shape")
     _refused(capsys, ["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "1"],

@@ -568,3 +568,36 @@ def test_pixel_point_env_renders_its_state():
     env = PixelPointEnv()
     obs, _ = env.reset(seed=0)
     np.testing.assert_array_equal(obs, PixelPointEnv.render_state(env.x, 0))
+
+
+def test_fast_on_images_renormalises_the_conv_features_of_both_halves_and_shares_the_encoder():
+    """``fast`` on pixels (batch renormalisation, no target networks): the critic's first
+    layer renormalises the conv encoder's features of the joint batch [s; s'], and its new
+    running mean is m mu + (1 - m) mean(features) (networks.batch_renorm); with ``encoder
+    shared`` and no target networks the actor acts with critic 1's encoder after an update."""
+    cfg = build_config(algo="dsac-t", protocol="fast", hidden_sizes=(8, 8), encoder="shared",
+                       conv_channels=(4,), conv_kernels=(3,), conv_strides=(1,)).algo
+    algo = registry.make_algorithm("dsac-t", cfg, (6, 6, 2), None, None, n_actions=3)
+    state = algo.init(jax.random.PRNGKey(0))
+    r = np.random.default_rng(0)
+    obs = r.integers(0, 256, (4, 6, 6, 2)).astype(np.uint8)
+    next_obs = r.integers(0, 256, (4, 6, 6, 2)).astype(np.uint8)
+    batch = Batch(jnp.asarray(obs), jnp.asarray([[0.0], [1.0], [2.0], [1.0]]),
+               jnp.zeros(4), jnp.asarray(next_obs), jnp.zeros(4))
+    *_, running = algo.critic_values(state, state.critic, batch, jax.random.PRNGKey(1))
+    m = cfg.renorm_momentum
+    for critic, new in zip(state.critic, running):
+        feats = np.asarray(nets.conv_encoder(critic["conv"], jnp.concatenate(
+            [jnp.asarray(obs), jnp.asarray(next_obs)]), (1,)), np.float64)
+        old = np.asarray(critic["mlp"][0]["in_mean"], np.float64)
+        got = np.asarray(new[0]["in_mean"], np.float64)
+        np.testing.assert_allclose(got, m * old + (1 - m) * feats.mean(0),
+                                   rtol=1e-5, atol=1e-5)
+        assert not np.allclose(feats[:4].mean(0), feats.mean(0))  # the halves differ
+    stepped, _ = algo.step(state, batch, phase=0)
+    assert getattr(stepped, "actor_target", None) is None  # no target networks
+    jax.tree_util.tree_map(np.testing.assert_array_equal, stepped.actor["conv"],
+                           stepped.critic[0]["conv"])
+    assert not all(np.array_equal(a, b) for a, b in zip(
+        jax.tree_util.tree_leaves(stepped.critic[0]["conv"]),
+        jax.tree_util.tree_leaves(state.critic[0]["conv"])))  # the critic's step trained it

@@ -706,6 +706,10 @@ MUTANTS = [
       "--log-std-min/max accepted on a Discrete action space, where nothing reads them"),
     M("algorithm-built-unchecked", REGISTRY, "    _load(OBSERVATION_CHECK)(name, cfg, obs_dim)",
       "    pass", "an algorithm built directly skips the observation checks"),
+    M("shared-encoder-stale-without-targets", DSAC,
+      "        return self.share_encoder(state._replace(step=state.step + 1)), metrics",
+      "        return state._replace(step=state.step + 1), metrics",
+      "after an update the actor keeps its old copy of critic 1's encoder"),
     M("discrete-sac-target-policy", DISCRETE,
       "        next_logp = self.log_policy(state.actor, batch.next_obs)\n        soft = soft_value(",
       "        next_logp = self.log_policy(state.actor, batch.obs)\n        soft = soft_value(",
@@ -725,7 +729,8 @@ _BASE_UNIT = _ALGO_UNIT + ["tests/test_baselines.py", "-k", "host_acting or not 
                           " and not resume and not gae and not ppo and not trpo and not conjugate"
                           " and not line_search and not kl"]
 TESTS = {
-    DSAC: _ALGO_UNIT,
+    DSAC: _ALGO_UNIT + ["tests/test_images.py::"
+                        "test_fast_on_images_renormalises_the_conv_features_of_both_halves_and_shares_the_encoder"],
     BASE: _BASE_UNIT,
     ADDONS: _BASE_UNIT,
     PROGRAM: _BASE_UNIT,
