@@ -81,6 +81,25 @@ def assert_exports_act_alike(policy, obs, want, tmp_path) -> None:
     np.testing.assert_allclose(session.run(None, {"obs": obs})[0], want, atol=1e-5, rtol=0)
 
 
+def refused(capsys, argv, *needles) -> str:
+    """``dsact ARGV`` exits 2 with one error line holding every needle; returns the line."""
+    from dsact.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("dsact: error:"), lines
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def file_tree(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` and its bytes: a folder left intact compares equal."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
 def progress_rows(path) -> list[dict]:
     """progress.csv of a run directory (or the file itself) as dicts, without the timing
     columns (wall_s, eval_s): what two runs that should agree must write alike."""

@@ -18,24 +18,10 @@ import pytest
 from dsact.cli import main
 from dsact.config import ConfigError
 
+from conftest import file_tree, refused
+
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_POLICY = ROOT / "policies" / "MobileRobot-v2_dsac-t.msgpack"
-
-
-def _refused(capsys, argv, *needles) -> str:
-    """``dsact ARGV`` exits 2 with one error line holding every needle; returns the line."""
-    capsys.readouterr()
-    assert main(argv) == 2
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("dsact: error:"), lines
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
-
-
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 # --- a sweep never removes what it cannot rebuild ---------------------------------------------
@@ -63,18 +49,18 @@ def _sweep(tmp_path, *extra) -> list[str]:
 def test_a_sweep_refuses_to_restart_a_finished_run_whose_checkpoints_are_gone(tmp_path, capsys):
     run = tmp_path / "s" / "runs" / "Reacher__sac__s1"
     _finished_run(run, 20)
-    before = _tree(run)
+    before = file_tree(run)
     assert main(_sweep(tmp_path, "--iterations", "30", "--dry-run")) == 0
     out = capsys.readouterr().out
     assert "partial" in out and "a run finished at iteration 20" in out and "--overwrite" in out
-    _refused(capsys, _sweep(tmp_path, "--iterations", "30"), str(run),
+    refused(capsys, _sweep(tmp_path, "--iterations", "30"), str(run),
              "a run finished at iteration 20", "Nothing was changed", "--overwrite")
-    assert _tree(run) == before and not (tmp_path / "s" / "sweep.json").exists()
+    assert file_tree(run) == before and not (tmp_path / "s" / "sweep.json").exists()
     (run / "NOTES.txt").write_text("my notes")  # a user's file: --overwrite does not remove it
-    before = _tree(run)
-    _refused(capsys, _sweep(tmp_path, "--iterations", "30", "--overwrite"), "NOTES.txt",
+    before = file_tree(run)
+    refused(capsys, _sweep(tmp_path, "--iterations", "30", "--overwrite"), "NOTES.txt",
              "move those files away")
-    assert _tree(run) == before
+    assert file_tree(run) == before
 
 
 def test_a_finished_run_missing_its_curve_gets_it_from_a_rerun(tmp_path):
@@ -92,9 +78,9 @@ def test_a_finished_run_missing_its_curve_gets_it_from_a_rerun(tmp_path):
 def test_train_args_cannot_change_the_experiments_own_settings(tmp_path, capsys):
     sweep = ["suite", "run", "mujoco-100k", "--tasks", "Hopper", "--seeds", "1", "--dry-run",
              "--out", str(tmp_path / "s")]
-    _refused(capsys, [*sweep, "--train-args", "--protocol paper"], "--protocol",
+    refused(capsys, [*sweep, "--train-args", "--protocol paper"], "--protocol",
              "the experiment sets", "--protocol fast")
-    _refused(capsys, [*sweep, "--train-args", "--eval-episodes 3"], "--eval-episodes")
+    refused(capsys, [*sweep, "--train-args", "--eval-episodes 3"], "--eval-episodes")
     # the form cli.md prints, with one flag; and a flag the experiment leaves to the user
     assert main([*sweep, "--train-args", "--no-tensorboard"]) == 0
     assert main([*sweep, "--train-args", "--checkpoint-every 2000 --batch-size 64"]) == 0
@@ -109,7 +95,7 @@ def test_train_args_cannot_change_the_experiments_own_settings(tmp_path, capsys)
 @pytest.mark.parametrize("name", ["../escape", "/abs/path", "a/b", "", ".", ".."])
 def test_a_run_name_is_one_directory_under_out(name, tmp_path, capsys):
     out = tmp_path / "out"
-    _refused(capsys, ["train", "--env", "Pendulum-v1", "--iterations", "1", "--out", str(out),
+    refused(capsys, ["train", "--env", "Pendulum-v1", "--iterations", "1", "--out", str(out),
                       "--run-name", name], "run_name must be one directory name")
     assert list(tmp_path.iterdir()) == []  # nothing written, inside --out or beside it
 
@@ -176,11 +162,11 @@ def test_deploy_bench_times_an_onnx_file(tmp_path, capsys):
 def test_a_robot_path_of_kilometres_is_refused_at_once(tmp_path, capsys):
     long = tmp_path / "long.json"
     long.write_text("[[0, 0], [1e9, 0]]")
-    _refused(capsys, ["robot", "eval", "--path", str(long), "--scenarios", "1"],
+    refused(capsys, ["robot", "eval", "--path", str(long), "--scenarios", "1"],
              "1,000,000,000.0 m long", "at most 100 m")
     many = tmp_path / "many.json"
     many.write_text(json.dumps([[0.001 * i, 0.0] for i in range(20_001)]))
-    _refused(capsys, ["robot", "eval", "--path", str(many)], "at most 10,000 points")
+    refused(capsys, ["robot", "eval", "--path", str(many)], "at most 10,000 points")
 
 
 # --- every algorithm built is checked, not only those dsact train builds -----------------------
@@ -204,7 +190,7 @@ def test_an_algorithm_built_directly_gets_the_observation_checks():
     (["--target-entropy", "5"], "at most log 2 = 0.693")])
 def test_discrete_settings_that_nothing_reads_or_that_cannot_be_met(flags, needle, tmp_path,
                                                                      capsys):
-    _refused(capsys, ["train", "--env", "CartPole-v1", *flags, "--iterations", "1",
+    refused(capsys, ["train", "--env", "CartPole-v1", *flags, "--iterations", "1",
                       "--out", str(tmp_path / "o")], needle)
     assert not (tmp_path / "o").exists()
 
@@ -272,9 +258,9 @@ def test_bench_learner_takes_minatars_encoder(capsys, monkeypatch):
                  "--conv-channels", "16", "--conv-kernels", "3", "--conv-strides", "1"]) == 0
     assert seen == {"conv_channels": (16,), "conv_kernels": (3,), "conv_strides": (1,)}
     capsys.readouterr()
-    _refused(capsys, ["bench", "learner", "--obs-dim", "4", "--act-dim", "1",
+    refused(capsys, ["bench", "learner", "--obs-dim", "4", "--act-dim", "1",
                       "--conv-channels", "16"], "give --obs-shape")
-    _refused(capsys, ["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "1"],
+    refused(capsys, ["bench", "learner", "--obs-shape", "10", "10", "4", "--act-dim", "1"],
              "too small for the conv encoder")
 
 

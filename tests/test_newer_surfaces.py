@@ -21,28 +21,12 @@ from dsact import DSACT
 from dsact.cli import build_parser, main
 from dsact.config import ConfigError
 
-from conftest import PointEnv
+from conftest import PointEnv, file_tree, refused
 
 TINY = dict(hidden_sizes=(32, 32), batch_size=32, warmup=100, eval_every=5, eval_episodes=2,
             progress=False, tensorboard=False)
 TINY_FLAGS = ["--hidden-sizes", "32", "32", "--batch-size", "32", "--warmup", "100",
               "--eval-every", "5", "--eval-episodes", "2", "--no-tensorboard", "--no-progress"]
-
-
-def _refused(capsys, argv, *needles) -> str:
-    """``dsact ARGV`` exits 2 with one error line holding every needle; returns the line."""
-    capsys.readouterr()
-    assert main(argv) == 2
-    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("dsact: error:"), lines
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
-
-
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -64,15 +48,15 @@ def point_policy(run_with_checkpoints):
 
 def test_a_fork_with_overwrite_onto_its_own_source_run_is_refused(run_with_checkpoints, capsys):
     run = run_with_checkpoints
-    before = _tree(run)
+    before = file_tree(run)
     ckpt = run / "checkpoints" / "ckpt_000000005.msgpack"
-    _refused(capsys, ["train", "--init-from", str(ckpt), "--iterations", "2", *TINY_FLAGS,
+    refused(capsys, ["train", "--init-from", str(ckpt), "--iterations", "2", *TINY_FLAGS,
                       "--out", str(run.parent), "--run-name", run.name, "--overwrite"],
              "holds", "ckpt_000000005.msgpack", "never its output")
-    assert _tree(run) == before  # every checkpoint, the log and the policies still there
+    assert file_tree(run) == before  # every checkpoint, the log and the policies still there
     with pytest.raises(ConfigError, match="never its output"):
         DSACT.load(ckpt, run_dir=run, overwrite=True).learn(iterations=1)
-    assert _tree(run) == before
+    assert file_tree(run) == before
 
 
 # --- 2. no command replaces a file without --overwrite ------------------------------------------
@@ -82,9 +66,9 @@ def test_export_refuses_to_replace_an_existing_default_output(point_policy, tmp_
     mine.write_bytes(point_policy.read_bytes())
     other = tmp_path / "mine.npz"
     other.write_bytes(b"another policy's export")
-    _refused(capsys, ["export", str(mine)], "mine.npz", "exists", "--overwrite")
+    refused(capsys, ["export", str(mine)], "mine.npz", "exists", "--overwrite")
     assert other.read_bytes() == b"another policy's export"
-    _refused(capsys, ["export", str(mine), "--out", str(other)], "exists", "--overwrite")
+    refused(capsys, ["export", str(mine), "--out", str(other)], "exists", "--overwrite")
     assert main(["export", str(mine), "--overwrite"]) == 0
     assert other.read_bytes()[:2] == b"PK"  # now the export, as asked
 
@@ -93,14 +77,14 @@ def test_robot_eval_and_figures_refuse_to_replace_results(tmp_path, capsys):
     results = tmp_path / "existing.json"
     results.write_text("{\"mine\": 1}\n")
     base = ["robot", "eval", "--controller", "classical", "--scenarios", "1", "--no-progress"]
-    _refused(capsys, base + ["--out", str(results)], "existing.json", "--overwrite")
+    refused(capsys, base + ["--out", str(results)], "existing.json", "--overwrite")
     assert results.read_text() == "{\"mine\": 1}\n"
     assert main(base + ["--out", str(results), "--overwrite"]) == 0
     assert json.loads(results.read_text())["scenarios"] == 1
     figs = tmp_path / "figs"
     figs.mkdir()
     (figs / "trajectory.png").write_bytes(b"my figure")
-    _refused(capsys, ["robot", "figures", "--controller", "classical", "--out", str(figs)],
+    refused(capsys, ["robot", "figures", "--controller", "classical", "--out", str(figs)],
              "trajectory.png", "--overwrite")
     assert (figs / "trajectory.png").read_bytes() == b"my figure"
 
@@ -108,7 +92,7 @@ def test_robot_eval_and_figures_refuse_to_replace_results(tmp_path, capsys):
 def test_eval_refuses_to_replace_a_video(point_policy, tmp_path, capsys):
     video = tmp_path / "drive.gif"
     video.write_bytes(b"my video")
-    _refused(capsys, ["eval", str(point_policy), "--episodes", "1", "--render-video",
+    refused(capsys, ["eval", str(point_policy), "--episodes", "1", "--render-video",
                       str(video)], "drive.gif", "--overwrite")
     assert video.read_bytes() == b"my video"
 
@@ -121,7 +105,7 @@ def test_eval_refuses_to_replace_a_video(point_policy, tmp_path, capsys):
     ("--iterations 9", "--iterations"), ("--overwrite", "--overwrite")])
 def test_suite_refuses_the_flags_the_sweep_sets_also_in_a_dry_run(flags, needle, tmp_path,
                                                                      capsys):
-    _refused(capsys, ["suite", "run", "benchmark", "--tasks", "Reacher", "--algos", "sac",
+    refused(capsys, ["suite", "run", "benchmark", "--tasks", "Reacher", "--algos", "sac",
                       "--seeds", "1", "2", "--out", str(tmp_path / "s"), "--dry-run",
                       f"--train-args={flags}"], needle, "the sweep sets")
     assert not (tmp_path / "s").exists()
@@ -215,7 +199,7 @@ def test_a_path_too_short_for_the_scenario_is_refused(tmp_path, capsys):
     short.write_text("[[0, 0], [1, 0]]")
     for cmd in (["robot", "eval", "--controller", "classical", "--scenarios", "1"],
                 ["robot", "figures", "--controller", "classical", "--out", str(tmp_path / "f")]):
-        _refused(capsys, cmd + ["--path", str(short)], "1.00 m long", "at least 3.5 m")
+        refused(capsys, cmd + ["--path", str(short)], "1.00 m long", "at least 3.5 m")
     assert not (tmp_path / "f").exists()
     from dsact.envs.robot import MIN_PATH_LENGTH, MobileRobotEnv
     env = MobileRobotEnv(path=[[0, 0], [MIN_PATH_LENGTH, 0]])
@@ -257,7 +241,7 @@ def test_a_ray_address_with_an_http_server_is_refused_in_seconds(tmp_path, capsy
     threading.Thread(target=server.serve_forever, daemon=True).start()
     t = time.perf_counter()
     try:
-        _refused(capsys, ["train", "--sampler", "ray", "--ray-address",
+        refused(capsys, ["train", "--sampler", "ray", "--ray-address",
                           f"127.0.0.1:{server.server_address[1]}", "--iterations", "2",
                           *TINY_FLAGS, "--out", str(tmp_path)], "is no Ray head", "8265")
     finally:
@@ -302,7 +286,7 @@ def test_a_wait_for_ray_ends_on_a_signal_or_its_time_limit_with_one_line(how):
     ["robot", "eval", "--scenarios", "0"]])
 def test_non_finite_or_non_positive_amounts_are_refused_at_once(argv, capsys):
     t = time.perf_counter()
-    _refused(capsys, argv, "must be a positive")
+    refused(capsys, argv, "must be a positive")
     assert time.perf_counter() - t < 5
 
 
@@ -320,7 +304,7 @@ def test_a_refused_start_leaves_no_lock_file_in_a_users_folder(tmp_path, capsys)
     folder = tmp_path / "mine"
     folder.mkdir()
     (folder / "notes.txt").write_text("my notes")
-    _refused(capsys, ["train", "--env", "dsact-test/Point-v0", "--iterations", "2", *TINY_FLAGS,
+    refused(capsys, ["train", "--env", "dsact-test/Point-v0", "--iterations", "2", *TINY_FLAGS,
                       "--out", str(tmp_path), "--run-name", "mine"], "no dsact run")
     assert sorted(p.name for p in folder.iterdir()) == ["notes.txt"]
 
@@ -352,7 +336,7 @@ def test_a_diverged_run_that_is_removed_says_so_and_the_command_can_run_again(tm
 
 def test_envpool_missing_is_one_line_naming_the_extra(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "envpool", None)  # as if not installed
-    _refused(capsys, ["train", "--env", "Pendulum-v1", "--env-backend", "envpool",
+    refused(capsys, ["train", "--env", "Pendulum-v1", "--env-backend", "envpool",
                       "--iterations", "2", *TINY_FLAGS, "--out", str(tmp_path)],
              "pip install 'dsact[envpool]'")
 
@@ -365,7 +349,7 @@ def test_an_onnx_file_is_named_as_such_by_every_loader(point_policy, tmp_path, c
     onnx_file = tmp_path / "p.onnx"
     assert main(["export", str(point_policy), "--out", str(onnx_file)]) == 0
     for argv in (["deploy", "run", str(onnx_file)], ["eval", str(onnx_file)]):
-        line = _refused(capsys, argv, "an ONNX model", "onnxruntime")
+        line = refused(capsys, argv, "an ONNX model", "onnxruntime")
         assert "truncated" not in line
     # deploy bench times an ONNX file itself (in onnxruntime alone: tests/test_faults.py)
     with pytest.raises(FileFormatError, match="an ONNX model"):
@@ -375,25 +359,25 @@ def test_an_onnx_file_is_named_as_such_by_every_loader(point_policy, tmp_path, c
 # --- 12. messages in the words of the interface used --------------------------------------------
 
 def test_init_from_speaks_in_flags(run_with_checkpoints, point_policy, tmp_path, capsys):
-    line = _refused(capsys, ["train", "--init-from", str(point_policy), "--iterations", "2",
+    line = refused(capsys, ["train", "--init-from", str(point_policy), "--iterations", "2",
                              "--out", str(tmp_path)], "--init-from takes")
     assert "load_policy()" not in line
     ckpt = run_with_checkpoints / "checkpoints" / "ckpt_000000005.msgpack"
-    line = _refused(capsys, ["train", "--init-from", str(ckpt), "--env", "Pendulum-v1",
+    line = refused(capsys, ["train", "--init-from", str(ckpt), "--env", "Pendulum-v1",
                              "--iterations", "2", "--out", str(tmp_path)], "--env has")
     assert "load()" not in line
 
 
 def test_cli_messages_name_the_flag_given(point_policy, tmp_path, capsys):
-    _refused(capsys, ["train", "--sampler", "ray", "--num-samplers", "-2", "--iterations", "2",
+    refused(capsys, ["train", "--sampler", "ray", "--num-samplers", "-2", "--iterations", "2",
                       "--out", str(tmp_path)], "num_samplers")
     base = ["robot", "eval", "--controller", "classical", "--scenarios", "1", "--perturb"]
-    _refused(capsys, base + ["action_delay=1.5"], "action_delay must be an integer")
-    _refused(capsys, base + ["obs_noise=0.1", "obs_noise=0.2"], "obs_noise twice")
-    _refused(capsys, ["robot", "figures", "--controller", "classical", "--out",
+    refused(capsys, base + ["action_delay=1.5"], "action_delay must be an integer")
+    refused(capsys, base + ["obs_noise=0.1", "obs_noise=0.2"], "obs_noise twice")
+    refused(capsys, ["robot", "figures", "--controller", "classical", "--out",
                       str(tmp_path / "nonexistent" / "figs")], "does not exist")
     assert not (tmp_path / "nonexistent").exists()
-    _refused(capsys, ["eval", str(point_policy), "--which", "best"], "--which best", "a file")
+    refused(capsys, ["eval", str(point_policy), "--which", "best"], "--which best", "a file")
 
 
 def test_the_sampler_hint_never_prints_an_empty_list():
