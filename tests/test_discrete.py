@@ -354,3 +354,52 @@ def test_the_discrete_targets_are_their_definitions_on_two_states_and_three_acti
     else:
         _, y, _ = algo.critic_values(state, state.critic, batch, None, key)
         np.testing.assert_allclose(y, want_y, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["dsac-t", "sac"])
+def test_the_discrete_actors_step_follows_the_gradient_of_its_written_out_objective(name):
+    """(D3), J(theta) = mean_s sum_a pi_theta(a|s) [alpha log pi_theta(a|s) - min_i Q_i(s, a)]
+    with Q from the online critics (never the targets): DSAC-T's from before this step's critic
+    update (the authors' order), SAC's after it (SB3's); its gradient by central differences
+    of the numpy objective; Adam's first step moves every parameter against the sign of that
+    gradient. (D4): log alpha moves against the sign of H(pi) - H_bar."""
+    cfg = build_config(algo=name, hidden_sizes=(5,), activation="relu", gamma=0.9,
+                       policy_delay=1).algo
+    algo = registry.make_algorithm(name, cfg, 2, None, None, n_actions=3)
+    state = algo.init(jax.random.PRNGKey(0))
+    state = state._replace(log_alpha=jnp.asarray(np.log(0.4), jnp.float32),
+                           actor=_moved(state.actor, 1), critic=_moved(state.critic, 2),
+                           critic_target=_moved(state.critic, 3))
+    obs = np.array([[0.5, -1.0], [2.0, 0.3]], np.float32)
+    batch = Batch(jnp.asarray(obs), jnp.asarray([[2.0], [0.0]]), jnp.asarray([1.0, -0.5]),
+                  jnp.asarray(obs[::-1]), jnp.zeros(2))
+    stepped, metrics = algo.step(state, batch, phase=0)
+    seen = state.critic if name == "dsac-t" else stepped.critic
+    q = np.stack([_np_mlp(c, obs.astype(np.float64))[..., :3] for c in seen]).min(axis=0)
+    alpha = 0.4
+
+    def objective(actor):
+        logp = _log_softmax(_np_mlp(actor, obs.astype(np.float64)))
+        return np.mean((np.exp(logp) * (alpha * logp - q)).sum(-1)), logp
+
+    actor = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), state.actor)
+    want, logp = objective(actor)
+    leaves, tree = jax.tree_util.tree_flatten(actor)
+    grads = []
+    for k, leaf in enumerate(leaves):
+        g = np.zeros_like(leaf)
+        for idx in np.ndindex(leaf.shape):
+            for sign in (1.0, -1.0):
+                moved = [x.copy() for x in leaves]
+                moved[k][idx] += sign * 1e-6
+                g[idx] += sign * objective(jax.tree_util.tree_unflatten(tree, moved))[0] / 2e-6
+        grads.append(g)
+    assert float(metrics["actor_loss"]) == pytest.approx(want, rel=1e-5)
+    moved_by = [np.asarray(b, np.float64) - a for a, b in
+                zip(leaves, jax.tree_util.tree_leaves(stepped.actor))]
+    for g, d in zip(grads, moved_by):
+        sure = np.abs(g) > 1e-4
+        assert sure.any() and np.array_equal(np.sign(d[sure]), -np.sign(g[sure]))
+    entropy = np.mean(-(np.exp(logp) * logp).sum(-1))
+    step = float(stepped.log_alpha - state.log_alpha)
+    assert np.sign(step) == -np.sign(entropy - algo.target_entropy) and step != 0.0
