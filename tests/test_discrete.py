@@ -403,3 +403,45 @@ def test_the_discrete_actors_step_follows_the_gradient_of_its_written_out_object
     entropy = np.mean(-(np.exp(logp) * logp).sum(-1))
     step = float(stepped.log_alpha - state.log_alpha)
     assert np.sign(step) == -np.sign(entropy - algo.target_entropy) and step != 0.0
+
+
+def test_the_discrete_sac_critics_step_follows_the_gradient_of_its_written_out_loss():
+    """Discrete SAC's critic loss, L = sum_i 1/2 mean_b (Q_i(s, a) - y)^2 with y the exact soft
+    target (target critics, current actor) written out in numpy: its value (the logged
+    critic_loss is L over the n critics), and Adam's first step against the sign of its
+    gradient by central differences on every critic parameter."""
+    cfg = build_config(algo="sac", hidden_sizes=(5,), activation="relu", gamma=0.9).algo
+    algo = registry.make_algorithm("sac", cfg, 2, None, None, n_actions=3)
+    state = algo.init(jax.random.PRNGKey(0))
+    state = state._replace(log_alpha=jnp.asarray(np.log(0.4), jnp.float32),
+                           actor=_moved(state.actor, 1), critic=_moved(state.critic, 2),
+                           critic_target=_moved(state.critic, 3))
+    obs = np.array([[0.5, -1.0], [2.0, 0.3]])
+    next_obs = np.array([[-0.7, 1.5], [0.1, -2.0]])
+    action, reward, terminated = np.array([2, 0]), np.array([1.0, -0.5]), np.array([0.0, 1.0])
+    batch = Batch(jnp.asarray(obs, jnp.float32), jnp.asarray(action[:, None], jnp.float32),
+                  jnp.asarray(reward, jnp.float32), jnp.asarray(next_obs, jnp.float32),
+                  jnp.asarray(terminated, jnp.float32))
+    logp = _log_softmax(_np_mlp(state.actor, next_obs))
+    q_next = np.stack([_np_mlp(c, next_obs) for c in state.critic_target]).min(axis=0)
+    y = reward + 0.9 * (1 - terminated) * (np.exp(logp) * (q_next - 0.4 * logp)).sum(-1)
+
+    def loss(critics):
+        q = np.stack([_np_mlp(c, obs)[np.arange(2), action] for c in critics])
+        return float(np.sum(0.5 * np.mean((q - y) ** 2, axis=-1)))
+
+    critics = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), state.critic)
+    leaves, tree = jax.tree_util.tree_flatten(critics)
+    stepped, metrics = algo.step(state, batch, phase=0)
+    assert float(metrics["critic_loss"]) == pytest.approx(loss(critics) / 2, rel=1e-5)
+    after = jax.tree_util.tree_leaves(stepped.critic)
+    for k, leaf in enumerate(leaves):
+        g = np.zeros_like(leaf)
+        for idx in np.ndindex(leaf.shape):
+            for sign in (1.0, -1.0):
+                moved = [x.copy() for x in leaves]
+                moved[k][idx] += sign * 1e-6
+                g[idx] += sign * loss(jax.tree_util.tree_unflatten(tree, moved)) / 2e-6
+        sure = np.abs(g) > 1e-4
+        d = np.asarray(after[k], np.float64) - leaf
+        assert sure.any() and np.array_equal(np.sign(d[sure]), -np.sign(g[sure]))
