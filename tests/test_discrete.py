@@ -445,3 +445,73 @@ def test_the_discrete_sac_critics_step_follows_the_gradient_of_its_written_out_l
         sure = np.abs(g) > 1e-4
         d = np.asarray(after[k], np.float64) - leaf
         assert sure.any() and np.array_equal(np.sign(d[sure]), -np.sign(g[sure]))
+
+
+def test_the_discrete_dsac_critics_step_follows_eq_8_written_out():
+    """DSAC-T's discrete critic, the paper's gradient (eq. (8)) at the actions taken: with
+    c_q = -(y_q - Q) / (sigma^2 + eps) and c_s = -((clip(y_z, Q - b, Q + b) - Q)^2 - sigma^2)
+    / (sigma^3 + eps) held fixed, the gradient of sum_i omega_i mean_b [c_q Q_i + c_s sigma_i],
+    b_i = xi E[sigma_i], omega_i = E[sigma_i^2] + eps_omega (first batch), the targets from the
+    target critics and actor (D1)/(D2) with the step's own draws; Adam's first step moves each
+    critic parameter against its sign."""
+    cfg = build_config(algo="dsac-t", hidden_sizes=(5,), activation="relu", gamma=0.9,
+                       critic_loss="paper").algo
+    algo = registry.make_algorithm("dsac-t", cfg, 2, None, None, n_actions=3)
+    state = algo.init(jax.random.PRNGKey(0))
+    state = state._replace(log_alpha=jnp.asarray(np.log(0.4), jnp.float32),
+                           actor=_moved(state.actor, 1), critic=_moved(state.critic, 2),
+                           critic_target=_moved(state.critic, 3),
+                           actor_target=_moved(state.actor, 4))
+    obs = np.array([[0.5, -1.0], [2.0, 0.3], [-1.2, 0.4]])
+    next_obs = np.array([[-0.7, 1.5], [0.1, -2.0], [0.9, 0.9]])
+    action, reward = np.array([2, 0, 1]), np.array([1.0, -0.5, 0.2])
+    terminated = np.array([0.0, 1.0, 0.0])
+    batch = Batch(jnp.asarray(obs, jnp.float32), jnp.asarray(action[:, None], jnp.float32),
+                  jnp.asarray(reward, jnp.float32), jnp.asarray(next_obs, jnp.float32),
+                  jnp.asarray(terminated, jnp.float32))
+    rows, alpha, softplus = np.arange(3), 0.4, lambda x: np.log1p(np.exp(x))
+    # the targets, with the draws the step makes from its key
+    _, k_target, _ = jax.random.split(state.key, 3)
+    k_act, k_z = jax.random.split(k_target)
+    out_next = np.stack([_np_mlp(c, next_obs) for c in state.critic_target])
+    q_next, s_next = out_next[..., :3], softplus(out_next[..., 3:])
+    logp = _log_softmax(_np_mlp(state.actor_target, next_obs))
+    y_q = reward + 0.9 * (1 - terminated) * (np.exp(logp) * (q_next.min(0) - alpha * logp)).sum(-1)
+    a2 = np.asarray(jax.random.categorical(k_act, jnp.asarray(logp, jnp.float32), axis=-1))
+    eps_z = np.clip(np.asarray(jax.random.normal(k_z, (3,))), -cfg.target_sample_clip,
+                    cfg.target_sample_clip)
+    i_bar = q_next[:, rows, a2].argmin(0)
+    z = q_next[i_bar, rows, a2] + eps_z * s_next[i_bar, rows, a2]
+    y_z = reward + 0.9 * (1 - terminated) * (z - alpha * logp[rows, a2])
+
+    def values(critics):
+        out = np.stack([_np_mlp(c, obs) for c in critics])
+        return out[:, rows, action], softplus(out[..., 3:][:, rows, action])
+
+    critics = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), state.critic)
+    q, s = values(critics)
+    b = cfg.xi * s.mean(-1, keepdims=True)
+    omega = (s**2).mean(-1) + cfg.epsilon_omega
+    c_q = -(y_q - q) / (s**2 + cfg.epsilon)
+    c_s = -((np.clip(y_z, q - b, q + b) - q) ** 2 - s**2) / (s**3 + cfg.epsilon)
+
+    def surrogate(critics):
+        qq, ss = values(critics)
+        return float(np.sum(omega * np.mean(c_q * qq + c_s * ss, axis=-1)))
+
+    leaves, tree = jax.tree_util.tree_flatten(critics)
+    stepped, _ = algo.step(state, batch, phase=0)
+    after = jax.tree_util.tree_leaves(stepped.critic)
+    checked = 0
+    for k, leaf in enumerate(leaves):
+        g = np.zeros_like(leaf)
+        for idx in np.ndindex(leaf.shape):
+            for sign in (1.0, -1.0):
+                moved = [x.copy() for x in leaves]
+                moved[k][idx] += sign * 1e-6
+                g[idx] += sign * surrogate(jax.tree_util.tree_unflatten(tree, moved)) / 2e-6
+        sure = np.abs(g) > 1e-4
+        d = np.asarray(after[k], np.float64) - leaf
+        assert np.array_equal(np.sign(d[sure]), -np.sign(g[sure])), k
+        checked += int(sure.sum())
+    assert checked > 40
