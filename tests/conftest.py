@@ -209,11 +209,23 @@ def tiny_hparams():
                 eval_episodes=2, progress=False, tensorboard=False)
 
 
+#: The longest groups of a cold run (``--durations``, 2-core AMD EPYC), handed out first so
+#: that the run does not end on one of them while the other worker idles.
+LONGEST_FIRST = ("test_docs", "ray", "test_suite", "test_compile_cache", "test_images",
+                 "test_algorithm", "test_peers", "test_defaults_grid", "test_critic_gradient",
+                 "test_checkpoint", "test_faults", "test_newer_surfaces", "test_registry")
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``--dist loadgroup``), a file's tests run in one worker, so that a
     module-scoped fixture (a sweep, a trained model) is built once; and the tests that start a
     local Ray run in one worker, one after another, whatever their file: two Ray instances on
-    a 2-core machine would each wait for the other's CPUs."""
+    a 2-core machine would each wait for the other's CPUs. The groups go out longest first
+    (:data:`LONGEST_FIRST`), each file's tests in their own order."""
+    groups = {}
     for item in items:
         ray = item.get_closest_marker("ray") is not None
-        item.add_marker(pytest.mark.xdist_group("ray" if ray else item.path.stem))
+        groups[item] = "ray" if ray else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(groups[item]))
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(groups[item], len(rank)))  # stable: order kept within
