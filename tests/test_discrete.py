@@ -356,6 +356,27 @@ def test_the_discrete_targets_are_their_definitions_on_two_states_and_three_acti
         np.testing.assert_allclose(y, want_y, rtol=1e-5, atol=1e-5)
 
 
+def _steps_against_the_gradient(fn, params, stepped) -> list[int]:
+    """The gradient of the numpy scalar ``fn(params)`` by central differences (1e-6), and the
+    check that Adam's first step (``stepped``, the same tree after it) moved every parameter
+    whose gradient is clearly non-zero (> 1e-4) against its sign; returns how many entries of
+    each leaf were checked."""
+    leaves, tree = jax.tree_util.tree_flatten(params)
+    checked = []
+    for k, (leaf, after) in enumerate(zip(leaves, jax.tree_util.tree_leaves(stepped))):
+        g = np.zeros_like(leaf)
+        for idx in np.ndindex(leaf.shape):
+            for sign in (1.0, -1.0):
+                moved = [x.copy() for x in leaves]
+                moved[k][idx] += sign * 1e-6
+                g[idx] += sign * fn(jax.tree_util.tree_unflatten(tree, moved)) / 2e-6
+        sure = np.abs(g) > 1e-4
+        d = np.asarray(after, np.float64) - leaf
+        assert np.array_equal(np.sign(d[sure]), -np.sign(g[sure])), k
+        checked.append(int(sure.sum()))
+    return checked
+
+
 @pytest.mark.parametrize("name", ["dsac-t", "sac"])
 def test_the_discrete_actors_step_follows_the_gradient_of_its_written_out_objective(name):
     """(D3), J(theta) = mean_s sum_a pi_theta(a|s) [alpha log pi_theta(a|s) - min_i Q_i(s, a)]
@@ -384,22 +405,8 @@ def test_the_discrete_actors_step_follows_the_gradient_of_its_written_out_object
 
     actor = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), state.actor)
     want, logp = objective(actor)
-    leaves, tree = jax.tree_util.tree_flatten(actor)
-    grads = []
-    for k, leaf in enumerate(leaves):
-        g = np.zeros_like(leaf)
-        for idx in np.ndindex(leaf.shape):
-            for sign in (1.0, -1.0):
-                moved = [x.copy() for x in leaves]
-                moved[k][idx] += sign * 1e-6
-                g[idx] += sign * objective(jax.tree_util.tree_unflatten(tree, moved))[0] / 2e-6
-        grads.append(g)
     assert float(metrics["actor_loss"]) == pytest.approx(want, rel=1e-5)
-    moved_by = [np.asarray(b, np.float64) - a for a, b in
-                zip(leaves, jax.tree_util.tree_leaves(stepped.actor))]
-    for g, d in zip(grads, moved_by):
-        sure = np.abs(g) > 1e-4
-        assert sure.any() and np.array_equal(np.sign(d[sure]), -np.sign(g[sure]))
+    assert all(_steps_against_the_gradient(lambda a: objective(a)[0], actor, stepped.actor))
     entropy = np.mean(-(np.exp(logp) * logp).sum(-1))
     step = float(stepped.log_alpha - state.log_alpha)
     assert np.sign(step) == -np.sign(entropy - algo.target_entropy) and step != 0.0
@@ -431,20 +438,9 @@ def test_the_discrete_sac_critics_step_follows_the_gradient_of_its_written_out_l
         return float(np.sum(0.5 * np.mean((q - y) ** 2, axis=-1)))
 
     critics = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), state.critic)
-    leaves, tree = jax.tree_util.tree_flatten(critics)
     stepped, metrics = algo.step(state, batch, phase=0)
     assert float(metrics["critic_loss"]) == pytest.approx(loss(critics) / 2, rel=1e-5)
-    after = jax.tree_util.tree_leaves(stepped.critic)
-    for k, leaf in enumerate(leaves):
-        g = np.zeros_like(leaf)
-        for idx in np.ndindex(leaf.shape):
-            for sign in (1.0, -1.0):
-                moved = [x.copy() for x in leaves]
-                moved[k][idx] += sign * 1e-6
-                g[idx] += sign * loss(jax.tree_util.tree_unflatten(tree, moved)) / 2e-6
-        sure = np.abs(g) > 1e-4
-        d = np.asarray(after[k], np.float64) - leaf
-        assert sure.any() and np.array_equal(np.sign(d[sure]), -np.sign(g[sure]))
+    assert all(_steps_against_the_gradient(loss, critics, stepped.critic))
 
 
 def test_the_discrete_dsac_critics_step_follows_eq_8_written_out():
@@ -499,19 +495,5 @@ def test_the_discrete_dsac_critics_step_follows_eq_8_written_out():
         qq, ss = values(critics)
         return float(np.sum(omega * np.mean(c_q * qq + c_s * ss, axis=-1)))
 
-    leaves, tree = jax.tree_util.tree_flatten(critics)
     stepped, _ = algo.step(state, batch, phase=0)
-    after = jax.tree_util.tree_leaves(stepped.critic)
-    checked = 0
-    for k, leaf in enumerate(leaves):
-        g = np.zeros_like(leaf)
-        for idx in np.ndindex(leaf.shape):
-            for sign in (1.0, -1.0):
-                moved = [x.copy() for x in leaves]
-                moved[k][idx] += sign * 1e-6
-                g[idx] += sign * surrogate(jax.tree_util.tree_unflatten(tree, moved)) / 2e-6
-        sure = np.abs(g) > 1e-4
-        d = np.asarray(after[k], np.float64) - leaf
-        assert np.array_equal(np.sign(d[sure]), -np.sign(g[sure])), k
-        checked += int(sure.sum())
-    assert checked > 40
+    assert sum(_steps_against_the_gradient(surrogate, critics, stepped.critic)) > 40
