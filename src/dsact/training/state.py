@@ -95,9 +95,9 @@ class RunState:
             self.log.load_state_dict(meta)
         self.rng.bit_generator.state = json.loads(meta["numpy_rng"])
         self._load_rng_state(meta)
-        self._continue_episodes(arrays, meta, where, fork)
+        self._continue_episodes(arrays, meta, where)
 
-    def _continue_episodes(self, arrays, meta, where: str, fork: bool) -> None:
+    def _continue_episodes(self, arrays, meta, where: str) -> None:
         """The episodes under way at a stopped run's checkpoint, replayed (in a resumed run
         and in a fork alike); anything else (a scheduled checkpoint, a replay that fails)
         restarts them, and a stopped run that cannot continue exactly says so."""
