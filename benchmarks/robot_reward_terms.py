@@ -26,7 +26,8 @@ from dsact.experiments.robot import controller_from_spec, run_scenario
 
 #: The weighted terms of :class:`dsact.envs.robot.RewardWeights` (the other fields shape them).
 TERMS = ("lateral", "heading", "speed", "acc", "alpha", "proximity", "lateral_l1", "end_lateral",
-         "lateral_clear", "action_rate", "lateral_excess", "collision_penalty", "corridor_penalty")
+         "lateral_clear", "action_rate", "action_rate_l1", "lateral_excess", "collision_penalty",
+         "corridor_penalty")
 
 
 def replay_return(actions, weights, seed: int, env_kwargs: dict) -> float:
@@ -72,8 +73,10 @@ def main() -> None:
             raise SystemExit(f"error: {e}")
         controller = make()
         drive = run_scenario(controller, args.seed, path=args.path, **seen)
+        # the drive's commands (on v8 the base plus the correction) replayed as plain actions
+        plain = {k: v for k, v in seen.items() if k != "residual"}
         rows.append((name, drive, terms_of(drive["actions"], weights, args.seed,
-                                           {"path": args.path, **seen})))
+                                           {"path": args.path, **plain})))
     used = [t for t in TERMS if any(t in r[2] for r in rows)]
     print(f"{args.env}'s reward, scenario {args.seed}, path {args.path}: the return of each drive by term")
     print("| controller | outcome | time (s) | max lat (m) | " + " | ".join(used) + " | total |")

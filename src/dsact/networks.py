@@ -124,6 +124,18 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False,
     return layers
 
 
+def zero_mean_head(params: Params, n_mean: int) -> Params:
+    """``params`` with the last layer's first ``n_mean`` outputs (the Gaussian's mean) given
+    zero weights and biases: the network's mean is 0 for every input (an MLP, a residual
+    network, or an image network's ``{"conv", "mlp"}``)."""
+    if isinstance(params, dict):
+        return {**params, "mlp": zero_mean_head(params["mlp"], n_mean)}
+    last = dict(params[-1])
+    last["w"] = last["w"].at[:, :n_mean].set(0.0)
+    last["b"] = last["b"].at[:n_mean].set(0.0)
+    return [*params[:-1], last]
+
+
 # --- batch renormalisation (the critics' critic_norm batchrenorm) ---------------------------
 
 #: CrossQ's batch renormalisation (Ioffe 2017, as Bhatt et al. 2024 use it): the variance

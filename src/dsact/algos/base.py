@@ -113,6 +113,12 @@ class OffPolicyAlgorithm(UpdateProgram, SharedEncoder, Caps, ObsNorm, CrossQ):
         return {"conv": nets.init_conv(k_conv, self.obs_shape[-1], channels, kernels),
                 "mlp": head(k_mlp, feats + extra_inputs)}
 
+    def init_actor(self, key):
+        """The tanh-Gaussian actor's network (``actor_io``), its mean head zeroed with
+        ``actor_zero_mean`` (:func:`networks.zero_mean_head`)."""
+        actor = self.init_net(key, *self.actor_io)
+        return nets.zero_mean_head(actor, self.act_dim) if self.cfg.actor_zero_mean else actor
+
     def actor_sample(self, state, actor, obs, key):
         """``(action, log_prob, running)`` for the actor's loss: the reparameterised sample of
         ``actor`` (as :meth:`actor_in_loss` sees it), with ``actor_norm batchrenorm`` in batch

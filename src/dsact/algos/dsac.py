@@ -98,7 +98,7 @@ class DSAC(OffPolicyAlgorithm):
     def init(self, key: jax.Array) -> TrainState:
         cfg = self.cfg
         k_actor, k_critic, key = jax.random.split(key, 3)
-        actor = self.init_net(k_actor, *self.actor_io)
+        actor = self.init_actor(k_actor)
         critic = init_critics(k_critic, lambda k: self.init_net(k, *self.critic_io, critic=True),
                               self.n_critics)
         log_alpha = jnp.asarray(cfg.init_log_alpha, jnp.float32)

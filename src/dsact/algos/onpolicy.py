@@ -139,6 +139,8 @@ class OnPolicyAlgorithm:
         k_actor, k_value, key = jax.random.split(key, 3)
         hidden = list(self.cfg.hidden_sizes)
         actor = nets.init_mlp(k_actor, [self.obs_dim, *hidden, 2 * self.act_dim])
+        if self.cfg.actor_zero_mean:
+            actor = nets.zero_mean_head(actor, self.act_dim)
         value = nets.init_mlp(k_value, [self.obs_dim, *hidden, 1])
         return OnPolicyState(actor=actor, value=value, actor_opt=self.actor_tx.init(actor),
                              value_opt=self.value_tx.init(value), step=jnp.zeros((), jnp.int32),

@@ -314,6 +314,8 @@ class _TanhGaussianPolicy:
     """lower clamp of the policy's log standard deviation"""
     log_std_max: float = 0.5
     """upper clamp of the policy's log standard deviation"""
+    actor_zero_mean: bool = False
+    """the actor's last layer starts with zero weights and biases for the Gaussian's mean, so the untrained policy's deterministic action is the centre of the action space: on a residual task (dsact/MobileRobot-v8) the base controller's command, which learning then corrects"""
 
 
 #: Algorithm fields the trainer reads on the algorithm's behalf (dsact.registry.effective_algo_config:

@@ -10,7 +10,10 @@ heading error, heading error of the path 1 m ahead, progress as a fraction), its
 for the nearest obstacle(s) its position and velocity in the robot's frame, its heading
 relative to the robot's, the gap between the two circles and a flag (0: no obstacle yet);
 from v4 on, also the path's points 0.5, 1 and 2 m ahead in the robot's frame
-(:data:`PREVIEW_OBS`), on a path drawn per episode (:data:`PATH_FAMILIES`).
+(:data:`PREVIEW_OBS`), on a path drawn per episode (:data:`PATH_FAMILIES`). On the residual task
+(``residual > 0``, v8) the action is a bounded correction of the classical controller's command,
+which the observation ends with (:data:`RESIDUAL_OBS`); the reward's action terms are on the
+command the drive receives.
 
 Reward per step: -(w_lat e_lat^2 + w_head e_head^2 + w_speed (v cos e_head - v_ref)^2 + w_acc (a/a_max)^2
 + w_alpha (alpha/alpha_max)^2 + w_prox clip(1 - gap_pred/safe_gap, 0, 1)^2
@@ -114,7 +117,16 @@ class RewardWeights:
     action_rate: float = 0.0
     """weight of the squared change of each action since the previous step, in units of its bound (((a_t - a_{t-1}) / a_max)^2 + the same for alpha): a cost on chatter itself, which the magnitude costs ``acc`` and ``alpha`` leave cheap when the mean action is small; the first step's previous action is zero (at rest); :data:`SMOOTH_WEIGHTS`"""
 
+    speed_clear: bool = False
+    """the speed term scaled by clear = min(1, predicted gap / clear_gap) as ``lateral_clear`` is (the gap of closing obstacles only with ``closing_only``): yielding to an obstacle that closes in costs nothing, so slowing down is never dearer than the collision it avoids (at 20 x 0.28^2 = 1.6 per step stood still, 3 s of yielding cost 235, near the collision's 300); :data:`YIELD_WEIGHTS`"""
+    action_rate_l1: float = 0.0
+    """weight of the smoothed absolute change of each action since the previous step, in units of its bound: sum_i sqrt((da_i / bound_i)^2 + rate_width^2) - rate_width, the form of the action-rate row (mean |a_t - a_{t-1}| / dt) that the ship rule compares, where ``action_rate``'s square leaves small, frequent changes almost free; the first step's previous action is zero (at rest); :data:`YIELD_WEIGHTS`"""
+    rate_width: float = 0.002
+    """bound units; below it ``action_rate_l1`` turns quadratic (a change of 0.002 of the bound per step is a rate of 0.1 m/s^3 for the acceleration, a tenth of the classical controller's)"""
+
     def __post_init__(self):
+        if not self.rate_width > 0:
+            raise ValueError(f"rate_width must be positive; got {self.rate_width}")
         if not self.end_distance > 0:
             raise ValueError(f"end_distance must be positive (m); got {self.end_distance}")
         if not self.excess_start >= 0:
@@ -174,6 +186,9 @@ OBSTACLE_OBS = ("dx", "dy", "dvx", "dvy", "rel_heading", "gap", "present")
 #: Per preview distance, after the obstacles: the path's point that far ahead of the robot's
 #: projection on it, in the robot's frame (forward, left), m.
 PREVIEW_OBS = ("ahead_x", "ahead_y")
+#: Last, on the residual task: the classical controller's command for this state, in units of
+#: each bound (a / a_max, alpha / alpha_max), which the action corrects.
+RESIDUAL_OBS = ("base_accel", "base_angular_accel")
 
 
 def wrap(angle):
@@ -364,8 +379,12 @@ class MobileRobotEnv(gym.Env):
                  obstacle_speed: tuple[float, float] = (0.1, 0.3), time_limit: float | None = None,
                  params: RobotParams = RobotParams(), weights: RewardWeights = RewardWeights(),
                  render_mode: str | None = None, perturb=None, domain_randomization: bool = False,
-                 preview: Sequence[float] = ()):
+                 preview: Sequence[float] = (), residual: float = 0.0):
         self.p, self.weights = params, weights
+        self.residual = float(residual)
+        if not 0.0 <= self.residual <= 2.0:
+            raise ValueError(f"residual must be in [0, 2] (the correction's bound as a share of"
+                             f" each command's bound; 0: no base controller); got {residual}")
         self.preview = tuple(float(d) for d in preview)
         if any(not (d > 0 and math.isfinite(d)) for d in self.preview):
             raise ValueError(f"preview distances must be positive (m); got {list(preview)}")
@@ -387,11 +406,19 @@ class MobileRobotEnv(gym.Env):
             raise ValueError(f"time_limit must be in (0, {MAX_TIME_LIMIT:g}] s; got {time_limit}")
         self.time_limit = time_limit or 1.5 * self.path.length / params.v_ref
         self.render_mode = render_mode
-        n = len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed + 2 * len(self.preview)
+        n = (len(OBS_NAMES) + len(OBSTACLE_OBS) * self.n_observed + 2 * len(self.preview)
+             + (len(RESIDUAL_OBS) if self.residual else 0))
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
-        self.action_space = gym.spaces.Box(
-            np.array([-params.a_max, -params.alpha_max], np.float32),
-            np.array([params.a_max, params.alpha_max], np.float32))
+        bound = (self.residual or 1.0) * np.array([params.a_max, params.alpha_max], np.float32)
+        self.action_space = gym.spaces.Box(-bound, bound)
+        #: the commands' bounds (the action space's, but for a residual task's corrections)
+        self.command_low = np.array([-params.a_max, -params.alpha_max], np.float32)
+        self.command_high = -self.command_low
+        self._base_command = np.zeros(2)
+        if self.residual:
+            from .classical import PurePursuit
+
+            self._classical = PurePursuit()
         self.state = np.zeros(5)
         self._previous_command = np.zeros(2)
         self.t = 0.0
@@ -417,6 +444,9 @@ class MobileRobotEnv(gym.Env):
             if x > 0 else (math.inf, 1.0) for o in self.obstacles]
         self._queue = [np.zeros(2)] * self.perturb.action_delay
         self._previous_command = np.zeros(2)
+        if self.residual:
+            self._classical.reset()
+            self._base_command = self._classical_command()
         return self._noisy(self._obs()), self._info()
 
     def _randomized(self, rng) -> Perturbation:
@@ -455,6 +485,9 @@ class MobileRobotEnv(gym.Env):
     def step(self, action):
         p, wts = self.p, self.weights
         action = np.asarray(action, np.float64).reshape(2)
+        if self.residual:  # the correction, within its bound, on the classical command
+            bound = self.residual * np.array([p.a_max, p.alpha_max])
+            action = self._base_command + np.clip(action, -bound, bound)
         a = float(np.clip(action[0], -p.a_max, p.a_max))
         al = float(np.clip(action[1], -p.alpha_max, p.alpha_max))
         command = np.array([a, al])
@@ -468,12 +501,17 @@ class MobileRobotEnv(gym.Env):
         gap = self.min_gap()
         ahead = self.predicted_gap(wts.horizon, closing_only=wts.closing_only)
         near = min(1.0, max(0.0, 1.0 - ahead / wts.safe_gap)) if wts.safe_gap > 0 else 0.0
-        reward = -(wts.lateral * lat**2 + wts.heading * head**2 + wts.speed * (v_along - p.v_ref) ** 2
+        clear = min(1.0, max(0.0, ahead / wts.clear_gap))
+        speed = wts.speed * (clear if wts.speed_clear else 1.0)
+        reward = -(wts.lateral * lat**2 + wts.heading * head**2 + speed * (v_along - p.v_ref) ** 2
                    + wts.acc * (a / p.a_max) ** 2 + wts.alpha * (al / p.alpha_max) ** 2
                    + wts.proximity * near**2)
+        change = (command - self._previous_command) / [p.a_max, p.alpha_max]
         if wts.action_rate:
-            change = (command - self._previous_command) / [p.a_max, p.alpha_max]
             reward -= wts.action_rate * float(change @ change)
+        if wts.action_rate_l1:
+            reward -= wts.action_rate_l1 * float(
+                np.sum(np.sqrt(change**2 + wts.rate_width**2) - wts.rate_width))
         self._previous_command = command
         if wts.lateral_excess:
             reward -= wts.lateral_excess * max(0.0, abs(lat) - wts.excess_start)
@@ -481,7 +519,6 @@ class MobileRobotEnv(gym.Env):
             off = math.hypot(lat, wts.l1_width) - wts.l1_width
             ramp = (min(1.0, max(0.0, 1.0 - (self.path.length - s) / wts.end_distance))
                     if wts.end_lateral else 0.0)
-            clear = min(1.0, max(0.0, ahead / wts.clear_gap)) if wts.lateral_clear else 0.0
             reward -= (wts.lateral_l1 + wts.end_lateral * ramp + wts.lateral_clear * clear) * off
         collided = gap < 0.0
         left = abs(lat) > p.corridor
@@ -493,10 +530,16 @@ class MobileRobotEnv(gym.Env):
         terminated = collided or left or done_path
         truncated = not terminated and self.t >= self.time_limit - 1e-9
         info = self._info(s=s, lat=lat)
-        info.update(collision=collided, left_corridor=left and not collided,
+        info.update(command=command, collision=collided, left_corridor=left and not collided,
                     success=done_path and not collided and not left)
+        if self.residual:
+            self._base_command = self._classical_command()
         return (self._noisy(self._obs((s, lat, path_heading))), float(reward), terminated,
                 truncated, info)
+
+    def _classical_command(self) -> np.ndarray:
+        """The classical controller's command for the current state (the residual task's base)."""
+        return np.asarray(self._classical(None, self), np.float64)
 
     def _plant_action(self, command: np.ndarray) -> np.ndarray:
         """What the drive does with a command: delayed, clipped to the perturbed bounds, scaled
@@ -569,6 +612,8 @@ class MobileRobotEnv(gym.Env):
             (px, py), _ = self.path.point_at(s + dist)
             dx, dy = px - x, py - y
             out += [c * dx + sn * dy, -sn * dx + c * dy]
+        if self.residual:  # the base command, in units of each bound (RESIDUAL_OBS)
+            out += [self._base_command[0] / p.a_max, self._base_command[1] / p.alpha_max]
         return np.asarray(out, np.float32)
 
     def _info(self, s=None, lat=None) -> dict:
@@ -581,7 +626,8 @@ class MobileRobotEnv(gym.Env):
     def config(self) -> dict:
         return {"params": asdict(self.p), "weights": asdict(self.weights),
                 "path_length": self.path.length, "path_family": self.family,
-                "preview": list(self.preview), "n_obstacles": self.n_obstacles,
+                "preview": list(self.preview), "residual": self.residual,
+                "n_obstacles": self.n_obstacles,
                 "time_limit": self.time_limit}
 
     # --- drawing --------------------------------------------------------------------------------
@@ -691,6 +737,22 @@ NARROW_WEIGHTS = replace(CLOSING_WEIGHTS, action_rate=0.2, lateral_excess=1.0)
 ENV_ID_V7 = "dsact/MobileRobot-v7"
 
 
+#: The v8 reward: v7's with the speed term excused while an obstacle closes in (``speed_clear``)
+#: and the action-rate cost in the form of the rate row (``action_rate_l1`` 3.0 on the smoothed
+#: |change| per step in bound units, in place of v7's squared ``action_rate``). At 1.0 the
+#: classical controller's changes (1.24 m/s^3 and 6.48 rad/s^3 on the straight test set) cost
+#: 32 of its drive's 519-719 (``benchmarks/robot_reward_terms.py classical --env
+#: dsact/MobileRobot-v8``, scenario 10000, straight and random paths), too little to pay for
+#: halving them; at 3.0 they cost about as much as its squared lateral error.
+YIELD_WEIGHTS = replace(NARROW_WEIGHTS, speed_clear=True, action_rate=0.0, action_rate_l1=3.0)
+#: v8, the residual task: the action is a correction of at most half of each bound added to the
+#: classical controller's command (:class:`~dsact.envs.classical.PurePursuit`, run inside the
+#: env), which the observation ends with (:data:`RESIDUAL_OBS`); v4's paths and preview, the v8
+#: reward. A policy whose actions are zero drives as the classical controller does.
+ENV_ID_V8 = "dsact/MobileRobot-v8"
+V8_RESIDUAL = 0.5
+
+
 def register() -> None:
     for env_id, kwargs in ((ENV_ID, {}), (RANDOMIZED_ENV_ID, {"domain_randomization": True}),
                            (ENV_ID_V1, {"weights": REJOIN_WEIGHTS}),
@@ -705,7 +767,9 @@ def register() -> None:
                            (ENV_ID_V6, {"weights": CLOSING_WEIGHTS, "path": "random",
                                         "preview": V4_PREVIEW}),
                            (ENV_ID_V7, {"weights": NARROW_WEIGHTS, "path": "random",
-                                        "preview": V4_PREVIEW})):
+                                        "preview": V4_PREVIEW}),
+                           (ENV_ID_V8, {"weights": YIELD_WEIGHTS, "path": "random",
+                                        "preview": V4_PREVIEW, "residual": V8_RESIDUAL})):
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=MobileRobotEnv, max_episode_steps=None,
                          kwargs=kwargs)
