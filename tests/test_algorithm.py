@@ -7,7 +7,7 @@ import pytest
 
 from dsact import networks as nets
 from dsact.algos import DSAC, Batch
-from dsact.config import build_config
+from dsact.config import ConfigError, build_config
 
 from conftest import with_eq8
 
@@ -118,6 +118,40 @@ def test_policy_delay_counts_actor_alpha_and_target_updates(delay, use_phase):
     assert changes == {name: k for name in changes}
     if use_phase:  # every phase without the actor step runs one compiled program
         assert sorted(algo._phased) == [(False, False), (False, True)]
+
+
+@pytest.mark.parametrize("delay,warmup", [(1, 3), (2, 3), (3, 6)])
+def test_actor_warmup_holds_the_actor_alpha_and_targets_for_its_first_updates(delay, warmup):
+    """actor_warmup: the first ``warmup`` updates are the critics' alone; then the actor steps
+    on the delay's multiples, the same on the trainer's path (phase) and the traced one."""
+    n = warmup + 2 * delay
+    runs = {}
+    for use_phase in (False, True):
+        algo = _algo(algo="dsac-t", policy_delay=delay, actor_warmup=warmup)
+        state = algo.init(jax.random.PRNGKey(0))
+        stepped = []
+        for t in range(n):
+            new, _ = algo.step(state, _batch(t), phase=t if use_phase else None)
+            moved = [not all(np.array_equal(a, b) for a, b in zip(
+                jax.tree_util.tree_leaves(getattr(state, name)),
+                jax.tree_util.tree_leaves(getattr(new, name))))
+                for name in ("actor", "log_alpha")]
+            assert moved[0] == moved[1]
+            stepped.append(moved[0])
+            state = new
+        runs[use_phase] = state
+        assert stepped == [t >= warmup and t % delay == 0 for t in range(n)], (use_phase, stepped)
+        assert int(state.actor_steps) == sum(stepped)
+    for a, b in zip(*(jax.tree_util.tree_leaves(s) for s in runs.values())):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    algo = _algo(algo="dsac-t", policy_delay=delay, actor_warmup=warmup)
+    state = algo.init(jax.random.PRNGKey(0))
+    looped, _ = algo.multi_step(state, Batch(*(jnp.stack(x) for x in zip(
+        *[_batch(t) for t in range(n)]))))
+    for a, b in zip(jax.tree_util.tree_leaves(looped), jax.tree_util.tree_leaves(runs[True])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ConfigError, match="actor_warmup must be >= 0"):
+        build_config(actor_warmup=-1)
 
 
 @pytest.mark.slow

@@ -765,3 +765,221 @@ def test_a_controller_on_a_command_line_is_classical_or_name_equals_policy(tmp_p
     assert name == "v2" and seen == {}  # v2 was trained without a preview of the path
     obs = MobileRobotEnv(path="curved").reset(seed=3)[0]
     np.testing.assert_array_equal(make()(obs, None), Policy.load(shipped)(obs))
+
+
+def test_the_v8_speed_term_is_excused_while_an_obstacle_closes_in_by_hand():
+    from dsact.envs.robot import NARROW_WEIGHTS, YIELD_WEIGHTS
+    w = YIELD_WEIGHTS
+    assert replace(w, speed_clear=False, action_rate=0.2, action_rate_l1=0.0) == NARROW_WEIGHTS
+    radii = P.robot_radius + P.obstacle_radius
+    plain = replace(w, action_rate_l1=0.0)  # the speed term alone differs from v7's form below
+    for gap, clear in ((0.75, 0.5), (0.3, 0.2), (3.0, 1.0)):
+        # an obstacle coming down the path at 0.2 m/s, `gap` clear of the robot's line: it
+        # closes in whatever the robot's speed, and its predicted gap is `gap`
+        beside = Obstacle(np.array([1.5, radii + gap]), np.array([-0.2, 0.0]), 0.0,
+                          P.obstacle_radius)
+        for v in (0.0, 0.1, P.v_ref):  # stood still, yielding, at speed
+            e8 = _env_at(v=v, weights=plain, obstacle=beside)
+            e7 = _env_at(v=v, weights=replace(plain, speed_clear=False), obstacle=beside)
+            r8, r7 = e8.step(np.zeros(2))[1], e7.step(np.zeros(2))[1]
+            assert e8.predicted_gap(w.horizon, closing_only=True) == pytest.approx(gap, abs=1e-9)
+            speed_cost = w.speed * (v - P.v_ref) ** 2  # heading 0: v cos 0 = v; by hand
+            assert r8 == pytest.approx(r7 + (1 - clear) * speed_cost, abs=1e-9)
+    # no obstacle: the full speed term, as v7
+    r8 = _env_at(v=0.0, weights=plain).step(np.zeros(2))[1]
+    r7 = _env_at(v=0.0, weights=replace(plain, speed_clear=False)).step(np.zeros(2))[1]
+    assert r8 == pytest.approx(r7, abs=1e-12) and r8 < -1.5
+
+
+def test_the_v8_rate_cost_is_the_smoothed_absolute_change_in_bound_units_by_hand():
+    from dsact.envs.robot import YIELD_WEIGHTS
+    w = YIELD_WEIGHTS
+    assert w.action_rate == 0.0 and w.action_rate_l1 == 3.0
+    commands = [[0.5, -1.0], [0.5, -1.0], [-1.0, 3.0], [0.51, 2.97], [2.0, -9.0]]
+    envs = [_env_at(weights=replace(w, action_rate_l1=0.0)), _env_at(weights=w)]
+    previous = np.zeros(2)
+    for c in commands:
+        r0, r8 = (e.step(np.array(c))[1] for e in envs)
+        applied = np.clip(c, [-P.a_max, -P.alpha_max], [P.a_max, P.alpha_max])
+        change = (applied - previous) / [P.a_max, P.alpha_max]  # by hand, per dimension
+        cost = w.action_rate_l1 * sum(math.sqrt(d * d + w.rate_width**2) - w.rate_width
+                                      for d in change)
+        assert r8 == pytest.approx(r0 - cost, abs=1e-12)
+        previous = applied
+    # linear in |change| well above the width: a change twice as large costs twice as much
+    e = _env_at(weights=replace(w, rate_width=1e-9))
+    base = e.step(np.zeros(2))[1]
+    for scale in (0.1, 0.2):
+        e = _env_at(weights=replace(w, rate_width=1e-9))
+        e.step(np.zeros(2))
+        r = e.step(np.array([scale * P.a_max, 0.0]))[1]
+        e0 = _env_at(weights=replace(w, rate_width=1e-9, action_rate_l1=0.0))
+        e0.step(np.zeros(2))
+        assert e0.step(np.array([scale * P.a_max, 0.0]))[1] - r == pytest.approx(
+            w.action_rate_l1 * scale, rel=1e-6)
+    assert base <= 0
+    with pytest.raises(ValueError, match="rate_width must be positive"):
+        RewardWeights(rate_width=0.0)
+
+
+RESIDUAL_SCENARIOS = [(path, seed) for path in ("straight", "curved", "random", "heldout")
+                      for seed in (10_000, 10_003)]
+
+
+def test_the_residual_task_adds_a_bounded_correction_to_the_classical_command():
+    from dsact.envs.classical import PurePursuit
+    from dsact.envs.robot import (ENV_ID_V8, RESIDUAL_OBS, V4_PREVIEW, V8_RESIDUAL,
+                                  YIELD_WEIGHTS)
+    env = make_env(ENV_ID_V8).unwrapped
+    assert env.weights == YIELD_WEIGHTS and env.family == "random" and env.preview == V4_PREVIEW
+    assert env.residual == V8_RESIDUAL == 0.5
+    n = len(OBS_NAMES) + len(OBSTACLE_OBS) + 6 + len(RESIDUAL_OBS)
+    assert env.observation_space.shape == (n,)
+    assert np.allclose(env.action_space.high, [0.5 * P.a_max, 0.5 * P.alpha_max])
+    assert np.allclose(env.command_high, [P.a_max, P.alpha_max])
+    # the observation ends with the classical command for this state, in bound units, and the
+    # step applies it plus the correction clipped to its bound, then to the command's bound
+    e = MobileRobotEnv(path="curved", preview=V4_PREVIEW, residual=0.5)
+    shadow = MobileRobotEnv(path="curved", preview=V4_PREVIEW)
+    obs, _ = e.reset(seed=10_001)
+    shadow.reset(seed=10_001)
+    classical = PurePursuit()
+    classical.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        base = classical(None, shadow).astype(np.float64)
+        assert np.allclose(obs[-2:], base / [P.a_max, P.alpha_max], atol=1e-6)
+        correction = rng.uniform(-2, 2, 2) * [P.a_max, P.alpha_max]
+        bound = 0.5 * np.array([P.a_max, P.alpha_max])
+        want = np.clip(base + np.clip(correction, -bound, bound), -e.command_high, e.command_high)
+        obs, _, term, trunc, info = e.step(correction)
+        assert np.allclose(info["command"], want, atol=1e-12)
+        shadow.step(info["command"])
+        assert np.array_equal(e.state, shadow.state)
+        if term or trunc:
+            break
+    with pytest.raises(ValueError, match="residual must be in"):
+        MobileRobotEnv(residual=-0.1)
+
+
+@pytest.mark.parametrize("path,seed", RESIDUAL_SCENARIOS)
+def test_a_zero_correction_drives_exactly_as_the_classical_controller(path, seed):
+    from dsact.envs.robot import V4_PREVIEW, YIELD_WEIGHTS
+    from dsact.experiments.robot import PurePursuit, run_scenario
+    a = run_scenario(PurePursuit(), seed, path=path, preview=V4_PREVIEW)
+    b = run_scenario(lambda obs, env: np.zeros(2, np.float32), seed, path=path,
+                     preview=V4_PREVIEW, residual=0.5, weights=YIELD_WEIGHTS)
+    assert np.array_equal(a["trace"], b["trace"]) and np.array_equal(a["actions"], b["actions"])
+    assert a["success"] == b["success"] and a["collision"] == b["collision"]
+
+
+def _fresh_v8_controller(zero_mean: bool, key: int = 3):
+    """A controller from a freshly initialised ``fast`` DSAC-T actor on v8 (deterministic)."""
+    import jax
+
+    from dsact import registry
+    from dsact.config.resolve import build_config
+    from dsact.envs.robot import ENV_ID_V8
+    env = make_env(ENV_ID_V8)
+    cfg = build_config(env_id=ENV_ID_V8, protocol="fast", actor_zero_mean=zero_mean)
+    algo = registry.make_algorithm("dsac-t", cfg.algo, env.observation_space.shape[0],
+                                   env.action_space.low, env.action_space.high)
+    state = algo.init(jax.random.PRNGKey(key))
+    act, params = algo.make_act_fn(True), algo.policy_actor(state)
+    return (lambda obs, e: np.asarray(act(params, obs[None], state.key, 0))[0]), algo, state
+
+
+def test_a_freshly_initialised_residual_policy_is_the_classical_controller():
+    """actor_zero_mean: at step 0 the drive's command equals the classical one to 1e-6 on
+    every scenario of a small set, and its evaluation scores the classical row exactly."""
+    from dsact.envs.robot import V4_PREVIEW
+    from dsact.experiments.robot import PurePursuit, evaluate, run_scenario
+    from dsact.networks import deterministic_action
+    seen = {"preview": V4_PREVIEW, "residual": 0.5}
+    controller, algo, state = _fresh_v8_controller(True)
+    obs = np.random.default_rng(0).normal(size=(64, 21)).astype(np.float32)
+    assert np.all(np.asarray(deterministic_action(algo.policy_actor(state), obs,
+                                                  **algo._policy_kw())) == 0.0)
+    for path, seed in RESIDUAL_SCENARIOS:
+        a = run_scenario(PurePursuit(), seed, path=path, preview=V4_PREVIEW)
+        b = run_scenario(controller, seed, path=path, **seen)
+        assert len(a["actions"]) == len(b["actions"])
+        assert np.max(np.abs(a["actions"] - b["actions"])) <= 1e-6
+    assert (evaluate(controller, 3, path="curved", **seen)
+            == evaluate(PurePursuit(), 3, path="curved", preview=V4_PREVIEW))
+    # without the setting the untrained actor is no classical controller
+    other, _, _ = _fresh_v8_controller(False)
+    a = run_scenario(PurePursuit(), 10_000, path="straight", preview=V4_PREVIEW)
+    b = run_scenario(other, 10_000, path="straight", **seen)
+    assert np.max(np.abs(a["actions"][:10] - b["actions"][:10])) > 1e-3
+
+
+def _v8_policy_file(tmp_path, zero_mean=True):
+    import jax
+
+    from dsact import registry
+    from dsact.config import build_config
+    from dsact.envs import EnvSpec
+    from dsact.envs.robot import ENV_ID_V8
+    from dsact.policy.jax_policy import Policy
+
+    env = make_env(ENV_ID_V8)
+    n = env.observation_space.shape[0]
+    cfg = build_config(env_id=ENV_ID_V8, hidden_sizes=(32, 32), actor_zero_mean=zero_mean)
+    spec = EnvSpec(ENV_ID_V8, (n,), "float32", tuple(env.action_space.low.tolist()),
+                   tuple(env.action_space.high.tolist()))
+    algo = registry.make_algorithm("dsac-t", cfg.algo, n, env.action_space.low,
+                                   env.action_space.high)
+    policy = Policy(algo, algo.init(jax.random.PRNGKey(0)).actor, spec,
+                    {"config": cfg.to_dict(), "env": spec.to_dict()})
+    return policy.save(tmp_path / "v8_policy.msgpack")
+
+
+def test_the_deployed_residual_policy_runs_the_classical_controller_in_its_cycle(tmp_path, capsys):
+    """robot eval, the npz export through the numpy runtime, deploy run and deploy bench take
+    a v8 policy as the classical command plus its correction: a zero-mean one drives as the
+    classical controller does, and one that is not is clipped to its bound around it."""
+    from dsact.envs.classical import ResidualController
+    from dsact.envs.robot import V4_PREVIEW
+    from dsact.experiments.realtime import residual_cycle_latency, run_realtime
+    from dsact.experiments.robot import PurePursuit, controller_from_spec, evaluate, run_scenario
+    from dsact.policy.export import export_npz
+    from dsact.policy.runtime import NumpyPolicy
+    source = _v8_policy_file(tmp_path)
+    npz = export_npz(__import__("dsact.policy.export", fromlist=["load_any"]).load_any(source),
+                     tmp_path / "v8.npz")
+    classical = evaluate(PurePursuit(), 2, path="curved", preview=V4_PREVIEW)
+    for spec in (f"v8={source}", f"v8npz={npz}"):
+        name, make, seen = controller_from_spec(spec, path="curved")
+        assert seen == {"preview": V4_PREVIEW}  # the plain env: the controller adds the base
+        assert isinstance(make(), ResidualController)
+        assert evaluate(make(), 2, path="curved", **seen) == classical
+    assert main(["robot", "eval", "--controller", "dsac", str(npz), "--scenarios", "2",
+                 "--path", "curved", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["success_rate"] == classical["success_rate"]
+    assert out["accel_rate_m_s3"] == pytest.approx(classical["accel_rate_m_s3"], abs=1e-12)
+    # a policy that is not zero: its correction is bounded by half of each bound around the base
+    other = NumpyPolicy.load(export_npz(__import__("dsact.policy.export", fromlist=["load_any"])
+                                        .load_any(_v8_policy_file(tmp_path, zero_mean=False)),
+                                        tmp_path / "v8b.npz"))
+    ctl, shadow = ResidualController(other, 0.5, P), PurePursuit()
+    r = run_scenario(ctl, 10_000, path="straight", preview=V4_PREVIEW)
+    env = MobileRobotEnv(path="straight", preview=V4_PREVIEW)
+    env.reset(seed=10_000)
+    shadow.reset()
+    for command in r["actions"][:50]:
+        base = shadow(None, env).astype(np.float64)
+        assert np.all(np.abs(command - base) <= 0.5 * np.array([P.a_max, P.alpha_max]) + 1e-12)
+        env.step(command)
+    assert np.max(np.abs(r["actions"][:50] - run_scenario(
+        PurePursuit(), 10_000, path="straight", preview=V4_PREVIEW)["actions"][:50])) > 1e-3
+    # the real-time drive and the latency table time the whole cycle, classical included
+    res = run_realtime(source, hz=50.0, seconds=0.3)
+    assert res["cycles"] == 15 and res["outcome"] == "stopped"
+    lat = residual_cycle_latency(source, calls=300)
+    assert lat["residual"] == 0.5
+    assert 0 < lat["classical_median_ms"] < lat["residual_cycle_median_ms"]
+    assert main(["deploy", "bench", str(source), "--calls", "1000"]) == 0
+    assert "classical command + numpy correction" in capsys.readouterr().out
+    assert residual_cycle_latency(_robot_policy_file(tmp_path), calls=10) == {}

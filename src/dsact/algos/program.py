@@ -16,8 +16,9 @@ from .batch import Batch
 
 
 class UpdateProgram:
-    """The compiled update of an algorithm that defines ``_train_step(state, batch, phase)``
-    and ``cfg.policy_delay``; :meth:`compile_programs` runs in its constructor."""
+    """The compiled update of an algorithm that defines ``_train_step(state, batch, phase)``,
+    ``cfg.policy_delay`` and ``cfg.actor_warmup``; :meth:`compile_programs` runs in its
+    constructor."""
 
     def compile_programs(self) -> None:
         single = lambda state, batch, n: self._update_loop(  # noqa: E731
@@ -46,7 +47,11 @@ class UpdateProgram:
             return self._single[donate](state, batch, self._one)
         slot = (bool(donate), self.actor_due(state, int(phase)))
         if slot not in self._phased:
-            fn = lambda state, batch, p=0 if slot[1] else 1: self._train_step(  # noqa: E731
+            # one phase standing for all of its kind: the first one due (after the actor's
+            # warm-up), or one not due (before it, or off the delay's multiples)
+            delay, warmup = self.cfg.policy_delay, self.cfg.actor_warmup
+            stand_in = -(-warmup // delay) * delay if slot[1] else (1 if delay > 1 else 0)
+            fn = lambda state, batch, p=stand_in: self._train_step(  # noqa: E731
                 state, Batch(*(jnp.asarray(x, jnp.float32) for x in batch)), phase=p)
             self._phased[slot] = jax.jit(fn, donate_argnums=0 if donate else ())
         return self._phased[slot](state, batch)
@@ -85,9 +90,11 @@ class UpdateProgram:
     def actor_due(self, state, phase: int | None):
         """Whether this update includes the delayed actor/alpha/target step: a Python bool when
         ``phase`` is given (see :meth:`step`), else a traced bool from ``state.step``."""
+        warmup = self.cfg.actor_warmup
         if phase is None:
-            return state.step % self.cfg.policy_delay == 0
-        return phase % self.cfg.policy_delay == 0
+            due = state.step % self.cfg.policy_delay == 0
+            return due & (state.step >= warmup) if warmup else due
+        return phase % self.cfg.policy_delay == 0 and phase >= warmup
 
     @staticmethod
     def branch(pred, true_fn, false_fn, *operands):

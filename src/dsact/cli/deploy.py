@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 
 from ..config import ConfigError
 from .common import HELP_FORMAT, Parser, add_policy_argument, positive_float, positive_int, which
@@ -58,5 +59,9 @@ def run(args) -> int:
     if args.calls < 1000:
         raise ConfigError(f"--calls must be at least 1000 for a p99; got {args.calls}")
     res = bench_deploy(args.source, args.calls, chosen)
+    if Path(args.source).suffix.lower() != ".onnx":
+        from ..experiments.realtime import residual_cycle_latency
+
+        res.update(residual_cycle_latency(args.source, args.calls, chosen))
     print(to_json(res) if args.json else format_result(res), flush=True)
     return 0

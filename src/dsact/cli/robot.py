@@ -141,8 +141,10 @@ def run(args) -> int:
 def _robot_controller(args):
     """``(controller(obs, env) -> action, description, observation)`` for --controller
     dsac|classical; ``observation``: the env settings the policy's observation needs (its
-    env version's preview of the path)."""
-    from ..experiments.robot import PurePursuit, load_robot_policy, policy_controller
+    env version's preview of the path; a residual policy's controller adds the classical
+    command itself)."""
+    from ..experiments.robot import (PurePursuit, drive_settings, load_robot_policy,
+                                     policy_controller)
 
     if args.controller == "classical":
         return PurePursuit(), "classical (pure pursuit + reactive avoidance)", {}
@@ -150,4 +152,5 @@ def _robot_controller(args):
         raise ConfigError("--controller dsac needs a POLICY (a run directory, a"
                           " policy_*.msgpack or an exported .npz)")
     act, seen = load_robot_policy(args.policy, which(args, args.policy), path=args.path)
-    return policy_controller(act), str(args.policy), seen
+    env_kwargs, residual = drive_settings(seen)
+    return policy_controller(act, residual), str(args.policy), env_kwargs

@@ -574,6 +574,7 @@ _RULES = {
     **dict.fromkeys(("actor_lr", "critic_lr", "alpha_lr", "xi", "fixed_bound", "huber_delta",
                      "target_sample_clip", "clip_ratio", "max_kl", "cg_damping"), _positive),
     "caps_sigma": _positive,
+    "actor_warmup": _non_negative,
     **dict.fromkeys(("epsilon", "epsilon_omega", "exploration_noise", "target_noise", "caps_temporal",
                      "caps_spatial",
                      "target_noise_clip", "entropy_coef", "rac_beta_min"), _non_negative),

@@ -260,6 +260,8 @@ class _OffPolicyFields(_ActorLearningRate, AlgoConfig):
     """Polyak rate of the target networks (and of DSAC's moving averages b, omega)"""
     policy_delay: int = 2
     """critic updates per actor (and temperature and target) update"""
+    actor_warmup: int = 0
+    """critic updates before the actor's (and temperature's and targets') first update: the critics first learn the value of the initial policy (residual RL's burn-in, Silver et al. 2018), so a policy that starts as a good controller (actor_zero_mean on dsact/MobileRobot-v8) is not moved by an untrained critic's gradient; 0: from the first update"""
     twin_critics: bool = True
     """two critics; targets and the actor use the smaller value"""
     caps_temporal: float = 0.0

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .robot import wrap
+from .geometry import wrap
 
 
 class PurePursuit:
@@ -79,3 +79,32 @@ class PurePursuit:
         a = float(np.clip(self.k_v * (v_des - v), -p.a_max, p.a_max))
         al = float(np.clip(self.k_w * (w_des - w), -p.alpha_max, p.alpha_max))
         return np.array([a, al], np.float32)
+
+
+class ResidualController:
+    """A residual policy as the robot runs it (``controller(obs, env) -> command``): each
+    cycle the classical controller's command for the robot's state, the observation with that
+    command appended in bound units (as ``MobileRobotEnv(residual=...)`` builds it), the
+    policy's correction clipped to ``residual`` of each bound, and their sum clipped to the
+    bounds. Driving the plain env (``residual`` 0) with it is, step for step, the residual
+    env driven by the policy: the classical controller runs inside the same control cycle as
+    the policy, where its cost counts (``dsact deploy bench``, ``dsact deploy run``).
+    ``act(obs) -> correction``: the numpy runtime, an ONNX session's call or a dsact Policy."""
+
+    def __init__(self, act, residual: float, params):
+        p = params  # the robot's RobotParams: the command's bounds
+        self.act, self.classical = act, PurePursuit()
+        self.scale = np.array([p.a_max, p.alpha_max])
+        self.bound = float(residual) * self.scale
+
+    def reset(self) -> None:
+        self.classical.reset()
+
+    def __call__(self, obs, env) -> np.ndarray:
+        base = np.asarray(self.classical(None, env), np.float64)
+        seen = np.concatenate([np.asarray(obs, np.float32),
+                               np.asarray(base / self.scale, np.float32)])
+        correction = np.asarray(self.act(seen), np.float64).reshape(2)
+        # float64 out, so the env applies exactly the sum the residual env forms
+        return np.clip(base + np.clip(correction, -self.bound, self.bound),
+                       -self.scale, self.scale)

@@ -39,6 +39,8 @@ from typing import Sequence
 import gymnasium as gym
 import numpy as np
 
+from .geometry import wrap
+
 
 @dataclass(frozen=True)
 class RobotParams:
@@ -189,11 +191,6 @@ PREVIEW_OBS = ("ahead_x", "ahead_y")
 #: Last, on the residual task: the classical controller's command for this state, in units of
 #: each bound (a / a_max, alpha / alpha_max), which the action corrects.
 RESIDUAL_OBS = ("base_accel", "base_angular_accel")
-
-
-def wrap(angle):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 def unicycle_step(state: np.ndarray, action: np.ndarray, p: RobotParams) -> np.ndarray:

@@ -15,7 +15,7 @@ from ..envs.robot import MobileRobotEnv, RobotParams
 from ..policy.deploy import summary
 from ..policy.export import export_npz, load_any
 from ..policy.runtime import NumpyPolicy
-from .robot import check_robot_policy, policy_observation
+from .robot import check_robot_policy, drive_settings, policy_controller, policy_observation
 
 
 #: A cycle is late when the time from its start to the next cycle's start exceeds the
@@ -26,8 +26,9 @@ LATE_TOLERANCE = 0.1
 
 def run_realtime(source: str | Path, hz: float | None = None, seconds: float | None = None,
                  seed: int = 10_000, path: str = "straight", which: str = "final") -> dict:
-    """Drive ``dsact/MobileRobot-v0`` in real time with the numpy runtime, as the robot's
-    controller would: every 1/hz s read the observation, compute the action, step the plant
+    """Drive the robot env in real time with the numpy runtime, as the robot's
+    controller would: every 1/hz s read the observation, compute the action (on the residual
+    task, the classical command plus the policy's correction), step the plant
     (the simulator stands in for the robot) by 1/hz simulated seconds, sleep to the next
     deadline. ``hz`` defaults to the env's control rate (50 Hz, the rate policies are trained
     at); another rate runs the plant at that period, so simulated time is wall time and
@@ -37,13 +38,18 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
     policy = load_any(source, which)
     seen = policy_observation(policy)
     check_robot_policy(policy, source, path=path, **seen)
+    env_kwargs, residual = drive_settings(seen)
     with tempfile.TemporaryDirectory() as d:
         runtime = (policy if isinstance(policy, NumpyPolicy) else
                    NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
     params = RobotParams()
     hz = 1.0 / params.dt if hz is None else float(hz)
-    env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz), **seen)
+    env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz), **env_kwargs)
+    # a residual policy's cycle runs the classical controller too, inside the timed action
+    controller = policy_controller(runtime, residual)
     obs, _ = env.reset(seed=seed)
+    if residual:
+        controller.reset()
     period = 1.0 / hz
     latency, starts, info, done = [], [], {}, False
     deadline = time.perf_counter()
@@ -52,7 +58,7 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
         start = time.perf_counter()
         starts.append(start)
         deadline += period
-        action = runtime(obs)
+        action = controller(obs, env)
         latency.append(time.perf_counter() - start)
         obs, _, term, trunc, info = env.step(action)
         done = term or trunc or (seconds is not None and env.t >= seconds - 1e-9)
@@ -75,3 +81,50 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
             "jitter_ms": round(float(np.std(intervals)), 4),
             "max_period_ms": round(float(np.max(intervals)), 4), "outcome": outcome,
             "drive_s": round(env.t, 2)}
+
+
+def residual_cycle_latency(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
+    """For a policy of the residual task (``dsact/MobileRobot-v8``): the latency of a whole
+    control cycle's action, the classical controller's command for the robot's state plus the
+    numpy runtime's correction (:class:`~dsact.envs.classical.ResidualController`), and of the
+    classical controller alone, over the states of seeded drives (scenarios 10000 on, straight
+    path) until ``calls`` cycles are timed, on one pinned core; {} for any other policy."""
+    import os
+
+    from ..envs.classical import PurePursuit
+
+    policy = load_any(source, which)
+    env_kwargs, residual = drive_settings(policy_observation(policy))
+    if not residual:
+        return {}
+    with tempfile.TemporaryDirectory() as d:
+        runtime = (policy if isinstance(policy, NumpyPolicy) else
+                   NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
+    controller, alone = policy_controller(runtime, residual), PurePursuit()
+    cycle, classical = [], []
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        seed = 10_000
+        while len(cycle) < calls + 200:  # the first 200: warm-up
+            env = MobileRobotEnv(**env_kwargs)
+            obs, _ = env.reset(seed=seed)
+            controller.reset()
+            alone.reset()
+            done = False
+            while not done and len(cycle) < calls + 200:
+                t = time.perf_counter()
+                alone(None, env)
+                t1 = time.perf_counter()
+                action = controller(obs, env)
+                t2 = time.perf_counter()
+                classical.append(t1 - t)
+                cycle.append(t2 - t1)
+                obs, _, term, trunc, _ = env.step(action)
+                done = term or trunc
+            seed += 1
+    finally:
+        os.sched_setaffinity(0, cpus)
+    return {"residual": residual,
+            **summary("classical", np.asarray(classical[200:]) * 1e3),
+            **summary("residual_cycle", np.asarray(cycle[200:]) * 1e3)}

@@ -12,8 +12,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..envs.classical import PurePursuit
-from ..envs.robot import MobileRobotEnv, wrap
+from ..envs.classical import PurePursuit, ResidualController
+from ..envs.geometry import wrap
+from ..envs.robot import MobileRobotEnv, RobotParams
 from ..runs.outputs import save_figure, writing
 
 FREE_GAP = 1.0  # m: "free stretches" are the steps with every obstacle this far away or more
@@ -129,9 +130,20 @@ def policy_observation(policy) -> dict:
     return {**seen, "residual": kwargs["residual"]} if kwargs.get("residual") else seen
 
 
-def policy_controller(act: Callable) -> Callable:
-    """A controller from a policy ``act(obs) -> action`` (a dsact Policy or NumpyPolicy)."""
+def policy_controller(act: Callable, residual: float = 0.0) -> Callable:
+    """A controller from a policy ``act(obs) -> action`` (a dsact Policy or NumpyPolicy);
+    ``residual`` > 0: a policy of the residual task, whose actions correct the classical
+    controller's command (:class:`~dsact.envs.classical.ResidualController`, on the plain env)."""
+    if residual:
+        return ResidualController(act, residual, RobotParams())
     return lambda obs, env: act(obs)
+
+
+def drive_settings(seen: dict) -> tuple[dict, float]:
+    """``(env_kwargs, residual)`` from :func:`policy_observation`'s settings: the plain env a
+    policy drives (its preview) and the residual bound its controller takes (0: none)."""
+    env_kwargs = dict(seen)
+    return env_kwargs, float(env_kwargs.pop("residual", 0.0))
 
 
 def load_robot_policy(source, which: str = "final", path: str | None = None):
@@ -161,7 +173,8 @@ def controller_from_spec(spec: str, path: str | None = None):
     if not (sep and name and source):
         raise ConfigError(f"{spec!r}: a controller is classical or NAME=POLICY")
     act, seen = load_robot_policy(source, path=path)
-    return name, (lambda: policy_controller(act)), seen
+    env_kwargs, residual = drive_settings(seen)
+    return name, (lambda: policy_controller(act, residual)), env_kwargs
 
 
 # --- the paper's figures -------------------------------------------------------------------------

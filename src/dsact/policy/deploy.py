@@ -139,4 +139,9 @@ def format_result(res: dict) -> str:
                  f" max {res['onnx_max_ms']} ms")
     else:
         line += f"ONNX: {res['onnx']}"
+    if "residual_cycle_p99_ms" in res:
+        line += (f"; the residual task's whole action (classical command + numpy correction)"
+                 f" median {res['residual_cycle_median_ms']} ms, p99"
+                 f" {res['residual_cycle_p99_ms']} ms, of which the classical controller"
+                 f" median {res['classical_median_ms']} ms, p99 {res['classical_p99_ms']} ms")
     return line + " (50 Hz budget: 20 ms)"
