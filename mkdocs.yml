@@ -18,7 +18,11 @@ nav:
       - Run directories and reliability: runs.md
       - "Scaling: Ray, EnvPool, GPU": scaling.md
       - "Images: CarRacing": images.md
-      - The robot and deployment: robot.md
+      - The robot:
+          - The robot application: robot.md
+          - "Reward studies, v0-v3": robot-rewards.md
+          - "Reward studies, v4-v7": robot-paths.md
+          - Deploying a robot policy: robot-deployment.md
   - The algorithm:
       - DSAC-T, line by line: algorithm.md
       - What is implemented: implementation.md

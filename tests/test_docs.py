@@ -218,3 +218,14 @@ def test_the_docs_commands_run_as_printed(tmp_path):
         assert p.returncode == 0, f"{page}: dsact {' '.join(args)}:\n{p.stderr[-3000:]}"
         ran += 1
     assert ran >= 10, ran
+
+
+def test_the_robot_pages_are_each_at_most_300_lines():
+    """The robot's documentation is split by topic (the application and its current results,
+    the two reward-study pages, deployment), each page short enough to read through."""
+    pages = sorted((ROOT / "docs").glob("robot*.md"))
+    assert len(pages) >= 4
+    long = {p.name: n for p in pages if (n := len(p.read_text().splitlines())) > 300}
+    assert not long, long
+    nav = (ROOT / "mkdocs.yml").read_text()
+    assert all(p.name in nav for p in pages)

@@ -14,11 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 
 
-def _rows(page: Path, first_cell: str) -> list[list[str]]:
-    """The cells of every table row of ``page`` whose first cell is ``first_cell``, bold
-    marks removed."""
+def _rows(page: Path | list[Path], first_cell: str) -> list[list[str]]:
+    """The cells of every table row of ``page`` (or of each of the pages) whose first cell is
+    ``first_cell``, bold marks removed."""
     out = []
-    for line in page.read_text().splitlines():
+    pages = page if isinstance(page, list) else [page]
+    for line in (line for p in pages for line in p.read_text().splitlines()):
         cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
         if line.startswith("|") and cells[0] == first_cell:
             out.append(cells)
@@ -48,6 +49,9 @@ def _fmt(row: dict, key: str, digits: int) -> str:
     return f"{row[key]:.{digits}f}"
 
 
+#: The robot's pages: the application, its two reward-study pages and deployment.
+ROBOT_PAGES = sorted(DOCS.glob("robot*.md"))
+
 ROBOT_COLUMNS = [("success_rate", 2), ("collision_rate", 2), ("left_corridor_rate", 2),
                  ("mean_lateral_error_m", 2), ("max_lateral_error_m", 2), ("rejoined_rate", 2),
                  ("mean_time_to_complete_s", 1), ("accel_rate_m_s3", 2),
@@ -58,7 +62,7 @@ ROBOT_COLUMNS = [("success_rate", 2), ("collision_rate", 2), ("left_corridor_rat
                                          (DOCS / "robot").glob("v*/table_100_*.json")))
 def test_the_robot_pages_rows_are_their_100_scenario_files(table):
     data = json.loads((DOCS / table).read_text())
-    page = DOCS / "robot.md"
+    page = ROBOT_PAGES
     sources = dict(c.split("=", 1) for c in data["controllers"] if "=" in c)
     checked = 0
     for row in data["rows"]:
@@ -135,7 +139,7 @@ def test_the_hopper_variants_table_is_the_report_rule_on_its_runs():
 
 def test_the_deployment_latencies_are_their_file():
     data = json.loads((DOCS / "robot/deploy_latency.json").read_text())
-    page = (DOCS / "robot.md").read_text()
+    page = (DOCS / "robot-deployment.md").read_text()
     for res in data["bench"]:
         cells = [" / ".join(f"{res[f'{kind}_{q}_ms']:.3f}" for q in ("median", "p99", "max"))
                  for kind in ("numpy", "onnx")]

@@ -977,6 +977,8 @@ def test_the_deployed_residual_policy_runs_the_classical_controller_in_its_cycle
     # the real-time drive and the latency table time the whole cycle, classical included
     res = run_realtime(source, hz=50.0, seconds=0.3)
     assert res["cycles"] == 15 and res["outcome"] == "stopped"
+    # the classical command moves the robot: 0.84 m/s^2 from rest, about 4 cm in 0.3 s
+    assert 0.02 < res["progress_m"] < 0.06
     lat = residual_cycle_latency(source, calls=300)
     assert lat["residual"] == 0.5
     assert 0 < lat["classical_median_ms"] < lat["residual_cycle_median_ms"]

@@ -80,7 +80,7 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
             "late_after_ms": round(late_after, 3),
             "jitter_ms": round(float(np.std(intervals)), 4),
             "max_period_ms": round(float(np.max(intervals)), 4), "outcome": outcome,
-            "drive_s": round(env.t, 2)}
+            "drive_s": round(env.t, 2), "progress_m": round(float(info.get("progress", 0.0)), 3)}
 
 
 def residual_cycle_latency(source: str | Path, calls: int = 10_000, which: str = "final") -> dict:
