@@ -229,3 +229,38 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(groups[item]))
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(groups[item], len(rank)))  # stable: order kept within
+
+
+# --- where a cold run's time goes: compile seconds per test ----------------------------------
+#: DSACT_TEST_COMPILE_REPORT=DIR writes, per worker, each test's in-process JAX compile
+#: seconds (tracing, lowering and XLA's backend compile; subprocesses not counted) to
+#: DIR/compile_<worker>.json: what to share or shrink when an empty compile cache makes the
+#: suite slow.
+_COMPILE_REPORT = os.environ.get("DSACT_TEST_COMPILE_REPORT")
+_compile_seconds: dict[str, float] = {}
+_current_test = ["(collection)"]
+
+if _COMPILE_REPORT:
+    import jax.monitoring
+
+    def _count_compile(name, seconds, **_):
+        if name.startswith("/jax/core/compile/"):
+            key = _current_test[0]
+            _compile_seconds[key] = _compile_seconds.get(key, 0.0) + seconds
+
+    jax.monitoring.register_event_duration_secs_listener(_count_compile)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current_test[0] = item.nodeid
+        yield
+        _current_test[0] = "(between tests)"
+
+    def pytest_sessionfinish(session, exitstatus):
+        import json
+
+        out = Path(_COMPILE_REPORT)
+        out.mkdir(parents=True, exist_ok=True)
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        ranked = dict(sorted(_compile_seconds.items(), key=lambda kv: -kv[1]))
+        (out / f"compile_{worker}.json").write_text(json.dumps(ranked, indent=1))

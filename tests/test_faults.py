@@ -187,7 +187,8 @@ def test_an_algorithm_built_directly_gets_the_observation_checks():
 
 @pytest.mark.parametrize("flags,needle", [
     (["--log-std-min", "-5"], "log_std_min clamps"), (["--log-std-max", "1"], "log_std_max"),
-    (["--target-entropy", "5"], "at most log 2 = 0.693")])
+    (["--target-entropy", "5"], "at most log 2 = 0.693"),
+    (["--actor-zero-mean"], "actor_zero_mean zeroes the tanh-Gaussian actor")])
 def test_discrete_settings_that_nothing_reads_or_that_cannot_be_met(flags, needle, tmp_path,
                                                                      capsys):
     refused(capsys, ["train", "--env", "CartPole-v1", *flags, "--iterations", "1",

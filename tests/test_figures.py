@@ -150,3 +150,34 @@ def test_the_deployment_latencies_are_their_file():
     assert f"action latency median {drive['action_median_ms']:.3f} / p99" in " ".join(page.split())
     assert f"steal_fraction\n{data['steal_fraction']:g}" in page or \
         f"steal_fraction {data['steal_fraction']:g}" in " ".join(page.split())
+
+
+def test_the_residual_tasks_selection_table_is_its_files():
+    """docs/robot.md's v8 selection table: each seed's checkpoints, every 10k, on the selection
+    set, from docs/robot/v8/selection/s<seed>_<k>k.json; the warm-up's 10k checkpoints score
+    the classical controller's row exactly (their actor had not moved)."""
+    folder = DOCS / "robot/v8/selection"
+    classical = json.loads((folder / "classical.json").read_text())
+    keys = {"success": "success_rate", "collision": "collision_rate",
+            "mean lateral (m)": "mean_lateral_error_m"}
+    checked = 0
+    for seed in ("1", "2", "3"):
+        rows = {c[1]: c[2:] for c in _rows(DOCS / "robot.md", seed) if len(c) == 12}
+        for k, cells in zip(range(10, 101, 10), zip(*rows.values())):
+            res = json.loads((folder / f"s{seed}_{k}k.json").read_text())
+            want = [f"{res[keys[name]]:.2f}" for name in rows if name in keys]
+            want.append(f"{res['accel_rate_m_s3']:.2f}, {res['angular_accel_rate_rad_s3']:.2f}")
+            assert list(cells) == want, (seed, k)
+            checked += 1
+        first = json.loads((folder / f"s{seed}_10k.json").read_text())
+        assert all(first[key] == classical[key] for key in keys.values())
+    assert checked == 30
+
+
+def test_the_residual_cycle_latency_the_deployment_page_quotes_is_its_file():
+    data = json.loads((DOCS / "robot/v8/deploy_bench_s2_70k.json").read_text())
+    page = " ".join((DOCS / "robot-deployment.md").read_text().split())
+    assert f"the numpy runtime alone takes {data['numpy_median_ms']:.3f} ms at the median (p99 {data['numpy_p99_ms']:.3f})" in page
+    assert f"the classical controller {data['classical_median_ms']:.3f} (p99 {data['classical_p99_ms']:.3f})" in page
+    assert (f"the whole residual action {data['residual_cycle_median_ms']:.3f} ms (p99"
+            f" {data['residual_cycle_p99_ms']:.3f} ms)") in page

@@ -220,13 +220,17 @@ def check_for_actions(algo_name: str, algo: AlgoConfig, n_actions: int) -> None:
     if getattr(algo, "ensemble_size", 0):
         raise ConfigError("rac-sac's ensemble has no categorical form; on a Discrete action"
                           " space use sac or the DSAC family")
-    moved = [name for name in ("log_std_min", "log_std_max", "actor_zero_mean")
-             if hasattr(algo, name) and getattr(algo, name) != _default(type(algo), name)]
+    moved = [name for name in ("log_std_min", "log_std_max") if hasattr(algo, name)
+             and getattr(algo, name) != _default(type(algo), name)]
     if moved:
-        raise ConfigError(f"{' / '.join(moved)} shape{'s' if len(moved) == 1 else ''} the"
-                          " tanh-Gaussian actor's mean and log standard"
+        raise ConfigError(f"{' / '.join(moved)} clamp{'s' if len(moved) == 1 else ''} the"
+                          " tanh-Gaussian actor's log standard"
                           " deviation; a categorical policy on a Discrete action space has"
-                          " neither: leave them at their defaults")
+                          " none: leave them at their defaults")
+    if getattr(algo, "actor_zero_mean", False):
+        raise ConfigError("actor_zero_mean zeroes the tanh-Gaussian actor's mean head; a"
+                          " categorical policy on a Discrete action space has none: leave it"
+                          " off")
     target = getattr(algo, "target_entropy", None)
     if target is not None and not target <= math.log(n_actions):
         raise ConfigError(f"target_entropy {target:g} cannot be met: a policy over"
