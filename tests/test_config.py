@@ -240,7 +240,8 @@ def test_config_json_written_before_the_per_family_configs_still_loads(algo):
                     "caps_spatial", "caps_sigma", "critic_network", "critic_width",
                     "critic_blocks", "renorm_momentum", "renorm_warmup", "target_networks",
                     "adam_beta1", "critic_hidden_sizes", "obs_norm", "actor_network",
-                    "actor_width", "actor_blocks", "actor_norm", "actor_zero_mean"):  # added after that
+                    "actor_width", "actor_blocks", "actor_norm", "actor_zero_mean",
+                    "actor_warmup"):  # added after that
             # layout: their defaults
             assert value == getattr(defaults, name)
             continue
