@@ -974,6 +974,30 @@ def test_the_deployed_residual_policy_runs_the_classical_controller_in_its_cycle
         env.step(command)
     assert np.max(np.abs(r["actions"][:50] - run_scenario(
         PurePursuit(), 10_000, path="straight", preview=V4_PREVIEW)["actions"][:50])) > 1e-3
+    # on the plain env it is, command for command, the residual env driven by the policy (to
+    # float32 rounding: a drive passes each command on as float32)
+    from dsact.experiments.robot import policy_controller
+    for path in ("curved", "heldout"):
+        direct = run_scenario(policy_controller(other), 10_001, path=path, preview=V4_PREVIEW,
+                              residual=0.5)
+        deployed = run_scenario(ResidualController(other, 0.5, P), 10_001, path=path,
+                                preview=V4_PREVIEW)
+        assert direct["actions"].shape == deployed["actions"].shape
+        np.testing.assert_allclose(deployed["actions"], direct["actions"], rtol=0, atol=1e-6)
+        assert direct["success"] == deployed["success"]
+    # a correction beyond its bound (any act callable may return one) is clipped to it
+    wild = ResidualController(lambda obs: np.array([5.0, -9.0]), 0.5, P)
+    env = MobileRobotEnv(path="straight", preview=V4_PREVIEW)
+    obs, _ = env.reset(seed=10_000)
+    wild.reset()
+    base = PurePursuit()
+    base.reset()
+    for _ in range(20):
+        want = np.clip(base(None, env).astype(np.float64) + [0.5 * P.a_max, -0.5 * P.alpha_max],
+                       [-P.a_max, -P.alpha_max], [P.a_max, P.alpha_max])
+        command = wild(obs, env)
+        assert np.array_equal(command, want)
+        obs, *_ = env.step(command)
     # the real-time drive and the latency table time the whole cycle, classical included
     res = run_realtime(source, hz=50.0, seconds=0.3)
     assert res["cycles"] == 15 and res["outcome"] == "stopped"

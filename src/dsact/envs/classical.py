@@ -87,9 +87,11 @@ class ResidualController:
     command appended in bound units (as ``MobileRobotEnv(residual=...)`` builds it), the
     policy's correction clipped to ``residual`` of each bound, and their sum clipped to the
     bounds. Driving the plain env (``residual`` 0) with it is, step for step, the residual
-    env driven by the policy: the classical controller runs inside the same control cycle as
-    the policy, where its cost counts (``dsact deploy bench``, ``dsact deploy run``).
-    ``act(obs) -> correction``: the numpy runtime, an ONNX session's call or a dsact Policy."""
+    env driven by the policy (exactly when the command reaches the env as float64; to float32
+    rounding through a drive that passes it on as float32): the classical controller runs
+    inside the same control cycle as the policy, where its cost counts (``dsact deploy
+    bench``, ``dsact deploy run``). ``act(obs) -> correction``: the numpy runtime, an ONNX
+    session's call or a dsact Policy."""
 
     def __init__(self, act, residual: float, params):
         p = params  # the robot's RobotParams: the command's bounds
