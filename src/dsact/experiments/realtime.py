@@ -4,7 +4,6 @@ jitter and outcome beside the action latency."""
 
 from __future__ import annotations
 
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -12,9 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from ..envs.robot import MobileRobotEnv, RobotParams
-from ..policy.deploy import summary
-from ..policy.export import export_npz, load_any
-from ..policy.runtime import NumpyPolicy
+from ..policy.deploy import numpy_runtime, one_core, summary
+from ..policy.export import load_any
 from .robot import check_robot_policy, drive_settings, policy_controller, policy_observation
 
 
@@ -39,9 +37,7 @@ def run_realtime(source: str | Path, hz: float | None = None, seconds: float | N
     seen = policy_observation(policy)
     check_robot_policy(policy, source, path=path, **seen)
     env_kwargs, residual = drive_settings(seen)
-    with tempfile.TemporaryDirectory() as d:
-        runtime = (policy if isinstance(policy, NumpyPolicy) else
-                   NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
+    runtime = numpy_runtime(policy)
     params = RobotParams()
     hz = 1.0 / params.dt if hz is None else float(hz)
     env = MobileRobotEnv(path=path, params=replace(params, dt=1.0 / hz), **env_kwargs)
@@ -89,22 +85,15 @@ def residual_cycle_latency(source: str | Path, calls: int = 10_000, which: str =
     numpy runtime's correction (:class:`~dsact.envs.classical.ResidualController`), and of the
     classical controller alone, over the states of seeded drives (scenarios 10000 on, straight
     path) until ``calls`` cycles are timed, on one pinned core; {} for any other policy."""
-    import os
-
     from ..envs.classical import PurePursuit
 
     policy = load_any(source, which)
     env_kwargs, residual = drive_settings(policy_observation(policy))
     if not residual:
         return {}
-    with tempfile.TemporaryDirectory() as d:
-        runtime = (policy if isinstance(policy, NumpyPolicy) else
-                   NumpyPolicy.load(export_npz(policy, Path(d) / "p.npz")))
-    controller, alone = policy_controller(runtime, residual), PurePursuit()
+    controller, alone = policy_controller(numpy_runtime(policy), residual), PurePursuit()
     cycle, classical = [], []
-    cpus = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(cpus)})
-    try:
+    with one_core():
         seed = 10_000
         while len(cycle) < calls + 200:  # the first 200: warm-up
             env = MobileRobotEnv(**env_kwargs)
@@ -123,8 +112,6 @@ def residual_cycle_latency(source: str | Path, calls: int = 10_000, which: str =
                 obs, _, term, trunc, _ = env.step(action)
                 done = term or trunc
             seed += 1
-    finally:
-        os.sched_setaffinity(0, cpus)
     return {"residual": residual,
             **summary("classical", np.asarray(classical[200:]) * 1e3),
             **summary("residual_cycle", np.asarray(cycle[200:]) * 1e3)}

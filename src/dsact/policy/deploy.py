@@ -13,12 +13,34 @@ import os
 import platform
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from .export import export_npz, export_onnx, load_any, player_info
 from .runtime import NumpyPolicy
+
+
+@contextmanager
+def one_core():
+    """This process pinned to one of its CPUs while a measurement runs (so BLAS cannot spread
+    a call over several), its CPUs given back after."""
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, cpus)
+
+
+def numpy_runtime(policy) -> NumpyPolicy:
+    """The numpy runtime of a loaded policy (:func:`load_any`'s): itself if it is one, else its
+    npz export read back, as a robot would load it."""
+    if isinstance(policy, NumpyPolicy):
+        return policy
+    with tempfile.TemporaryDirectory() as d:
+        return NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz"))
 
 
 def _latencies(fn, obs: np.ndarray, calls: int) -> np.ndarray:
@@ -77,9 +99,7 @@ def _bench_onnx_file(source: Path, calls: int) -> dict:
     _, algo, env_id = name.split("_", 2) if name.count("_") >= 2 else ("", "?", name or "?")
     obs = _observations(shape)
     out = session.get_outputs()[0].shape
-    cpus = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(cpus)})
-    try:
+    with one_core():
         run = lambda o: session.run(None, {"obs": o[None]})[0]  # noqa: E731
         res = {"policy": str(source), "env_id": env_id, "algo": algo,
                "obs_dim": int(np.prod(shape)), "act_dim": out[1] if len(out) > 1 else 1,
@@ -87,8 +107,6 @@ def _bench_onnx_file(source: Path, calls: int) -> dict:
                "numpy": "an .onnx file: only onnxruntime is timed (export the policy as .npz"
                         " to time the numpy runtime)",
                **summary("onnx", _latencies(run, obs, calls))}
-    finally:
-        os.sched_setaffinity(0, cpus)
     res["budget_50hz_ms"] = 20.0
     return res
 
@@ -103,12 +121,9 @@ def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") 
     policy = load_any(source, which)
     info = player_info(policy)
     obs = _observations(tuple(info["obs_shape"]))
-    cpus = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(cpus)})
-    try:
+    with one_core():
         with tempfile.TemporaryDirectory() as d:
-            runtime = (policy if isinstance(policy, NumpyPolicy) else
-                       NumpyPolicy.load(export_npz(policy, Path(d) / "policy.npz")))
+            runtime = numpy_runtime(policy)
             res = {"policy": str(source), "env_id": info["env_id"], "algo": info["algo"],
                    "obs_dim": int(np.prod(obs.shape[1:])), "act_dim": runtime.act_dim, "calls": calls,
                    "machine": platform.processor() or platform.machine()}
@@ -122,8 +137,6 @@ def bench_deploy(source: str | Path, calls: int = 10_000, which: str = "final") 
                 session = _onnx_session(export_onnx(policy, Path(d) / "policy.onnx"))
                 run = lambda o: session.run(None, {"obs": o[None]})[0]  # noqa: E731
                 res.update(summary("onnx", _latencies(run, obs, calls)))
-    finally:
-        os.sched_setaffinity(0, cpus)
     res["budget_50hz_ms"] = 20.0
     return res
 
